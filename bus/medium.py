@@ -1,0 +1,100 @@
+"""The radio medium: one python-can bus per device, range emulated by acceptance filters.
+
+A node hears exactly the senders within r_c of it, because its bus carries one
+exact-match filter per neighbour on the sender-id bits of the frame id. The UGV's
+filters, and each node's filter entry for the UGV, follow the UGV as it moves.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Collection, Iterator, Mapping
+
+import can
+
+from bus.factory import BusConfig
+from dbc import NONE_ID, SENDER_MASK, UGV_ID
+
+#: Interfaces that take python-can's ``preserve_timestamps`` option.
+_TIMESTAMPING_INTERFACES = {"virtual"}
+
+
+def sender_filters(senders: Collection[int]) -> list[dict]:
+    """Acceptance filters that pass exactly the frames of ``senders``.
+
+    An empty set gets one filter on the never-used sender id ``NONE_ID``:
+    python-can treats an empty filter list as "accept everything".
+    """
+    ids = sorted(senders) or [NONE_ID]
+    return [{"can_id": sender, "can_mask": SENDER_MASK, "extended": True} for sender in ids]
+
+
+def drain(bus: can.BusABC) -> Iterator[can.Message]:
+    """Yield every queued frame that passes the bus's filters, without blocking.
+
+    ``BusABC.recv(timeout=0)`` gives up after the first frame its filters reject,
+    leaving matching frames queued (python-can PR #1686); this reads on until the
+    queue is really empty.
+    """
+    while True:
+        message, already_filtered = bus._recv_internal(timeout=0)
+        if message is None:
+            return
+        if already_filtered or bus._matches_filters(message):
+            yield message
+
+
+class RadioMedium:
+    """Buses for every node (and optionally the UGV) of one deployment."""
+
+    def __init__(
+        self,
+        config: BusConfig,
+        neighbours: Mapping[int, Collection[int]],
+        with_ugv: bool = False,
+    ) -> None:
+        self.config = config
+        self._neighbours = {node: frozenset(nbrs) for node, nbrs in neighbours.items()}
+        self._ugv_in_range: frozenset[int] = frozenset()
+        options = (
+            {"preserve_timestamps": True} if config.interface in _TIMESTAMPING_INTERFACES else {}
+        )
+        self.buses: dict[int, can.BusABC] = {}
+        try:
+            for node in sorted(self._neighbours):
+                self.buses[node] = config.open(
+                    can_filters=sender_filters(self._neighbours[node]), **options
+                )
+            self.ugv_bus = (
+                config.open(can_filters=sender_filters(()), **options) if with_ugv else None
+            )
+        except Exception:
+            self.shutdown()
+            raise
+
+    def neighbours(self, node: int) -> frozenset[int]:
+        """The senders ``node`` can hear (its neighbours, plus the UGV when in range)."""
+        heard = self._neighbours[node]
+        return heard | {UGV_ID} if node in self._ugv_in_range else heard
+
+    @property
+    def ugv_in_range(self) -> frozenset[int]:
+        """The nodes currently within r_c of the UGV."""
+        return self._ugv_in_range
+
+    def set_ugv_in_range(self, nodes: Collection[int]) -> None:
+        """Move the UGV's radio range: re-filter the UGV and every node that changed."""
+        if self.ugv_bus is None:
+            raise RuntimeError("this medium was built without a UGV")
+        new = frozenset(nodes)
+        changed = new ^ self._ugv_in_range
+        self._ugv_in_range = new
+        self.ugv_bus.set_filters(sender_filters(new))
+        for node in changed:
+            self.buses[node].set_filters(sender_filters(self.neighbours(node)))
+
+    def shutdown(self) -> None:
+        """Close every bus."""
+        for bus in self.buses.values():
+            bus.shutdown()
+        if getattr(self, "ugv_bus", None) is not None:
+            self.ugv_bus.shutdown()

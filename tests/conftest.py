@@ -1,0 +1,35 @@
+"""Shared helpers: independent references computed from geometry, not from project code."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from bus.factory import BusConfig, resolve_bus_config
+
+
+def geometric_graph(positions: np.ndarray, rc: float) -> nx.Graph:
+    """Brute-force unit-disk graph: every pair compared (no grid, no project code)."""
+    positions = np.asarray(positions, dtype=float)
+    diff = positions[:, None, :] - positions[None, :, :]
+    close = np.sqrt((diff**2).sum(axis=2)) <= rc * (1 + 1e-9)
+    graph = nx.Graph()
+    graph.add_nodes_from(range(len(positions)))
+    rows, cols = np.nonzero(np.triu(close, k=1))
+    graph.add_edges_from(zip(rows.tolist(), cols.tolist(), strict=True))
+    return graph
+
+
+def reference_levels(positions: np.ndarray, rc: float, targets) -> dict[int, int]:
+    """Hop distance to the nearest target, by networkx shortest paths on the brute-force graph."""
+    graph = geometric_graph(positions, rc)
+    graph.add_edges_from(("super", t) for t in targets)
+    lengths = nx.single_source_shortest_path_length(graph, "super")
+    return {node: length - 1 for node, length in lengths.items() if node != "super"}
+
+
+@pytest.fixture
+def bus_config() -> BusConfig:
+    """A private virtual channel for one test."""
+    return resolve_bus_config("virtual")

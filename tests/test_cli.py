@@ -1,0 +1,108 @@
+"""The ``wsan`` command line: output, JSON keys, scenario file, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from tools.cli import main
+
+
+def _wsan(*args, env=None):
+    return subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+
+
+def test_levels_json_has_the_documented_keys(capsys):
+    assert main(["levels", "--nodes", "60", "--json", "--seed", "4"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in (
+        "nodes",
+        "density",
+        "max_level",
+        "broadcasts",
+        "messages_per_node",
+        "frames",
+        "levels_match_bfs",
+        "wall_s",
+    ):
+        assert key in report
+    assert report["nodes"] == 60 and report["levels_match_bfs"] is True
+    assert report["density"] == pytest.approx(10.0)
+
+
+def test_levels_text_summary_and_scenario_file(tmp_path, capsys):
+    out = tmp_path / "scenario.json"
+    assert main(["levels", "--nodes", "40", "--targets", "2", "--scenario-out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "levels_match_bfs  true" in text and "messages per node" in text
+    scenario = json.loads(out.read_text())
+    assert len(scenario["nodes"]) == 40 and scenario["seed"] == 1 and scenario["rc"] > 0
+    assert sum(node["target"] for node in scenario["nodes"]) == 2
+    assert all(
+        {"id", "x", "y", "target", "level", "broadcasts"} <= set(n) for n in scenario["nodes"]
+    )
+    # the scenario is itself a deployment file
+    assert main(["levels", "--deployment", str(out), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["nodes"] == 40
+
+
+def test_lattice_and_threads_from_the_cli(capsys):
+    assert (
+        main(
+            [
+                "levels",
+                "--deployment",
+                "lattice",
+                "--nodes",
+                "60",
+                "--area",
+                "300x200",
+                "--runtime",
+                "threads",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    assert json.loads(capsys.readouterr().out)["levels_match_bfs"] is True
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["levels", "--nodes", "-5"],
+        ["levels", "--nodes", "zero"],
+        ["levels", "--rc", "0"],
+        ["levels", "--density", "-2"],
+        ["levels", "--rc", "5", "--density", "3"],
+        ["levels", "--area", "800by600"],
+        ["levels", "--deployment", "/no/such/file.json"],
+        ["levels", "--interface", "no_such_interface"],
+        ["levels", "--runtime", "fibers"],
+        ["levels", "--targets", "0"],
+        ["nonsense"],
+    ],
+)
+def test_bad_input_is_one_line_nonzero_no_traceback(args):
+    result = _wsan(*args)
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "error" in result.stderr
+
+
+def test_garbage_deployment_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    result = _wsan("levels", "--deployment", str(bad))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1

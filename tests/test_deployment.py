@@ -1,0 +1,94 @@
+"""Deployments: geometry, density, lattice, files, connectivity."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import geometric_graph
+from ugv.plant.deployment import (
+    DeploymentError,
+    load_deployment,
+    random_deployment,
+    rc_for_density,
+    unit_disk_edges,
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(n=st.integers(1, 120), rc=st.floats(1.0, 200.0), seed=st.integers(0, 1000))
+def test_unit_disk_edges_equal_brute_force(n, rc, seed):
+    positions = np.random.default_rng(seed).uniform(0, 300, size=(n, 2))
+    edges = {tuple(sorted(e)) for e in unit_disk_edges(positions, rc)}
+    expected = {tuple(sorted(e)) for e in geometric_graph(positions, rc).edges()}
+    assert edges == expected
+
+
+def test_density_formula_matches_the_paper():
+    # the paper: r_c = 35 on the 400-node 800x600 field gives sigma ~ 3.2
+    deployment = random_deployment(400, 800, 600, rc=35, seed=1)
+    assert deployment.density == pytest.approx(400 * math.pi * 35**2 / (800 * 600))
+    assert round(deployment.density, 1) == 3.2
+    assert rc_for_density(400, 800, 600, deployment.density) == pytest.approx(35)
+
+
+def test_seeded_and_reproducible():
+    a, b = random_deployment(50, seed=4), random_deployment(50, seed=4)
+    assert np.array_equal(a.positions, b.positions) and a.targets == b.targets
+    assert not np.array_equal(a.positions, random_deployment(50, seed=5).positions)
+
+
+def test_resample_gives_a_connected_deployment():
+    sparse = [random_deployment(60, density=6, seed=s) for s in range(10)]
+    assert any(d.unreachable() for d in sparse), "sparse fields are often disconnected"
+    for seed in range(10):
+        assert random_deployment(60, density=6, seed=seed, resample=True).unreachable() == []
+
+
+def test_json_round_trip(tmp_path):
+    deployment = random_deployment(30, targets=2, seed=8)
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps(deployment.to_json()))
+    loaded = load_deployment(path)
+    assert np.allclose(loaded.positions, deployment.positions)
+    assert loaded.targets == deployment.targets and loaded.rc == deployment.rc
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "{}",
+        "[1,2]",
+        '{"rc": 5, "nodes": [{"id": 1, "x": 0, "y": 0}]}',
+        '{"rc": -1, "nodes": [{"id": 0, "x": 0, "y": 0, "target": true}]}',
+        '{"rc": 5, "nodes": [{"id": 0, "x": "a", "y": 0, "target": true}]}',
+    ],
+)
+def test_bad_files_raise_deployment_error(tmp_path, text):
+    path = tmp_path / "bad.json"
+    path.write_text(text)
+    with pytest.raises(DeploymentError):
+        load_deployment(path)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"nodes": 0},
+        {"nodes": -3},
+        {"rc": 0.0},
+        {"density": -1.0},
+        {"targets": 0},
+        {"width": 0.0},
+        {"rc": float("nan")},
+    ],
+)
+def test_bad_parameters_raise_deployment_error(kwargs):
+    with pytest.raises(DeploymentError):
+        random_deployment(**kwargs)

@@ -1,0 +1,51 @@
+"""The bus factory honours explicit options, python-can's environment and config file."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from bus.factory import resolve_bus_config
+
+
+@pytest.fixture(autouse=True)
+def _clean_can_env(monkeypatch, tmp_path):
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))  # no ~/.canrc of the machine
+    monkeypatch.chdir(tmp_path)  # no can.ini of the project
+
+
+def test_default_is_a_private_virtual_channel():
+    first, second = resolve_bus_config(), resolve_bus_config()
+    assert first.interface == "virtual" and first.channel != second.channel
+
+
+def test_explicit_options_win():
+    config = resolve_bus_config("virtual", "mine")
+    assert (config.interface, config.channel) == ("virtual", "mine")
+    bus = config.open()
+    try:
+        assert isinstance(bus, can.interfaces.virtual.VirtualBus)
+    finally:
+        bus.shutdown()
+
+
+def test_environment_variables_are_honoured(monkeypatch):
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    config = resolve_bus_config()
+    assert (config.interface, config.channel) == ("virtual", "from-env")
+
+
+def test_config_file_is_honoured(tmp_path):
+    (tmp_path / ".canrc").write_text("[default]\ninterface = virtual\nchannel = from-file\n")
+    config = resolve_bus_config()
+    assert config.channel == "from-file"
+
+
+def test_unknown_interface_and_missing_channel():
+    with pytest.raises(can.CanInterfaceNotImplementedError):
+        resolve_bus_config("no_such_interface")
+    with pytest.raises(ValueError, match="needs a channel"):
+        resolve_bus_config("socketcan")

@@ -1,0 +1,44 @@
+"""The ``wsan`` command line: one subcommand per module, like cantools' CLI."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import can
+
+from tools.cli import levels
+from ugv.plant.deployment import DeploymentError
+
+SUBCOMMANDS = (levels,)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``wsan`` and all its subcommands."""
+    parser = _Parser(prog="wsan", description=__doc__)
+    subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    for module in SUBCOMMANDS:
+        module.add_subparser(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``wsan`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (DeploymentError, ValueError, OSError, can.CanError) as error:
+        print(f"wsan {args.command}: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"wsan {args.command}: interrupted", file=sys.stderr)
+        return 130

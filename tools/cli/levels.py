@@ -1,0 +1,62 @@
+"""``wsan levels``: run Algorithm 1 and check every level against networkx BFS."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from tools.cli.options import (
+    add_deployment_options,
+    add_runtime_options,
+    bus_config_from_args,
+    deployment_from_args,
+)
+from tools.levels import LevelsResult, run_levels
+from tools.scenario import levels_scenario
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("levels", help="Algorithm 1: level assignment over CAN")
+    add_deployment_options(parser)
+    add_runtime_options(parser)
+    parser.add_argument(
+        "--scenario-out", type=Path, metavar="FILE", help="write the deployment and levels"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    deployment = deployment_from_args(args)
+    bus_config = bus_config_from_args(args)
+    result = run_levels(deployment, bus_config, args.runtime, args.seed)
+    if args.scenario_out:
+        args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))
+    if args.json:
+        print(json.dumps(result.summary()))
+    else:
+        print(format_summary(result))
+    return 0 if result.levels_match_bfs else 1
+
+
+def format_summary(result: LevelsResult) -> str:
+    """The human-readable summary."""
+    mpn = result.messages_per_node
+    lines = [
+        f"nodes             {result.nodes} ({result.edges} edges, r_c {result.rc:.2f}, "
+        f"density {result.density:.2f})",
+        f"targets           {', '.join(map(str, result.targets))}",
+        f"runtime           {result.runtime} on {result.interface}",
+        f"max level         {result.max_level}"
+        + (f"  ({result.unreachable} nodes cannot reach a target)" if result.unreachable else ""),
+        f"broadcasts        {result.broadcasts}",
+        f"messages per node mean {mpn['mean']:.2f}, max {mpn['max']:.0f}",
+        f"frames on the bus {result.frames} sent, {result.deliveries} delivered",
+        f"dropped frames    {sum(result.dropped.values())}",
+        f"emulated time     {result.clock_ms} ms",
+        f"wall time         {result.wall_s:.3f} s",
+        f"levels_match_bfs  {str(result.levels_match_bfs).lower()}"
+        + ("" if result.finished else f"  ({result.end_reason})"),
+    ]
+    return "\n".join(lines)

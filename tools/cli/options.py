@@ -1,0 +1,84 @@
+"""Options shared by the subcommands: deployment, runtime and bus."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bus.factory import BusConfig, resolve_bus_config
+from tools.network import RUNTIMES
+from ugv.plant.deployment import (
+    DEFAULT_AREA,
+    DEFAULT_NODES,
+    Deployment,
+    DeploymentError,
+    lattice_deployment,
+    load_deployment,
+    random_deployment,
+)
+
+
+def _area(text: str) -> tuple[float, float]:
+    try:
+        width, height = (float(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
+    return width, height
+
+
+def add_deployment_options(parser: argparse.ArgumentParser) -> None:
+    """--nodes, --area, --rc/--density, --deployment, --targets, --seed, --resample."""
+    group = parser.add_argument_group("deployment")
+    group.add_argument("--nodes", type=int, default=DEFAULT_NODES, help="number of nodes (400)")
+    group.add_argument(
+        "--area", type=_area, default=DEFAULT_AREA, metavar="WxH", help="field size (800x600)"
+    )
+    radius = group.add_mutually_exclusive_group()
+    radius.add_argument("--rc", type=float, help="communication radius r_c")
+    radius.add_argument(
+        "--density", type=float, help="network density n*pi*r_c^2/area (10 if no --rc)"
+    )
+    group.add_argument(
+        "--deployment",
+        default="random",
+        metavar="random|lattice|FILE",
+        help="uniform random, the triangle lattice of Fig. 3, or a JSON file",
+    )
+    group.add_argument("--targets", type=int, default=1, help="number of target nodes (1)")
+    group.add_argument("--seed", type=int, default=1, help="seed of deployment and asynchrony")
+    group.add_argument(
+        "--resample",
+        action="store_true",
+        help="redraw a random deployment until every node can reach a target",
+    )
+
+
+def add_runtime_options(parser: argparse.ArgumentParser) -> None:
+    """--runtime, --interface, --channel."""
+    group = parser.add_argument_group("runtime and bus")
+    group.add_argument("--runtime", choices=RUNTIMES, default="sched", help="sched or threads")
+    group.add_argument(
+        "--interface", help="python-can interface (default: python-can config, else virtual)"
+    )
+    group.add_argument("--channel", help="python-can channel (default: a private virtual one)")
+
+
+def deployment_from_args(args: argparse.Namespace) -> Deployment:
+    """Build the deployment the options describe."""
+    width, height = args.area
+    if args.deployment == "random":
+        return random_deployment(
+            args.nodes, width, height, args.rc, args.density, args.targets, args.seed, args.resample
+        )
+    if args.deployment == "lattice":
+        if args.density is not None:
+            raise DeploymentError("the lattice takes --rc (its edge length), not --density")
+        return lattice_deployment(args.nodes, width, height, args.rc, args.targets, args.seed)
+    if not Path(args.deployment).exists():
+        raise DeploymentError(f"--deployment: {args.deployment}: no such file")
+    return load_deployment(args.deployment)
+
+
+def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
+    """The bus configuration the options (and python-can's config) describe."""
+    return resolve_bus_config(args.interface, args.channel)

@@ -1,0 +1,22 @@
+"""Scenario files: the deployment plus what a run produced, as JSON."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ugv.plant.deployment import Deployment
+
+if TYPE_CHECKING:
+    from tools.levels import LevelsResult
+
+
+def levels_scenario(deployment: Deployment, result: LevelsResult) -> dict:
+    """The deployment with each node's final level and broadcast count."""
+    document = deployment.to_json()
+    for node, level, broadcasts in zip(
+        document["nodes"], result.levels, result.node_broadcasts, strict=True
+    ):
+        node["level"] = level
+        node["broadcasts"] = broadcasts
+    document["levels"] = result.summary()
+    return document
