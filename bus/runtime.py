@@ -1,7 +1,7 @@
 """Two ways to run firmware images on python-can buses.
 
 ``CooperativeScheduler``: one thread, an emulated millisecond clock, delivery delays
-and the order of the node loops drawn from a seeded RNG, so the asynchrony of a
+and the order of the ready devices drawn from a seeded RNG, so the asynchrony of a
 radio network happens and happens the same way every time.
 
 ``ThreadedRuntime``: one thread per device on the wall clock, like the paper's
@@ -37,7 +37,11 @@ class Device(Protocol):
 
 
 class BusHal:
-    """The firmware HAL over one python-can bus."""
+    """The firmware HAL over one python-can bus.
+
+    ``on_send`` and ``on_actuator`` let the runtime and the plant observe the device
+    without the firmware knowing.
+    """
 
     def __init__(self, bus: can.BusABC, clock: Callable[[], int]) -> None:
         self.bus = bus
@@ -46,6 +50,8 @@ class BusHal:
         self.frames_sent = 0
         self.frames_delivered = 0
         self.non_data_frames = 0
+        self.on_send: Callable[[], None] | None = None
+        self.on_actuator: Callable[[int | None], None] | None = None
 
     def millis(self) -> int:
         return self._clock()
@@ -60,12 +66,20 @@ class BusHal:
         )
         self.bus.send(message)
         self.frames_sent += 1
+        if self.on_send is not None:
+            self.on_send()
 
     def actuator_on(self, frequency: int) -> None:
-        self.actuator = frequency
+        self._set_actuator(frequency)
 
     def actuator_off(self) -> None:
-        self.actuator = None
+        self._set_actuator(None)
+
+    def _set_actuator(self, frequency: int | None) -> None:
+        if frequency != self.actuator:
+            self.actuator = frequency
+            if self.on_actuator is not None:
+                self.on_actuator(frequency)
 
     def _received(self) -> list[Frame]:
         """Everything the bus holds for us now, as firmware frames."""
@@ -89,21 +103,25 @@ class ScheduledHal(BusHal):
         clock: Callable[[], int],
         rng: random.Random,
         delay_ms: tuple[int, int],
+        group: str = "network",
     ) -> None:
         super().__init__(bus, clock)
+        self.group = group
         self._rng = rng
         self._delay_ms = delay_ms
         self._pending: list[tuple[int, int, Frame]] = []
         self._arrivals = 0
 
-    def collect(self) -> None:
-        """Move frames off the bus into the delay line (the scheduler calls this)."""
+    def collect(self) -> bool:
+        """Move frames off the bus into the delay line; True if any arrived."""
         now = self._clock()
         low, high = self._delay_ms
-        for frame in self._received():
+        frames = self._received()
+        for frame in frames:
             self._arrivals += 1
             due = now + self._rng.randint(low, high)
             heapq.heappush(self._pending, (due, self._arrivals, frame))
+        return bool(frames)
 
     def next_due(self) -> int | None:
         """When the next delayed frame becomes visible, if any."""
@@ -152,15 +170,28 @@ class ThreadedHal(BusHal):
 
 @dataclass
 class RunOutcome:
-    """How a run ended: ``finished`` (done() became true) and the clock at the end."""
+    """How a run ended: ``finished`` (the goal was met), the clock, and why."""
 
     finished: bool
     clock_ms: int
     reason: str
 
 
+@dataclass
+class _Entry:
+    device: Device
+    hal: ScheduledHal
+    group: str
+    planned: int | None = None
+    started: bool = False
+
+
 class CooperativeScheduler:
-    """Single-threaded, seeded, discrete-event runtime on an emulated ms clock."""
+    """Single-threaded, seeded, discrete-event runtime on an emulated ms clock.
+
+    Devices sleep until their next frame is due or their next timer fires; a bus is
+    read only after a device on its channel group has sent something.
+    """
 
     def __init__(self, seed: int, delay_ms: tuple[int, int] = (1, 10)) -> None:
         if not 1 <= delay_ms[0] <= delay_ms[1]:
@@ -169,62 +200,96 @@ class CooperativeScheduler:
         self.delay_ms = delay_ms
         self.now = 0
         self._rng = random.Random(f"{seed}:loop-order")
-        self._entries: list[tuple[Device, ScheduledHal]] = []
+        self._entries: list[_Entry] = []
+        self._timeline: list[tuple[int, int]] = []
+        self._dirty: set[str] = set()
 
     def clock(self) -> int:
         """The emulated clock in ms."""
         return self.now
 
-    def hal(self, bus: can.BusABC, name: object) -> ScheduledHal:
-        """A HAL for ``bus``; ``name`` seeds its delivery delays."""
-        return ScheduledHal(
-            bus, self.clock, random.Random(f"{self.seed}:delay:{name}"), self.delay_ms
-        )
+    def hal(self, bus: can.BusABC, name: object, group: str = "network") -> ScheduledHal:
+        """A HAL for ``bus`` on channel ``group``; ``name`` seeds its delivery delays."""
+        rng = random.Random(f"{self.seed}:delay:{name}")
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group)
 
     def add(self, device: Device, hal: ScheduledHal) -> None:
         """Register a device and the HAL it was built with."""
-        self._entries.append((device, hal))
+        hal.on_send = lambda: self._dirty.add(hal.group)
+        self._entries.append(_Entry(device, hal, hal.group))
 
-    def run(self, done: Callable[[], bool], time_limit_ms: int) -> RunOutcome:
-        """Set up every device, then step until ``done()`` or nothing can happen."""
-        order = list(self._entries)
-        self._rng.shuffle(order)
-        for device, _ in order:
-            device.setup()
+    def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
+        """Set up new devices, then step until ``until()`` holds or nothing can happen.
+
+        With ``until=None`` the run's goal is quiescence: no frame in flight, no timer.
+        """
+        fresh = [index for index, entry in enumerate(self._entries) if not entry.started]
+        self._rng.shuffle(fresh)
+        for index in fresh:
+            self._entries[index].started = True
+            self._entries[index].device.setup()
         self._collect()
-        while not done():
-            wake = self._next_event()
-            if wake is None:
+        for index in range(len(self._entries)):
+            self._plan(index)
+        while until is None or not until():
+            ready = self._pop_ready(time_limit_ms)
+            if ready is None:
+                if until is None:
+                    return RunOutcome(True, self.now, "quiescent")
                 return RunOutcome(False, self.now, "stalled: no frame in flight, no timer set")
-            if wake > time_limit_ms:
+            if not ready:
                 return RunOutcome(False, self.now, f"time limit of {time_limit_ms} ms reached")
-            self.now = max(self.now, wake)
-            ready = [
-                (device, hal)
-                for device, hal in self._entries
-                if (due := hal.next_due()) is not None
-                and due <= self.now
-                or (timer := device.wake_at()) is not None
-                and timer <= self.now
-            ]
             self._rng.shuffle(ready)
-            for device, _ in ready:
-                device.loop()
+            for index in ready:
+                self._entries[index].device.loop()
             self._collect()
+            for index in ready:
+                self._plan(index)
         return RunOutcome(True, self.now, "done")
-
-    def _collect(self) -> None:
-        for _, hal in self._entries:
-            hal.collect()
-
-    def _next_event(self) -> int | None:
-        times = [t for _, hal in self._entries if (t := hal.next_due()) is not None]
-        times += [t for device, _ in self._entries if (t := device.wake_at()) is not None]
-        return min(times) if times else None
 
     def in_flight(self) -> bool:
         """True while any frame is still waiting to be delivered."""
-        return any(hal.next_due() is not None for _, hal in self._entries)
+        return any(entry.hal.next_due() is not None for entry in self._entries)
+
+    def stop(self) -> None:
+        """Nothing runs between calls to ``run``: nothing to stop."""
+
+    def _plan(self, index: int) -> None:
+        entry = self._entries[index]
+        due, timer = entry.hal.next_due(), entry.device.wake_at()
+        times = [t for t in (due, timer) if t is not None]
+        when = max(min(times), self.now) if times else None
+        if when is not None and when != entry.planned:
+            heapq.heappush(self._timeline, (when, index))
+        entry.planned = when
+
+    def _pop_ready(self, time_limit_ms: int) -> list[int] | None:
+        """Advance the clock to the next event; the devices due then (None: no events)."""
+        timeline = self._timeline
+        while timeline and self._entries[timeline[0][1]].planned != timeline[0][0]:
+            heapq.heappop(timeline)
+        if not self._timeline:
+            return None
+        when = self._timeline[0][0]
+        if when > time_limit_ms:
+            return []
+        self.now = max(self.now, when)
+        ready = []
+        while self._timeline and self._timeline[0][0] <= self.now:
+            when, index = heapq.heappop(self._timeline)
+            entry = self._entries[index]
+            if entry.planned == when:
+                entry.planned = None
+                ready.append(index)
+        return ready
+
+    def _collect(self) -> None:
+        if not self._dirty:
+            return
+        dirty, self._dirty = self._dirty, set()
+        for index, entry in enumerate(self._entries):
+            if entry.group in dirty and entry.hal.collect():
+                self._plan(index)
 
 
 class ThreadedRuntime:
@@ -234,6 +299,7 @@ class ThreadedRuntime:
         self._start = time.monotonic()
         self._poll_s = poll_s
         self._entries: list[tuple[Device, ThreadedHal]] = []
+        self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
 
@@ -241,41 +307,54 @@ class ThreadedRuntime:
         """Wall-clock ms since the runtime was made."""
         return int((time.monotonic() - self._start) * 1000)
 
-    def hal(self, bus: can.BusABC, name: object) -> ThreadedHal:
-        """A HAL for ``bus`` (``name`` is unused: the asynchrony is real)."""
+    def hal(self, bus: can.BusABC, name: object, group: str = "network") -> ThreadedHal:
+        """A HAL for ``bus`` (``name`` and ``group`` are unused: the asynchrony is real)."""
         return ThreadedHal(bus, self.clock)
 
     def add(self, device: Device, hal: ThreadedHal) -> None:
-        """Register a device and the HAL it was built with."""
+        """Register a device; its thread starts with the next ``run``."""
         self._entries.append((device, hal))
 
-    def run(self, done: Callable[[], bool], time_limit_ms: int) -> RunOutcome:
-        """Start one thread per device; stop them all when ``done()`` or at the limit."""
-        threads = [
-            threading.Thread(target=self._superloop, args=entry, daemon=True, name=f"device-{i}")
-            for i, entry in enumerate(self._entries)
-        ]
-        for thread in threads:
+    def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
+        """Start threads for new devices; return when ``until()`` holds or at the limit.
+
+        Threads keep running between runs (a later run adds devices to a live
+        network); ``stop()`` ends them all.
+        """
+        for index in range(len(self._threads), len(self._entries)):
+            device, hal = self._entries[index]
+            thread = threading.Thread(
+                target=self._superloop, args=(device, hal), daemon=True, name=f"device-{index}"
+            )
+            self._threads.append(thread)
             thread.start()
-        finished = False
-        try:
-            while self.clock() < time_limit_ms and not self._errors:
-                if done():
-                    finished = True
-                    break
-                time.sleep(0.01)
-        finally:
-            self._stop.set()
-            for thread in threads:
-                thread.join()
-        if self._errors:
-            raise RuntimeError("a device thread failed") from self._errors[0]
-        reason = "done" if finished else f"time limit of {time_limit_ms} ms reached"
-        return RunOutcome(finished, self.clock(), reason)
+        deadline = self.clock() + time_limit_ms
+        quiet_since = None
+        while self.clock() < deadline:
+            if self._errors:
+                self.stop()
+                raise RuntimeError("a device thread failed") from self._errors[0]
+            if until is not None and until():
+                return RunOutcome(True, self.clock(), "done")
+            if until is None:
+                quiet = all(
+                    device.wake_at() is None and hal.idle() for device, hal in self._entries
+                )
+                quiet_since = (quiet_since or self.clock()) if quiet else None
+                if quiet_since is not None and self.clock() - quiet_since >= 100:
+                    return RunOutcome(True, self.clock(), "quiescent")
+            time.sleep(0.01)
+        return RunOutcome(False, self.clock(), f"time limit of {time_limit_ms} ms reached")
 
     def in_flight(self) -> bool:
         """True while any device has frames buffered but not yet handled."""
         return any(not hal.idle() for _, hal in self._entries)
+
+    def stop(self) -> None:
+        """Stop and join every device thread."""
+        self._stop.set()
+        for thread in self._threads:
+            thread.join()
 
     def _superloop(self, device: Device, hal: ThreadedHal) -> None:
         try:

@@ -25,6 +25,11 @@ UGV_ID = 32766
 NONE_ID = 32767  # "no node" in id-valued signals; never a sender
 UNASSIGNED_LEVEL = 65535  # a level of "infinity" in LEVEL_REPLY
 
+# sender ids on the UGV's internal channel
+CONTROLLER_ID = 0
+ADC_ID = 1
+DRIVE_ID = 2
+
 
 @lru_cache(maxsize=1)
 def load_database() -> cantools.database.can.Database:

@@ -59,19 +59,17 @@ class LevelsResult:
 
 
 def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[bool, str, float]:
-    """Run Algorithm 1 on a built network until every level is settled."""
-    runtime = network.runtime
+    """Run Algorithm 1 on a built network until it is quiet and every level settled."""
     nodes = list(network.nodes.values())
-
-    def settled() -> bool:
-        return all(node.settled for node in nodes) and not runtime.in_flight()
-
     if time_limit_ms is None:
         settle = max(node.config.settle_ms for node in nodes)
         time_limit_ms = 100 * settle + 60_000
     start = time.perf_counter()
-    outcome = runtime.run(settled, time_limit_ms)
-    return outcome.finished, outcome.reason, time.perf_counter() - start
+    outcome = network.runtime.run(None, time_limit_ms)
+    wall_s = time.perf_counter() - start
+    if outcome.finished and not all(node.settled for node in nodes):
+        return False, "quiet, but some levels are not settled", wall_s
+    return outcome.finished, outcome.reason, wall_s
 
 
 def run_levels(

@@ -26,7 +26,8 @@ class Network:
     codec: Codec
 
     def shutdown(self) -> None:
-        """Close every bus."""
+        """Stop the runtime and close every bus."""
+        self.runtime.stop()
         self.medium.shutdown()
 
     def frames_sent(self) -> int:
@@ -43,10 +44,11 @@ def make_runtime(kind: str, seed: int, delay_ms: tuple[int, int] = (1, 10)):
     raise ValueError(f"unknown runtime {kind!r}; choose from {', '.join(RUNTIMES)}")
 
 
-def default_node_config(deployment: Deployment, runtime: str) -> NodeConfig:
+def default_node_config(deployment: Deployment, runtime: str, seed: int = 1) -> NodeConfig:
     """Node tunables for a runtime: on the wall clock a hop takes longer."""
-    hop_ms = 10 if runtime == "sched" else 40
-    return NodeConfig(d_estimate=deployment.d_estimate(), hop_ms=hop_ms)
+    if runtime == "sched":
+        return NodeConfig(d_estimate=deployment.d_estimate(), hop_ms=10, seed=seed)
+    return NodeConfig(d_estimate=deployment.d_estimate(), hop_ms=40, query_window_ms=250, seed=seed)
 
 
 def build_network(
@@ -59,7 +61,7 @@ def build_network(
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware."""
     runtime = make_runtime(runtime_kind, seed)
-    node_config = node_config or default_node_config(deployment, runtime_kind)
+    node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
     codec = Codec()
     targets = set(deployment.targets)
