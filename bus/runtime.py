@@ -180,10 +180,13 @@ class RunOutcome:
 @dataclass
 class _Entry:
     device: Device
-    hal: ScheduledHal
-    group: str
+    hals: tuple[ScheduledHal, ...]
     planned: int | None = None
     started: bool = False
+
+    def next_due(self) -> int | None:
+        times = [t for hal in self.hals if (t := hal.next_due()) is not None]
+        return min(times) if times else None
 
 
 class CooperativeScheduler:
@@ -213,10 +216,11 @@ class CooperativeScheduler:
         rng = random.Random(f"{self.seed}:delay:{name}")
         return ScheduledHal(bus, self.clock, rng, self.delay_ms, group)
 
-    def add(self, device: Device, hal: ScheduledHal) -> None:
-        """Register a device and the HAL it was built with."""
-        hal.on_send = lambda: self._dirty.add(hal.group)
-        self._entries.append(_Entry(device, hal, hal.group))
+    def add(self, device: Device, *hals: ScheduledHal) -> None:
+        """Register a device and the HAL(s) it was built with."""
+        for hal in hals:
+            hal.on_send = lambda group=hal.group: self._dirty.add(group)
+        self._entries.append(_Entry(device, hals))
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         """Set up new devices, then step until ``until()`` holds or nothing can happen.
@@ -249,14 +253,14 @@ class CooperativeScheduler:
 
     def in_flight(self) -> bool:
         """True while any frame is still waiting to be delivered."""
-        return any(entry.hal.next_due() is not None for entry in self._entries)
+        return any(entry.next_due() is not None for entry in self._entries)
 
     def stop(self) -> None:
         """Nothing runs between calls to ``run``: nothing to stop."""
 
     def _plan(self, index: int) -> None:
         entry = self._entries[index]
-        due, timer = entry.hal.next_due(), entry.device.wake_at()
+        due, timer = entry.next_due(), entry.device.wake_at()
         times = [t for t in (due, timer) if t is not None]
         when = max(min(times), self.now) if times else None
         if when is not None and when != entry.planned:
@@ -288,7 +292,11 @@ class CooperativeScheduler:
             return
         dirty, self._dirty = self._dirty, set()
         for index, entry in enumerate(self._entries):
-            if entry.group in dirty and entry.hal.collect():
+            arrived = False
+            for hal in entry.hals:
+                if hal.group in dirty:
+                    arrived |= hal.collect()
+            if arrived:
                 self._plan(index)
 
 
@@ -298,7 +306,7 @@ class ThreadedRuntime:
     def __init__(self, poll_s: float = 0.02) -> None:
         self._start = time.monotonic()
         self._poll_s = poll_s
-        self._entries: list[tuple[Device, ThreadedHal]] = []
+        self._entries: list[tuple[Device, tuple[ThreadedHal, ...]]] = []
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
@@ -311,9 +319,9 @@ class ThreadedRuntime:
         """A HAL for ``bus`` (``name`` and ``group`` are unused: the asynchrony is real)."""
         return ThreadedHal(bus, self.clock)
 
-    def add(self, device: Device, hal: ThreadedHal) -> None:
-        """Register a device; its thread starts with the next ``run``."""
-        self._entries.append((device, hal))
+    def add(self, device: Device, *hals: ThreadedHal) -> None:
+        """Register a device and its HAL(s); its thread starts with the next ``run``."""
+        self._entries.append((device, hals))
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         """Start threads for new devices; return when ``until()`` holds or at the limit.
@@ -322,9 +330,9 @@ class ThreadedRuntime:
         network); ``stop()`` ends them all.
         """
         for index in range(len(self._threads), len(self._entries)):
-            device, hal = self._entries[index]
+            device, hals = self._entries[index]
             thread = threading.Thread(
-                target=self._superloop, args=(device, hal), daemon=True, name=f"device-{index}"
+                target=self._superloop, args=(device, hals), daemon=True, name=f"device-{index}"
             )
             self._threads.append(thread)
             thread.start()
@@ -338,7 +346,8 @@ class ThreadedRuntime:
                 return RunOutcome(True, self.clock(), "done")
             if until is None:
                 quiet = all(
-                    device.wake_at() is None and hal.idle() for device, hal in self._entries
+                    device.wake_at() is None and all(hal.idle() for hal in hals)
+                    for device, hals in self._entries
                 )
                 quiet_since = (quiet_since or self.clock()) if quiet else None
                 if quiet_since is not None and self.clock() - quiet_since >= 100:
@@ -348,7 +357,7 @@ class ThreadedRuntime:
 
     def in_flight(self) -> bool:
         """True while any device has frames buffered but not yet handled."""
-        return any(not hal.idle() for _, hal in self._entries)
+        return any(not hal.idle() for _, hals in self._entries for hal in hals)
 
     def stop(self) -> None:
         """Stop and join every device thread."""
@@ -356,16 +365,18 @@ class ThreadedRuntime:
         for thread in self._threads:
             thread.join()
 
-    def _superloop(self, device: Device, hal: ThreadedHal) -> None:
+    def _superloop(self, device: Device, hals: tuple[ThreadedHal, ...]) -> None:
+        # a device on several buses sleeps on the first and polls the others
+        poll_s = self._poll_s if len(hals) == 1 else min(self._poll_s, 0.002)
         try:
             device.setup()
             while not self._stop.is_set():
                 device.loop()
-                if hal.idle():
+                if all(hal.idle() for hal in hals):
                     wake = device.wake_at()
-                    timeout = self._poll_s
+                    timeout = poll_s
                     if wake is not None:
                         timeout = min(timeout, max(0.0, (wake - self.clock()) / 1000.0))
-                    hal.wait(timeout)
+                    hals[0].wait(timeout)
         except BaseException as error:  # reported by run()
             self._errors.append(error)

@@ -106,3 +106,82 @@ def test_garbage_deployment_file(tmp_path):
     result = _wsan("levels", "--deployment", str(bad))
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_navigate_json_plot_and_scenario(tmp_path, capsys):
+    plot, scenario = tmp_path / "path.png", tmp_path / "run.json"
+    args = [
+        "navigate",
+        "--nodes",
+        "80",
+        "--area",
+        "400x300",
+        "--seed",
+        "3",
+        "--resample",
+        "--listeners",
+        "16",
+        "--json",
+        "--plot",
+        str(plot),
+        "--scenario-out",
+        str(scenario),
+    ]
+    assert main(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    for key in (
+        "reached",
+        "phases",
+        "steps",
+        "distance",
+        "shortest",
+        "R",
+        "straight",
+        "lemma1_violations",
+        "frames",
+        "wall_s",
+    ):
+        assert key in report
+    assert report["reached"] is True and report["R"] >= 1
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    document = json.loads(scenario.read_text())
+    navigation = document["navigation"]
+    assert len(navigation["path"]) == report["steps"] + 1
+    assert len(navigation["triplets"]) == report["phases"] == len(navigation["minima"])
+    assert navigation["params"]["listeners"] == 16
+    assert all("level" in node for node in document["nodes"])
+
+
+def test_navigate_text_summary_and_unreachable_start(capsys):
+    assert (
+        main(["navigate", "--nodes", "60", "--area", "300x200", "--seed", "2", "--resample"]) == 0
+    )
+    assert "outcome           reached" in capsys.readouterr().out
+    code = main(
+        ["navigate", "--nodes", "60", "--area", "300x200", "--start", "5000,5000", "--json"]
+    )
+    assert code == 1
+    assert json.loads(capsys.readouterr().out)["outcome"] == "no_nodes_in_range"
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--listeners", "2"],
+        ["--listeners", "65"],
+        ["--rho", "0"],
+        ["--step", "-1"],
+        ["--m", "0.5"],
+        ["--start", "a,b"],
+        ["--adc-bits", "3"],
+        ["--adc-noise", "-1"],
+        ["--adc-period", "0"],
+        ["--adc-transfer", "cubic"],
+        ["--ra", "1"],
+    ],
+)
+def test_navigate_bad_input_is_one_line(args):
+    result = _wsan("navigate", "--nodes", "30", *args)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr

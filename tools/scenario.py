@@ -8,6 +8,7 @@ from ugv.plant.deployment import Deployment
 
 if TYPE_CHECKING:
     from tools.levels import LevelsResult
+    from tools.navigate import NavigationResult
 
 
 def levels_scenario(deployment: Deployment, result: LevelsResult) -> dict:
@@ -19,4 +20,17 @@ def levels_scenario(deployment: Deployment, result: LevelsResult) -> dict:
         node["level"] = level
         node["broadcasts"] = broadcasts
     document["levels"] = result.summary()
+    return document
+
+
+def navigation_scenario(deployment: Deployment, result: NavigationResult) -> dict:
+    """The levels scenario plus the UGV's parameters, true path, minima and triplets."""
+    document = levels_scenario(deployment, result.levels)
+    document["navigation"] = {
+        "params": result.params,
+        "summary": result.summary(),
+        "path": [list(point) for point in result.path],
+        "minima": result.minima,
+        "triplets": result.triplets,
+    }
     return document

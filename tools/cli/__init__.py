@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 import can
 
-from tools.cli import levels
+from tools.cli import levels, navigate
 from ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = (levels,)
+SUBCOMMANDS = (levels, navigate)
 
 
 class _Parser(argparse.ArgumentParser):

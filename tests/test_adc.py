@@ -1,0 +1,170 @@
+"""The listener ADC and the controller's handling of zero and saturated readings."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from bus.factory import resolve_bus_config
+from firmware.frames import Codec
+from tools.navigate import NavigationParams, run_navigation
+from ugv.adc import AdcSpec
+from ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
+from ugv.plant.deployment import random_deployment
+from ugv.plant.physics import ActuatorPhysics, ListenerArray
+
+
+@given(
+    value=st.floats(1e-9, 10.0),
+    bits=st.integers(4, 16),
+    transfer=st.sampled_from(["log", "linear"]),
+)
+def test_codes_are_monotone_and_invert_within_one_lsb(value, bits, transfer):
+    spec = AdcSpec(bits=bits, transfer=transfer)
+    code = spec.to_code(value)
+    assert 0 <= code <= spec.max_code
+    assert spec.to_code(value * 1.5) >= code
+    back = spec.from_code(code)
+    assert back > 0 and math.isfinite(back)
+    if 0 < code < spec.max_code:
+        assert abs(spec.ideal_code(back) - spec.ideal_code(value)) <= 0.5 + 1e-6
+
+
+def test_saturation_and_zero():
+    spec = AdcSpec(bits=10, transfer="linear", full_scale=2.0)
+    assert spec.to_code(5.0) == spec.max_code and spec.saturated(spec.max_code)
+    assert spec.from_code(spec.max_code) == 2.0
+    assert spec.to_code(0.0) == 0 and spec.from_code(0) == pytest.approx(spec.floor / 2)
+    log = AdcSpec(bits=12, transfer="log", full_scale=1.0, dynamic_range_db=40)
+    assert log.to_code(1e-5) == 0 and log.to_code(0.0) == 0
+    assert log.to_code(1e-4 * 1.0001) >= 0 and log.to_code(100.0) == log.max_code
+    assert log.to_code(float("nan")) == 0
+
+
+def test_noise_moves_codes_and_is_clipped():
+    spec = AdcSpec(bits=8)
+    assert spec.to_code(1e-3, noise=+3.0) == spec.to_code(1e-3) + 3
+    assert spec.to_code(1e-9, noise=-50.0) == 0
+    assert spec.to_code(1.0, noise=+50.0) == spec.max_code
+
+
+def test_no_signal_beyond_the_actuation_range():
+    physics = ActuatorPhysics(a=1.0, m=2.0, ra=100.0)
+    values = physics.field(
+        np.array([[0.0, 0.0]]), np.array([[50.0, 0.0], [100.0, 0.0], [101.0, 0.0]])
+    )
+    assert values[0] == pytest.approx(1 / 2500) and values[1] == pytest.approx(1e-4)
+    assert values[2] == 0.0
+    at_source = physics.field(np.array([[0.0, 0.0]]), np.array([[0.0, 0.0]]))
+    assert math.isfinite(at_source[0])
+
+
+@pytest.mark.parametrize("bad", [{"a": 0}, {"m": 0.5}, {"ra": -1}])
+def test_physics_parameters_are_checked(bad):
+    with pytest.raises(ValueError):
+        ActuatorPhysics(**{"a": 1.0, "m": 2.0, "ra": 10.0, **bad})
+
+
+@pytest.mark.parametrize("count", [2, 65])
+def test_listener_count_is_checked(count):
+    with pytest.raises(ValueError):
+        ListenerArray(count, 1.0)
+
+
+def test_listener_geometry():
+    offsets = ListenerArray(4, 2.0).offsets()
+    assert np.allclose(offsets, [[0, 0], [2, 0], [0, 2], [-2, 0], [0, -2]])
+    assert np.allclose(ListenerArray.direction(2, 4), [0, 1])
+
+
+class _Hal:
+    def __init__(self):
+        self.sent, self.inbox, self.now = [], [], 0
+
+    def recv(self):
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, frame):
+        self.sent.append(frame)
+
+    def millis(self):
+        return self.now
+
+    def actuator_on(self, frequency):
+        pass
+
+    def actuator_off(self):
+        pass
+
+
+def _moving_controller(listeners=4):
+    codec = Codec()
+    net, internal = _Hal(), _Hal()
+    controller = UgvController(net, internal, codec, ControllerConfig(listeners=listeners))
+    controller.setup()
+    net.inbox.append(codec.encode("LEVEL_REPLY", 7, Dest=32766, Phase=0, Level=5, IsTarget=0))
+    net.now = 100
+    controller.loop()
+    net.inbox.append(codec.encode("NB_IDS", 7, Dest=32766, Phase=0, NodeA=8, NodeC=9))
+    controller.loop()
+    assert controller.state is State.MOVING
+    net.now = 1000
+    return controller, codec, internal
+
+
+def _feed(controller, codec, internal, rows):
+    for listener, codes in enumerate(rows):
+        internal.inbox.append(
+            codec.encode(
+                "ADC_SAMPLE",
+                1,
+                Listener=listener,
+                Seq=controller.steps % 256,
+                Ch1=codes[0],
+                Ch2=codes[1],
+                Ch3=codes[2],
+            )
+        )
+    controller.loop()
+
+
+def test_zero_and_saturated_readings_give_a_finite_move():
+    controller, codec, internal = _moving_controller()
+    top = AdcSpec().max_code
+    # listener 2 is saturated on two channels, listener 3 reads zero everywhere
+    rows = [(100, 100, 100), (100, 90, 100), (top, top, 100), (0, 0, 0), (120, 100, 100)]
+    _feed(controller, codec, internal, rows)
+    assert controller.saturated_readings == 2 and controller.zero_readings == 3
+    move = codec.decode(internal.sent[-1])
+    assert move.name == "MOVE_CMD" and move.signals["Direction"] == 2
+
+
+def test_all_zero_readings_end_with_no_signal_not_a_nan_move():
+    controller, codec, internal = _moving_controller()
+    _feed(controller, codec, internal, [(0, 0, 0)] * 5)
+    assert controller.outcome is Outcome.NO_SIGNAL
+    assert not any(codec.decode(frame).name == "MOVE_CMD" for frame in internal.sent)
+
+
+def test_navigation_with_noise_and_saturation_still_reaches():
+    deployment = random_deployment(100, 400, 300, density=10, seed=4, resample=True)
+    for spec in (AdcSpec(noise_lsb=5.0), AdcSpec(full_scale=1e-3), AdcSpec(bits=8)):
+        result = run_navigation(
+            deployment, resolve_bus_config(), "sched", 4, NavigationParams(adc=spec)
+        )
+        assert result.reached, (spec, result.outcome)
+        assert all(math.isfinite(c) for point in result.path for c in point)
+    assert result.lemma1_violations == 0
+
+
+def test_a_blind_adc_fails_loudly():
+    deployment = random_deployment(100, 400, 300, density=10, seed=0, resample=True)
+    spec = AdcSpec(transfer="linear", full_scale=1.0)  # far too coarse for these fields
+    result = run_navigation(
+        deployment, resolve_bus_config(), "sched", 0, NavigationParams(adc=spec)
+    )
+    assert not result.reached and result.outcome in ("no_signal", "stuck")

@@ -1,0 +1,304 @@
+"""Algorithm 2 end to end: levels, then the UGV from its start to a target."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+
+import can
+import numpy as np
+
+from bus.factory import BusConfig
+from dbc import UGV_ID
+from tools.levels import LevelsResult, assign_levels, levels_result
+from tools.network import Network, build_network
+from ugv.adc import AdcSpec
+from ugv.controller.controller import ControllerConfig, Outcome, UgvController
+from ugv.plant.deployment import Deployment
+from ugv.plant.physics import ActuatorPhysics, ListenerArray
+from ugv.plant.world import AdcFrontEnd, Drive, Plant
+
+
+@dataclass(frozen=True)
+class NavigationParams:
+    """The UGV, its listeners and ADC, and the actuators' physics."""
+
+    listeners: int = 8
+    rho: float = 5.0
+    step: float | None = None  # default: rho, as in the paper
+    m: float = 2.0
+    a: float = 1.0
+    ra: float | None = None  # default: 2 r_c
+    adc: AdcSpec = field(default_factory=AdcSpec)
+    adc_period_ms: int = 10
+    start: tuple[float, float] | None = None
+    ugv_channel: str | None = None
+
+
+@dataclass
+class NavigationResult:
+    """What ``wsan navigate`` reports (see ``summary`` for the JSON keys)."""
+
+    reached: bool
+    outcome: str
+    phases: int
+    steps: int
+    distance: float
+    shortest: float
+    R: float | None
+    straight: float
+    lemma1_violations: int
+    lemma1_checked: int
+    frames: int
+    frames_by_type: dict[str, int]
+    alg2_messages_per_node: dict[str, float]
+    frequency_conflicts: int
+    actuators_on_at_end: int
+    zero_readings: int
+    saturated_readings: int
+    start: tuple[float, float]
+    end: tuple[float, float]
+    target: int | None
+    wall_s: float
+    levels: LevelsResult = field(repr=False)
+    path: list[tuple[float, float]] = field(repr=False)
+    minima: list[dict] = field(repr=False)
+    triplets: list[dict] = field(repr=False)
+    params: dict = field(repr=False)
+
+    def summary(self) -> dict:
+        """The JSON object of ``--json``."""
+        keys = (
+            "reached outcome phases steps distance shortest R straight lemma1_violations "
+            "lemma1_checked frames frames_by_type alg2_messages_per_node frequency_conflicts "
+            "actuators_on_at_end "
+            "zero_readings saturated_readings start end target wall_s"
+        ).split()
+        data = {key: getattr(self, key) for key in keys}
+        data["levels_match_bfs"] = self.levels.levels_match_bfs
+        data["levels_wall_s"] = self.levels.wall_s
+        data["nodes"] = self.levels.nodes
+        data["density"] = self.levels.density
+        return data
+
+
+def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[float, float]:
+    """A point near the outer boundary, within r_c of a node that can reach a target:
+    the boundary node farthest from the targets, moved toward its nearest edge."""
+    positions, rc = deployment.positions, deployment.rc
+    width, height = deployment.width, deployment.height
+    edge_gap = np.minimum.reduce(
+        [positions[:, 0], width - positions[:, 0], positions[:, 1], height - positions[:, 1]]
+    )
+    targets = positions[list(deployment.targets)]
+    to_target = np.min(np.linalg.norm(positions[:, None] - targets[None], axis=2), axis=1)
+    reachable = np.array([level is not None for level in levels])
+    if not reachable.any():
+        reachable[:] = True
+    near_edge = reachable & (edge_gap <= rc)
+    candidates = near_edge if near_edge.any() else reachable
+    node = int(np.flatnonzero(candidates)[np.argmax(to_target[candidates])])
+    x, y = positions[node]
+    gaps = {(0.0, y): x, (width, y): width - x, (x, 0.0): y, (x, height): height - y}
+    edge_point, gap = min(gaps.items(), key=lambda item: item[1])
+    if gap == 0:
+        return float(x), float(y)
+    fraction = min(1.0, 0.9 * rc / gap)
+    return (
+        float(x + (edge_point[0] - x) * fraction),
+        float(y + (edge_point[1] - y) * fraction),
+    )
+
+
+def controller_config(params: NavigationParams, runtime: str, seed: int) -> ControllerConfig:
+    """Controller timing for a runtime: on the wall clock every window is wider."""
+    if runtime == "sched":
+        return ControllerConfig(listeners=params.listeners, adc=params.adc, seed=seed)
+    return ControllerConfig(
+        listeners=params.listeners,
+        adc=params.adc,
+        reply_window_ms=250,
+        ids_timeout_ms=1000,
+        actuation_settle_ms=150,
+        seed=seed,
+    )
+
+
+def run_navigation(
+    deployment: Deployment,
+    bus_config: BusConfig,
+    runtime: str = "sched",
+    seed: int = 1,
+    params: NavigationParams | None = None,
+) -> NavigationResult:
+    """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck)."""
+    params = params or NavigationParams()
+    network = build_network(deployment, bus_config, runtime, seed, with_ugv=True)
+    internal = []
+    try:
+        finished, reason, levels_wall = assign_levels(network)
+        levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
+        start = params.start or default_start(deployment, levels.levels)
+        plant, controller, adc = _attach_ugv(network, params, runtime, seed, start, internal)
+        began = time.perf_counter()
+        network.runtime.run(
+            lambda: controller.finished, time_limit_ms=network.runtime.clock() + 86_400_000
+        )
+        wall_s = levels_wall + time.perf_counter() - began
+        network.runtime.stop()
+        return _result(network, levels, plant, controller, adc, params, start, wall_s)
+    finally:
+        network.shutdown()
+        for bus in internal:
+            bus.shutdown()
+
+
+def _attach_ugv(
+    network: Network,
+    params: NavigationParams,
+    runtime: str,
+    seed: int,
+    start: tuple[float, float],
+    buses: list[can.BusABC],
+) -> tuple[Plant, UgvController, AdcFrontEnd]:
+    """Build the plant, the UGV's internal channel (its buses go in ``buses``) and
+    the UGV's three devices: controller, ADC front end, drive."""
+    deployment, medium, rt = network.deployment, network.medium, network.runtime
+    physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
+    listeners = ListenerArray(params.listeners, params.rho)
+    plant = Plant(
+        deployment, physics, listeners, start, params.step or params.rho, medium.set_ugv_in_range
+    )
+    for node_id, hal in network.hals.items():
+        hal.on_actuator = lambda frequency, node_id=node_id: plant.actuator_changed(
+            node_id, frequency
+        )
+        if hal.actuator is not None:
+            plant.actuator_changed(node_id, hal.actuator)
+    channel = params.ugv_channel or f"{medium.config.channel}-ugv"
+    internal = medium.config.with_channel(channel)
+    for _ in range(3):
+        buses.append(internal.open())
+    controller_bus, adc_bus, drive_bus = buses
+    codec = network.codec
+    net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
+    controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")
+    controller = UgvController(
+        net_hal, controller_hal, codec, controller_config(params, runtime, seed)
+    )
+    rng = np.random.default_rng([seed, 0xADC])
+    adc_hal = rt.hal(adc_bus, "adc", "internal")
+    period = params.adc_period_ms if runtime == "sched" else max(params.adc_period_ms, 20)
+    adc = AdcFrontEnd(adc_hal, codec, plant, params.adc, period, rng)
+    drive_hal = rt.hal(drive_bus, "drive", "internal")
+    drive = Drive(drive_hal, codec, plant)
+    rt.add(controller, net_hal, controller_hal)
+    rt.add(adc, adc_hal)
+    rt.add(drive, drive_hal)
+    return plant, controller, adc
+
+
+def _result(
+    network: Network,
+    levels: LevelsResult,
+    plant: Plant,
+    controller: UgvController,
+    adc: AdcFrontEnd,
+    params: NavigationParams,
+    start: tuple[float, float],
+    wall_s: float,
+) -> NavigationResult:
+    deployment = network.deployment
+    positions, rc = deployment.positions, deployment.rc
+    path = plant.path
+    minima, violations = [], 0
+    for record in controller.phases:
+        if record.step_at_minimum is None:
+            continue
+        point = np.array(path[record.step_at_minimum])
+        distances = {
+            role: float(np.linalg.norm(positions[node] - point))
+            for role, node in (("A", record.a), ("B", record.b), ("C", record.c))
+            if node is not None
+        }
+        ok = all(d <= rc * (1 + 1e-9) for d in distances.values())
+        violations += not ok
+        minima.append(
+            {
+                "phase": record.phase,
+                "step": record.step_at_minimum,
+                "x": float(point[0]),
+                "y": float(point[1]),
+                "reason": record.end,
+                "distances": distances,
+                "lemma1": ok,
+            }
+        )
+    waypoints = [start] + [(m["x"], m["y"]) for m in minima]
+    shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
+    distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
+    target = controller.final_b
+    if target is not None:
+        straight = math.dist(start, positions[target])
+    else:
+        straight = min(math.dist(start, positions[t]) for t in deployment.targets)
+    by_type: Counter[str] = Counter()
+    for firmware in network.nodes.values():
+        by_type.update(firmware.sent_by_type)
+    by_type.update(controller.frames_sent)
+    by_type["ADC_SAMPLE"] += adc.sets_published * (params.listeners + 1)
+    alg2 = [firmware.algorithm2_frames for firmware in network.nodes.values()]
+    triplets = [
+        {
+            "phase": r.phase,
+            "A": r.a,
+            "B": r.b,
+            "C": r.c,
+            "b_level": r.b_level,
+            "steps": r.steps,
+            "end": r.end,
+        }
+        for r in controller.phases
+    ]
+    return NavigationResult(
+        reached=controller.outcome is Outcome.REACHED,
+        outcome=controller.outcome.value if controller.outcome else "unfinished",
+        phases=len(controller.phases),
+        steps=controller.steps,
+        distance=distance,
+        shortest=shortest,
+        R=distance / shortest if shortest > 0 else None,
+        straight=straight,
+        lemma1_violations=violations,
+        lemma1_checked=len(minima),
+        frames=sum(by_type.values()),
+        frames_by_type=dict(sorted(by_type.items())),
+        alg2_messages_per_node={"mean": sum(alg2) / len(alg2), "max": float(max(alg2))},
+        frequency_conflicts=plant.frequency_conflicts,
+        actuators_on_at_end=len(plant.actuators),
+        zero_readings=controller.zero_readings,
+        saturated_readings=controller.saturated_readings,
+        start=(float(start[0]), float(start[1])),
+        end=path[-1],
+        target=target,
+        wall_s=wall_s,
+        levels=levels,
+        path=path,
+        minima=minima,
+        triplets=triplets,
+        params={
+            "listeners": params.listeners,
+            "rho": params.rho,
+            "step": params.step or params.rho,
+            "m": params.m,
+            "a": params.a,
+            "ra": params.ra or 2.0 * rc,
+            "adc": vars(params.adc),
+            "adc_period_ms": params.adc_period_ms,
+            "runtime": levels.runtime,
+            "seed": levels.seed,
+            "ugv_id": UGV_ID,
+        },
+    )

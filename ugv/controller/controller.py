@@ -1,0 +1,303 @@
+"""UGV controller firmware: the UGV side of Algorithm 2 and Eqs. 3-4.
+
+A superloop over two HALs: the network channel (requests, B, the triplet) and the
+UGV's internal channel (``ADC_SAMPLE`` in, ``MOVE_CMD`` out). It sees only frames
+and its ADC's calibration; it never sees a coordinate.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from enum import Enum
+
+from dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from firmware.frames import Codec, FrameError
+from firmware.hal import Frame, Hal
+from firmware.prng import XorShift32, mix_seed
+from ugv.adc import AdcSpec
+
+F1, F2, F3 = 0, 1, 2
+
+
+class State(Enum):
+    """Where the controller is in Algorithm 2."""
+
+    REQUEST = "request"  # line 3: asking for levels
+    WAIT_IDS = "wait_ids"  # lines 5-6: B is choosing A and C
+    MOVING = "moving"  # lines 7-11
+    DONE = "done"
+
+
+class Outcome(str, Enum):
+    """How a navigation ended."""
+
+    REACHED = "reached"  # B is a target
+    UNREACHABLE = "unreachable"  # every node in range has no level
+    NO_NODES = "no_nodes_in_range"  # nobody answered the request
+    JAMMED = "jammed"  # B found no lower-level neighbour
+    B_SILENT = "b_silent"  # B never reported A and C
+    NO_SIGNAL = "no_signal"  # every listener reads the same: the ADC sees no gradient
+    STUCK = "stuck"  # phase after phase without reaching a lower level
+    PHASE_LIMIT = "phase_limit"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Tunables of the UGV controller (time in ms of the HAL clock)."""
+
+    listeners: int = 8
+    adc: AdcSpec = field(default_factory=AdcSpec)
+    reply_window_ms: int = 30
+    ids_timeout_ms: int = 80
+    actuation_settle_ms: int = 25
+    retries: int = 3
+    max_phases: int = 500
+    max_steps_per_phase: int = 2000
+    stall_steps: int = 3
+    max_stuck_phases: int = 4
+    frames_per_loop: int = 80
+    seed: int = 1
+
+
+@dataclass
+class PhaseRecord:
+    """One phase: the triplet, steps taken, and why it ended."""
+
+    phase: int
+    b: int
+    a: int | None
+    c: int | None
+    b_level: int
+    steps: int = 0
+    end: str = ""
+    step_at_minimum: int | None = None
+
+
+class UgvController:
+    """Call ``setup()`` once, then ``loop()`` until ``finished``."""
+
+    def __init__(self, net: Hal, internal: Hal, codec: Codec, config: ControllerConfig) -> None:
+        self.net, self.internal, self.codec, self.config = net, internal, codec, config
+        self.state = State.REQUEST
+        self.outcome: Outcome | None = None
+        self.phases: list[PhaseRecord] = []
+        self.steps = 0
+        self.final_b: int | None = None
+        self.frames_sent: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()
+        self.zero_readings = 0
+        self.saturated_readings = 0
+        self._rng = XorShift32(mix_seed(config.seed, UGV_ID))
+        self._phase = 0
+        self._deadline = 0
+        self._tries = 0
+        self._replies: dict[int, tuple[int, bool]] = {}
+        self._b: int | None = None
+        self._b_level = UNASSIGNED_LEVEL
+        self._stuck = 0
+        self._active: tuple[int, ...] = ()
+        self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
+        self._samples: dict[int, tuple[int, int, int]] = {}
+        self._best_centre = float("inf")
+        self._stalled = 0
+
+    @property
+    def finished(self) -> bool:
+        """True once the navigation has ended, for better or worse."""
+        return self.state is State.DONE
+
+    # -- superloop -------------------------------------------------------------------
+    def setup(self) -> None:
+        self._start_phase()
+
+    def loop(self) -> None:
+        if self.state is State.DONE:
+            return
+        for _ in range(self.config.frames_per_loop):
+            frame = self.net.recv()
+            if frame is None:
+                break
+            self._on_network_frame(frame)
+        for _ in range(self.config.frames_per_loop):
+            frame = self.internal.recv()
+            if frame is None:
+                break
+            self._on_internal_frame(frame)
+        self._on_timers()
+
+    def wake_at(self) -> int | None:
+        if self.state in (State.REQUEST, State.WAIT_IDS):
+            return self._deadline
+        return None
+
+    # -- frames ------------------------------------------------------------------------
+    def _decode(self, frame: Frame):
+        try:
+            return self.codec.decode(frame)
+        except FrameError as error:
+            self.dropped[error.reason.value] += 1
+            return None
+
+    def _on_network_frame(self, frame: Frame) -> None:
+        decoded = self._decode(frame)
+        if decoded is None:
+            return
+        signals = decoded.signals
+        phase = self._phase % 256
+        if decoded.name == "LEVEL_REPLY" and self.state is State.REQUEST:
+            if signals["Phase"] == phase:
+                self._replies[decoded.sender] = (signals["Level"], bool(signals["IsTarget"]))
+        elif decoded.name == "NB_IDS" and self.state is State.WAIT_IDS:
+            if signals["Phase"] == phase and decoded.sender == self._b:
+                self._on_triplet(signals["NodeA"], signals["NodeC"])
+        # anything else in range (level broadcasts, B's queries, ...) is not for the UGV
+
+    def _on_internal_frame(self, frame: Frame) -> None:
+        decoded = self._decode(frame)
+        if decoded is None:
+            return
+        if decoded.name != "ADC_SAMPLE" or decoded.sender != ADC_ID:
+            self.dropped["not_for_controller"] += 1
+            return
+        if self.state is not State.MOVING or self.net.millis() < self._deadline:
+            return  # not moving, or the actuators may not all be on yet
+        signals = decoded.signals
+        if signals["Seq"] != self.steps % 256 or signals["Listener"] > self.config.listeners:
+            return  # taken before the last move, or from a listener we do not have
+        self._samples[signals["Listener"]] = (signals["Ch1"], signals["Ch2"], signals["Ch3"])
+        if len(self._samples) == self.config.listeners + 1:
+            samples, self._samples = self._samples, {}
+            self._step(samples)
+
+    # -- Algorithm 2, UGV side -----------------------------------------------------------
+    def _start_phase(self) -> None:
+        self.state = State.REQUEST
+        self._replies = {}
+        self._tries += 1
+        self._deadline = self.net.millis() + self.config.reply_window_ms
+        self._send_net("UGV_REQUEST", Phase=self._phase % 256)
+
+    def _on_timers(self) -> None:
+        if self.state is State.REQUEST and self.net.millis() >= self._deadline:
+            self._choose_b()
+        elif self.state is State.WAIT_IDS and self.net.millis() >= self._deadline:
+            if self._tries >= self.config.retries:
+                self._finish(Outcome.B_SILENT)
+            else:
+                self._send_nb_on()
+
+    def _choose_b(self) -> None:
+        """Line 4: B is the neighbour with the lowest level (ties: seeded PRNG)."""
+        known = {node: lt for node, lt in self._replies.items() if lt[0] != UNASSIGNED_LEVEL}
+        if not known:
+            if self._replies:
+                self._finish(Outcome.UNREACHABLE)
+            elif self._tries >= self.config.retries:
+                self._finish(Outcome.NO_NODES)
+            else:
+                self._start_phase()
+            return
+        lowest = min(level for level, _ in known.values())
+        self._b = self._rng.pick(sorted(n for n, (level, _) in known.items() if level == lowest))
+        if known[self._b][1]:
+            self.final_b = self._b
+            self._finish(Outcome.REACHED)
+            return
+        # Lemma 1: each phase should bring a lower B; count the phases that did not
+        self._stuck = self._stuck + 1 if lowest >= self._b_level else 0
+        self._b_level = lowest
+        if self._stuck >= self.config.max_stuck_phases:
+            self._finish(Outcome.STUCK)
+            return
+        self._tries = 0
+        self._send_nb_on()
+
+    def _send_nb_on(self) -> None:
+        self.state = State.WAIT_IDS
+        self._tries += 1
+        self._deadline = self.net.millis() + self.config.ids_timeout_ms
+        self._send_net("UGV_NB_ON", Dest=self._b, Phase=self._phase % 256)
+
+    def _on_triplet(self, node_a: int, node_c: int) -> None:
+        a = None if node_a == NONE_ID else node_a
+        c = None if node_c == NONE_ID else node_c
+        self.phases.append(PhaseRecord(self._phase, self._b, a, c, self._b_level))
+        self._triplet = (node_a, self._b, node_c)
+        if c is None:
+            self._send_off()
+            self._finish(Outcome.JAMMED)
+            return
+        self._active = tuple(k for k, node in ((F1, a), (F2, self._b), (F3, c)) if node is not None)
+        self.state = State.MOVING
+        self._deadline = self.net.millis() + self.config.actuation_settle_ms
+        self._samples = {}
+        self._best_centre = float("inf")
+        self._stalled = 0
+
+    def _step(self, samples: dict[int, tuple[int, int, int]]) -> None:
+        """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
+        potentials = [self._potential(samples[j]) for j in range(self.config.listeners + 1)]
+        if min(potentials) == max(potentials):
+            self._send_off()
+            self._finish(Outcome.NO_SIGNAL)
+            return
+        best = min(range(len(potentials)), key=lambda j: (potentials[j], j))
+        record = self.phases[-1]
+        centre = potentials[0]
+        if centre < self._best_centre:
+            self._best_centre, self._stalled = centre, 0
+        else:
+            self._stalled += 1
+        if best == 0:
+            self._local_minimum("minimum")
+        elif self._stalled >= self.config.stall_steps:
+            self._local_minimum("oscillation")
+        elif record.steps >= self.config.max_steps_per_phase:
+            self._local_minimum("step_limit")
+        else:
+            self.steps += 1
+            record.steps += 1
+            self._send_internal(
+                "MOVE_CMD", Seq=self.steps % 256, Direction=best, Directions=self.config.listeners
+            )
+
+    def _potential(self, codes: tuple[int, int, int]) -> float:
+        """Eq. 3: U_j = sum over active frequencies of 1 / U_jk."""
+        total = 0.0
+        for k in self._active:
+            code = codes[k]
+            if code == 0:
+                self.zero_readings += 1
+            elif self.config.adc.saturated(code):
+                self.saturated_readings += 1
+            total += 1.0 / self.config.adc.from_code(code)
+        return total
+
+    def _local_minimum(self, reason: str) -> None:
+        """Line 12: the triplet off; next phase (line 13 decides at the next request)."""
+        record = self.phases[-1]
+        record.end, record.step_at_minimum = reason, self.steps
+        self._send_off()
+        if len(self.phases) >= self.config.max_phases:
+            self._finish(Outcome.PHASE_LIMIT)
+            return
+        self._phase += 1
+        self._tries = 0
+        self._start_phase()
+
+    def _send_off(self) -> None:
+        a, b, c = self._triplet
+        self._send_net("UGV_OFF", Phase=self._phase % 256, NodeA=a, NodeB=b, NodeC=c)
+
+    def _finish(self, outcome: Outcome) -> None:
+        self.outcome = outcome
+        self.state = State.DONE
+
+    def _send_net(self, name: str, **signals: int) -> None:
+        self.net.send(self.codec.encode(name, UGV_ID, **signals))
+        self.frames_sent[name] += 1
+
+    def _send_internal(self, name: str, **signals: int) -> None:
+        self.internal.send(self.codec.encode(name, CONTROLLER_ID, **signals))
+        self.frames_sent[name] += 1

@@ -1,0 +1,65 @@
+"""Actuator physics (the paper's Eqs. 1-2) and the listener array's geometry."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ActuatorPhysics:
+    """U_jk = a * sum over actuators i at frequency k of d_ij^-m, for d_ij <= r_a."""
+
+    a: float
+    m: float
+    ra: float
+    min_distance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        if not (self.a > 0 and math.isfinite(self.a)):
+            raise ValueError(f"amplitude a must be positive, got {self.a}")
+        if not (self.m >= 1 and math.isfinite(self.m)):
+            raise ValueError(f"path-loss exponent m must be >= 1, got {self.m}")
+        if not (self.ra > 0 and math.isfinite(self.ra)):
+            raise ValueError(f"actuation range r_a must be positive, got {self.ra}")
+
+    def field(self, sources: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """The combined field of ``sources`` (k x 2) at each of ``points`` (L x 2)."""
+        if len(sources) == 0:
+            return np.zeros(len(points))
+        distance = np.linalg.norm(points[:, None, :] - sources[None, :, :], axis=2)
+        strength = self.a * np.maximum(distance, self.min_distance) ** -self.m
+        strength[distance > self.ra] = 0.0
+        return strength.sum(axis=1)
+
+
+@dataclass(frozen=True)
+class ListenerArray:
+    """One centre listener (index 0) and N listeners on a circle of radius rho.
+
+    Listener j (1..N) sits at angle 2*pi*(j-1)/N in the UGV's frame, which is also
+    the direction of a ``MOVE_CMD`` toward it.
+    """
+
+    count: int
+    rho: float
+
+    def __post_init__(self) -> None:
+        if not 3 <= self.count <= 64:
+            raise ValueError(f"the listener circle takes 3..64 listeners, got {self.count}")
+        if not (self.rho > 0 and math.isfinite(self.rho)):
+            raise ValueError(f"listener radius rho must be positive, got {self.rho}")
+
+    def offsets(self) -> np.ndarray:
+        """Listener positions relative to the centre, (N+1) x 2."""
+        angles = 2 * np.pi * np.arange(self.count) / self.count
+        ring = self.rho * np.column_stack((np.cos(angles), np.sin(angles)))
+        return np.vstack(([0.0, 0.0], ring))
+
+    @staticmethod
+    def direction(index: int, count: int) -> np.ndarray:
+        """Unit vector toward listener ``index`` (1..count)."""
+        angle = 2 * math.pi * (index - 1) / count
+        return np.array([math.cos(angle), math.sin(angle)])

@@ -1,0 +1,183 @@
+"""The world the UGV lives in, and the UGV's own hardware on its internal channel.
+
+``Plant`` knows the geometry: node positions, which actuators are on, the UGV's true
+pose. ``AdcFrontEnd`` and ``Drive`` are the UGV's hardware, emulated here: they talk
+to the controller only through ``ADC_SAMPLE`` and ``MOVE_CMD`` frames.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Callable, Collection
+
+import numpy as np
+
+from dbc import ADC_ID, CONTROLLER_ID
+from firmware.frames import Codec, FrameError
+from firmware.hal import Hal
+from ugv.adc import AdcSpec
+from ugv.plant.deployment import Deployment
+from ugv.plant.physics import ActuatorPhysics, ListenerArray
+
+FREQUENCIES = 3
+
+
+class Plant:
+    """Geometry and physics: the field, the actuators, the UGV's pose and radio range."""
+
+    def __init__(
+        self,
+        deployment: Deployment,
+        physics: ActuatorPhysics,
+        listeners: ListenerArray,
+        start: tuple[float, float],
+        step: float,
+        set_radio_range: Callable[[Collection[int]], None] | None = None,
+    ) -> None:
+        if not step > 0:
+            raise ValueError(f"the step must be positive, got {step}")
+        self.deployment = deployment
+        self.physics = physics
+        self.listeners = listeners
+        self.step = step
+        self.position = np.array(start, dtype=float)
+        self.path: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
+        self.actuators: dict[int, int] = {}
+        self.frequency_conflicts = 0
+        self._set_radio_range = set_radio_range
+        self._offsets = listeners.offsets()
+        self.update_radio_range()
+
+    @property
+    def moves(self) -> int:
+        """Steps the drive has executed."""
+        return len(self.path) - 1
+
+    def actuator_changed(self, node: int, frequency: int | None) -> None:
+        """A node's actuator switched (called from its HAL)."""
+        if frequency is None:
+            self.actuators.pop(node, None)
+            return
+        self.actuators[node] = frequency
+        if sum(1 for f in self.actuators.values() if f == frequency) > 1:
+            self.frequency_conflicts += 1
+
+    def nodes_in_range(self, point: np.ndarray | None = None) -> list[int]:
+        """Nodes within r_c of ``point`` (default: the UGV)."""
+        point = self.position if point is None else point
+        distance = np.linalg.norm(self.deployment.positions - point, axis=1)
+        return np.flatnonzero(distance <= self.deployment.rc).tolist()
+
+    def update_radio_range(self) -> None:
+        """Tell the radio medium which nodes the UGV can hear now."""
+        if self._set_radio_range is not None:
+            self._set_radio_range(self.nodes_in_range())
+
+    def field_values(self) -> np.ndarray:
+        """U_jk at each listener j (rows, centre first) for each frequency k (columns)."""
+        points = self.position + self._offsets
+        values = np.zeros((len(points), FREQUENCIES))
+        positions = self.deployment.positions
+        for k in range(FREQUENCIES):
+            sources = [node for node, f in self.actuators.items() if f == k]
+            values[:, k] = self.physics.field(positions[sources], points)
+        return values
+
+    def move(self, direction: int, directions: int) -> None:
+        """One step toward listener ``direction`` of ``directions``; re-range the radio."""
+        self.position = self.position + self.step * ListenerArray.direction(direction, directions)
+        self.path.append((float(self.position[0]), float(self.position[1])))
+        self.update_radio_range()
+
+
+class AdcFrontEnd:
+    """Samples every listener every ``period_ms`` and publishes ``ADC_SAMPLE`` frames.
+
+    A sample set carries ``Seq`` = the drive's executed steps mod 256, so the
+    controller can tell readings taken after its last move from older ones.
+    """
+
+    def __init__(
+        self,
+        hal: Hal,
+        codec: Codec,
+        plant: Plant,
+        spec: AdcSpec,
+        period_ms: int,
+        rng: np.random.Generator,
+    ) -> None:
+        self.hal, self.codec, self.plant, self.spec = hal, codec, plant, spec
+        self.period_ms = period_ms
+        self.rng = rng
+        self.sets_published = 0
+        self.frames_ignored = 0
+        self._next_sample = 0
+
+    def setup(self) -> None:
+        self._next_sample = self.hal.millis()
+
+    def loop(self) -> None:
+        while self.hal.recv() is not None:  # nothing is addressed to the ADC
+            self.frames_ignored += 1
+        if self.hal.millis() >= self._next_sample:
+            self._publish()
+            self._next_sample = self.hal.millis() + self.period_ms
+
+    def wake_at(self) -> int | None:
+        return self._next_sample
+
+    def _publish(self) -> None:
+        values = self.plant.field_values()
+        noise = (
+            self.rng.normal(0.0, self.spec.noise_lsb, values.shape) if self.spec.noise_lsb else None
+        )
+        seq = self.plant.moves % 256
+        for listener, row in enumerate(values):
+            codes = [
+                self.spec.to_code(value, 0.0 if noise is None else noise[listener, k])
+                for k, value in enumerate(row)
+            ]
+            frame = self.codec.encode(
+                "ADC_SAMPLE",
+                ADC_ID,
+                Listener=listener,
+                Seq=seq,
+                Ch1=codes[0],
+                Ch2=codes[1],
+                Ch3=codes[2],
+            )
+            self.hal.send(frame)
+        self.sets_published += 1
+
+
+class Drive:
+    """The point-mass drive: executes each ``MOVE_CMD`` once, in sequence."""
+
+    def __init__(self, hal: Hal, codec: Codec, plant: Plant) -> None:
+        self.hal, self.codec, self.plant = hal, codec, plant
+        self.dropped: Counter[str] = Counter()
+
+    def setup(self) -> None:
+        pass
+
+    def loop(self) -> None:
+        while (frame := self.hal.recv()) is not None:
+            try:
+                decoded = self.codec.decode(frame)
+            except FrameError as error:
+                self.dropped[error.reason.value] += 1
+                continue
+            if decoded.name != "MOVE_CMD" or decoded.sender != CONTROLLER_ID:
+                self.dropped["not_for_drive"] += 1
+                continue
+            signals = decoded.signals
+            if signals["Seq"] != (self.plant.moves + 1) % 256:
+                self.dropped["out_of_sequence"] += 1
+                continue
+            if signals["Direction"] > signals["Directions"]:
+                self.dropped["out_of_range"] += 1
+                continue
+            self.plant.move(signals["Direction"], signals["Directions"])
+
+    def wake_at(self) -> int | None:
+        return None
