@@ -15,6 +15,9 @@ from typing import Any
 import can
 
 DEFAULT_INTERFACE = "virtual"
+#: Interfaces that take python-can's ``preserve_timestamps`` option, so frames carry
+#: the emulation's clock instead of the host's.
+TIMESTAMPING_INTERFACES = frozenset({"virtual"})
 _channel_counter = itertools.count()
 
 
@@ -27,8 +30,14 @@ class BusConfig:
     options: dict[str, Any] = field(default_factory=dict)
 
     def open(self, **overrides: Any) -> can.BusABC:
-        """Open one bus on this channel (``overrides`` replace options)."""
+        """Open one bus on this channel (``overrides`` replace options).
+
+        Where the interface allows it, frames keep the timestamp their sender gave
+        them (the emulation's clock).
+        """
         kwargs = {**self.options, **overrides}
+        if self.interface in TIMESTAMPING_INTERFACES:
+            kwargs.setdefault("preserve_timestamps", True)
         return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
 
     def with_channel(self, channel: Any) -> BusConfig:

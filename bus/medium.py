@@ -14,9 +14,6 @@ import can
 from bus.factory import BusConfig
 from dbc import NONE_ID, SENDER_MASK, UGV_ID
 
-#: Interfaces that take python-can's ``preserve_timestamps`` option.
-_TIMESTAMPING_INTERFACES = {"virtual"}
-
 
 def sender_filters(senders: Collection[int]) -> list[dict]:
     """Acceptance filters that pass exactly the frames of ``senders``.
@@ -55,18 +52,11 @@ class RadioMedium:
         self.config = config
         self._neighbours = {node: frozenset(nbrs) for node, nbrs in neighbours.items()}
         self._ugv_in_range: frozenset[int] = frozenset()
-        options = (
-            {"preserve_timestamps": True} if config.interface in _TIMESTAMPING_INTERFACES else {}
-        )
         self.buses: dict[int, can.BusABC] = {}
         try:
             for node in sorted(self._neighbours):
-                self.buses[node] = config.open(
-                    can_filters=sender_filters(self._neighbours[node]), **options
-                )
-            self.ugv_bus = (
-                config.open(can_filters=sender_filters(()), **options) if with_ugv else None
-            )
+                self.buses[node] = config.open(can_filters=sender_filters(self._neighbours[node]))
+            self.ugv_bus = config.open(can_filters=sender_filters(())) if with_ugv else None
         except Exception:
             self.shutdown()
             raise

@@ -206,6 +206,7 @@ class CooperativeScheduler:
         self._entries: list[_Entry] = []
         self._timeline: list[tuple[int, int]] = []
         self._dirty: set[str] = set()
+        self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
         """The emulated clock in ms."""
@@ -249,6 +250,8 @@ class CooperativeScheduler:
             self._collect()
             for index in ready:
                 self._plan(index)
+            for observer in self.observers:
+                observer()
         return RunOutcome(True, self.now, "done")
 
     def in_flight(self) -> bool:
@@ -310,6 +313,7 @@ class ThreadedRuntime:
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
+        self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
         """Wall-clock ms since the runtime was made."""
@@ -339,6 +343,8 @@ class ThreadedRuntime:
         deadline = self.clock() + time_limit_ms
         quiet_since = None
         while self.clock() < deadline:
+            for observer in self.observers:
+                observer()
             if self._errors:
                 self.stop()
                 raise RuntimeError("a device thread failed") from self._errors[0]
@@ -364,6 +370,8 @@ class ThreadedRuntime:
         self._stop.set()
         for thread in self._threads:
             thread.join()
+        for observer in self.observers:
+            observer()
 
     def _superloop(self, device: Device, hals: tuple[ThreadedHal, ...]) -> None:
         # a device on several buses sleeps on the first and polls the others

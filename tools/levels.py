@@ -5,10 +5,12 @@ from __future__ import annotations
 import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import networkx as nx
 
 from bus.factory import BusConfig
+from bus.trace import TraceRecorder
 from firmware.node import INFINITE_LEVEL, NodeConfig
 from tools.network import Network, build_network
 from ugv.plant.deployment import Deployment
@@ -78,9 +80,11 @@ def run_levels(
     runtime: str = "sched",
     seed: int = 1,
     node_config: NodeConfig | None = None,
+    trace_path: str | Path | None = None,
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS."""
-    network = build_network(deployment, bus_config, runtime, seed, node_config)
+    trace = TraceRecorder(trace_path) if trace_path else None
+    network = build_network(deployment, bus_config, runtime, seed, node_config, trace=trace)
     try:
         finished, reason, wall_s = assign_levels(network)
         return levels_result(network, finished, reason, wall_s, runtime, seed)

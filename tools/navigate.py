@@ -6,11 +6,13 @@ import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import can
 import numpy as np
 
 from bus.factory import BusConfig
+from bus.trace import INTERNAL, TraceRecorder
 from dbc import UGV_ID
 from tools.levels import LevelsResult, assign_levels, levels_result
 from tools.network import Network, build_network
@@ -132,10 +134,15 @@ def run_navigation(
     runtime: str = "sched",
     seed: int = 1,
     params: NavigationParams | None = None,
+    trace_path: str | Path | None = None,
 ) -> NavigationResult:
-    """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck)."""
+    """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck).
+
+    With ``trace_path``, every frame of both channels is recorded there.
+    """
     params = params or NavigationParams()
-    network = build_network(deployment, bus_config, runtime, seed, with_ugv=True)
+    trace = TraceRecorder(trace_path) if trace_path else None
+    network = build_network(deployment, bus_config, runtime, seed, with_ugv=True, trace=trace)
     internal = []
     try:
         finished, reason, levels_wall = assign_levels(network)
@@ -182,6 +189,8 @@ def _attach_ugv(
     for _ in range(3):
         buses.append(internal.open())
     controller_bus, adc_bus, drive_bus = buses
+    if network.trace is not None:
+        network.trace.tap(internal.open(), INTERNAL)
     codec = network.codec
     net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
     controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from bus.factory import BusConfig
 from bus.medium import RadioMedium
 from bus.runtime import BusHal, CooperativeScheduler, ThreadedRuntime
+from bus.trace import NETWORK, TraceRecorder
 from firmware.frames import Codec
 from firmware.node import NodeConfig, NodeFirmware
 from ugv.plant.deployment import Deployment
@@ -24,10 +25,13 @@ class Network:
     nodes: dict[int, NodeFirmware]
     hals: dict[int, BusHal]
     codec: Codec
+    trace: TraceRecorder | None = None
 
     def shutdown(self) -> None:
-        """Stop the runtime and close every bus."""
+        """Stop the runtime, finish the trace and close every bus."""
         self.runtime.stop()
+        if self.trace is not None:
+            self.trace.close()
         self.medium.shutdown()
 
     def frames_sent(self) -> int:
@@ -58,12 +62,19 @@ def build_network(
     seed: int = 1,
     node_config: NodeConfig | None = None,
     with_ugv: bool = False,
+    trace: TraceRecorder | None = None,
 ) -> Network:
-    """Open one bus per node with range filters and flash every node's firmware."""
+    """Open one bus per node with range filters and flash every node's firmware.
+
+    With ``trace``, an unfiltered tap on the channel records every frame.
+    """
     runtime = make_runtime(runtime_kind, seed)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
     codec = Codec()
+    if trace is not None:
+        trace.tap(bus_config.open(), NETWORK)
+        runtime.observers.append(trace.poll)
     targets = set(deployment.targets)
     nodes, hals = {}, {}
     for node_id, bus in medium.buses.items():
@@ -71,4 +82,4 @@ def build_network(
         firmware = NodeFirmware(node_id, node_id in targets, hal, codec, node_config)
         runtime.add(firmware, hal)
         nodes[node_id], hals[node_id] = firmware, hal
-    return Network(deployment, medium, runtime, nodes, hals, codec)
+    return Network(deployment, medium, runtime, nodes, hals, codec, trace)

@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 import can
 
-from tools.cli import levels, navigate
+from tools.cli import levels, navigate, trace
 from ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = (levels, navigate)
+SUBCOMMANDS = (levels, navigate, trace)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -37,7 +37,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except (DeploymentError, ValueError, OSError, can.CanError) as error:
-        print(f"wsan {args.command}: error: {error}", file=sys.stderr)
+        print(f"wsan {args.command}: error: {error}".replace("\n", " "), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"wsan {args.command}: interrupted", file=sys.stderr)

@@ -30,7 +30,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     bus_config = bus_config_from_args(args)
-    result = run_levels(deployment, bus_config, args.runtime, args.seed)
+    result = run_levels(deployment, bus_config, args.runtime, args.seed, trace_path=args.trace)
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))
     if args.json:

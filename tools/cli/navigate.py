@@ -100,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(
             f"--ra must be at least 2 r_c = {2 * deployment.rc:.2f} (the paper's r_a >= 2 r_c)"
         )
-    result = run_navigation(deployment, bus_config_from_args(args), args.runtime, args.seed, params)
+    bus_config = bus_config_from_args(args)
+    result = run_navigation(deployment, bus_config, args.runtime, args.seed, params, args.trace)
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(navigation_scenario(deployment, result), indent=1))
     if args.plot:

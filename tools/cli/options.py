@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from bus.factory import BusConfig, resolve_bus_config
+from bus.trace import check_trace_path
 from tools.network import RUNTIMES
 from ugv.plant.deployment import (
     DEFAULT_AREA,
@@ -61,6 +62,12 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
         "--interface", help="python-can interface (default: python-can config, else virtual)"
     )
     group.add_argument("--channel", help="python-can channel (default: a private virtual one)")
+    group.add_argument(
+        "--trace",
+        type=Path,
+        metavar="FILE",
+        help="record every frame (.log candump, .asc, .blf, .csv, .trc)",
+    )
 
 
 def deployment_from_args(args: argparse.Namespace) -> Deployment:
@@ -81,4 +88,6 @@ def deployment_from_args(args: argparse.Namespace) -> Deployment:
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     """The bus configuration the options (and python-can's config) describe."""
+    if args.trace is not None:
+        check_trace_path(args.trace)
     return resolve_bus_config(args.interface, args.channel)

@@ -1,0 +1,312 @@
+"""Traces: recording in every format, standard tools, stats, verify, replay, bad input."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from bus.factory import resolve_bus_config
+from bus.trace import TraceFrame, TraceProblem, read_trace
+from tools.cli import main
+from tools.navigate import run_navigation
+from tools.scenario import navigation_scenario
+from tools.trace.busload import frame_bits, stuffed_length
+from tools.trace.records import load
+from tools.trace.replay import replay
+from tools.trace.stats import trace_stats
+from tools.trace.verify import verify
+from ugv.plant.deployment import random_deployment
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(tmp_path, seed=2, suffix=".log", nodes=50):
+    deployment = random_deployment(nodes, 300, 200, density=10, seed=seed, resample=True)
+    trace = tmp_path / f"run-{seed}{suffix}"
+    result = run_navigation(deployment, resolve_bus_config(), "sched", seed, trace_path=trace)
+    scenario = tmp_path / f"run-{seed}.json"
+    scenario.write_text(json.dumps(navigation_scenario(deployment, result)))
+    return deployment, result, trace, scenario
+
+
+def _frames(path):
+    items = list(read_trace(path))
+    assert not [i for i in items if isinstance(i, TraceProblem)]
+    return items
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("trace"))
+
+
+def test_every_format_round_trips(tmp_path, recorded):
+    _, result, reference_path, _ = recorded
+    reference = _frames(reference_path)
+    assert len(reference) == result.frames
+    assert {f.channel for f in reference} == {"net", "ugv"}
+    for suffix in (".asc", ".blf", ".csv", ".trc"):
+        _, again, path, _ = _run(tmp_path, suffix=suffix)
+        frames = _frames(path)
+        assert again.path == result.path
+        assert [(f.can_id, f.extended, f.data, f.channel) for f in frames] == [
+            (f.can_id, f.extended, f.data, f.channel) for f in reference
+        ], suffix
+        assert all(
+            abs(a.timestamp - b.timestamp) < 1e-3 for a, b in zip(frames, reference, strict=True)
+        )
+
+
+def test_log_lines_are_candump_format(recorded):
+    pattern = re.compile(
+        r"^\(\d+\.\d{6}\) \w{1,15} ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]{2}){0,8}( [RT])?$"
+    )
+    lines = recorded[2].read_text().splitlines()
+    assert lines and all(pattern.match(line) for line in lines)
+    stamps = [float(line[1 : line.index(")")]) for line in lines]
+    assert stamps == sorted(stamps), "timestamps are monotone"
+
+
+def test_same_seed_byte_identical_and_trace_does_not_change_the_run(tmp_path, recorded):
+    deployment, result, trace, _ = recorded
+    _, again, trace_again, _ = _run(tmp_path)
+    assert trace.read_bytes() == trace_again.read_bytes()
+    untraced = run_navigation(deployment, resolve_bus_config(), "sched", 2)
+    for key in ("reached", "phases", "steps", "distance", "R", "frames_by_type"):
+        assert getattr(untraced, key) == getattr(result, key)
+    assert untraced.path == result.path and untraced.triplets == result.triplets
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_metrics_from_the_trace_equal_the_live_metrics(tmp_path, seed):
+    deployment, result, trace, scenario = _run(tmp_path, seed=seed)
+    records, problems = load(trace)
+    assert problems == []
+    stats = trace_stats(records, nodes=deployment.n)
+    assert stats.by_type == result.frames_by_type
+    assert stats.alg1_messages == result.levels.broadcasts
+    assert stats.alg1_messages_per_node["mean"] == pytest.approx(
+        result.levels.messages_per_node["mean"]
+    )
+    assert stats.by_type.get("MOVE_CMD", 0) == result.steps
+    assert stats.by_type["NB_IDS"] == result.phases
+    checks = verify(records, problems, json.loads(scenario.read_text()))
+    assert all(check.passed for check in checks), [c for c in checks if not c.passed]
+
+
+def _doctor_log(path: Path, out: Path, change) -> Path:
+    lines = path.read_text().splitlines()
+    out.write_text("\n".join(change(lines)) + "\n")
+    return out
+
+
+def _failed(trace, scenario_doc):
+    records, problems = load(trace)
+    return {check.name for check in verify(records, problems, scenario_doc) if not check.passed}
+
+
+def test_verify_catches_a_changed_level(tmp_path, recorded):
+    _, _, trace, scenario = recorded
+    doc = json.loads(scenario.read_text())
+
+    def change(lines):
+        index = max(i for i, line in enumerate(lines) if " 0012" in line and "#" in line)
+        head, data = lines[index].rsplit("#", 1)
+        level = int(data[:4][2:] + data[:2], 16)  # little-endian 16-bit Level
+        new = f"{level + 1:04X}"
+        lines[index] = f"{head}#{new[2:]}{new[:2]}{data[4:]}"
+        return lines
+
+    failed = _failed(_doctor_log(trace, tmp_path / "level.log", change), doc)
+    assert "levels equal BFS" in failed or "level frames heard from within r_c" in failed
+
+
+def test_verify_catches_a_frame_from_out_of_range(tmp_path, recorded):
+    deployment, result, trace, scenario = recorded
+    doc = json.loads(scenario.read_text())
+    start = result.path[0]
+    far = max(
+        range(deployment.n),
+        key=lambda n: (
+            (deployment.positions[n][0] - start[0]) ** 2
+            + (deployment.positions[n][1] - start[1]) ** 2
+        ),
+    )
+
+    def change(lines):
+        index = next(i for i, line in enumerate(lines) if " 000A7FFE#" in line)  # UGV_REQUEST
+        stamp = lines[index].split(")")[0] + ")"
+        reply = can.Message(
+            arbitration_id=(0x018 << 15) | far,
+            is_extended_id=True,
+            data=bytes([0xFE, 0x7F, 0x00, 0x09, 0x00, 0x00]),
+        )
+        line = f"{stamp} net {reply.arbitration_id:08X}#{reply.data.hex().upper()} R"
+        return lines[: index + 1] + [line] + lines[index + 1 :]
+
+    failed = _failed(_doctor_log(trace, tmp_path / "range.log", change), doc)
+    assert "Algorithm 2 frames heard from within r_c" in failed
+
+
+def test_verify_catches_a_moved_node_and_a_swapped_triplet(recorded):
+    _, result, trace, scenario = recorded
+    moved = json.loads(scenario.read_text())
+    node = result.triplets[0]["B"]
+    moved["nodes"][node]["x"] += 5 * moved["rc"]
+    assert _failed(trace, moved)
+    swapped = json.loads(scenario.read_text())
+    first = swapped["navigation"]["triplets"][0]
+    first["A"], first["C"] = first["C"], first["A"]
+    assert "scenario triplets equal the trace's" in _failed(trace, swapped)
+
+
+def test_standard_tools_read_our_traces(tmp_path, recorded):
+    trace = recorded[2]
+    lines = trace.read_text().splitlines()
+    decoded = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cantools",
+            "decode",
+            "-m",
+            "0x1FFF8000",
+            str(ROOT / "dbc/wsan.dbc"),
+        ],
+        stdin=trace.open(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert decoded.returncode == 0
+    assert "Unknown frame id" not in decoded.stdout
+    assert decoded.stdout.count("::") == len(lines)
+    converted = tmp_path / "converted.asc"
+    subprocess.run(
+        [sys.executable, "-m", "can.logconvert", str(trace), str(converted)],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    assert [(f.can_id, f.data) for f in _frames(converted)] == [
+        (f.can_id, f.data) for f in _frames(trace)
+    ]
+    played = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "can.player",
+            "-i",
+            "virtual",
+            "-c",
+            "replay-test",
+            "--ignore-timestamps",
+            "-v",
+            str(trace),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert played.returncode == 0, played.stderr
+    assert played.stdout.count("Timestamp") >= len(lines)
+
+
+def test_replay_feeds_a_bus(recorded):
+    trace = recorded[2]
+    config = resolve_bus_config("virtual")
+    listener = config.open()
+    try:
+        sent, problems = replay(trace, config, realtime=False, only="ugv")
+        received = []
+        while (message := listener.recv(timeout=0)) is not None:
+            received.append(message)
+    finally:
+        listener.shutdown()
+    expected = [f for f in _frames(trace) if f.channel == "ugv"]
+    assert problems == [] and sent == len(expected) == len(received)
+    assert [m.arbitration_id for m in received] == [f.can_id for f in expected]
+
+
+def test_frame_bits_with_stuffing():
+    # all-zero standard frame, no data: 34 zero bits before stuffing need 6 stuff bits
+    assert frame_bits(0x000, False, b"") == 34 + 6 + 13
+    assert stuffed_length([1, 1, 1, 1, 1, 1]) == 7
+    assert stuffed_length([0, 1, 0, 1, 0, 1]) == 6
+    # unstuffed lengths are the textbook 47 + 8n and 67 + 8n; stuffing only adds
+    for data in (b"", b"\x55" * 8, b"\x00" * 8, b"\xff" * 3):
+        n = len(data)
+        assert 47 + 8 * n <= frame_bits(0x2AA, False, data) <= 47 + 8 * n + (34 + 8 * n - 1) // 4
+        assert (
+            67 + 8 * n <= frame_bits(0x0AAAAAAA, True, data) <= 67 + 8 * n + (54 + 8 * n - 1) // 4
+        )
+
+
+def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
+    trace = recorded[2]
+    lines = trace.read_text().splitlines()
+    broken = (
+        lines[:3]
+        + ["(garbage", "(1.0) net 1FFFFFFF#00 R", "(1.0) net 00120005#000000 R"]
+        + lines[3:6]
+    )
+    path = tmp_path / "broken.log"
+    path.write_text("\n".join(broken) + "\n")
+    assert main(["trace", "decode", str(path)]) == 1
+    out, err = capsys.readouterr()
+    assert len(out.strip().splitlines()) == 6
+    assert "line 4:" in err and "line 5:" in err and "unknown_id" in err
+    assert "line 6:" in err and "wrong_length" in err
+    assert main(["trace", "stats", str(path)]) == 1
+    empty = tmp_path / "empty.log"
+    empty.write_text("")
+    assert main(["trace", "stats", str(empty)]) == 1
+    assert "empty trace" in capsys.readouterr().err
+    blf = tmp_path / "cut.blf"
+    blf.write_bytes(b"LOGG" + b"\x00" * 40)
+    items = list(read_trace(blf))
+    assert all(isinstance(i, (TraceFrame, TraceProblem)) for i in items)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["trace", "decode", "/no/such.log"],
+        ["trace", "stats", "file.xyz"],
+        ["trace", "verify", "/no/such.log", "--scenario", "/no/such.json"],
+        ["trace", "stats", "x.log", "--bitrate", "fast"],
+        ["trace", "replay", "/no/such.log", "--interface", "nope"],
+    ],
+)
+def test_trace_cli_bad_input(args):
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_verify_cli_passes_and_fails_clearly(tmp_path, recorded, capsys):
+    _, _, trace, scenario = recorded
+    assert main(["trace", "verify", str(trace), "--scenario", str(scenario)]) == 0
+    assert "0 failed" in capsys.readouterr().out
+    garbage = tmp_path / "garbage.json"
+    garbage.write_text('{"nodes": "none"}')
+    assert main(["trace", "verify", str(trace), "--scenario", str(garbage)]) == 1
+    assert "FAIL  scenario" in capsys.readouterr().out
+
+
+def test_stats_cli_text_and_json(recorded, capsys):
+    trace = recorded[2]
+    assert main(["trace", "stats", str(trace), "--bitrate", "125k,1M"]) == 0
+    text = capsys.readouterr().out
+    assert "Alg. 1 msgs/node" in text and "125000 bit/s" in text and "by phase" in text
+    assert main(["trace", "stats", str(trace), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["frames"] == len(trace.read_text().splitlines())

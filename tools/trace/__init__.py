@@ -1,0 +1,1 @@
+"""Trace inspection: decode, statistics, independent verification, replay."""

@@ -1,0 +1,61 @@
+"""Read a trace into decoded records, reporting every frame that is not ours."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from bus.trace import TraceFrame, TraceProblem, read_trace
+from firmware.frames import Codec, FrameError
+from firmware.hal import Frame
+
+
+@dataclass(frozen=True)
+class Record:
+    """A decoded frame of a trace."""
+
+    line: int
+    timestamp: float
+    channel: str
+    sender: int
+    name: str
+    signals: dict[str, int]
+    frame: TraceFrame
+
+
+def decoded_records(
+    path: str | Path, codec: Codec | None = None
+) -> Iterator[Record | TraceProblem]:
+    """Every frame of the trace decoded with the DBC, or a problem with its line."""
+    codec = codec or Codec()
+    for item in read_trace(path):
+        if isinstance(item, TraceProblem):
+            yield item
+            continue
+        if item.error or item.remote:
+            kind = "error frame" if item.error else "remote frame"
+            yield TraceProblem(item.line, f"{kind} 0x{item.can_id:X} on {item.channel}")
+            continue
+        try:
+            decoded = codec.decode(Frame(item.can_id, item.data, item.extended))
+        except FrameError as error:
+            yield TraceProblem(item.line, str(error))
+            continue
+        yield Record(
+            item.line,
+            item.timestamp,
+            item.channel,
+            decoded.sender,
+            decoded.name,
+            decoded.signals,
+            item,
+        )
+
+
+def load(path: str | Path) -> tuple[list[Record], list[TraceProblem]]:
+    """All records and all problems of a trace."""
+    records, problems = [], []
+    for item in decoded_records(path):
+        (problems if isinstance(item, TraceProblem) else records).append(item)
+    return records, problems
