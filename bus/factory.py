@@ -14,10 +14,12 @@ from typing import Any
 
 import can
 
-DEFAULT_INTERFACE = "virtual"
+DEFAULT_INTERFACE = "radio"
+#: In-process interfaces: without a channel, each run gets a private one.
+IN_PROCESS_INTERFACES = frozenset({"virtual", "radio"})
 #: Interfaces that take python-can's ``preserve_timestamps`` option, so frames carry
 #: the emulation's clock instead of the host's.
-TIMESTAMPING_INTERFACES = frozenset({"virtual"})
+TIMESTAMPING_INTERFACES = frozenset({"virtual", "radio"})
 _channel_counter = itertools.count()
 
 
@@ -62,7 +64,7 @@ def resolve_bus_config(
     interface = config.pop("interface")
     channel = config.pop("channel", None)
     if channel is None:
-        if interface != DEFAULT_INTERFACE:
+        if interface not in IN_PROCESS_INTERFACES:
             raise ValueError(f"interface {interface!r} needs a channel (--channel)")
         channel = f"wsan-{os.getpid()}-{next(_channel_counter)}"
     return BusConfig(interface, channel, config)

@@ -206,6 +206,8 @@ class CooperativeScheduler:
         self._entries: list[_Entry] = []
         self._timeline: list[tuple[int, int]] = []
         self._dirty: set[str] = set()
+        self._polled: list[tuple[int, ScheduledHal]] = []  # buses without an RX signal
+        self._signalled: dict[int, None] = {}  # entries whose buses raised RX
         self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
@@ -218,9 +220,18 @@ class CooperativeScheduler:
         return ScheduledHal(bus, self.clock, rng, self.delay_ms, group)
 
     def add(self, device: Device, *hals: ScheduledHal) -> None:
-        """Register a device and the HAL(s) it was built with."""
+        """Register a device and the HAL(s) it was built with.
+
+        A bus with an ``rx_callback`` (the ``radio`` interface) signals each arrival,
+        like an RX interrupt; other buses are polled after a send on their group.
+        """
+        index = len(self._entries)
         for hal in hals:
             hal.on_send = lambda group=hal.group: self._dirty.add(group)
+            if hasattr(hal.bus, "rx_callback"):
+                hal.bus.rx_callback = lambda index=index: self._signalled.__setitem__(index, None)
+            else:
+                self._polled.append((index, hal))
         self._entries.append(_Entry(device, hals))
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
@@ -258,6 +269,12 @@ class CooperativeScheduler:
         """True while any frame is still waiting to be delivered."""
         return any(entry.next_due() is not None for entry in self._entries)
 
+    def flush(self) -> None:
+        """Take every frame sent so far off the buses now, e.g. before range changes,
+        so that a frame is heard with the filters in force when it was sent, on any
+        interface."""
+        self._collect()
+
     def stop(self) -> None:
         """Nothing runs between calls to ``run``: nothing to stop."""
 
@@ -294,13 +311,16 @@ class CooperativeScheduler:
         if not self._dirty:
             return
         dirty, self._dirty = self._dirty, set()
-        for index, entry in enumerate(self._entries):
-            arrived = False
-            for hal in entry.hals:
-                if hal.group in dirty:
-                    arrived |= hal.collect()
-            if arrived:
-                self._plan(index)
+        arrived = set(self._signalled)
+        self._signalled.clear()
+        for index in arrived:
+            for hal in self._entries[index].hals:
+                hal.collect()
+        for index, hal in self._polled:
+            if hal.group in dirty and hal.collect():
+                arrived.add(index)
+        for index in sorted(arrived):
+            self._plan(index)
 
 
 class ThreadedRuntime:
@@ -360,6 +380,9 @@ class ThreadedRuntime:
                     return RunOutcome(True, self.clock(), "quiescent")
             time.sleep(0.01)
         return RunOutcome(False, self.clock(), f"time limit of {time_limit_ms} ms reached")
+
+    def flush(self) -> None:
+        """Frames are taken off the buses by the device threads themselves."""
 
     def in_flight(self) -> bool:
         """True while any device has frames buffered but not yet handled."""

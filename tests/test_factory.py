@@ -16,9 +16,10 @@ def _clean_can_env(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)  # no can.ini of the project
 
 
-def test_default_is_a_private_virtual_channel():
+def test_default_is_a_private_radio_channel():
     first, second = resolve_bus_config(), resolve_bus_config()
-    assert first.interface == "virtual" and first.channel != second.channel
+    assert first.interface == "radio" and first.channel != second.channel
+    assert resolve_bus_config("virtual").channel != resolve_bus_config("virtual").channel
 
 
 def test_explicit_options_win():

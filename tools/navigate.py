@@ -12,6 +12,7 @@ import can
 import numpy as np
 
 from bus.factory import BusConfig
+from bus.medium import drain
 from bus.trace import INTERNAL, TraceRecorder
 from dbc import UGV_ID
 from tools.levels import LevelsResult, assign_levels, levels_result
@@ -175,9 +176,14 @@ def _attach_ugv(
     deployment, medium, rt = network.deployment, network.medium, network.runtime
     physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
     listeners = ListenerArray(params.listeners, params.rho)
-    plant = Plant(
-        deployment, physics, listeners, start, params.step or params.rho, medium.set_ugv_in_range
-    )
+    for _ in drain(medium.ugv_bus):
+        pass  # the UGV's radio was off during Algorithm 1: it heard nothing
+
+    def set_radio_range(nodes) -> None:
+        rt.flush()  # frames sent before the move are heard with the old range
+        medium.set_ugv_in_range(nodes)
+
+    plant = Plant(deployment, physics, listeners, start, params.step or params.rho, set_radio_range)
     for node_id, hal in network.hals.items():
         hal.on_actuator = lambda frequency, node_id=node_id: plant.actuator_changed(
             node_id, frequency
