@@ -30,8 +30,15 @@ def drain(bus: can.BusABC) -> Iterator[can.Message]:
 
     ``BusABC.recv(timeout=0)`` gives up after the first frame its filters reject,
     leaving matching frames queued (python-can PR #1686); this reads on until the
-    queue is really empty.
+    queue is really empty. A bus that offers ``pending()`` (the ``radio`` interface)
+    is emptied in one call.
     """
+    pending = getattr(bus, "pending", None)
+    if pending is not None:
+        for message, already_filtered in pending():
+            if already_filtered or bus._matches_filters(message):
+                yield message
+        return
     while True:
         message, already_filtered = bus._recv_internal(timeout=0)
         if message is None:

@@ -3,7 +3,9 @@
 python-can's ``VirtualBus.send`` deep-copies every frame into every bus on the
 channel and filters at ``recv``: O(buses) per frame. ``RadioBus`` keeps an index of
 its channel's acceptance filters (by id kind, mask, and masked id) and hands each
-frame only to the buses whose filters accept it, each copy built field by field.
+frame only to the buses whose filters accept it: one copy, built field by field (no
+deep copy), shared by all receivers, so received frames are to be treated as
+read-only, as python-can's own listeners and writers do.
 A bus whose filters the index cannot hold gets every frame and python-can's own
 software filtering. Semantics follow ``virtual``: ``set_filters`` at run time also
 applies to frames already queued, ``receive_own_messages``, ``preserve_timestamps``,
@@ -56,13 +58,17 @@ class _Channel:
             self._index(bus)
 
     def receivers(self, can_id: int, extended: bool) -> list[RadioBus]:
+        hits = [
+            hit
+            for (kind, mask), by_id in self.index.items()
+            if kind == extended and (hit := by_id.get(can_id & mask))
+        ]
+        if len(hits) == 1 and not self.unfiltered and not self.software:
+            return list(hits[0])
         found: dict[RadioBus, None] = dict(self.unfiltered)
         found.update(self.software)
-        for (kind, mask), by_id in self.index.items():
-            if kind == extended:
-                hit = by_id.get(can_id & mask)
-                if hit:
-                    found.update(hit)
+        for hit in hits:
+            found.update(hit)
         return list(found)
 
     def _index(self, bus: RadioBus) -> None:
@@ -128,21 +134,27 @@ class RadioBus(VirtualBus):
         self.channel_info = f"Radio bus channel {channel}"
         self.receive_own_messages = receive_own_messages
         self.preserve_timestamps = preserve_timestamps
-        self.queue: queue.Queue[tuple[Message, int]] = queue.Queue(rx_queue_size)
+        # an unbounded SimpleQueue is several times cheaper than a Queue
+        self.queue: queue.Queue | queue.SimpleQueue = (
+            queue.Queue(rx_queue_size) if rx_queue_size > 0 else queue.SimpleQueue()
+        )
         self.rx_callback: Callable[[], None] | None = None
         self._indexed: list[tuple[bool, int, int]] = []
         self._generation = 0
+        self._software_filtered = False
         self._radio: _Channel | None = None
         self._open = True
         BusABC.__init__(self, channel=channel, **kwargs)  # applies can_filters
         with _channels_lock:
             self._radio = _channels.setdefault(channel, _Channel())
             self._radio.add(self)
+            self._software_filtered = self in self._radio.software
 
     def _apply_filters(self, filters: Any) -> None:
         self._generation += 1
         if self._radio is not None:
             self._radio.refilter(self)
+            self._software_filtered = self in self._radio.software
 
     def _recv_internal(self, timeout: float | None) -> tuple[Message | None, bool]:
         self._check_if_open()
@@ -152,7 +164,21 @@ class RadioBus(VirtualBus):
             return None, False
         # routed by the filters in force when it was sent; if they changed since,
         # python-can checks again at recv, as it does for every frame on ``virtual``
-        return message, generation == self._generation and self not in self._radio.software
+        return message, generation == self._generation and not self._software_filtered
+
+    def pending(self) -> list[tuple[Message, bool]]:
+        """Take every queued frame at once, without blocking: (frame, already filtered).
+
+        A fast path for ``bus.medium.drain``; same result as ``_recv_internal(0)``
+        until the queue is empty.
+        """
+        self._check_if_open()
+        taken, get = [], self.queue.get_nowait
+        generation, trusted = self._generation, not self._software_filtered
+        while not self.queue.empty():
+            message, stamped = get()
+            taken.append((message, trusted and stamped == generation))
+        return taken
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self._check_if_open()
@@ -163,26 +189,16 @@ class RadioBus(VirtualBus):
         if self.receive_own_messages and self not in receivers:
             receivers.append(self)
         all_sent = True
+        shared = None  # one copy for every receiver but the sender itself
         for bus in receivers:
-            if bus is self and not self.receive_own_messages:
-                continue
-            copy = Message(
-                timestamp=timestamp,
-                arbitration_id=msg.arbitration_id,
-                is_extended_id=msg.is_extended_id,
-                is_remote_frame=msg.is_remote_frame,
-                is_error_frame=msg.is_error_frame,
-                channel=self.channel_id,
-                dlc=msg.dlc,
-                data=bytes(msg.data),
-                is_fd=msg.is_fd,
-                is_rx=bus is not self,
-                bitrate_switch=msg.bitrate_switch,
-                error_state_indicator=msg.error_state_indicator,
-                check=False,
-            )
+            if bus is self:
+                if not self.receive_own_messages:
+                    continue
+                copy = self._copy(msg, timestamp, is_rx=False)
+            else:
+                copy = shared = shared or self._copy(msg, timestamp, is_rx=True)
             try:
-                bus.queue.put((copy, bus._generation), block=True, timeout=timeout)
+                bus.queue.put((copy, bus._generation), True, timeout)
             except queue.Full:
                 all_sent = False
                 continue
@@ -190,6 +206,23 @@ class RadioBus(VirtualBus):
                 bus.rx_callback()
         if not all_sent:
             raise CanOperationError("Could not send message to one or more recipients")
+
+    def _copy(self, msg: Message, timestamp: float, is_rx: bool) -> Message:
+        return Message(
+            timestamp=timestamp,
+            arbitration_id=msg.arbitration_id,
+            is_extended_id=msg.is_extended_id,
+            is_remote_frame=msg.is_remote_frame,
+            is_error_frame=msg.is_error_frame,
+            channel=self.channel_id,
+            dlc=msg.dlc,
+            data=msg.data,
+            is_fd=msg.is_fd,
+            is_rx=is_rx,
+            bitrate_switch=msg.bitrate_switch,
+            error_state_indicator=msg.error_state_indicator,
+            check=False,
+        )
 
     def shutdown(self) -> None:
         BusABC.shutdown(self)

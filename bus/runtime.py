@@ -115,13 +115,19 @@ class ScheduledHal(BusHal):
     def collect(self) -> bool:
         """Move frames off the bus into the delay line; True if any arrived."""
         now = self._clock()
-        low, high = self._delay_ms
-        frames = self._received()
-        for frame in frames:
-            self._arrivals += 1
-            due = now + self._rng.randint(low, high)
-            heapq.heappush(self._pending, (due, self._arrivals, frame))
-        return bool(frames)
+        low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
+        draw, pending, push = self._rng.random, self._pending, heapq.heappush
+        arrivals = self._arrivals
+        for message in drain(self.bus):
+            if message.is_error_frame or message.is_remote_frame:
+                self.non_data_frames += 1
+                continue
+            arrivals += 1
+            frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+            push(pending, (now + low + int(draw() * span), arrivals, frame))
+        arrived = arrivals != self._arrivals
+        self._arrivals = arrivals
+        return arrived
 
     def next_due(self) -> int | None:
         """When the next delayed frame becomes visible, if any."""
@@ -185,6 +191,8 @@ class _Entry:
     started: bool = False
 
     def next_due(self) -> int | None:
+        if len(self.hals) == 1:
+            return self.hals[0].next_due()
         times = [t for hal in self.hals if (t := hal.next_due()) is not None]
         return min(times) if times else None
 
@@ -281,8 +289,14 @@ class CooperativeScheduler:
     def _plan(self, index: int) -> None:
         entry = self._entries[index]
         due, timer = entry.next_due(), entry.device.wake_at()
-        times = [t for t in (due, timer) if t is not None]
-        when = max(min(times), self.now) if times else None
+        if due is None:
+            when = timer
+        elif timer is None or due < timer:
+            when = due
+        else:
+            when = timer
+        if when is not None and when < self.now:
+            when = self.now
         if when is not None and when != entry.planned:
             heapq.heappush(self._timeline, (when, index))
         entry.planned = when

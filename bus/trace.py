@@ -64,10 +64,19 @@ class TraceRecorder:
             batch.sort(key=lambda item: item[:3])
             for timestamp, _, _, label, message in batch:
                 self._last = max(self._last, timestamp)
-                message.timestamp = self._last
-                message.channel = label if self._named else _NUMBERED.get(label, 0)
-                message.is_rx = True
-                self._writer.on_message_received(message)
+                record = can.Message(
+                    timestamp=self._last,
+                    arbitration_id=message.arbitration_id,
+                    is_extended_id=message.is_extended_id,
+                    is_remote_frame=message.is_remote_frame,
+                    is_error_frame=message.is_error_frame,
+                    channel=label if self._named else _NUMBERED.get(label, 0),
+                    dlc=message.dlc,
+                    data=message.data,
+                    is_rx=True,
+                    check=False,
+                )
+                self._writer.on_message_received(record)  # received frames stay untouched
                 self.frames += 1
 
     def close(self) -> None:

@@ -46,10 +46,19 @@ class _Layout(NamedTuple):
 
 
 class Codec:
-    """Encode and decode every message of the DBC, with range checks both ways."""
+    """Encode and decode every message of the DBC, with range checks both ways.
 
-    def __init__(self, database: cantools.database.can.Database | None = None) -> None:
+    With ``cache_size``, decoded frames are remembered (a broadcast heard by ten
+    nodes is parsed once); the ``Decoded`` values handed out are then shared, and
+    handlers must not change them.
+    """
+
+    def __init__(
+        self, database: cantools.database.can.Database | None = None, cache_size: int = 0
+    ) -> None:
         self.database = database or load_database()
+        self._cache: dict[Frame, Decoded] = {}
+        self._cache_size = cache_size
         self._by_name: dict[str, _Layout] = {}
         self._by_type: dict[int, _Layout] = {}
         for message in self.database.messages:
@@ -72,6 +81,17 @@ class Codec:
 
     def decode(self, frame: Frame) -> Decoded:
         """Parse a frame; raises ``FrameError`` for anything not exactly as the DBC says."""
+        cached = self._cache.get(frame)
+        if cached is not None:
+            return cached
+        decoded = self._decode(frame)
+        if self._cache_size:
+            if len(self._cache) >= self._cache_size:
+                self._cache.clear()
+            self._cache[frame] = decoded
+        return decoded
+
+    def _decode(self, frame: Frame) -> Decoded:
         if not frame.extended:
             raise FrameError(DropReason.STANDARD_ID, f"standard id 0x{frame.can_id:03X}")
         layout = self._by_type.get(frame.can_id & TYPE_MASK)

@@ -53,6 +53,7 @@ class NodeFirmware:
         self.hal = hal
         self.codec = codec
         self.config = config
+        self._settle_ms = config.settle_ms
         self.level = INFINITE_LEVEL
         self.broadcasts = 0
         self.frames_sent = 0
@@ -98,15 +99,14 @@ class NodeFirmware:
     @property
     def settled(self) -> bool:
         """True once the level has been quiet for the settle time."""
-        return self.hal.millis() - self._last_change_ms >= self.config.settle_ms
+        return self.hal.millis() - self._last_change_ms >= self._settle_ms
 
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
-        settle = self._last_change_ms + self.config.settle_ms
-        timers = [settle] if settle > self.hal.millis() else []
-        if self._b_phase is not None:
-            timers.append(self._b_deadline)
-        return min(timers) if timers else None
+        settle = self._last_change_ms + self._settle_ms
+        if self._b_phase is None:
+            return settle if settle > self.hal.millis() else None
+        return min(settle, self._b_deadline) if settle > self.hal.millis() else self._b_deadline
 
     @property
     def algorithm2_frames(self) -> int:

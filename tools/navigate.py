@@ -55,6 +55,7 @@ class NavigationResult:
     lemma1_violations: int
     lemma1_checked: int
     frames: int
+    deliveries: int
     frames_by_type: dict[str, int]
     alg2_messages_per_node: dict[str, float]
     frequency_conflicts: int
@@ -75,7 +76,8 @@ class NavigationResult:
         """The JSON object of ``--json``."""
         keys = (
             "reached outcome phases steps distance shortest R straight lemma1_violations "
-            "lemma1_checked frames frames_by_type alg2_messages_per_node frequency_conflicts "
+            "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
+            "frequency_conflicts "
             "actuators_on_at_end "
             "zero_readings saturated_readings start end target wall_s"
         ).split()
@@ -212,6 +214,7 @@ def _attach_ugv(
     rt.add(controller, net_hal, controller_hal)
     rt.add(adc, adc_hal)
     rt.add(drive, drive_hal)
+    network.extra_hals.extend((net_hal, controller_hal, adc_hal, drive_hal))
     return plant, controller, adc
 
 
@@ -289,6 +292,7 @@ def _result(
         lemma1_violations=violations,
         lemma1_checked=len(minima),
         frames=sum(by_type.values()),
+        deliveries=sum(h.frames_delivered for h in [*network.hals.values(), *network.extra_hals]),
         frames_by_type=dict(sorted(by_type.items())),
         alg2_messages_per_node={"mean": sum(alg2) / len(alg2), "max": float(max(alg2))},
         frequency_conflicts=plant.frequency_conflicts,

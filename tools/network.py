@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from bus.factory import BusConfig
 from bus.medium import RadioMedium
@@ -26,6 +26,7 @@ class Network:
     hals: dict[int, BusHal]
     codec: Codec
     trace: TraceRecorder | None = None
+    extra_hals: list[BusHal] = field(default_factory=list)  # the UGV's, once attached
 
     def shutdown(self) -> None:
         """Stop the runtime, finish the trace and close every bus."""
@@ -71,7 +72,7 @@ def build_network(
     runtime = make_runtime(runtime_kind, seed)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
-    codec = Codec()
+    codec = Codec(cache_size=4096)
     if trace is not None:
         trace.tap(bus_config.open(), NETWORK)
         runtime.observers.append(trace.poll)

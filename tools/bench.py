@@ -1,0 +1,192 @@
+"""Benchmarks: figures measured side by side in one process, reported as ratios.
+
+1. Algorithm 1, 400 nodes, sigma = 10: stock ``virtual`` against ``radio``.
+2. The default navigation end to end (levels + UGV, one process).
+3. Scaling at sigma = 10 from 100 to 10,000 nodes, and a navigation on 6,400.
+4. The floor: cantools encode per frame sent, decode and one queue hand-off per
+   delivery, with no emulation around them.
+"""
+
+from __future__ import annotations
+
+import math
+import queue
+import resource
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from bus.factory import resolve_bus_config
+from firmware.frames import Codec
+from tools.levels import run_levels
+from tools.navigate import run_navigation
+from ugv.plant.deployment import random_deployment
+
+SCALING_SIZES = (100, 400, 1_600, 6_400, 10_000)
+DENSITY = 10.0
+
+
+def field_for(nodes: int) -> tuple[float, float]:
+    """An 800x600-shaped field holding ``nodes`` at the paper's 400-per-800x600 rate."""
+    scale = math.sqrt(nodes / 400)
+    return 800.0 * scale, 600.0 * scale
+
+
+def peak_rss_mib() -> float:
+    """Peak resident set size of this process so far, in MiB."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
+
+
+@dataclass
+class BenchResult:
+    """Every figure of one ``wsan bench`` run."""
+
+    rows: list[dict] = field(default_factory=list)
+    targets: list[dict] = field(default_factory=list)
+
+    def add(self, **row) -> dict:
+        self.rows.append(row)
+        return row
+
+
+def _levels_row(name: str, nodes: int, interface: str, seed: int) -> dict:
+    width, height = field_for(nodes)
+    deployment = random_deployment(nodes, width, height, density=DENSITY, seed=seed)
+    result = run_levels(deployment, resolve_bus_config(interface), "sched", seed)
+    return {
+        "bench": name,
+        "nodes": nodes,
+        "interface": interface,
+        "wall_s": result.wall_s,
+        "frames": result.frames,
+        "deliveries": result.deliveries,
+        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+        "ok": result.levels_match_bfs,
+        "peak_rss_mib": peak_rss_mib(),
+    }
+
+
+def _navigation_row(name: str, nodes: int, seed: int) -> dict:
+    width, height = field_for(nodes)
+    deployment = random_deployment(nodes, width, height, density=DENSITY, seed=seed, resample=True)
+    start = time.perf_counter()
+    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", seed)
+    wall = time.perf_counter() - start
+    return {
+        "bench": name,
+        "nodes": nodes,
+        "interface": "radio",
+        "wall_s": wall,
+        "emulation_s": result.wall_s,
+        "frames": result.frames,
+        "deliveries": result.deliveries,
+        "frames_per_s": result.frames / wall,
+        "deliveries_per_s": result.deliveries / wall,
+        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+        "ok": result.reached and result.lemma1_violations == 0,
+        "peak_rss_mib": peak_rss_mib(),
+    }
+
+
+def floor_row(frames: int, deliveries: int) -> dict:
+    """The per-frame work alone: encode each frame, decode and hand off each delivery."""
+    codec = Codec()
+    fanout = max(1, round(deliveries / max(1, frames)))
+    handoff: queue.SimpleQueue = queue.SimpleQueue()
+    start = time.perf_counter()
+    done = 0
+    for index in range(frames):
+        frame = codec.encode("LEVEL", index % 32000, Level=index % 60)
+        for _ in range(fanout):
+            handoff.put(frame)
+            codec.decode(handoff.get())
+            done += 1
+    wall = time.perf_counter() - start
+    return {
+        "bench": "floor",
+        "nodes": None,
+        "interface": "none",
+        "wall_s": wall,
+        "frames": frames,
+        "deliveries": done,
+        "us_per_delivery": 1e6 * wall / done,
+        "ok": True,
+    }
+
+
+def run_bench(
+    sizes: tuple[int, ...] = SCALING_SIZES,
+    repeat: int = 3,
+    seed: int = 1,
+    navigate_nodes: int | None = 6_400,
+    progress: Callable[[str], None] | None = None,
+) -> BenchResult:
+    """All four benchmarks; the best of ``repeat`` runs for the short ones."""
+    say = progress or (lambda text: None)
+    bench = BenchResult()
+    say("1. Algorithm 1, 400 nodes: virtual vs radio")
+    best = {}
+    for interface in ("virtual", "radio"):
+        runs = [_levels_row("alg1-400", 400, interface, seed) for _ in range(repeat)]
+        best[interface] = min(runs, key=lambda row: row["wall_s"])
+        bench.add(**best[interface])
+    speedup = best["virtual"]["wall_s"] / best["radio"]["wall_s"]
+    say("2. default navigation")
+    nav = min(
+        (_navigation_row("navigate-400", 400, seed) for _ in range(repeat)),
+        key=lambda row: row["wall_s"],
+    )
+    bench.add(**nav)
+    say("4. floor")
+    floor = floor_row(best["radio"]["frames"], best["radio"]["deliveries"])
+    bench.add(**floor)
+    say("3. scaling")
+    scaling = []
+    for nodes in sizes:
+        say(f"   Algorithm 1, {nodes} nodes")
+        scaling.append(bench.add(**_levels_row("alg1-scaling", nodes, "radio", seed)))
+    big = None
+    if navigate_nodes:
+        say(f"   navigation, {navigate_nodes} nodes")
+        big = bench.add(**_navigation_row(f"navigate-{navigate_nodes}", navigate_nodes, seed))
+    costs = [row["us_per_delivery"] for row in scaling]
+    largest = scaling[-1]
+    bench.targets = [
+        {
+            "target": "radio >= 50x faster than virtual (Alg. 1, 400 nodes)",
+            "value": f"{speedup:.1f}x",
+            "met": speedup >= 50,
+        },
+        {
+            "target": "default navigation <= 1 s wall (levels + UGV)",
+            "value": f"{nav['wall_s']:.3f} s",
+            "met": nav["wall_s"] <= 1.0,
+        },
+        {
+            "target": "cost per delivery within 2x from 100 to 10,000 nodes",
+            "value": f"{max(costs) / min(costs):.2f}x ({min(costs):.2f}..{max(costs):.2f} us)",
+            "met": max(costs) / min(costs) <= 2,
+        },
+        {
+            "target": "cost per delivery within 2x of the floor",
+            "value": f"{best['radio']['us_per_delivery'] / floor['us_per_delivery']:.2f}x "
+            f"({floor['us_per_delivery']:.2f} us floor)",
+            "met": best["radio"]["us_per_delivery"] <= 2 * floor["us_per_delivery"],
+        },
+        {
+            "target": f"{largest['nodes']}-node level assignment <= 30 s and <= 2 GiB RSS",
+            "value": f"{largest['wall_s']:.2f} s, {largest['peak_rss_mib']:.0f} MiB",
+            "met": largest["wall_s"] <= 30 and largest["peak_rss_mib"] <= 2048,
+        },
+    ]
+    if big is not None:
+        bench.targets.append(
+            {
+                "target": f"navigation across {big['nodes']} nodes reaches the target",
+                "value": f"{big['wall_s']:.2f} s",
+                "met": big["ok"],
+            }
+        )
+    return bench

@@ -1,0 +1,72 @@
+"""``wsan bench``: the performance table, with every target and where it stands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from tools.bench import SCALING_SIZES, run_bench
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected sizes like 100,400, got {text!r}") from None
+    if not sizes or min(sizes) < 2:
+        raise argparse.ArgumentTypeError("sizes must be at least 2 nodes")
+    return sizes
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("bench", help="benchmarks: radio vs virtual, scaling, floor")
+    parser.add_argument(
+        "--sizes",
+        type=_sizes,
+        default=SCALING_SIZES,
+        help="scaling sizes (100,400,1600,6400,10000)",
+    )
+    parser.add_argument("--repeat", type=int, default=3, help="best of N for the short runs (3)")
+    parser.add_argument(
+        "--navigate-nodes",
+        type=int,
+        default=6_400,
+        help="nodes of the large navigation (6400; 0 skips it)",
+    )
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.repeat < 1:
+        raise ValueError("--repeat must be at least 1")
+    progress = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
+    bench = run_bench(args.sizes, args.repeat, args.seed, args.navigate_nodes or None, progress)
+    if args.json:
+        print(json.dumps({"rows": bench.rows, "targets": bench.targets}))
+        return 0
+    header = (
+        f"{'bench':<15} {'nodes':>6} {'iface':>7} {'wall s':>8} {'frames':>8} "
+        f"{'deliv.':>9} {'us/deliv':>9} {'MiB':>6}  ok"
+    )
+    print(header)
+    print("-" * len(header))
+    for row in bench.rows:
+        nodes = "" if row["nodes"] is None else row["nodes"]
+        rss = row.get("peak_rss_mib")
+        print(
+            f"{row['bench']:<15} {nodes:>6} {row['interface']:>7} {row['wall_s']:>8.3f} "
+            f"{row['frames']:>8} {row['deliveries']:>9} {row['us_per_delivery']:>9.2f} "
+            f"{'' if rss is None else f'{rss:.0f}':>6}  {'yes' if row['ok'] else 'NO'}"
+        )
+        if "frames_per_s" in row:
+            print(
+                f"{'':<15} {'':>6} {'':>7} {'':>8} {row['frames_per_s']:>8.0f}/s "
+                f"{row['deliveries_per_s']:>7.0f}/s  (end to end)"
+            )
+    print()
+    for target in bench.targets:
+        print(f"{'MET ' if target['met'] else 'MISS'}  {target['target']}: {target['value']}")
+    return 0
