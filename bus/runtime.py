@@ -11,6 +11,7 @@ Java testbed.
 from __future__ import annotations
 
 import heapq
+from functools import partial
 import random
 import threading
 import time
@@ -104,9 +105,11 @@ class ScheduledHal(BusHal):
         rng: random.Random,
         delay_ms: tuple[int, int],
         group: str = "network",
+        frames: dict[int, tuple[can.Message, Frame]] | None = None,
     ) -> None:
         super().__init__(bus, clock)
         self.group = group
+        self._frames = {} if frames is None else frames
         self._rng = rng
         self._delay_ms = delay_ms
         self._pending: list[tuple[int, int, Frame]] = []
@@ -117,13 +120,19 @@ class ScheduledHal(BusHal):
         now = self._clock()
         low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
         draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals = self._arrivals
+        arrivals, frames = self._arrivals, self._frames
         for message in drain(self.bus):
             if message.is_error_frame or message.is_remote_frame:
                 self.non_data_frames += 1
                 continue
             arrivals += 1
-            frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+            # receivers of one send often share one message: convert it once
+            known = frames.get(id(message))
+            if known is not None and known[0] is message:
+                frame = known[1]
+            else:
+                frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+                frames[id(message)] = (message, frame)
             push(pending, (now + low + int(draw() * span), arrivals, frame))
         arrived = arrivals != self._arrivals
         self._arrivals = arrivals
@@ -134,9 +143,10 @@ class ScheduledHal(BusHal):
         return self._pending[0][0] if self._pending else None
 
     def recv(self) -> Frame | None:
-        if self._pending and self._pending[0][0] <= self._clock():
+        pending = self._pending
+        if pending and pending[0][0] <= self._clock():
             self.frames_delivered += 1
-            return heapq.heappop(self._pending)[2]
+            return heapq.heappop(pending)[2]
         return None
 
 
@@ -216,6 +226,7 @@ class CooperativeScheduler:
         self._dirty: set[str] = set()
         self._polled: list[tuple[int, ScheduledHal]] = []  # buses without an RX signal
         self._signalled: dict[int, None] = {}  # entries whose buses raised RX
+        self._frames: dict[int, tuple[can.Message, Frame]] = {}  # this step's conversions
         self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
@@ -225,7 +236,7 @@ class CooperativeScheduler:
     def hal(self, bus: can.BusABC, name: object, group: str = "network") -> ScheduledHal:
         """A HAL for ``bus`` on channel ``group``; ``name`` seeds its delivery delays."""
         rng = random.Random(f"{self.seed}:delay:{name}")
-        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group)
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames)
 
     def add(self, device: Device, *hals: ScheduledHal) -> None:
         """Register a device and the HAL(s) it was built with.
@@ -237,7 +248,7 @@ class CooperativeScheduler:
         for hal in hals:
             hal.on_send = lambda group=hal.group: self._dirty.add(group)
             if hasattr(hal.bus, "rx_callback"):
-                hal.bus.rx_callback = lambda index=index: self._signalled.__setitem__(index, None)
+                hal.bus.rx_callback = partial(self._signalled.__setitem__, index, None)
             else:
                 self._polled.append((index, hal))
         self._entries.append(_Entry(device, hals))
@@ -325,6 +336,7 @@ class CooperativeScheduler:
         if not self._dirty:
             return
         dirty, self._dirty = self._dirty, set()
+        self._frames.clear()
         arrived = set(self._signalled)
         self._signalled.clear()
         for index in arrived:

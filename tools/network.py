@@ -72,7 +72,7 @@ def build_network(
     runtime = make_runtime(runtime_kind, seed)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
-    codec = Codec(cache_size=4096)
+    codec = Codec(cache_size=1 << 16)
     if trace is not None:
         trace.tap(bus_config.open(), NETWORK)
         runtime.observers.append(trace.poll)
