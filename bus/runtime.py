@@ -11,13 +11,13 @@ Java testbed.
 from __future__ import annotations
 
 import heapq
-from functools import partial
 import random
 import threading
 import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import Protocol
 
 import can
