@@ -144,6 +144,10 @@ class NodeFirmware:
         if sender != UGV_ID or self.level == INFINITE_LEVEL:
             self.dropped["not_from_ugv" if sender != UGV_ID else "no_level"] += 1
             return
+        if signals["Beacon"]:  # single-beacon baseline: B alone actuates
+            self._send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
+            self._actuate(F2)
+            return
         self._b_phase = signals["Phase"]
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
         self._b_replies = {}

@@ -38,6 +38,7 @@ class NavigationParams:
     adc_period_ms: int = 10
     start: tuple[float, float] | None = None
     ugv_channel: str | None = None
+    single_beacon: bool = False  # baseline of the prior work: only B actuates
 
 
 @dataclass
@@ -120,10 +121,16 @@ def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[flo
 def controller_config(params: NavigationParams, runtime: str, seed: int) -> ControllerConfig:
     """Controller timing for a runtime: on the wall clock every window is wider."""
     if runtime == "sched":
-        return ControllerConfig(listeners=params.listeners, adc=params.adc, seed=seed)
+        return ControllerConfig(
+            listeners=params.listeners,
+            adc=params.adc,
+            single_beacon=params.single_beacon,
+            seed=seed,
+        )
     return ControllerConfig(
         listeners=params.listeners,
         adc=params.adc,
+        single_beacon=params.single_beacon,
         reply_window_ms=250,
         ids_timeout_ms=1000,
         actuation_settle_ms=150,
@@ -319,5 +326,6 @@ def _result(
             "runtime": levels.runtime,
             "seed": levels.seed,
             "ugv_id": UGV_ID,
+            "beacon": "single" if params.single_beacon else "triplet",
         },
     )

@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 import can
 
-from tools.cli import bench, levels, navigate, trace
+from tools.cli import bench, levels, navigate, sweep, trace
 from ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = (levels, navigate, trace, bench)
+SUBCOMMANDS = (levels, navigate, trace, bench, sweep)
 
 
 class _Parser(argparse.ArgumentParser):

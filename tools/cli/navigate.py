@@ -40,6 +40,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--start", type=_point, metavar="X,Y", help="UGV start (default: near the edge)"
     )
     ugv.add_argument(
+        "--beacon",
+        choices=("triplet", "single"),
+        default="triplet",
+        help="triplet A, B, C (the paper) or single B (the prior work's baseline)",
+    )
+    ugv.add_argument(
         "--ugv-channel", help="channel of the UGV's internal bus (default: CHANNEL-ugv)"
     )
     adc = parser.add_argument_group("listener ADC")
@@ -90,6 +96,7 @@ def params_from_args(args: argparse.Namespace) -> NavigationParams:
         adc_period_ms=args.adc_period,
         start=args.start,
         ugv_channel=args.ugv_channel,
+        single_beacon=args.beacon == "single",
     )
 
 

@@ -257,6 +257,7 @@ def _check_triplets(
     replies: dict[int, dict[int, int]] = defaultdict(dict)
     actuated: dict[int, dict[int, int]] = defaultdict(dict)
     phases: list[dict] = []
+    single: dict[int, bool] = {}  # phase -> single-beacon baseline
     bad = []
     for r in network:
         sig = r.signals
@@ -268,6 +269,7 @@ def _check_triplets(
             if not phase_replies or phase_replies.get(b) != min(phase_replies.values()):
                 bad.append(f"line {r.line}: B {b} is not a lowest-level replier")
             actuated.pop(sig["Phase"], None)
+            single[sig["Phase"]] = bool(sig["Beacon"])
         elif r.name == "NB_ACTUATE":
             actuated[sig["Phase"]][sig["Dest"]] = sig["Frequency"]
         elif r.name == "NB_IDS":
@@ -276,6 +278,10 @@ def _check_triplets(
                 {"A": None if a == NONE_ID else a, "B": b, "C": None if c == NONE_ID else c}
             )
             sent = actuated.get(sig["Phase"], {})
+            if single.get(sig["Phase"]):
+                if a != NONE_ID or c != NONE_ID or sent:
+                    bad.append(f"line {r.line}: a single beacon recruited A or C")
+                continue
             if a != NONE_ID and sent.get(a) != _F1 or c != NONE_ID and sent.get(c) != _F3:
                 bad.append(f"line {r.line}: NB_ACTUATE frames do not match A={a}, C={c}")
             if c == NONE_ID or reference.get(c, math.inf) >= reference.get(b, math.inf):

@@ -48,6 +48,7 @@ class ControllerConfig:
 
     listeners: int = 8
     adc: AdcSpec = field(default_factory=AdcSpec)
+    single_beacon: bool = False  # the prior work's baseline: only B actuates
     reply_window_ms: int = 30
     ids_timeout_ms: int = 80
     actuation_settle_ms: int = 25
@@ -217,14 +218,19 @@ class UgvController:
         self.state = State.WAIT_IDS
         self._tries += 1
         self._deadline = self.net.millis() + self.config.ids_timeout_ms
-        self._send_net("UGV_NB_ON", Dest=self._b, Phase=self._phase % 256)
+        self._send_net(
+            "UGV_NB_ON",
+            Dest=self._b,
+            Phase=self._phase % 256,
+            Beacon=int(self.config.single_beacon),
+        )
 
     def _on_triplet(self, node_a: int, node_c: int) -> None:
         a = None if node_a == NONE_ID else node_a
         c = None if node_c == NONE_ID else node_c
         self.phases.append(PhaseRecord(self._phase, self._b, a, c, self._b_level))
         self._triplet = (node_a, self._b, node_c)
-        if c is None:
+        if c is None and not self.config.single_beacon:
             self._send_off()
             self._finish(Outcome.JAMMED)
             return

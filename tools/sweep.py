@@ -1,0 +1,398 @@
+"""Experiments of the paper's evaluation: Fig. 4 and Fig. 5 as reproducible sweeps.
+
+Every trial is defined by its parameters and seed, so a sweep is reproducible, runs
+on any ``concurrent.futures`` executor (processes here, or a Dask cluster through
+``distributed.Client.get_executor()``), and resumes: finished trials are read back
+from the results CSV and skipped.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+import sys
+from collections import defaultdict
+from collections.abc import Iterable
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from bus.factory import resolve_bus_config
+from tools.levels import run_levels
+from tools.navigate import NavigationParams, default_start, run_navigation
+from ugv.plant.deployment import Deployment, random_deployment
+
+NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
+DEFAULT_DENSITIES = (4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0)
+DEFAULT_LISTENERS = (4, 8, 16, 32)
+BASELINE_LISTENERS = 8
+
+FIELDS = {
+    "fig4": [
+        "key",
+        "experiment",
+        "density",
+        "seed",
+        "nodes",
+        "rc",
+        "max_level",
+        "broadcasts",
+        "messages_per_node",
+        "messages_max",
+        "levels_match_bfs",
+        "wall_s",
+    ],
+    "fig5": [
+        "key",
+        "experiment",
+        "density",
+        "seed",
+        "listeners",
+        "beacon",
+        "base_density",
+        "reached",
+        "outcome",
+        "phases",
+        "steps",
+        "distance",
+        "shortest",
+        "R",
+        "straight",
+        "lemma1_violations",
+        "frames",
+        "wall_s",
+    ],
+}
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One emulated run of a sweep."""
+
+    experiment: str
+    density: float
+    seed: int
+    listeners: int = 0
+    beacon: str = "triplet"
+    base_density: float = 0.0  # fig5: the sparsest density, fixing topology and start
+
+    @property
+    def key(self) -> str:
+        """A unique, stable name: the resume key."""
+        return (
+            f"{self.experiment}|d={self.density:g}|s={self.seed}|L={self.listeners}|b={self.beacon}"
+        )
+
+
+def plan(
+    experiment: str,
+    densities: Iterable[float] = DEFAULT_DENSITIES,
+    trials: int = 100,
+    listeners: Iterable[int] = DEFAULT_LISTENERS,
+    baseline: bool = True,
+    seed: int = 0,
+) -> list[Trial]:
+    """Every trial of a sweep, in a fixed order."""
+    densities = sorted(float(d) for d in densities)
+    if not densities or min(densities) <= 0:
+        raise ValueError("densities must be positive")
+    if trials < 1:
+        raise ValueError("trials must be at least 1")
+    seeds = range(seed, seed + trials)
+    if experiment == "fig4":
+        return [Trial("fig4", d, s) for d in densities for s in seeds]
+    if experiment != "fig5":
+        raise ValueError(f"unknown experiment {experiment!r}")
+    counts = sorted(set(listeners))
+    if not counts or min(counts) < 3 or max(counts) > 64:
+        raise ValueError("listener counts must be 3..64")
+    base = densities[0]
+    runs = [
+        Trial("fig5", d, s, n, "triplet", base) for n in counts for d in densities for s in seeds
+    ]
+    if baseline:
+        runs += [
+            Trial("fig5", d, s, BASELINE_LISTENERS, "single", base)
+            for d in densities
+            for s in seeds
+        ]
+    return runs
+
+
+def run_trial(trial: Trial) -> dict:
+    """Run one trial (in whatever process the executor chose) and return its CSV row."""
+    if trial.experiment == "fig4":
+        deployment = random_deployment(
+            NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed, resample=True
+        )
+        result = run_levels(deployment, resolve_bus_config("radio"), "sched", trial.seed)
+        return {
+            "key": trial.key,
+            "experiment": "fig4",
+            "density": trial.density,
+            "seed": trial.seed,
+            "nodes": result.nodes,
+            "rc": result.rc,
+            "max_level": result.max_level,
+            "broadcasts": result.broadcasts,
+            "messages_per_node": result.messages_per_node["mean"],
+            "messages_max": result.messages_per_node["max"],
+            "levels_match_bfs": result.levels_match_bfs,
+            "wall_s": result.wall_s,
+        }
+    # fig5: one topology per seed (connected at the sparsest density), the same start
+    base = random_deployment(
+        NODES, WIDTH, HEIGHT, density=trial.base_density, seed=trial.seed, resample=True
+    )
+    start = default_start(base, [0] * base.n)
+    rc = math.sqrt(trial.density * WIDTH * HEIGHT / (NODES * math.pi))
+    deployment = Deployment(base.positions, rc, base.targets, WIDTH, HEIGHT, "random", trial.seed)
+    params = NavigationParams(
+        listeners=trial.listeners, start=start, single_beacon=trial.beacon == "single"
+    )
+    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", trial.seed, params)
+    return {
+        "key": trial.key,
+        "experiment": "fig5",
+        "density": trial.density,
+        "seed": trial.seed,
+        "listeners": trial.listeners,
+        "beacon": trial.beacon,
+        "base_density": trial.base_density,
+        "reached": result.reached,
+        "outcome": result.outcome,
+        "phases": result.phases,
+        "steps": result.steps,
+        "distance": result.distance,
+        "shortest": result.shortest,
+        "R": result.R,
+        "straight": result.straight,
+        "lemma1_violations": result.lemma1_violations,
+        "frames": result.frames,
+        "wall_s": result.wall_s,
+    }
+
+
+def read_results(path: Path) -> list[dict]:
+    """Finished rows of a results CSV (a torn last line from an interruption is skipped)."""
+    if not path.exists():
+        return []
+    with path.open(newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    return [row for row in rows if row.get("key") and row.get("wall_s")]
+
+
+def run_sweep(
+    trials: list[Trial],
+    out_dir: Path,
+    workers: int = 1,
+    executor: Executor | None = None,
+    progress: bool = True,
+) -> list[dict]:
+    """Run the trials not yet in ``out_dir/results.csv``, appending each as it ends."""
+    if not trials:
+        return []
+    experiment = trials[0].experiment
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "results.csv"
+    finished = read_results(path)
+    if path.exists() and not path.read_bytes().endswith(b"\n"):
+        _rewrite(path, experiment, finished)  # drop a line torn by an interruption
+    done = {row["key"] for row in finished}
+    todo = [trial for trial in trials if trial.key not in done]
+    fresh = not path.exists() or path.stat().st_size == 0
+    with path.open("a", newline="") as handle:
+        writer = csv.DictWriter(handle, FIELDS[experiment])
+        if fresh:
+            writer.writeheader()
+        bar = tqdm(
+            total=len(trials),
+            initial=len(trials) - len(todo),
+            disable=not progress,
+            file=sys.stderr,
+            desc=experiment,
+            unit="trial",
+        )
+        own = None
+        if executor is None and workers > 1:
+            executor = own = ProcessPoolExecutor(max_workers=workers)
+        try:
+            if executor is None:
+                for trial in todo:
+                    writer.writerow(run_trial(trial))
+                    handle.flush()
+                    bar.update()
+            else:
+                futures = [executor.submit(run_trial, trial) for trial in todo]
+                for future in as_completed(futures):
+                    writer.writerow(future.result())
+                    handle.flush()
+                    bar.update()
+        finally:
+            bar.close()
+            if own is not None:
+                own.shutdown(cancel_futures=True)
+    keys = {trial.key for trial in trials}
+    return [row for row in read_results(path) if row["key"] in keys]
+
+
+def _rewrite(path: Path, experiment: str, rows: list[dict]) -> None:
+    with path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, FIELDS[experiment])
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def _number(value: str) -> float | None:
+    return None if value in ("", "None") else float(value)
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Aggregates per density (fig4) or per beacon, listeners and density (fig5)."""
+    if not rows:
+        return []
+    if rows[0]["experiment"] == "fig4":
+        groups: dict[tuple, list[float]] = defaultdict(list)
+        for row in rows:
+            groups[(float(row["density"]),)].append(float(row["messages_per_node"]))
+        return [
+            {
+                "density": d,
+                "trials": len(v),
+                "mean": statistics.mean(v),
+                "std": statistics.pstdev(v),
+                "min": min(v),
+                "max": max(v),
+            }
+            for (d,), v in sorted(groups.items())
+        ]
+    by_run: dict[tuple, list[dict]] = defaultdict(list)
+    for row in rows:
+        by_run[(row["beacon"], int(row["listeners"]), float(row["density"]))].append(row)
+    # p_i: per seed, the share of the distance travelled at each density
+    shares: dict[tuple, list[float]] = defaultdict(list)
+    per_seed: dict[tuple, dict[float, float]] = defaultdict(dict)
+    densities = sorted({float(row["density"]) for row in rows})
+    for row in rows:
+        if row["reached"] == "True":
+            per_seed[(row["beacon"], int(row["listeners"]), int(row["seed"]))][
+                float(row["density"])
+            ] = float(row["distance"])
+    for (beacon, listeners, _), by_density in per_seed.items():
+        if len(by_density) == len(densities):
+            total = sum(by_density.values())
+            for density, distance in by_density.items():
+                shares[(beacon, listeners, density)].append(distance / total)
+    summary = []
+    for (beacon, listeners, density), group in sorted(by_run.items()):
+        ratios = [_number(r["R"]) for r in group if r["reached"] == "True" and _number(r["R"])]
+        share = shares.get((beacon, listeners, density), [])
+        summary.append(
+            {
+                "beacon": beacon,
+                "listeners": listeners,
+                "density": density,
+                "trials": len(group),
+                "reached": sum(r["reached"] == "True" for r in group) / len(group),
+                "R_mean": statistics.mean(ratios) if ratios else None,
+                "R_std": statistics.pstdev(ratios) if ratios else None,
+                "distance_mean": statistics.mean(float(r["distance"]) for r in group),
+                "p_i": statistics.mean(share) if share else None,
+                "lemma1_violations": sum(int(r["lemma1_violations"]) for r in group),
+            }
+        )
+    return summary
+
+
+def write_outputs(summary: list[dict], out_dir: Path, experiment: str, elapsed_s: float) -> None:
+    """summary.csv, summary.md and the PNG that mirrors the paper's figure."""
+    if not summary:
+        return
+    with (out_dir / "summary.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, list(summary[0]))
+        writer.writeheader()
+        writer.writerows(summary)
+    columns = list(summary[0])
+    lines = [
+        f"# {experiment}: {len(summary)} groups ({elapsed_s:.0f} s this run)",
+        "",
+        "| " + " | ".join(columns) + " |",
+        "|" + "---|" * len(columns),
+    ]
+    for row in summary:
+        lines.append("| " + " | ".join(_cell(row[c]) for c in columns) + " |")
+    (out_dir / "summary.md").write_text("\n".join(lines) + "\n")
+    _plot(summary, out_dir, experiment)
+
+
+def _cell(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return "-" if value is None else str(value)
+
+
+def _plot(summary: list[dict], out_dir: Path, experiment: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if experiment == "fig4":
+        figure, axes = plt.subplots(figsize=(7, 4.5), dpi=110)
+        densities = [row["density"] for row in summary]
+        axes.errorbar(
+            densities,
+            [row["mean"] for row in summary],
+            yerr=[row["std"] for row in summary],
+            marker="o",
+            capsize=3,
+            label=f"mean ± sd over {summary[0]['trials']} trials",
+        )
+        axes.fill_between(
+            densities,
+            [row["min"] for row in summary],
+            [row["max"] for row in summary],
+            alpha=0.15,
+            label="min..max",
+        )
+        axes.set_xlabel("network density σ")
+        axes.set_ylabel("messages sent per node")
+        axes.set_title("Algorithm 1: messages per node (cf. the paper's Fig. 4)")
+        axes.legend()
+        axes.grid(alpha=0.3)
+    else:
+        figure, (upper, lower) = plt.subplots(2, 1, figsize=(7, 8), dpi=110, sharex=True)
+        series: dict[tuple, list[dict]] = defaultdict(list)
+        for row in summary:
+            series[(row["beacon"], row["listeners"])].append(row)
+        for (beacon, listeners), rows in sorted(series.items()):
+            style = "--" if beacon == "single" else "-"
+            label = f"{listeners} listeners" + (" (single beacon)" if beacon == "single" else "")
+            xs = [r["density"] for r in rows]
+            upper.plot(
+                xs,
+                [r["p_i"] if r["p_i"] is not None else math.nan for r in rows],
+                style,
+                marker="o",
+                label=label,
+            )
+            lower.plot(
+                xs,
+                [r["R_mean"] if r["R_mean"] is not None else math.nan for r in rows],
+                style,
+                marker="o",
+                label=label,
+            )
+        upper.set_ylabel("p_i (share of distance)")
+        upper.set_title("UGV control (cf. the paper's Fig. 5)")
+        lower.set_ylabel("R = d / d*")
+        lower.set_xlabel("network density σ")
+        for axes in (upper, lower):
+            axes.grid(alpha=0.3)
+            axes.legend(fontsize=8)
+    figure.tight_layout()
+    figure.savefig(out_dir / f"{experiment}.png")
+    plt.close(figure)
