@@ -117,3 +117,13 @@ def test_b_with_a_single_neighbour_at_the_start():
     assert result.triplets[0]["A"] is None and result.triplets[0]["C"] == 3
     assert result.reached
     _check_geometry(deployment, result)
+
+
+def test_single_beacon_baseline_uses_b_alone():
+    deployment = random_deployment(100, 400, 300, density=14, seed=3, resample=True)
+    result = _navigate(deployment, 3, single_beacon=True)
+    assert result.params["beacon"] == "single"
+    assert all(t["A"] is None and t["C"] is None for t in result.triplets)
+    assert "NB_ACTUATE" not in result.frames_by_type and "NB_QUERY" not in result.frames_by_type
+    assert result.outcome in ("reached", "stuck")
+    assert result.frequency_conflicts == 0 and result.actuators_on_at_end == 0
