@@ -21,12 +21,12 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bus.factory import resolve_bus_config
-from tools.levels import run_levels
+from tools.levels import bfs_levels, run_levels
 from tools.navigate import NavigationParams, default_start, run_navigation
 from ugv.plant.deployment import Deployment, random_deployment
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
-DEFAULT_DENSITIES = (4.0, 6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0)
+DEFAULT_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)
 DEFAULT_LISTENERS = (4, 8, 16, 32)
 BASELINE_LISTENERS = 8
 
@@ -37,10 +37,12 @@ FIELDS = {
         "density",
         "seed",
         "nodes",
+        "reachable",
         "rc",
         "max_level",
         "broadcasts",
-        "messages_per_node",
+        "messages_per_node",  # over the nodes that can reach a target
+        "messages_per_node_all",
         "messages_max",
         "levels_match_bfs",
         "wall_s",
@@ -125,29 +127,31 @@ def plan(
 def run_trial(trial: Trial) -> dict:
     """Run one trial (in whatever process the executor chose) and return its CSV row."""
     if trial.experiment == "fig4":
-        deployment = random_deployment(
-            NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed, resample=True
-        )
+        # sparse random fields are rarely connected: count the nodes that can reach a target
+        deployment = random_deployment(NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed)
         result = run_levels(deployment, resolve_bus_config("radio"), "sched", trial.seed)
+        reachable = result.nodes - result.unreachable
         return {
             "key": trial.key,
             "experiment": "fig4",
             "density": trial.density,
             "seed": trial.seed,
             "nodes": result.nodes,
+            "reachable": reachable,
             "rc": result.rc,
             "max_level": result.max_level,
             "broadcasts": result.broadcasts,
-            "messages_per_node": result.messages_per_node["mean"],
+            "messages_per_node": result.broadcasts / reachable,
+            "messages_per_node_all": result.messages_per_node["mean"],
             "messages_max": result.messages_per_node["max"],
             "levels_match_bfs": result.levels_match_bfs,
             "wall_s": result.wall_s,
         }
-    # fig5: one topology per seed (connected at the sparsest density), the same start
-    base = random_deployment(
-        NODES, WIDTH, HEIGHT, density=trial.base_density, seed=trial.seed, resample=True
-    )
-    start = default_start(base, [0] * base.n)
+    # fig5: one topology per seed and the same start at every density: near the edge, in
+    # the target's component at the sparsest density (so at every denser one too)
+    base = random_deployment(NODES, WIDTH, HEIGHT, density=trial.base_density, seed=trial.seed)
+    reached = bfs_levels(base)
+    start = default_start(base, [reached.get(node) for node in range(base.n)])
     rc = math.sqrt(trial.density * WIDTH * HEIGHT / (NODES * math.pi))
     deployment = Deployment(base.positions, rc, base.targets, WIDTH, HEIGHT, "random", trial.seed)
     params = NavigationParams(
@@ -251,7 +255,8 @@ def _number(value: str) -> float | None:
 
 
 def summarize(rows: list[dict]) -> list[dict]:
-    """Aggregates per density (fig4) or per beacon, listeners and density (fig5)."""
+    """Aggregates per density (fig4: messages per node that can reach a target) or per
+    beacon, listeners and density (fig5)."""
     if not rows:
         return []
     if rows[0]["experiment"] == "fig4":

@@ -41,7 +41,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     ):
         sub = experiments.add_parser(name, help=text)
         sub.add_argument(
-            "--densities", type=_floats, default=DEFAULT_DENSITIES, help="densities (4,6,...,22)"
+            "--densities", type=_floats, default=DEFAULT_DENSITIES, help="densities (6,8,...,24)"
         )
         sub.add_argument("--trials", type=int, default=100, help="trials per point (100)")
         sub.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
