@@ -9,7 +9,10 @@ from tools.cli import main
 
 
 def test_bench_prints_rows_and_targets(capsys):
-    assert main(["bench", "--sizes", "60,120", "--repeat", "1", "--navigate-nodes", "0", "--json"]) == 0
+    assert (
+        main(["bench", "--sizes", "60,120", "--repeat", "1", "--navigate-nodes", "0", "--json"])
+        == 0
+    )
     report = json.loads(capsys.readouterr().out)
     benches = [row["bench"] for row in report["rows"]]
     assert benches.count("alg1-400") == 2 and "navigate-400" in benches and "floor" in benches
