@@ -22,6 +22,7 @@ from typing import Protocol
 
 import can
 
+from bus.faults import ChannelFaults, LinkFaults
 from bus.medium import drain
 from firmware.hal import Frame
 
@@ -106,9 +107,13 @@ class ScheduledHal(BusHal):
         delay_ms: tuple[int, int],
         group: str = "network",
         frames: dict[int, tuple[can.Message, Frame]] | None = None,
+        link: LinkFaults | None = None,
     ) -> None:
         super().__init__(bus, clock)
         self.group = group
+        self.link = link
+        self.powered = True
+        self.frames_missed = 0  # arrived while the device was off
         self._frames = {} if frames is None else frames
         self._rng = rng
         self._delay_ms = delay_ms
@@ -120,8 +125,11 @@ class ScheduledHal(BusHal):
         now = self._clock()
         low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
         draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals, frames = self._arrivals, self._frames
+        arrivals, frames, link = self._arrivals, self._frames, self.link
         for message in drain(self.bus):
+            if not self.powered:
+                self.frames_missed += 1
+                continue
             if message.is_error_frame or message.is_remote_frame:
                 self.non_data_frames += 1
                 continue
@@ -133,7 +141,12 @@ class ScheduledHal(BusHal):
             else:
                 frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
                 frames[id(message)] = (message, frame)
-            push(pending, (now + low + int(draw() * span), arrivals, frame))
+            due = now + low + int(draw() * span)
+            if link is None:
+                push(pending, (due, arrivals, frame))
+            else:
+                for when in link.deliveries(due):
+                    push(pending, (when, arrivals, frame))
         arrived = arrivals != self._arrivals
         self._arrivals = arrivals
         return arrived
@@ -141,6 +154,13 @@ class ScheduledHal(BusHal):
     def next_due(self) -> int | None:
         """When the next delayed frame becomes visible, if any."""
         return self._pending[0][0] if self._pending else None
+
+    def power(self, on: bool) -> None:
+        """Switch the device's radio on or off; switching off loses what was queued."""
+        self.powered = on
+        if not on:
+            self.frames_missed += len(self._pending)
+            self._pending.clear()
 
     def recv(self) -> Frame | None:
         pending = self._pending
@@ -199,6 +219,7 @@ class _Entry:
     hals: tuple[ScheduledHal, ...]
     planned: int | None = None
     started: bool = False
+    alive: bool = True
 
     def next_due(self) -> int | None:
         if len(self.hals) == 1:
@@ -214,11 +235,14 @@ class CooperativeScheduler:
     read only after a device on its channel group has sent something.
     """
 
-    def __init__(self, seed: int, delay_ms: tuple[int, int] = (1, 10)) -> None:
+    def __init__(
+        self, seed: int, delay_ms: tuple[int, int] = (1, 10), faults: ChannelFaults | None = None
+    ) -> None:
         if not 1 <= delay_ms[0] <= delay_ms[1]:
             raise ValueError("delivery delays must satisfy 1 <= min <= max")
         self.seed = seed
         self.delay_ms = delay_ms
+        self.faults = faults if faults is not None and faults.active else None
         self.now = 0
         self._rng = random.Random(f"{seed}:loop-order")
         self._entries: list[_Entry] = []
@@ -236,9 +260,12 @@ class CooperativeScheduler:
     def hal(self, bus: can.BusABC, name: object, group: str = "network") -> ScheduledHal:
         """A HAL for ``bus`` on channel ``group``; ``name`` seeds its delivery delays."""
         rng = random.Random(f"{self.seed}:delay:{name}")
-        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames)
+        link = None
+        if self.faults is not None and group == "network":
+            link = LinkFaults(self.faults, random.Random(f"{self.seed}:faults:{name}"))
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link)
 
-    def add(self, device: Device, *hals: ScheduledHal) -> None:
+    def add(self, device: Device, *hals: ScheduledHal) -> int:
         """Register a device and the HAL(s) it was built with.
 
         A bus with an ``rx_callback`` (the ``radio`` interface) signals each arrival,
@@ -252,6 +279,25 @@ class CooperativeScheduler:
             else:
                 self._polled.append((index, hal))
         self._entries.append(_Entry(device, hals))
+        return index
+
+    def power_off(self, index: int) -> None:
+        """A device stops: no loop, no reception (a crash or a removal)."""
+        entry = self._entries[index]
+        entry.alive = False
+        for hal in entry.hals:
+            hal.power(False)
+
+    def power_on(self, index: int, device: Device | None = None) -> None:
+        """A device (re)starts, with a fresh firmware image if given (a reboot)."""
+        entry = self._entries[index]
+        if device is not None:
+            entry.device = device
+        entry.alive = True
+        for hal in entry.hals:
+            hal.power(True)
+        entry.device.setup()
+        self._plan(index)
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         """Set up new devices, then step until ``until()`` holds or nothing can happen.
@@ -276,7 +322,8 @@ class CooperativeScheduler:
                 return RunOutcome(False, self.now, f"time limit of {time_limit_ms} ms reached")
             self._rng.shuffle(ready)
             for index in ready:
-                self._entries[index].device.loop()
+                if self._entries[index].alive:
+                    self._entries[index].device.loop()
             self._collect()
             for index in ready:
                 self._plan(index)
@@ -299,6 +346,9 @@ class CooperativeScheduler:
 
     def _plan(self, index: int) -> None:
         entry = self._entries[index]
+        if not entry.alive:
+            entry.planned = None
+            return
         due, timer = entry.next_due(), entry.device.wake_at()
         if due is None:
             when = timer
@@ -369,9 +419,10 @@ class ThreadedRuntime:
         """A HAL for ``bus`` (``name`` and ``group`` are unused: the asynchrony is real)."""
         return ThreadedHal(bus, self.clock)
 
-    def add(self, device: Device, *hals: ThreadedHal) -> None:
+    def add(self, device: Device, *hals: ThreadedHal) -> int:
         """Register a device and its HAL(s); its thread starts with the next ``run``."""
         self._entries.append((device, hals))
+        return len(self._entries) - 1
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         """Start threads for new devices; return when ``until()`` holds or at the limit.

@@ -21,9 +21,10 @@ from bus.medium import drain
 from dbc import TYPE_MASK
 
 FORMATS = (".log", ".asc", ".blf", ".csv", ".trc")
-NETWORK, INTERNAL = "net", "ugv"
-_NUMBERED = {NETWORK: 0, INTERNAL: 1}
+NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"
+_NUMBERED = {NETWORK: 0, INTERNAL: 1, SIMULATION: 2}
 _FIRST_INTERNAL_TYPE = 0x100 << 15  # MOVE_CMD and ADC_SAMPLE live from here up
+_FIRST_SIMULATION_TYPE = 0x200 << 15  # SIM_EVENT: recorded, never sent on a device bus
 
 
 def check_trace_path(path: str | Path) -> Path:
@@ -79,6 +80,23 @@ class TraceRecorder:
                 self._writer.on_message_received(record)  # received frames stay untouched
                 self.frames += 1
 
+    def event(self, can_id: int, data: bytes, timestamp: float) -> None:
+        """Record a simulation event (e.g. an injected fault) on channel "sim"."""
+        self.poll()
+        with self._lock:
+            self._last = max(self._last, timestamp)
+            record = can.Message(
+                timestamp=self._last,
+                arbitration_id=can_id,
+                is_extended_id=True,
+                channel=SIMULATION if self._named else _NUMBERED[SIMULATION],
+                data=data,
+                is_rx=True,
+                check=False,
+            )
+            self._writer.on_message_received(record)
+            self.frames += 1
+
     def close(self) -> None:
         """Write what is left, close the file and the tap buses."""
         self.poll()
@@ -131,12 +149,18 @@ def read_trace(path: str | Path) -> Iterator[TraceFrame | TraceProblem]:
 def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame:
     channel = message.channel
     if suffix == ".csv" or channel is None:
-        internal = message.arbitration_id & TYPE_MASK >= _FIRST_INTERNAL_TYPE
-        channel = INTERNAL if internal and message.is_extended_id else NETWORK
+        kind = message.arbitration_id & TYPE_MASK if message.is_extended_id else 0
+        channel = (
+            SIMULATION
+            if kind >= _FIRST_SIMULATION_TYPE
+            else INTERNAL
+            if kind >= _FIRST_INTERNAL_TYPE
+            else NETWORK
+        )
     elif isinstance(channel, int):
         if suffix == ".trc":
             channel -= 1  # python-can writes TRC channels 1-based and reads them back as is
-        channel = {0: NETWORK, 1: INTERNAL}.get(channel, str(channel))
+        channel = {0: NETWORK, 1: INTERNAL, 2: SIMULATION}.get(channel, str(channel))
     return TraceFrame(
         line,
         float(message.timestamp),

@@ -18,6 +18,7 @@ from firmware.prng import XorShift32, mix_seed
 INFINITE_LEVEL = UNASSIGNED_LEVEL
 F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL"})
+IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
 
 
 @dataclass(frozen=True)
@@ -35,11 +36,25 @@ class NodeConfig:
     query_window_ms: int = 30
     frames_per_loop: int = 8
     seed: int = 1
+    # hardened mode (off: the paper's exact behaviour)
+    hardened: bool = False
+    refresh_ms: int = 200  # soft state: re-advertise the level this often (+ jitter)
+    expiry_refreshes: int = 6  # forget a neighbour not heard for this many refreshes
+    min_gap_ms: int = 15  # at most one own LEVEL per this many ms
+    max_level: int = 250  # counting up past this means "no route": unassigned
+    rate_per_s: float = 200.0  # per-sender token bucket: sustained frames per second
+    rate_burst: int = 12  # ... and the burst it tolerates
+    query_rounds: int = 3  # as B: ask again while no lower-level neighbour answered
+    repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
 
     @property
     def settle_ms(self) -> int:
-        """Quiet time after which a node treats its level as final."""
-        return max(1, int(self.settle_factor * self.d_estimate * self.hop_ms))
+        """Quiet time after which a node treats its level as final (in hardened mode
+        at least long enough to forget a dead neighbour and hear two refreshes)."""
+        settle = max(1, int(self.settle_factor * self.d_estimate * self.hop_ms))
+        if self.hardened:
+            settle = max(settle, (self.expiry_refreshes + 2) * self.refresh_ms)
+        return settle
 
 
 class NodeFirmware:
@@ -58,6 +73,8 @@ class NodeFirmware:
         self.broadcasts = 0
         self.frames_sent = 0
         self.frames_received = 0
+        self.frames_handled = 0
+        self.frames_ignored = 0
         self.sent_by_type: Counter[str] = Counter()
         self.dropped: Counter[str] = Counter()
         self.actuating: int | None = None
@@ -67,17 +84,32 @@ class NodeFirmware:
         self._b_phase: int | None = None
         self._b_deadline = 0
         self._b_replies: dict[int, int] = {}
+        self._b_rounds = 0
+        self._act_phase: int | None = None  # the phase the actuator was switched on for
+        self._served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
+        # hardened mode: neighbour table (level, heard at), refresh and rate limits
+        self._table: dict[int, tuple[int, int]] = {}
+        self._next_refresh = 0
+        self._last_broadcast = -(10**9)
+        self._broadcast_due: int | None = None
+        self._buckets: dict[int, tuple[float, int]] = {}
 
     # -- superloop -------------------------------------------------------------------
     def setup(self) -> None:
         """Power-on: actuator off; Algorithm 1 lines 1-5."""
         self._actuate(None)
         self._last_change_ms = self.hal.millis()
+        if self.config.hardened:
+            self._next_refresh = self.hal.millis() + self._jitter()
         if self.is_target:
             self._set_level(0)
 
     def loop(self) -> None:
-        """Handle up to ``frames_per_loop`` received frames, then the B timer; return."""
+        """Handle up to ``frames_per_loop`` received frames, then the timers; return.
+
+        Every received frame ends up counted once: handled, ignored (valid, not for
+        this node) or dropped with a reason.
+        """
         for _ in range(self.config.frames_per_loop):
             frame = self.hal.recv()
             if frame is None:
@@ -90,11 +122,21 @@ class NodeFirmware:
                 continue
             handler = self._handlers.get(decoded.name)
             if handler is None:
-                self.dropped["not_for_nodes"] += 1
-                continue
-            handler(self, decoded.sender, decoded.signals)
+                outcome = "not_for_nodes"
+            elif self.config.hardened and (outcome := self._screen(decoded.sender)):
+                pass
+            else:
+                outcome = handler(self, decoded.sender, decoded.signals)
+            if outcome is None:
+                self.frames_handled += 1
+            elif outcome == IGNORED:
+                self.frames_ignored += 1
+            else:
+                self.dropped[outcome] += 1
         if self._b_phase is not None and self.hal.millis() >= self._b_deadline:
             self._finish_as_b()
+        if self.config.hardened:
+            self._soft_state_timers()
 
     @property
     def settled(self) -> bool:
@@ -104,6 +146,15 @@ class NodeFirmware:
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
         settle = self._last_change_ms + self._settle_ms
+        if self.config.hardened:
+            timers = [self._next_refresh]
+            if self._broadcast_due is not None:
+                timers.append(self._broadcast_due)
+            if self._b_phase is not None:
+                timers.append(self._b_deadline)
+            if settle > self.hal.millis():
+                timers.append(settle)
+            return min(timers)
         if self._b_phase is None:
             return settle if settle > self.hal.millis() else None
         return min(settle, self._b_deadline) if settle > self.hal.millis() else self._b_deadline
@@ -114,10 +165,14 @@ class NodeFirmware:
         return sum(n for name, n in self.sent_by_type.items() if name not in ALGORITHM_1)
 
     # -- Algorithm 1 -------------------------------------------------------------------
-    def _on_level(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_level(self, sender: int, signals: dict[str, int]) -> str | None:
         received = signals["Level"]
-        if self.level > received + 1:
+        if self.config.hardened:
+            self._table[sender] = (received, self.hal.millis())
+            self._recompute()
+        elif self.level > received + 1:
             self._set_level(received + 1)
+        return None
 
     def _set_level(self, level: int) -> None:
         self.level = level
@@ -125,11 +180,68 @@ class NodeFirmware:
         self._send("LEVEL", Level=level)
         self.broadcasts += 1
 
+    # -- hardened mode: soft-state levels, rate limits ---------------------------------
+    def _screen(self, sender: int) -> str | None:
+        """Per-sender token bucket, and no frame may claim to come from this node."""
+        if sender == self.node_id:
+            return "spoofed_self"
+        now = self.hal.millis()
+        tokens, last = self._buckets.get(sender, (float(self.config.rate_burst), now))
+        tokens = min(self.config.rate_burst, tokens + (now - last) * self.config.rate_per_s / 1000)
+        if tokens < 1.0:
+            self._buckets[sender] = (tokens, now)
+            return "rate_limited"
+        self._buckets[sender] = (tokens - 1.0, now)
+        return None
+
+    def _jitter(self) -> int:
+        return self.config.refresh_ms + self._rng.below(max(1, self.config.refresh_ms // 4))
+
+    def _recompute(self) -> None:
+        """Level = 1 + the lowest level of a neighbour heard recently (0 for targets)."""
+        now, expiry = self.hal.millis(), self.config.refresh_ms * self.config.expiry_refreshes
+        for node in [n for n, (_, heard) in self._table.items() if now - heard > expiry]:
+            del self._table[node]
+        if self.is_target:
+            level = 0
+        else:
+            live = [level for level, _ in self._table.values() if level != INFINITE_LEVEL]
+            level = min(live) + 1 if live else INFINITE_LEVEL
+            if level > self.config.max_level:
+                level = INFINITE_LEVEL
+        if level != self.level:
+            self.level = level
+            self._last_change_ms = now
+            self._schedule_broadcast(now)
+
+    def _schedule_broadcast(self, now: int) -> None:
+        earliest = self._last_broadcast + self.config.min_gap_ms
+        self._broadcast_due = max(now, earliest)
+
+    def _soft_state_timers(self) -> None:
+        now = self.hal.millis()
+        if now >= self._next_refresh:
+            self._next_refresh = now + self._jitter()
+            self._recompute()
+            if self._broadcast_due is None:
+                self._schedule_broadcast(now)
+        if self._broadcast_due is not None and now >= self._broadcast_due:
+            self._broadcast_due = None
+            self._last_broadcast = now
+            if self.level != INFINITE_LEVEL:
+                self._send("LEVEL", Level=self.level)
+                self.broadcasts += 1
+
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
-    def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
         if sender != UGV_ID:
-            self.dropped["not_from_ugv"] += 1
-            return
+            return "not_from_ugv"
+        if (
+            self.config.hardened
+            and self.actuating is not None
+            and signals["Phase"] != self._act_phase
+        ):
+            self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
         self._send(
             "LEVEL_REPLY",
             Dest=UGV_ID,
@@ -137,45 +249,76 @@ class NodeFirmware:
             Level=self.level,
             IsTarget=int(self.is_target),
         )
+        return None
 
-    def _on_nb_on(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:
-            return
-        if sender != UGV_ID or self.level == INFINITE_LEVEL:
-            self.dropped["not_from_ugv" if sender != UGV_ID else "no_level"] += 1
-            return
+            return IGNORED
+        if sender != UGV_ID:
+            return "not_from_ugv"
+        if self.level == INFINITE_LEVEL:
+            return "no_level"
+        if self.config.hardened and signals["Phase"] == self._b_phase:
+            return IGNORED  # a repeated request while still asking the neighbours
+        if self.config.hardened and self._served and self._served[0] == signals["Phase"]:
+            self._announce(*self._served)  # our NB_IDS was lost: the same triplet again
+            return None
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
             self._send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
+            self._act_phase = signals["Phase"]
             self._actuate(F2)
-            return
+            return None
         self._b_phase = signals["Phase"]
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
         self._b_replies = {}
+        self._b_rounds = 1
         self._send("NB_QUERY", Phase=self._b_phase, Level=self.level)
+        return None
 
-    def _on_nb_query(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
         if self.level == INFINITE_LEVEL:
-            return  # a node without a level cannot help B
+            return IGNORED  # a node without a level cannot help B
         self._send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
+        return None
 
-    def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id or signals["Phase"] != self._b_phase:
-            return
+            return IGNORED
         self._b_replies[sender] = signals["Level"]
+        return None
 
     def _finish_as_b(self) -> None:
-        """Lines 23-25: choose C (lower level) and A (another neighbour), switch on."""
+        """Lines 23-25: choose C (lower level) and A (another neighbour), switch on.
+
+        Hardened: while no lower-level neighbour has answered, ask again (bounded).
+        """
         phase, replies = self._b_phase, self._b_replies
-        self._b_phase, self._b_replies = None, {}
         lower = sorted(node for node, level in replies.items() if level < self.level)
+        if (
+            self.config.hardened
+            and self._b_rounds < self.config.query_rounds
+            and (not lower or len(replies) < 2)
+        ):
+            self._b_rounds += 1
+            self._b_deadline = self.hal.millis() + self.config.query_window_ms
+            self._send("NB_QUERY", Phase=phase, Level=self.level)
+            return
+        self._b_phase, self._b_replies = None, {}
         node_c = self._lowest(lower, replies) if lower else NONE_ID
         others = sorted(node for node in replies if node != node_c)
         node_a = self._lowest(others, replies) if others else NONE_ID
-        if node_a != NONE_ID:
-            self._send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
-        if node_c != NONE_ID:
-            self._send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
+        self._served = (phase, node_a, node_c)
+        self._announce(phase, node_a, node_c)
+
+    def _announce(self, phase: int, node_a: int, node_c: int) -> None:
+        """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on."""
+        for _ in range(self.config.repeats if self.config.hardened else 1):
+            if node_a != NONE_ID:
+                self._send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
+            if node_c != NONE_ID:
+                self._send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
         self._send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
+        self._act_phase = phase
         self._actuate(F2)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
@@ -183,19 +326,24 @@ class NodeFirmware:
         best = min(levels[node] for node in candidates)
         return self._rng.pick([node for node in candidates if levels[node] == best])
 
-    def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> None:
-        if signals["Dest"] == self.node_id:
-            self._actuate(signals["Frequency"])
+    def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
+        if signals["Dest"] != self.node_id:
+            return IGNORED
+        self._act_phase = signals["Phase"]
+        self._actuate(signals["Frequency"])
+        return None
 
-    def _on_off(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_off(self, sender: int, signals: dict[str, int]) -> str | None:
         if sender != UGV_ID:
-            self.dropped["not_from_ugv"] += 1
-            return
-        if self.node_id in (signals["NodeA"], signals["NodeB"], signals["NodeC"]):
-            self._actuate(None)
+            return "not_from_ugv"
+        if self.node_id not in (signals["NodeA"], signals["NodeB"], signals["NodeC"]):
+            return IGNORED
+        self._actuate(None)
+        return None
 
-    def _on_ugv_only(self, sender: int, signals: dict[str, int]) -> None:
+    def _on_ugv_only(self, sender: int, signals: dict[str, int]) -> str | None:
         """Frames meant for the UGV (replies of other nodes): not for a node."""
+        return IGNORED
 
     # -- HAL helpers ----------------------------------------------------------------------
     def _actuate(self, frequency: int | None) -> None:

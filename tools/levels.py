@@ -10,17 +10,23 @@ from pathlib import Path
 import networkx as nx
 
 from bus.factory import BusConfig
+from bus.faults import ChannelFaults
 from bus.trace import TraceRecorder
 from firmware.node import INFINITE_LEVEL, NodeConfig
-from tools.network import Network, build_network
+from tools.faults import NodeFault, attach
+from tools.network import Network, build_network, default_node_config
 from ugv.plant.deployment import Deployment
 
 
-def bfs_levels(deployment: Deployment) -> dict[int, int]:
-    """Reference levels: hop distance to the nearest target (networkx BFS)."""
+def bfs_levels(deployment: Deployment, graph: nx.Graph | None = None) -> dict[int, int]:
+    """Reference levels: hop distance to the nearest target (networkx BFS), on the
+    deployment's graph or on ``graph`` (e.g. the one that survived failures)."""
+    graph = deployment.graph if graph is None else graph
+    targets = [t for t in deployment.targets if t in graph]
     levels = {}
-    for depth, layer in enumerate(nx.bfs_layers(deployment.graph, list(deployment.targets))):
-        levels.update((node, depth) for node in layer)
+    if targets:
+        for depth, layer in enumerate(nx.bfs_layers(graph, targets)):
+            levels.update((node, depth) for node in layer)
     return levels
 
 
@@ -51,6 +57,7 @@ class LevelsResult:
     seed: int | None
     levels: list[int | None] = field(repr=False)
     node_broadcasts: list[int] = field(repr=False)
+    faults: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """The JSON object of ``--json`` (without the per-node lists)."""
@@ -61,15 +68,32 @@ class LevelsResult:
 
 
 def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[bool, str, float]:
-    """Run Algorithm 1 on a built network until it is quiet and every level settled."""
+    """Run Algorithm 1 until every level is settled: in the paper's mode until the
+    network is quiet; in hardened mode (which never goes quiet: soft state) until no
+    level of a running node has changed for the settle time."""
     nodes = list(network.nodes.values())
+    settle = max(node.config.settle_ms for node in nodes)
     if time_limit_ms is None:
-        settle = max(node.config.settle_ms for node in nodes)
         time_limit_ms = 100 * settle + 60_000
+    runtime = network.runtime
+    deadline = runtime.clock() + time_limit_ms
+    until = None
+    if any(node.config.hardened for node in nodes):
+        checked = [-1]
+        not_before = runtime.clock() + settle  # a fault just now shows up only later
+
+        def settled() -> bool:  # checked once per emulated ms, not per step
+            if runtime.clock() == checked[0] or runtime.clock() < not_before:
+                return False
+            checked[0] = runtime.clock()
+            return all(network.nodes[n].settled for n in network.nodes if n not in network.down)
+
+        until = settled
     start = time.perf_counter()
-    outcome = network.runtime.run(None, time_limit_ms)
+    outcome = runtime.run(until, deadline)
     wall_s = time.perf_counter() - start
-    if outcome.finished and not all(node.settled for node in nodes):
+    live = [network.nodes[n] for n in network.nodes if n not in network.down]
+    if outcome.finished and not all(node.settled for node in live):
         return False, "quiet, but some levels are not settled", wall_s
     return outcome.finished, outcome.reason, wall_s
 
@@ -81,13 +105,26 @@ def run_levels(
     seed: int = 1,
     node_config: NodeConfig | None = None,
     trace_path: str | Path | None = None,
+    faults: ChannelFaults | None = None,
+    node_faults: list[NodeFault] | None = None,
+    hardened: bool = False,
 ) -> LevelsResult:
-    """Build the network, run Algorithm 1, and check the levels against BFS."""
+    """Build the network, run Algorithm 1, and check the levels against BFS (of the
+    graph that survived, when nodes fail)."""
     trace = TraceRecorder(trace_path) if trace_path else None
-    network = build_network(deployment, bus_config, runtime, seed, node_config, trace=trace)
+    node_config = node_config or default_node_config(deployment, runtime, seed, hardened)
+    network = build_network(
+        deployment, bus_config, runtime, seed, node_config, trace=trace, faults=faults
+    )
     try:
+        injector = attach(network, list(node_faults or []), seed)
         finished, reason, wall_s = assign_levels(network)
-        return levels_result(network, finished, reason, wall_s, runtime, seed)
+        while finished and injector.wake_at() is not None:  # faults still to come
+            more = assign_levels(network)
+            finished, reason, wall_s = more[0], more[1], wall_s + more[2]
+        result = levels_result(network, finished, reason, wall_s, runtime, seed)
+        result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
+        return result
     finally:
         network.shutdown()
 
@@ -97,10 +134,11 @@ def levels_result(
 ) -> LevelsResult:
     """Collect the figures of a finished Algorithm 1 run."""
     deployment = network.deployment
-    reference = bfs_levels(deployment)
+    reference = bfs_levels(deployment, network.surviving_graph())
     firmware = [network.nodes[i] for i in range(deployment.n)]
     levels = [None if fw.level == INFINITE_LEVEL else fw.level for fw in firmware]
-    mismatches = sum(levels[i] != reference.get(i) for i in range(deployment.n))
+    alive = [i for i in range(deployment.n) if i not in network.down]
+    mismatches = sum(levels[i] != reference.get(i) for i in alive)
     broadcasts = [fw.broadcasts for fw in firmware]
     dropped: Counter[str] = Counter()
     for fw in firmware:

@@ -12,11 +12,13 @@ import can
 import numpy as np
 
 from bus.factory import BusConfig
+from bus.faults import ChannelFaults
 from bus.medium import drain
 from bus.trace import INTERNAL, TraceRecorder
 from dbc import UGV_ID
+from tools.faults import NodeFault, attach
 from tools.levels import LevelsResult, assign_levels, levels_result
-from tools.network import Network, build_network
+from tools.network import Network, build_network, default_node_config
 from ugv.adc import AdcSpec
 from ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from ugv.plant.deployment import Deployment
@@ -72,6 +74,8 @@ class NavigationResult:
     minima: list[dict] = field(repr=False)
     triplets: list[dict] = field(repr=False)
     params: dict = field(repr=False)
+    faults: dict = field(default_factory=dict, repr=False)
+    final_levels: LevelsResult | None = field(default=None, repr=False)  # after navigation
 
     def summary(self) -> dict:
         """The JSON object of ``--json``."""
@@ -118,19 +122,23 @@ def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[flo
     )
 
 
-def controller_config(params: NavigationParams, runtime: str, seed: int) -> ControllerConfig:
-    """Controller timing for a runtime: on the wall clock every window is wider."""
+def controller_config(
+    params: NavigationParams, runtime: str, seed: int, hardened: bool = False
+) -> ControllerConfig:
+    """Controller timing for a runtime (on the wall clock every window is wider)."""
     if runtime == "sched":
         return ControllerConfig(
             listeners=params.listeners,
             adc=params.adc,
             single_beacon=params.single_beacon,
             seed=seed,
+            hardened=hardened,
         )
     return ControllerConfig(
         listeners=params.listeners,
         adc=params.adc,
         single_beacon=params.single_beacon,
+        hardened=hardened,
         reply_window_ms=250,
         ids_timeout_ms=1000,
         actuation_settle_ms=150,
@@ -145,27 +153,59 @@ def run_navigation(
     seed: int = 1,
     params: NavigationParams | None = None,
     trace_path: str | Path | None = None,
+    faults: ChannelFaults | None = None,
+    node_faults: list[NodeFault] | None = None,
+    hardened: bool = False,
 ) -> NavigationResult:
     """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck).
 
-    With ``trace_path``, every frame of both channels is recorded there.
+    With ``trace_path``, every frame of both channels is recorded there; ``faults``
+    and ``node_faults`` inject channel and node faults (``hardened``: the protocol
+    hardening of the nodes).
     """
     params = params or NavigationParams()
     trace = TraceRecorder(trace_path) if trace_path else None
-    network = build_network(deployment, bus_config, runtime, seed, with_ugv=True, trace=trace)
+    node_config = default_node_config(deployment, runtime, seed, hardened)
+    network = build_network(
+        deployment,
+        bus_config,
+        runtime,
+        seed,
+        node_config,
+        with_ugv=True,
+        trace=trace,
+        faults=faults,
+    )
     internal = []
     try:
+        time_faults = [f for f in node_faults or [] if f.at_step is None]
+        step_faults = [f for f in node_faults or [] if f.at_step is not None]
+        injector = attach(network, time_faults + step_faults, seed)
         finished, reason, levels_wall = assign_levels(network)
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
         start = params.start or default_start(deployment, levels.levels)
         plant, controller, adc = _attach_ugv(network, params, runtime, seed, start, internal)
+        injector.steps = lambda: controller.steps
+        injector.triplet = lambda: (
+            {
+                "A": controller.phases[-1].a,
+                "B": controller.phases[-1].b,
+                "C": controller.phases[-1].c,
+            }
+            if controller.phases
+            else {}
+        )
         began = time.perf_counter()
         network.runtime.run(
             lambda: controller.finished, time_limit_ms=network.runtime.clock() + 86_400_000
         )
         wall_s = levels_wall + time.perf_counter() - began
         network.runtime.stop()
-        return _result(network, levels, plant, controller, adc, params, start, wall_s)
+        result = _result(network, levels, plant, controller, adc, params, start, wall_s)
+        result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
+        result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
+        result.levels.faults = result.faults
+        return result
     finally:
         network.shutdown()
         for bus in internal:
@@ -209,8 +249,9 @@ def _attach_ugv(
     codec = network.codec
     net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
     controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")
+    hardened = any(node.config.hardened for node in network.nodes.values())
     controller = UgvController(
-        net_hal, controller_hal, codec, controller_config(params, runtime, seed)
+        net_hal, controller_hal, codec, controller_config(params, runtime, seed, hardened)
     )
     rng = np.random.default_rng([seed, 0xADC])
     adc_hal = rt.hal(adc_bus, "adc", "internal")

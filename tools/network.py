@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from bus.factory import BusConfig
+from bus.faults import ChannelFaults
 from bus.medium import RadioMedium
 from bus.runtime import BusHal, CooperativeScheduler, ThreadedRuntime
 from bus.trace import NETWORK, TraceRecorder
@@ -27,6 +28,35 @@ class Network:
     codec: Codec
     trace: TraceRecorder | None = None
     extra_hals: list[BusHal] = field(default_factory=list)  # the UGV's, once attached
+    entries: dict[int, int] = field(default_factory=dict)  # node id -> runtime entry
+    down: set[int] = field(default_factory=set)  # crashed or removed nodes
+
+    def crash(self, node: int) -> None:
+        """The node stops (power loss): no loop, no radio, actuator off."""
+        if node in self.down:
+            return
+        self.down.add(node)
+        self.hals[node].actuator_off()
+        self._scheduler().power_off(self.entries[node])
+
+    def reboot(self, node: int) -> None:
+        """The node comes back with empty RAM: a fresh firmware image, set up again."""
+        old = self.nodes[node]
+        fresh = NodeFirmware(node, old.is_target, self.hals[node], self.codec, old.config)
+        self.nodes[node] = fresh
+        self.down.discard(node)
+        self._scheduler().power_on(self.entries[node], fresh)
+
+    def surviving_graph(self):
+        """The unit-disk graph without the nodes that are down."""
+        graph = self.deployment.graph.copy()
+        graph.remove_nodes_from(self.down)
+        return graph
+
+    def _scheduler(self) -> CooperativeScheduler:
+        if not isinstance(self.runtime, CooperativeScheduler):
+            raise ValueError("node faults need the cooperative scheduler (--runtime sched)")
+        return self.runtime
 
     def shutdown(self) -> None:
         """Stop the runtime, finish the trace and close every bus."""
@@ -40,20 +70,34 @@ class Network:
         return sum(hal.frames_sent for hal in self.hals.values())
 
 
-def make_runtime(kind: str, seed: int, delay_ms: tuple[int, int] = (1, 10)):
+def make_runtime(
+    kind: str, seed: int, delay_ms: tuple[int, int] = (1, 10), faults: ChannelFaults | None = None
+):
     """The runtime named ``kind`` ("sched" or "threads")."""
     if kind == "sched":
-        return CooperativeScheduler(seed, delay_ms)
+        return CooperativeScheduler(seed, delay_ms, faults)
     if kind == "threads":
+        if faults is not None and faults.active:
+            raise ValueError("channel faults need the cooperative scheduler (--runtime sched)")
         return ThreadedRuntime()
     raise ValueError(f"unknown runtime {kind!r}; choose from {', '.join(RUNTIMES)}")
 
 
-def default_node_config(deployment: Deployment, runtime: str, seed: int = 1) -> NodeConfig:
-    """Node tunables for a runtime: on the wall clock a hop takes longer."""
+def default_node_config(
+    deployment: Deployment, runtime: str, seed: int = 1, hardened: bool = False
+) -> NodeConfig:
+    """Node tunables for a runtime (on the wall clock a hop takes longer) and mode."""
     if runtime == "sched":
-        return NodeConfig(d_estimate=deployment.d_estimate(), hop_ms=10, seed=seed)
-    return NodeConfig(d_estimate=deployment.d_estimate(), hop_ms=40, query_window_ms=250, seed=seed)
+        return NodeConfig(
+            d_estimate=deployment.d_estimate(), hop_ms=10, seed=seed, hardened=hardened
+        )
+    return NodeConfig(
+        d_estimate=deployment.d_estimate(),
+        hop_ms=40,
+        query_window_ms=250,
+        seed=seed,
+        hardened=hardened,
+    )
 
 
 def build_network(
@@ -64,12 +108,13 @@ def build_network(
     node_config: NodeConfig | None = None,
     with_ugv: bool = False,
     trace: TraceRecorder | None = None,
+    faults: ChannelFaults | None = None,
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware.
 
     With ``trace``, an unfiltered tap on the channel records every frame.
     """
-    runtime = make_runtime(runtime_kind, seed)
+    runtime = make_runtime(runtime_kind, seed, faults=faults)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
     codec = Codec(cache_size=1 << 16)
@@ -77,10 +122,10 @@ def build_network(
         trace.tap(bus_config.open(), NETWORK)
         runtime.observers.append(trace.poll)
     targets = set(deployment.targets)
-    nodes, hals = {}, {}
+    nodes, hals, entries = {}, {}, {}
     for node_id, bus in medium.buses.items():
         hal = runtime.hal(bus, node_id)
         firmware = NodeFirmware(node_id, node_id in targets, hal, codec, node_config)
-        runtime.add(firmware, hal)
+        entries[node_id] = runtime.add(firmware, hal)
         nodes[node_id], hals[node_id] = firmware, hal
-    return Network(deployment, medium, runtime, nodes, hals, codec, trace)
+    return Network(deployment, medium, runtime, nodes, hals, codec, trace, entries=entries)

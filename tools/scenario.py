@@ -20,12 +20,17 @@ def levels_scenario(deployment: Deployment, result: LevelsResult) -> dict:
         node["level"] = level
         node["broadcasts"] = broadcasts
     document["levels"] = result.summary()
+    if result.faults:
+        document["faults"] = result.faults
     return document
 
 
 def navigation_scenario(deployment: Deployment, result: NavigationResult) -> dict:
-    """The levels scenario plus the UGV's parameters, true path, minima and triplets."""
-    document = levels_scenario(deployment, result.levels)
+    """The levels scenario plus the UGV's parameters, true path, minima and triplets.
+
+    Node levels and broadcast counts are those at the end of the mission."""
+    document = levels_scenario(deployment, result.final_levels or result.levels)
+    document["levels"] = result.levels.summary()
     document["navigation"] = {
         "params": result.params,
         "summary": result.summary(),
@@ -33,4 +38,6 @@ def navigation_scenario(deployment: Deployment, result: NavigationResult) -> dic
         "minima": result.minima,
         "triplets": result.triplets,
     }
+    if result.faults:
+        document["faults"] = result.faults
     return document

@@ -8,9 +8,11 @@ from pathlib import Path
 
 from tools.cli.options import (
     add_deployment_options,
+    add_fault_options,
     add_runtime_options,
     bus_config_from_args,
     deployment_from_args,
+    faults_from_args,
 )
 from tools.levels import LevelsResult, run_levels
 from tools.scenario import levels_scenario
@@ -20,6 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("levels", help="Algorithm 1: level assignment over CAN")
     add_deployment_options(parser)
     add_runtime_options(parser)
+    add_fault_options(parser)
     parser.add_argument(
         "--scenario-out", type=Path, metavar="FILE", help="write the deployment and levels"
     )
@@ -30,7 +33,17 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     bus_config = bus_config_from_args(args)
-    result = run_levels(deployment, bus_config, args.runtime, args.seed, trace_path=args.trace)
+    channel, node_faults = faults_from_args(args)
+    result = run_levels(
+        deployment,
+        bus_config,
+        args.runtime,
+        args.seed,
+        trace_path=args.trace,
+        faults=channel,
+        node_faults=node_faults,
+        hardened=args.hardened,
+    )
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))
     if args.json:

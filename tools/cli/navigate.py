@@ -8,9 +8,11 @@ from pathlib import Path
 
 from tools.cli.options import (
     add_deployment_options,
+    add_fault_options,
     add_runtime_options,
     bus_config_from_args,
     deployment_from_args,
+    faults_from_args,
 )
 from tools.navigate import NavigationParams, NavigationResult, run_navigation
 from tools.scenario import navigation_scenario
@@ -29,6 +31,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("navigate", help="Algorithm 2: drive the UGV to a target")
     add_deployment_options(parser)
     add_runtime_options(parser)
+    add_fault_options(parser)
     ugv = parser.add_argument_group("UGV and actuators")
     ugv.add_argument("--listeners", type=int, default=8, help="listeners on the circle, 3..64 (8)")
     ugv.add_argument("--rho", type=float, default=5.0, help="listener circle radius (5)")
@@ -108,7 +111,18 @@ def run(args: argparse.Namespace) -> int:
             f"--ra must be at least 2 r_c = {2 * deployment.rc:.2f} (the paper's r_a >= 2 r_c)"
         )
     bus_config = bus_config_from_args(args)
-    result = run_navigation(deployment, bus_config, args.runtime, args.seed, params, args.trace)
+    channel, node_faults = faults_from_args(args)
+    result = run_navigation(
+        deployment,
+        bus_config,
+        args.runtime,
+        args.seed,
+        params,
+        args.trace,
+        faults=channel,
+        node_faults=node_faults,
+        hardened=args.hardened,
+    )
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(navigation_scenario(deployment, result), indent=1))
     if args.plot:

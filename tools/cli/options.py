@@ -6,7 +6,9 @@ import argparse
 from pathlib import Path
 
 from bus.factory import BusConfig, resolve_bus_config
+from bus.faults import ChannelFaults
 from bus.trace import check_trace_path
+from tools.faults import NodeFault, parse_fault
 from tools.network import RUNTIMES
 from ugv.plant.deployment import (
     DEFAULT_AREA,
@@ -68,6 +70,58 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
         metavar="FILE",
         help="record every frame (.log candump, .asc, .blf, .csv, .trc)",
     )
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        enter, leave = (float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected ENTER,EXIT probabilities, got {text!r}"
+        ) from None
+    return enter, leave
+
+
+def add_fault_options(parser: argparse.ArgumentParser) -> None:
+    """--loss, --burst, --jitter, --duplicate, --reorder, --fail, --hardened."""
+    group = parser.add_argument_group("faults and hardening (cooperative scheduler)")
+    group.add_argument("--loss", type=float, default=0.0, help="loss probability per delivery")
+    group.add_argument(
+        "--burst",
+        type=_pair,
+        metavar="ENTER,EXIT",
+        help="bursty loss: Gilbert-Elliott P(good->bad),P(bad->good)",
+    )
+    group.add_argument("--jitter", type=int, default=0, metavar="MS", help="extra delay 0..MS")
+    group.add_argument("--duplicate", type=float, default=0.0, help="duplicate probability")
+    group.add_argument("--reorder", type=float, default=0.0, help="reorder probability")
+    group.add_argument(
+        "--fail",
+        action="append",
+        default=[],
+        metavar="KIND:NODE@WHEN",
+        help="node fault, e.g. crash:17@500ms, remove:B@step40, "
+        "crash:random5%%@step30, reboot:12@900ms (repeatable)",
+    )
+    group.add_argument(
+        "--hardened",
+        action="store_true",
+        help="soft-state levels, rate limits (default: the paper's protocol)",
+    )
+
+
+def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:
+    """The channel faults and node faults the options describe."""
+    enter, leave = args.burst if args.burst else (0.0, 0.5)
+    channel = ChannelFaults(
+        loss=args.loss,
+        burst_enter=enter,
+        burst_exit=leave,
+        jitter_ms=args.jitter,
+        duplicate=args.duplicate,
+        reorder=args.reorder,
+    )
+    return channel, [parse_fault(text) for text in args.fail]
 
 
 def deployment_from_args(args: argparse.Namespace) -> Deployment:

@@ -18,6 +18,7 @@ from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from tools.trace.records import Record
 
 _F1, _F3 = 0, 2
+_RECOVERY = 3  # UGV_OFF Reason: the phase ended without a local minimum
 _TOLERANCE = 1e-6
 
 
@@ -48,6 +49,17 @@ class _Geometry:
             raise ScenarioError("node ids must be 0..n-1 and r_c positive")
         self.n = len(nodes)
         self.adjacency = self._adjacency()
+        self.down: set[int] = set()
+        self.neighbours = self.adjacency
+
+    def drop(self, down: set[int]) -> None:
+        """Nodes that failed: out of the graph the levels must match (the radio
+        geometry, ``neighbours``, stays as it was)."""
+        self.down = set(down)
+        self.neighbours = [set(adjacent) for adjacent in self.adjacency]
+        for node in down:
+            for other in self.adjacency[node]:
+                self.adjacency[other].discard(node)
 
     def _adjacency(self) -> list[set[int]]:
         adjacency: list[set[int]] = [set() for _ in range(self.n)]
@@ -62,8 +74,8 @@ class _Geometry:
         return adjacency
 
     def bfs(self) -> dict[int, int]:
-        levels = {t: 0 for t in self.targets}
-        queue = deque(self.targets)
+        levels = {t: 0 for t in self.targets if t not in self.down}
+        queue = deque(levels)
         while queue:
             node = queue.popleft()
             for other in self.adjacency[node]:
@@ -89,7 +101,15 @@ def verify(records: list[Record], problems: list[TraceProblem], scenario: dict) 
             "no frames" if not records else _problems(problems),
         )
     ]
-    network = [r for r in records if r.name not in ("ADC_SAMPLE", "MOVE_CMD")]
+    down = _down_at_end(records)
+    geometry.drop(down)
+    lossy = any(
+        value
+        for key, value in scenario.get("faults", {}).get("channel", {}).items()
+        if key in ("loss", "burst_enter", "duplicate", "reorder", "jitter_ms")
+    )
+    network = [r for r in records if r.name not in ("ADC_SAMPLE", "MOVE_CMD", "SIM_EVENT")]
+    network = _without_repeats(network)
     checks += _check_levels(network, geometry)
     navigation = scenario.get("navigation")
     if navigation is None:
@@ -107,11 +127,35 @@ def verify(records: list[Record], problems: list[TraceProblem], scenario: dict) 
     pose = _PoseTimeline(records, path)
     checks.append(_check_path(records, path, float(params["step"])))
     checks.append(_check_ranges(network, geometry, pose))
-    checks += _check_triplets(network, geometry, triplets)
+    checks += _check_triplets(network, geometry, triplets, lossy)
     checks.append(_check_lemma1(network, geometry, pose, navigation.get("minima", [])))
     checks.append(_check_metrics(records, network, pose, path, summary))
     checks.append(_check_outcome(network, geometry, summary))
     return checks
+
+
+def _down_at_end(records: list[Record]) -> set[int]:
+    """Nodes whose last injected fault left them down (crash or removal)."""
+    down: set[int] = set()
+    for record in records:
+        if record.name == "SIM_EVENT":
+            node = record.signals["Node"]
+            (down.discard if record.signals["Event"] == 1 else down.add)(node)
+    return down
+
+
+def _without_repeats(network: list[Record]) -> list[Record]:
+    """Hardened mode sends some frames twice (UGV_OFF, NB_ACTUATE) and B may re-send
+    its NB_IDS: keep the first of each identical frame per phase."""
+    seen, kept = set(), []
+    for record in network:
+        if record.name in ("UGV_OFF", "NB_ACTUATE", "NB_IDS"):
+            key = (record.name, record.sender, tuple(sorted(record.signals.items())))
+            if key in seen:
+                continue
+            seen.add(key)
+        kept.append(record)
+    return kept
 
 
 def _problems(problems: list[TraceProblem]) -> str:
@@ -135,7 +179,10 @@ def _check_levels(network: list[Record], geometry: _Geometry) -> list[Check]:
         if level == 0:
             ok = sender in geometry.targets
         else:
-            ok = 0 <= sender < geometry.n and bool(geometry.adjacency[sender] & seen[level - 1])
+            heard = (
+                geometry.adjacency[sender] | geometry.down if 0 <= sender < geometry.n else set()
+            )
+            ok = bool(heard & seen[level - 1])
         if not ok:
             unjustified.append(f"line {record.line}: node {sender} level {level}")
         seen[level].add(sender)
@@ -143,7 +190,7 @@ def _check_levels(network: list[Record], geometry: _Geometry) -> list[Check]:
     wrong = [
         f"node {node}: advertised {final.get(node)}, BFS {reference.get(node)}"
         for node in range(geometry.n)
-        if final.get(node) != reference.get(node)
+        if node not in geometry.down and final.get(node) != reference.get(node)
     ]
     wrong += [f"sender {s} is not a node" for s in final if not 0 <= s < geometry.n]
     checks = [
@@ -160,7 +207,9 @@ def _check_levels(network: list[Record], geometry: _Geometry) -> list[Check]:
     mismatched = [
         f"node {n['id']}: scenario {n['level']}, trace {final.get(int(n['id']))}"
         for n in geometry.nodes
-        if "level" in n and n["level"] != final.get(int(n["id"]))
+        if "level" in n
+        and int(n["id"]) not in geometry.down
+        and n["level"] != final.get(int(n["id"]))
     ]
     mismatched += [
         f"node {n['id']}: scenario {n['broadcasts']} broadcasts, trace {count.get(int(n['id']), 0)}"
@@ -251,9 +300,10 @@ def _check_ranges(network: list[Record], geometry: _Geometry, pose: _PoseTimelin
 
 
 def _check_triplets(
-    network: list[Record], geometry: _Geometry, triplets: list[dict]
+    network: list[Record], geometry: _Geometry, triplets: list[dict], lossy: bool = False
 ) -> list[Check]:
     reference = geometry.bfs()
+    advertised: dict[int, int] = {}  # the last LEVEL each node sent, as time goes on
     replies: dict[int, dict[int, int]] = defaultdict(dict)
     actuated: dict[int, dict[int, int]] = defaultdict(dict)
     phases: list[dict] = []
@@ -261,12 +311,16 @@ def _check_triplets(
     bad = []
     for r in network:
         sig = r.signals
+        if r.name == "LEVEL":
+            advertised[r.sender] = sig["Level"]
         if r.name == "LEVEL_REPLY" and sig["Level"] != UNASSIGNED_LEVEL:
             replies[sig["Phase"]][r.sender] = sig["Level"]
         elif r.name == "UGV_NB_ON":
-            phase_replies = replies.pop(sig["Phase"], {})
+            phase_replies = replies.get(sig["Phase"], {})
             b = sig["Dest"]
-            if not phase_replies or phase_replies.get(b) != min(phase_replies.values()):
+            # on a lossy channel the UGV may not have heard every reply the trace shows
+            lowest = min(phase_replies.values(), default=None)
+            if b not in phase_replies or not lossy and phase_replies[b] != lowest:
                 bad.append(f"line {r.line}: B {b} is not a lowest-level replier")
             actuated.pop(sig["Phase"], None)
             single[sig["Phase"]] = bool(sig["Beacon"])
@@ -284,10 +338,12 @@ def _check_triplets(
                 continue
             if a != NONE_ID and sent.get(a) != _F1 or c != NONE_ID and sent.get(c) != _F3:
                 bad.append(f"line {r.line}: NB_ACTUATE frames do not match A={a}, C={c}")
-            if c == NONE_ID or reference.get(c, math.inf) >= reference.get(b, math.inf):
+            # with failures levels change: C must be below B as they advertised then
+            levels = advertised if (lossy or geometry.down) else reference
+            if c == NONE_ID or levels.get(c, math.inf) >= levels.get(b, math.inf):
                 bad.append(f"line {r.line}: C {c} is not below B {b}")
             for role, node in (("A", a), ("C", c)):
-                if node != NONE_ID and node not in geometry.adjacency[b]:
+                if node != NONE_ID and node not in geometry.neighbours[b]:
                     bad.append(f"line {r.line}: {role} {node} is not a neighbour of B {b}")
     recorded = [{k: t.get(k) for k in ("A", "B", "C")} for t in triplets]
     agree = recorded == phases
@@ -312,12 +368,14 @@ def _check_lemma1(
 ) -> Check:
     bad, checked = [], 0
     for r in network:
-        if r.name != "UGV_OFF":
+        if r.name != "UGV_OFF" or r.signals["Reason"] == _RECOVERY:
             continue
         point = pose.at(r)
         checked += 1
         for role in ("NodeA", "NodeB", "NodeC"):
             node = r.signals[role]
+            if node in geometry.down:
+                continue  # a failed node: Lemma 1 holds for the triplet that actuated
             if node != NONE_ID and (point is None or not geometry.near(node, point)):
                 distance = math.inf if point is None else math.dist(point, geometry.positions[node])
                 bad.append(f"line {r.line}: {role[-1]} {node} at {distance:.2f} > r_c")
@@ -328,7 +386,9 @@ def _check_lemma1(
 
 def _check_metrics(records, network, pose: _PoseTimeline, path, summary: dict) -> Check:
     distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
-    waypoints = [path[0]] + [pose.at(r) for r in network if r.name == "UGV_OFF"]
+    waypoints = [path[0]] + [
+        pose.at(r) for r in network if r.name == "UGV_OFF" and r.signals["Reason"] != _RECOVERY
+    ]
     if any(point is None for point in waypoints):
         return Check("d, d* and R as reported", False, "a local minimum lies beyond the path")
     shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))

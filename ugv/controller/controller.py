@@ -24,6 +24,7 @@ class State(Enum):
     """Where the controller is in Algorithm 2."""
 
     REQUEST = "request"  # line 3: asking for levels
+    BACKOFF = "backoff"  # hardened: waiting before a new phase after a recovery
     WAIT_IDS = "wait_ids"  # lines 5-6: B is choosing A and C
     MOVING = "moving"  # lines 7-11
     DONE = "done"
@@ -59,6 +60,15 @@ class ControllerConfig:
     max_stuck_phases: int = 4
     frames_per_loop: int = 80
     seed: int = 1
+    # hardened mode (off: the paper's exact behaviour)
+    hardened: bool = False
+    recoveries: int = 8  # new phases after a lost triplet, a jam or no signal
+    backoff_ms: int = 60  # first wait before such a phase; doubles up to 8x
+    vanish_sets: int = 3  # an active channel reading zero everywhere this often: lost
+    repeats: int = 2  # send UGV_OFF this many times
+
+
+OFF_REASONS = {"minimum": 0, "oscillation": 1, "step_limit": 2, "recovery": 3}
 
 
 @dataclass
@@ -86,6 +96,9 @@ class UgvController:
         self.steps = 0
         self.final_b: int | None = None
         self.frames_sent: Counter[str] = Counter()
+        self.frames_received = 0  # = frames_handled + frames_ignored + sum(dropped)
+        self.frames_handled = 0
+        self.frames_ignored = 0
         self.dropped: Counter[str] = Counter()
         self.zero_readings = 0
         self.saturated_readings = 0
@@ -97,6 +110,9 @@ class UgvController:
         self._b: int | None = None
         self._b_level = UNASSIGNED_LEVEL
         self._stuck = 0
+        self._recovered = 0
+        self._vanished = 0
+        self.recoveries: Counter[str] = Counter()
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
         self._samples: dict[int, tuple[int, int, int]] = {}
@@ -128,7 +144,7 @@ class UgvController:
         self._on_timers()
 
     def wake_at(self) -> int | None:
-        if self.state in (State.REQUEST, State.WAIT_IDS):
+        if self.state in (State.REQUEST, State.WAIT_IDS, State.BACKOFF):
             return self._deadline
         return None
 
@@ -141,31 +157,48 @@ class UgvController:
             return None
 
     def _on_network_frame(self, frame: Frame) -> None:
+        self.frames_received += 1
         decoded = self._decode(frame)
         if decoded is None:
             return
         signals = decoded.signals
         phase = self._phase % 256
-        if decoded.name == "LEVEL_REPLY" and self.state is State.REQUEST:
-            if signals["Phase"] == phase:
-                self._replies[decoded.sender] = (signals["Level"], bool(signals["IsTarget"]))
-        elif decoded.name == "NB_IDS" and self.state is State.WAIT_IDS:
-            if signals["Phase"] == phase and decoded.sender == self._b:
-                self._on_triplet(signals["NodeA"], signals["NodeC"])
-        # anything else in range (level broadcasts, B's queries, ...) is not for the UGV
+        if (
+            decoded.name == "LEVEL_REPLY"
+            and self.state is State.REQUEST
+            and signals["Phase"] == phase
+        ):
+            self._replies[decoded.sender] = (signals["Level"], bool(signals["IsTarget"]))
+        elif (
+            decoded.name == "NB_IDS"
+            and self.state is State.WAIT_IDS
+            and signals["Phase"] == phase
+            and decoded.sender == self._b
+        ):
+            self._on_triplet(signals["NodeA"], signals["NodeC"])
+        else:  # level broadcasts, B's queries, late replies: heard, not for the UGV now
+            self.frames_ignored += 1
+            return
+        self.frames_handled += 1
 
     def _on_internal_frame(self, frame: Frame) -> None:
+        self.frames_received += 1
         decoded = self._decode(frame)
         if decoded is None:
             return
         if decoded.name != "ADC_SAMPLE" or decoded.sender != ADC_ID:
             self.dropped["not_for_controller"] += 1
             return
-        if self.state is not State.MOVING or self.net.millis() < self._deadline:
-            return  # not moving, or the actuators may not all be on yet
         signals = decoded.signals
-        if signals["Seq"] != self.steps % 256 or signals["Listener"] > self.config.listeners:
-            return  # taken before the last move, or from a listener we do not have
+        if (
+            self.state is not State.MOVING  # not moving
+            or self.net.millis() < self._deadline  # the actuators may not all be on yet
+            or signals["Seq"] != self.steps % 256  # taken before the last move
+            or signals["Listener"] > self.config.listeners  # a listener we do not have
+        ):
+            self.frames_ignored += 1
+            return
+        self.frames_handled += 1
         self._samples[signals["Listener"]] = (signals["Ch1"], signals["Ch2"], signals["Ch3"])
         if len(self._samples) == self.config.listeners + 1:
             samples, self._samples = self._samples, {}
@@ -180,10 +213,14 @@ class UgvController:
         self._send_net("UGV_REQUEST", Phase=self._phase % 256)
 
     def _on_timers(self) -> None:
-        if self.state is State.REQUEST and self.net.millis() >= self._deadline:
+        if self.state is State.BACKOFF and self.net.millis() >= self._deadline:
+            self._start_phase()
+        elif self.state is State.REQUEST and self.net.millis() >= self._deadline:
             self._choose_b()
         elif self.state is State.WAIT_IDS and self.net.millis() >= self._deadline:
             if self._tries >= self.config.retries:
+                if self._recover("b_silent"):
+                    return
                 self._finish(Outcome.B_SILENT)
             else:
                 self._send_nb_on()
@@ -206,7 +243,10 @@ class UgvController:
             self._finish(Outcome.REACHED)
             return
         # Lemma 1: each phase should bring a lower B; count the phases that did not
-        self._stuck = self._stuck + 1 if lowest >= self._b_level else 0
+        # (after a recovery the UGV stands where it was: no progress is owed)
+        after_recovery = bool(self.phases) and self.phases[-1].end.startswith("recovery")
+        if not after_recovery:
+            self._stuck = self._stuck + 1 if lowest >= self._b_level else 0
         self._b_level = lowest
         if self._stuck >= self.config.max_stuck_phases:
             self._finish(Outcome.STUCK)
@@ -217,7 +257,10 @@ class UgvController:
     def _send_nb_on(self) -> None:
         self.state = State.WAIT_IDS
         self._tries += 1
-        self._deadline = self.net.millis() + self.config.ids_timeout_ms
+        timeout = self.config.ids_timeout_ms
+        if self.config.hardened:  # B may ask its neighbours several times
+            timeout *= 2
+        self._deadline = self.net.millis() + timeout
         self._send_net(
             "UGV_NB_ON",
             Dest=self._b,
@@ -231,6 +274,8 @@ class UgvController:
         self.phases.append(PhaseRecord(self._phase, self._b, a, c, self._b_level))
         self._triplet = (node_a, self._b, node_c)
         if c is None and not self.config.single_beacon:
+            if self._recover("jammed"):
+                return
             self._send_off()
             self._finish(Outcome.JAMMED)
             return
@@ -240,11 +285,36 @@ class UgvController:
         self._samples = {}
         self._best_centre = float("inf")
         self._stalled = 0
+        self._vanished = 0
+
+    def _recover(self, why: str) -> bool:
+        """Hardened: end this phase, wait (exponential backoff), start a new one."""
+        if not self.config.hardened or self._recovered >= self.config.recoveries:
+            return False
+        self._recovered += 1
+        self.recoveries[why] += 1
+        if why != "b_silent":  # B never formed a triplet: no phase record to close
+            self.phases[-1].end = f"recovery:{why}"
+            self._send_off("recovery")
+        self._phase += 1
+        self._tries = 0
+        self.state = State.BACKOFF
+        wait = self.config.backoff_ms * (1 << min(3, self._recovered - 1))
+        self._deadline = self.net.millis() + wait
+        return True
 
     def _step(self, samples: dict[int, tuple[int, int, int]]) -> None:
         """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
+        if self.config.hardened:
+            listeners = range(self.config.listeners + 1)
+            dark = any(all(samples[j][k] == 0 for j in listeners) for k in self._active)
+            self._vanished = self._vanished + 1 if dark else 0
+            if self._vanished >= self.config.vanish_sets and self._recover("triplet_lost"):
+                return
         potentials = [self._potential(samples[j]) for j in range(self.config.listeners + 1)]
         if min(potentials) == max(potentials):
+            if self._recover("no_signal"):
+                return
             self._send_off()
             self._finish(Outcome.NO_SIGNAL)
             return
@@ -284,7 +354,7 @@ class UgvController:
         """Line 12: the triplet off; next phase (line 13 decides at the next request)."""
         record = self.phases[-1]
         record.end, record.step_at_minimum = reason, self.steps
-        self._send_off()
+        self._send_off(reason)
         if len(self.phases) >= self.config.max_phases:
             self._finish(Outcome.PHASE_LIMIT)
             return
@@ -292,9 +362,17 @@ class UgvController:
         self._tries = 0
         self._start_phase()
 
-    def _send_off(self) -> None:
+    def _send_off(self, reason: str = "recovery") -> None:
         a, b, c = self._triplet
-        self._send_net("UGV_OFF", Phase=self._phase % 256, NodeA=a, NodeB=b, NodeC=c)
+        for _ in range(self.config.repeats if self.config.hardened else 1):
+            self._send_net(
+                "UGV_OFF",
+                Phase=self._phase % 256,
+                NodeA=a,
+                NodeB=b,
+                NodeC=c,
+                Reason=OFF_REASONS[reason],
+            )
 
     def _finish(self, outcome: Outcome) -> None:
         self.outcome = outcome

@@ -1,0 +1,153 @@
+"""Node faults of a mission: crash, reboot, removal, at a time or at a UGV step.
+
+A fault names a node id, a role of the current triplet (``A``, ``B``, ``C``), or a
+seeded random share of the running nodes. The injector runs as an observer of the
+cooperative scheduler; every fault it applies is recorded (scenario and trace).
+"""
+
+from __future__ import annotations
+
+import random
+import re
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+from bus.trace import TraceRecorder
+from tools.network import Network
+
+KINDS = ("crash", "reboot", "remove")
+_EVENT_CODES = {"crash": 0, "reboot": 1, "remove": 2}
+_SPEC = re.compile(
+    r"^(?P<kind>crash|reboot|remove):(?P<target>\d+|[ABC]|random(?P<share>\d+(\.\d+)?)%)"
+    r"@(?:(?P<ms>\d+)ms|step(?P<step>\d+))$"
+)
+
+
+@dataclass(frozen=True)
+class NodeFault:
+    """One planned fault."""
+
+    kind: str
+    target: str  # a node id, "A", "B", "C" or "random"
+    at_ms: int | None = None
+    at_step: int | None = None
+    share: float = 0.0  # for "random": the fraction of running non-target nodes
+
+
+def parse_fault(text: str) -> NodeFault:
+    """``KIND:TARGET@WHEN``, e.g. ``crash:17@500ms``, ``remove:B@step40``,
+    ``crash:random5%@step30``, ``reboot:12@900ms``."""
+    match = _SPEC.match(text.strip())
+    if match is None:
+        raise ValueError(
+            f"bad fault {text!r}: expected KIND:TARGET@WHEN, e.g. crash:17@500ms, "
+            "remove:B@step40, crash:random5%@step30 (KIND crash|reboot|remove)"
+        )
+    share = float(match["share"]) / 100 if match["share"] else 0.0
+    target = "random" if match["share"] else match["target"]
+    at_ms = int(match["ms"]) if match["ms"] else None
+    at_step = int(match["step"]) if match["step"] else None
+    if not 0 < share <= 1 and target == "random":
+        raise ValueError(f"bad fault {text!r}: the random share must be in (0, 100]%")
+    return NodeFault(match["kind"], target, at_ms, at_step, share)
+
+
+class FaultInjector:
+    """Applies planned faults when their time or step comes."""
+
+    def __init__(
+        self,
+        network: Network,
+        faults: list[NodeFault],
+        seed: int,
+        trace: TraceRecorder | None = None,
+    ) -> None:
+        self.network = network
+        self.pending = list(faults)
+        self.applied: list[dict] = []
+        self.steps: Callable[[], int] = lambda: 0
+        self.triplet: Callable[[], dict[str, int | None]] = dict
+        self._rng = random.Random(f"{seed}:node-faults")
+        self._trace = trace
+
+    # a device of the scheduler (for faults at a time) and an observer (at a step)
+    def setup(self) -> None:
+        pass
+
+    def loop(self) -> None:
+        self()
+
+    def wake_at(self) -> int | None:
+        times = [f.at_ms for f in self.pending if f.at_ms is not None]
+        return min(times) if times else None
+
+    def __call__(self) -> None:
+        if not self.pending:
+            return
+        now, step = self.network.runtime.clock(), self.steps()
+        due = [
+            f
+            for f in self.pending
+            if (f.at_ms is not None and now >= f.at_ms)
+            or (f.at_step is not None and step >= f.at_step)
+        ]
+        for fault in due:
+            self.pending.remove(fault)
+            for node in self._resolve(fault):
+                self._apply(fault.kind, node, now, step)
+
+    def _resolve(self, fault: NodeFault) -> list[int]:
+        network = self.network
+        if fault.target in ("A", "B", "C"):
+            node = self.triplet().get(fault.target)
+            return [] if node is None else [node]
+        if fault.target == "random":
+            running = sorted(
+                n
+                for n in network.nodes
+                if n not in network.down and n not in network.deployment.targets
+            )
+            count = max(1, round(fault.share * network.deployment.n))
+            return self._rng.sample(running, min(count, len(running)))
+        node = int(fault.target)
+        if node not in network.nodes:
+            raise ValueError(f"fault on node {node}: no such node")
+        return [node]
+
+    def _apply(self, kind: str, node: int, now: int, step: int) -> None:
+        network = self.network
+        if kind == "reboot":
+            if node not in network.down:
+                network.crash(node)
+            network.reboot(node)
+        else:
+            network.crash(node)
+        self.applied.append({"kind": kind, "node": node, "at_ms": now, "at_step": step})
+        if self._trace is not None:
+            frame = network.codec.encode(
+                "SIM_EVENT", 0, Event=_EVENT_CODES[kind], Node=node, Step=min(step, 65535)
+            )
+            self._trace.event(frame.can_id, frame.data, now / 1000.0)
+
+    def to_json(self) -> dict:
+        """What was planned and what happened, for the scenario file."""
+        hals = self.network.hals.values()
+        links = [hal.link for hal in hals if getattr(hal, "link", None) is not None]
+        return {
+            "pending": [asdict(f) for f in self.pending],
+            "applied": self.applied,
+            "deliveries_lost": sum(link.lost for link in links),
+            "deliveries_duplicated": sum(link.duplicated for link in links),
+            "deliveries_reordered": sum(link.reordered for link in links),
+            "frames_missed_while_down": sum(getattr(hal, "frames_missed", 0) for hal in hals),
+        }
+
+
+def attach(network: Network, faults: list[NodeFault], seed: int) -> FaultInjector:
+    """Register an injector with the network's scheduler (time and step faults)."""
+    injector = FaultInjector(network, faults, seed, network.trace)
+    if faults:
+        scheduler = network._scheduler()
+        scheduler.add(injector)
+        scheduler.observers.append(injector)
+    return injector
