@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from dbc import MAX_NODE_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from firmware.frames import Codec, FrameError
 from firmware.hal import Hal
 from firmware.prng import XorShift32, mix_seed
@@ -19,6 +19,7 @@ INFINITE_LEVEL = UNASSIGNED_LEVEL
 F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL"})
 IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
+_FROM_UGV = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF"})
 
 
 @dataclass(frozen=True)
@@ -123,6 +124,8 @@ class NodeFirmware:
             handler = self._handlers.get(decoded.name)
             if handler is None:
                 outcome = "not_for_nodes"
+            elif not self._plausible_sender(decoded.name, decoded.sender):
+                outcome = "bad_sender"
             elif self.config.hardened and (outcome := self._screen(decoded.sender)):
                 pass
             else:
@@ -137,6 +140,13 @@ class NodeFirmware:
             self._finish_as_b()
         if self.config.hardened:
             self._soft_state_timers()
+
+    @staticmethod
+    def _plausible_sender(name: str, sender: int) -> bool:
+        """UGV frames come from the UGV's id, node frames from a node id."""
+        if name in _FROM_UGV:
+            return sender == UGV_ID
+        return 0 <= sender <= MAX_NODE_ID
 
     @property
     def settled(self) -> bool:

@@ -287,8 +287,8 @@ def summarize(rows: list[dict]) -> list[dict]:
                 float(row["density"])
             ] = float(row["distance"])
     for (beacon, listeners, _), by_density in per_seed.items():
-        if len(by_density) == len(densities):
-            total = sum(by_density.values())
+        total = sum(by_density.values())
+        if len(by_density) == len(densities) and total > 0:  # (0: started at the target)
             for density, distance in by_density.items():
                 shares[(beacon, listeners, density)].append(distance / total)
     summary = []

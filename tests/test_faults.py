@@ -1,0 +1,302 @@
+"""Faults and defences: each defence has a test that fails without it (paper mode)."""
+
+from __future__ import annotations
+
+import random
+import subprocess
+import sys
+
+import can
+import pytest
+
+from bus.factory import resolve_bus_config
+from bus.faults import ChannelFaults, LinkFaults
+from firmware.frames import Codec
+from firmware.hal import Frame
+from firmware.node import NodeConfig, NodeFirmware
+from tests.conftest import geometric_graph
+from tools.faults import parse_fault
+from tools.levels import run_levels
+from tools.navigate import run_navigation
+from ugv.controller.controller import ControllerConfig, UgvController
+from ugv.plant.deployment import random_deployment
+
+CODEC = Codec()
+
+
+def _surviving_reference(deployment, down):
+    graph = geometric_graph(deployment.positions, deployment.rc)
+    graph.remove_nodes_from(down)
+    graph.add_edges_from(("super", t) for t in deployment.targets if t not in down)
+    import networkx as nx
+
+    lengths = nx.single_source_shortest_path_length(graph, "super")
+    return [
+        None if n in down else (lengths[n] - 1 if n in lengths else None)
+        for n in range(deployment.n)
+    ]
+
+
+def test_link_fault_statistics():
+    rng = random.Random(1)
+    link = LinkFaults(ChannelFaults(loss=0.2), rng)
+    delivered = sum(len(link.deliveries(10)) for _ in range(20_000))
+    assert 0.78 < delivered / 20_000 < 0.82 and link.lost == 20_000 - delivered
+    bursty = LinkFaults(ChannelFaults(burst_enter=0.02, burst_exit=0.2), random.Random(2))
+    outcomes = [bool(bursty.deliveries(10)) for _ in range(20_000)]
+    runs = [
+        len(run) for run in "".join("x" if not ok else "." for ok in outcomes).split(".") if run
+    ]
+    assert max(runs) >= 15, "bad states lose frames in bursts"
+    odd = LinkFaults(ChannelFaults(duplicate=0.5, reorder=0.5, jitter_ms=5), random.Random(3))
+    times = [odd.deliveries(10) for _ in range(1000)]
+    assert odd.duplicated > 400 and odd.reordered > 400
+    assert all(all(10 <= t <= 10 + 5 + 25 + 6 for t in ts) for ts in times)
+    with pytest.raises(ValueError):
+        ChannelFaults(loss=1.5)
+
+
+@pytest.mark.parametrize("loss, burst", [(0.1, None), (0.2, None), (0.0, (0.05, 0.3))])
+def test_hardened_levels_converge_under_loss_where_the_paper_does_not(loss, burst):
+    faults = ChannelFaults(
+        loss=loss, **({"burst_enter": burst[0], "burst_exit": burst[1]} if burst else {})
+    )
+    paper_ok = 0
+    for seed in range(4):
+        deployment = random_deployment(80, 400, 300, density=10, seed=seed, resample=True)
+        hardened = run_levels(
+            deployment, resolve_bus_config(), "sched", seed, faults=faults, hardened=True
+        )
+        assert hardened.levels == _surviving_reference(deployment, set()), seed
+        paper = run_levels(deployment, resolve_bus_config(), "sched", seed, faults=faults)
+        paper_ok += paper.levels == _surviving_reference(deployment, set())
+    assert paper_ok < 4, "without soft state, lost frames leave wrong levels"
+
+
+def test_hardened_levels_reconverge_after_crash_removal_and_reboot():
+    deployment = random_deployment(100, 400, 300, density=10, seed=5, resample=True)
+    faults = [
+        parse_fault("crash:random5%@400ms"),
+        parse_fault("remove:3@600ms"),
+        parse_fault("reboot:11@900ms"),
+    ]
+    result = run_levels(
+        deployment,
+        resolve_bus_config(),
+        "sched",
+        5,
+        node_faults=faults,
+        faults=ChannelFaults(loss=0.05),
+        hardened=True,
+    )
+    applied = result.faults["applied"]
+    down = {e["node"] for e in applied if e["kind"] != "reboot"} - {11}
+    assert len(applied) == 7 and result.levels_match_bfs
+    expected = _surviving_reference(deployment, down)
+    assert [lvl for n, lvl in enumerate(result.levels) if n not in down] == [
+        lvl for n, lvl in enumerate(expected) if n not in down
+    ]
+    # the paper's protocol keeps stale levels (and a rebooted node never relearns)
+    paper = run_levels(deployment, resolve_bus_config(), "sched", 5, node_faults=faults)
+    assert not paper.levels_match_bfs
+
+
+def test_navigation_survives_loss_and_a_failing_triplet():
+    faults = ChannelFaults(loss=0.1)
+    plan = [parse_fault("crash:B@step20"), parse_fault("crash:random5%@step20")]
+    reached = {"hardened": 0, "paper": 0}
+    for seed in range(8):
+        deployment = random_deployment(100, 400, 300, density=10, seed=seed, resample=True)
+        hardened = run_navigation(
+            deployment,
+            resolve_bus_config(),
+            "sched",
+            seed,
+            faults=faults,
+            node_faults=plan,
+            hardened=True,
+        )
+        assert hardened.faults["applied"][0]["kind"] == "crash"
+        reached["hardened"] += hardened.reached
+        paper = run_navigation(
+            deployment, resolve_bus_config(), "sched", seed, faults=faults, node_faults=plan
+        )
+        reached["paper"] += paper.reached
+    assert reached["hardened"] == 8
+    assert reached["paper"] < 8
+
+
+def test_a_cut_off_target_ends_with_a_clear_outcome():
+    deployment = random_deployment(80, 400, 300, density=10, seed=2, resample=True)
+    target = deployment.targets[0]
+    result = run_navigation(
+        deployment,
+        resolve_bus_config(),
+        "sched",
+        2,
+        hardened=True,
+        node_faults=[parse_fault(f"remove:{target}@step5")],
+    )
+    assert not result.reached and result.outcome in ("unreachable", "jammed", "stuck", "no_signal")
+
+
+def _flood(bus_config, sender, count):
+    rogue = bus_config.open()
+    # high priority (the second-highest id type), valid, addressed to somebody else
+    frame = CODEC.encode("NB_ACTUATE", sender, Dest=32000, Frequency=0, Phase=0)
+    for _ in range(count):
+        rogue.send(can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=True))
+    return rogue
+
+
+def test_rate_limit_stops_a_babbling_node():
+    drops = {}
+    for hardened in (False, True):
+        deployment = random_deployment(40, 300, 200, density=10, seed=1, resample=True)
+        config = resolve_bus_config()
+        from tools.levels import assign_levels
+        from tools.network import build_network, default_node_config
+
+        network = build_network(
+            deployment, config, "sched", 1, default_node_config(deployment, "sched", 1, hardened)
+        )
+        babbler = next(iter(deployment.graph.adj[0]))
+        rogue = _flood(config, babbler, 500)
+        try:
+            assign_levels(network)
+        finally:
+            rogue.shutdown()
+            network.shutdown()
+        drops[hardened] = network.nodes[0].dropped["rate_limited"]
+    assert drops[False] == 0 and drops[True] >= 400
+
+
+class _Hal:
+    def __init__(self, frames):
+        self.inbox, self.sent, self.now = list(frames), [], 0
+
+    def recv(self):
+        self.now += 1
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, frame):
+        self.sent.append(frame)
+
+    def millis(self):
+        return self.now
+
+    def actuator_on(self, frequency):
+        pass
+
+    def actuator_off(self):
+        pass
+
+
+def _random_frames(rng, count, sender_pool):
+    known = [m.frame_id for m in CODEC.database.messages]
+    frames = []
+    for _ in range(count):
+        if rng.random() < 0.6:  # a known type: the decoder and handlers get exercised
+            can_id = rng.choice(known) | rng.choice(sender_pool)
+            length = CODEC.database.get_message_by_frame_id(can_id).length
+            size = length if rng.random() < 0.8 else rng.randrange(9)
+        else:
+            can_id, size = rng.randrange(1 << 29), rng.randrange(9)
+        frames.append(
+            Frame(can_id, bytes(rng.randrange(256) for _ in range(size)), rng.random() < 0.95)
+        )
+    return frames
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_fuzz_node_firmware_accounts_for_every_frame(hardened):
+    rng = random.Random(7 + hardened)
+    frames = _random_frames(rng, 12_000, [0, 1, 2, 5, 9, 32766])
+    hal = _Hal(frames)
+    node = NodeFirmware(5, False, hal, CODEC, NodeConfig(hardened=hardened, rate_per_s=1e9))
+    node.setup()
+    while hal.inbox:
+        node.loop()
+    for _ in range(10):
+        node.loop()
+    assert node.frames_received == 12_000
+    assert node.frames_handled + node.frames_ignored + sum(node.dropped.values()) == 12_000
+    assert node.frames_handled > 100 and sum(node.dropped.values()) > 1000
+
+
+def test_fuzz_ugv_controller_accounts_for_every_frame():
+    rng = random.Random(11)
+    net = _Hal(_random_frames(rng, 6_000, [1, 2, 3, 32766]))
+    internal = _Hal(_random_frames(rng, 6_000, [0, 1, 2]))
+    controller = UgvController(net, internal, CODEC, ControllerConfig(hardened=True))
+    controller.setup()
+    while net.inbox or internal.inbox:
+        controller.loop()
+    assert controller.frames_received == 12_000
+    total = controller.frames_handled + controller.frames_ignored + sum(controller.dropped.values())
+    assert total == 12_000
+
+
+def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
+    trace, scenario = tmp_path / "f.log", tmp_path / "f.json"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "navigate",
+            "--nodes",
+            "80",
+            "--area",
+            "400x300",
+            "--resample",
+            "--hardened",
+            "--loss",
+            "0.05",
+            "--fail",
+            "crash:B@step10",
+            "--trace",
+            str(trace),
+            "--scenario-out",
+            str(scenario),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    import json
+
+    document = json.loads(scenario.read_text())
+    assert document["faults"]["channel"]["loss"] == 0.05
+    assert document["faults"]["applied"][0]["kind"] == "crash"
+    assert " sim 01700000#" in trace.read_text()
+    verified = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "trace",
+            "verify",
+            str(trace),
+            "--scenario",
+            str(scenario),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert verified.returncode == 0, verified.stdout
+
+
+@pytest.mark.parametrize(
+    "spec", ["crash:17", "explode:3@5ms", "crash:random0%@5ms", "crash:Q@step3"]
+)
+def test_bad_fault_specs_are_one_line_errors(spec):
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.cli", "levels", "--nodes", "20", "--fail", spec],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
