@@ -281,6 +281,10 @@ class CooperativeScheduler:
         self._entries.append(_Entry(device, hals))
         return index
 
+    def replace(self, index: int, device: Device) -> None:
+        """Flash another firmware image into a registered device (before it starts)."""
+        self._entries[index].device = device
+
     def power_off(self, index: int) -> None:
         """A device stops: no loop, no reception (a crash or a removal)."""
         entry = self._entries[index]

@@ -14,10 +14,11 @@ from dbc import MAX_NODE_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from firmware.frames import Codec, FrameError
 from firmware.hal import Hal
 from firmware.prng import XorShift32, mix_seed
+from firmware.secoc import Authenticator
 
 INFINITE_LEVEL = UNASSIGNED_LEVEL
 F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C
-ALGORITHM_1 = frozenset({"LEVEL"})
+ALGORITHM_1 = frozenset({"LEVEL", "LEVEL_AUTH"})
 IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
 _FROM_UGV = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF"})
 
@@ -45,6 +46,7 @@ class NodeConfig:
     max_level: int = 250  # counting up past this means "no route": unassigned
     rate_per_s: float = 200.0  # per-sender token bucket: sustained frames per second
     rate_burst: int = 12  # ... and the burst it tolerates
+    auth_key: bytes | None = None  # authenticated mode: the deployment's SecOC master key
     query_rounds: int = 3  # as B: ask again while no lower-level neighbour answered
     repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
 
@@ -81,6 +83,7 @@ class NodeFirmware:
         self.actuating: int | None = None
         self._last_change_ms = 0
         self._rng = XorShift32(mix_seed(config.seed, node_id))
+        self._auth = Authenticator(config.auth_key) if config.auth_key else None
         # state while acting as B: phase, reply deadline, replies (neighbour -> level)
         self._b_phase: int | None = None
         self._b_deadline = 0
@@ -175,7 +178,9 @@ class NodeFirmware:
         return sum(n for name, n in self.sent_by_type.items() if name not in ALGORITHM_1)
 
     # -- Algorithm 1 -------------------------------------------------------------------
-    def _on_level(self, sender: int, signals: dict[str, int]) -> str | None:
+    def _on_level(self, sender: int, signals: dict[str, int], verified: bool = False) -> str | None:
+        if self._auth is not None and not verified:
+            return "unauthenticated"
         received = signals["Level"]
         if self.config.hardened:
             self._table[sender] = (received, self.hal.millis())
@@ -187,8 +192,27 @@ class NodeFirmware:
     def _set_level(self, level: int) -> None:
         self.level = level
         self._last_change_ms = self.hal.millis()
-        self._send("LEVEL", Level=level)
+        self._broadcast_level()
+
+    def _broadcast_level(self) -> None:
+        if self._auth is None:
+            self._send("LEVEL", Level=self.level)
+        else:
+            fresh = Authenticator.freshness(self.hal.millis())
+            mac = self._auth.mac("LEVEL_AUTH", self.node_id, (self.level, fresh), 32)
+            self._send("LEVEL_AUTH", Level=self.level, Fresh=fresh, Mac=mac)
         self.broadcasts += 1
+
+    def _on_level_auth(self, sender: int, signals: dict[str, int]) -> str | None:
+        if self._auth is None:
+            return IGNORED  # not in authenticated mode: nothing to check it with
+        level, fresh = signals["Level"], signals["Fresh"]
+        if not self._auth.verify("LEVEL_AUTH", sender, (level, fresh), signals["Mac"], 32):
+            return "bad_mac"
+        late = self._auth.fresh(sender, fresh, level, self.hal.millis())
+        if late is not None:
+            return late
+        return self._on_level(sender, {"Level": level}, verified=True)
 
     # -- hardened mode: soft-state levels, rate limits ---------------------------------
     def _screen(self, sender: int) -> str | None:
@@ -239,8 +263,7 @@ class NodeFirmware:
             self._broadcast_due = None
             self._last_broadcast = now
             if self.level != INFINITE_LEVEL:
-                self._send("LEVEL", Level=self.level)
-                self.broadcasts += 1
+                self._broadcast_level()
 
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -252,13 +275,19 @@ class NodeFirmware:
             and signals["Phase"] != self._act_phase
         ):
             self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
-        self._send(
-            "LEVEL_REPLY",
-            Dest=UGV_ID,
-            Phase=signals["Phase"],
-            Level=self.level,
-            IsTarget=int(self.is_target),
-        )
+        phase, target = signals["Phase"], int(self.is_target)
+        if self._auth is None:
+            self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
+        else:
+            mac = self._auth.mac("LEVEL_REPLY_AUTH", self.node_id, (phase, self.level, target), 23)
+            self._send(
+                "LEVEL_REPLY_AUTH",
+                Dest=UGV_ID,
+                Phase=phase,
+                Level=self.level,
+                IsTarget=target,
+                Mac=mac,
+            )
         return None
 
     def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -288,14 +317,33 @@ class NodeFirmware:
     def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
         if self.level == INFINITE_LEVEL:
             return IGNORED  # a node without a level cannot help B
-        self._send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
+        phase = signals["Phase"]
+        if self._auth is None:
+            self._send("NB_REPLY", Dest=sender, Phase=phase, Level=self.level)
+        else:
+            mac = self._auth.mac("NB_REPLY_AUTH", self.node_id, (sender, phase, self.level), 24)
+            self._send("NB_REPLY_AUTH", Dest=sender, Phase=phase, Level=self.level, Mac=mac)
         return None
 
-    def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> str | None:
+    def _on_nb_reply(
+        self, sender: int, signals: dict[str, int], verified: bool = False
+    ) -> str | None:
         if signals["Dest"] != self.node_id or signals["Phase"] != self._b_phase:
             return IGNORED
+        if self._auth is not None and not verified:
+            return "unauthenticated"
         self._b_replies[sender] = signals["Level"]
         return None
+
+    def _on_nb_reply_auth(self, sender: int, signals: dict[str, int]) -> str | None:
+        if self._auth is None:
+            return IGNORED
+        values = (signals["Dest"], signals["Phase"], signals["Level"])
+        if signals["Dest"] == self.node_id and not self._auth.verify(
+            "NB_REPLY_AUTH", sender, values, signals["Mac"], 24
+        ):
+            return "bad_mac"
+        return self._on_nb_reply(sender, signals, verified=True)
 
     def _finish_as_b(self) -> None:
         """Lines 23-25: choose C (lower level) and A (another neighbour), switch on.
@@ -378,4 +426,7 @@ class NodeFirmware:
         "UGV_OFF": _on_off,
         "LEVEL_REPLY": _on_ugv_only,
         "NB_IDS": _on_ugv_only,
+        "LEVEL_AUTH": _on_level_auth,
+        "NB_REPLY_AUTH": _on_nb_reply_auth,
+        "LEVEL_REPLY_AUTH": _on_ugv_only,
     }

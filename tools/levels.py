@@ -15,6 +15,7 @@ from bus.trace import TraceRecorder
 from firmware.node import INFINITE_LEVEL, NodeConfig
 from tools.faults import NodeFault, attach
 from tools.network import Network, build_network, default_node_config
+from tools.security import Attack, deployment_key, install, with_sinkholes
 from ugv.plant.deployment import Deployment
 
 
@@ -78,7 +79,8 @@ def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[b
     runtime = network.runtime
     deadline = runtime.clock() + time_limit_ms
     until = None
-    if any(node.config.hardened for node in nodes):
+    # soft state never goes quiet, nor does an attacker: wait for settled levels instead
+    if network.hostile or network.extra_buses or any(node.config.hardened for node in nodes):
         checked = [-1]
         not_before = runtime.clock() + settle  # a fault just now shows up only later
 
@@ -86,13 +88,14 @@ def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[b
             if runtime.clock() == checked[0] or runtime.clock() < not_before:
                 return False
             checked[0] = runtime.clock()
-            return all(network.nodes[n].settled for n in network.nodes if n not in network.down)
+            gone = network.down | network.hostile
+            return all(network.nodes[n].settled for n in network.nodes if n not in gone)
 
         until = settled
     start = time.perf_counter()
     outcome = runtime.run(until, deadline)
     wall_s = time.perf_counter() - start
-    live = [network.nodes[n] for n in network.nodes if n not in network.down]
+    live = [network.nodes[n] for n in network.nodes if n not in network.down | network.hostile]
     if outcome.finished and not all(node.settled for node in live):
         return False, "quiet, but some levels are not settled", wall_s
     return outcome.finished, outcome.reason, wall_s
@@ -108,18 +111,27 @@ def run_levels(
     faults: ChannelFaults | None = None,
     node_faults: list[NodeFault] | None = None,
     hardened: bool = False,
+    attacks: list[Attack] | None = None,
+    auth: bool = False,
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
-    graph that survived, when nodes fail)."""
+    graph that survived, when nodes fail; attackers' nodes are not part of it)."""
     trace = TraceRecorder(trace_path) if trace_path else None
-    node_config = node_config or default_node_config(deployment, runtime, seed, hardened)
+    deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
+    node_config = node_config or default_node_config(
+        deployment, runtime, seed, hardened, deployment_key(seed) if auth else None
+    )
     network = build_network(
         deployment, bus_config, runtime, seed, node_config, trace=trace, faults=faults
     )
     try:
+        install(network, list(attacks or []), sinkholes)
         injector = attach(network, list(node_faults or []), seed)
         finished, reason, wall_s = assign_levels(network)
-        while finished and injector.wake_at() is not None:  # faults still to come
+        seen = 0
+        # faults still to come, or applied while levels were settling: settle again
+        while finished and (injector.wake_at() is not None or len(injector.applied) > seen):
+            seen = len(injector.applied)
             more = assign_levels(network)
             finished, reason, wall_s = more[0], more[1], wall_s + more[2]
         result = levels_result(network, finished, reason, wall_s, runtime, seed)
@@ -137,7 +149,7 @@ def levels_result(
     reference = bfs_levels(deployment, network.surviving_graph())
     firmware = [network.nodes[i] for i in range(deployment.n)]
     levels = [None if fw.level == INFINITE_LEVEL else fw.level for fw in firmware]
-    alive = [i for i in range(deployment.n) if i not in network.down]
+    alive = [i for i in range(deployment.n) if i not in network.down | network.hostile]
     mismatches = sum(levels[i] != reference.get(i) for i in alive)
     broadcasts = [fw.broadcasts for fw in firmware]
     dropped: Counter[str] = Counter()

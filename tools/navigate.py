@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import can
@@ -19,6 +19,7 @@ from dbc import UGV_ID
 from tools.faults import NodeFault, attach
 from tools.levels import LevelsResult, assign_levels, levels_result
 from tools.network import Network, build_network, default_node_config
+from tools.security import Attack, deployment_key, install, with_sinkholes
 from ugv.adc import AdcSpec
 from ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from ugv.plant.deployment import Deployment
@@ -63,6 +64,7 @@ class NavigationResult:
     alg2_messages_per_node: dict[str, float]
     frequency_conflicts: int
     actuators_on_at_end: int
+    hijacked: bool
     zero_readings: int
     saturated_readings: int
     start: tuple[float, float]
@@ -83,7 +85,7 @@ class NavigationResult:
             "reached outcome phases steps distance shortest R straight lemma1_violations "
             "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
             "frequency_conflicts "
-            "actuators_on_at_end "
+            "actuators_on_at_end hijacked "
             "zero_readings saturated_readings start end target wall_s"
         ).split()
         data = {key: getattr(self, key) for key in keys}
@@ -156,6 +158,8 @@ def run_navigation(
     faults: ChannelFaults | None = None,
     node_faults: list[NodeFault] | None = None,
     hardened: bool = False,
+    attacks: list[Attack] | None = None,
+    auth: bool = False,
 ) -> NavigationResult:
     """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck).
 
@@ -165,7 +169,9 @@ def run_navigation(
     """
     params = params or NavigationParams()
     trace = TraceRecorder(trace_path) if trace_path else None
-    node_config = default_node_config(deployment, runtime, seed, hardened)
+    deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
+    key = deployment_key(seed) if auth else None
+    node_config = default_node_config(deployment, runtime, seed, hardened, key)
     network = build_network(
         deployment,
         bus_config,
@@ -180,6 +186,7 @@ def run_navigation(
     try:
         time_faults = [f for f in node_faults or [] if f.at_step is None]
         step_faults = [f for f in node_faults or [] if f.at_step is not None]
+        install(network, list(attacks or []), sinkholes)
         injector = attach(network, time_faults + step_faults, seed)
         finished, reason, levels_wall = assign_levels(network)
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
@@ -249,10 +256,10 @@ def _attach_ugv(
     codec = network.codec
     net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
     controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")
-    hardened = any(node.config.hardened for node in network.nodes.values())
-    controller = UgvController(
-        net_hal, controller_hal, codec, controller_config(params, runtime, seed, hardened)
-    )
+    legit = [network.nodes[n] for n in network.nodes if n not in network.hostile]
+    config = controller_config(params, runtime, seed, any(n.config.hardened for n in legit))
+    config = replace(config, auth_key=legit[0].config.auth_key)
+    controller = UgvController(net_hal, controller_hal, codec, config)
     rng = np.random.default_rng([seed, 0xADC])
     adc_hal = rt.hal(adc_bus, "adc", "internal")
     period = params.adc_period_ms if runtime == "sched" else max(params.adc_period_ms, 20)
@@ -345,6 +352,7 @@ def _result(
         alg2_messages_per_node={"mean": sum(alg2) / len(alg2), "max": float(max(alg2))},
         frequency_conflicts=plant.frequency_conflicts,
         actuators_on_at_end=len(plant.actuators),
+        hijacked=controller.final_b in network.hostile,
         zero_readings=controller.zero_readings,
         saturated_readings=controller.saturated_readings,
         start=(float(start[0]), float(start[1])),

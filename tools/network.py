@@ -30,6 +30,8 @@ class Network:
     extra_hals: list[BusHal] = field(default_factory=list)  # the UGV's, once attached
     entries: dict[int, int] = field(default_factory=dict)  # node id -> runtime entry
     down: set[int] = field(default_factory=set)  # crashed or removed nodes
+    hostile: set[int] = field(default_factory=set)  # attackers' nodes, not of the network
+    extra_buses: list = field(default_factory=list)  # attackers' own radios
 
     def crash(self, node: int) -> None:
         """The node stops (power loss): no loop, no radio, actuator off."""
@@ -50,7 +52,7 @@ class Network:
     def surviving_graph(self):
         """The unit-disk graph without the nodes that are down."""
         graph = self.deployment.graph.copy()
-        graph.remove_nodes_from(self.down)
+        graph.remove_nodes_from(self.down | self.hostile)
         return graph
 
     def _scheduler(self) -> CooperativeScheduler:
@@ -63,6 +65,8 @@ class Network:
         self.runtime.stop()
         if self.trace is not None:
             self.trace.close()
+        for bus in self.extra_buses:
+            bus.shutdown()
         self.medium.shutdown()
 
     def frames_sent(self) -> int:
@@ -84,12 +88,20 @@ def make_runtime(
 
 
 def default_node_config(
-    deployment: Deployment, runtime: str, seed: int = 1, hardened: bool = False
+    deployment: Deployment,
+    runtime: str,
+    seed: int = 1,
+    hardened: bool = False,
+    auth_key: bytes | None = None,
 ) -> NodeConfig:
     """Node tunables for a runtime (on the wall clock a hop takes longer) and mode."""
     if runtime == "sched":
         return NodeConfig(
-            d_estimate=deployment.d_estimate(), hop_ms=10, seed=seed, hardened=hardened
+            d_estimate=deployment.d_estimate(),
+            hop_ms=10,
+            seed=seed,
+            hardened=hardened,
+            auth_key=auth_key,
         )
     return NodeConfig(
         d_estimate=deployment.d_estimate(),
@@ -97,6 +109,7 @@ def default_node_config(
         query_window_ms=250,
         seed=seed,
         hardened=hardened,
+        auth_key=auth_key,
     )
 
 

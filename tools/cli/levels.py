@@ -10,6 +10,7 @@ from tools.cli.options import (
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
+    attacks_from_args,
     bus_config_from_args,
     deployment_from_args,
     faults_from_args,
@@ -43,6 +44,8 @@ def run(args: argparse.Namespace) -> int:
         faults=channel,
         node_faults=node_faults,
         hardened=args.hardened,
+        attacks=attacks_from_args(args),
+        auth=args.auth,
     )
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))

@@ -10,6 +10,7 @@ from bus.faults import ChannelFaults
 from bus.trace import check_trace_path
 from tools.faults import NodeFault, parse_fault
 from tools.network import RUNTIMES
+from tools.security import Attack, parse_attack
 from ugv.plant.deployment import (
     DEFAULT_AREA,
     DEFAULT_NODES,
@@ -108,6 +109,21 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="soft-state levels, rate limits (default: the paper's protocol)",
     )
+    group.add_argument(
+        "--attack",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="sinkhole@X,Y (a fake target) or replay:NODE (repeatable)",
+    )
+    group.add_argument(
+        "--auth", action="store_true", help="authenticated levels (SecOC-style MAC, freshness)"
+    )
+
+
+def attacks_from_args(args: argparse.Namespace) -> list[Attack]:
+    """The attacks the options describe."""
+    return [parse_attack(text) for text in args.attack]
 
 
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:

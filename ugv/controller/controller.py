@@ -15,6 +15,7 @@ from dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from firmware.frames import Codec, FrameError
 from firmware.hal import Frame, Hal
 from firmware.prng import XorShift32, mix_seed
+from firmware.secoc import Authenticator
 from ugv.adc import AdcSpec
 
 F1, F2, F3 = 0, 1, 2
@@ -66,6 +67,7 @@ class ControllerConfig:
     backoff_ms: int = 60  # first wait before such a phase; doubles up to 8x
     vanish_sets: int = 3  # an active channel reading zero everywhere this often: lost
     repeats: int = 2  # send UGV_OFF this many times
+    auth_key: bytes | None = None  # authenticated mode: accept only LEVEL_REPLY_AUTH
 
 
 OFF_REASONS = {"minimum": 0, "oscillation": 1, "step_limit": 2, "recovery": 3}
@@ -103,6 +105,7 @@ class UgvController:
         self.zero_readings = 0
         self.saturated_readings = 0
         self._rng = XorShift32(mix_seed(config.seed, UGV_ID))
+        self._auth = Authenticator(config.auth_key) if config.auth_key else None
         self._phase = 0
         self._deadline = 0
         self._tries = 0
@@ -163,11 +166,16 @@ class UgvController:
             return
         signals = decoded.signals
         phase = self._phase % 256
-        if (
-            decoded.name == "LEVEL_REPLY"
-            and self.state is State.REQUEST
-            and signals["Phase"] == phase
-        ):
+        replies = ("LEVEL_REPLY", "LEVEL_REPLY_AUTH")
+        if decoded.name in replies and self._auth is not None:
+            why = self._authenticate(decoded.name, decoded.sender, signals)
+            if why is not None:
+                self.dropped[why] += 1
+                return
+        elif decoded.name == "LEVEL_REPLY_AUTH":  # not in authenticated mode: cannot check
+            self.frames_ignored += 1
+            return
+        if decoded.name in replies and self.state is State.REQUEST and signals["Phase"] == phase:
             self._replies[decoded.sender] = (signals["Level"], bool(signals["IsTarget"]))
         elif (
             decoded.name == "NB_IDS"
@@ -180,6 +188,15 @@ class UgvController:
             self.frames_ignored += 1
             return
         self.frames_handled += 1
+
+    def _authenticate(self, name: str, sender: int, signals: dict[str, int]) -> str | None:
+        """Authenticated mode: only a reply with a good MAC may carry a level."""
+        if name == "LEVEL_REPLY":
+            return "unauthenticated"
+        values = (signals["Phase"], signals["Level"], signals["IsTarget"])
+        if not self._auth.verify("LEVEL_REPLY_AUTH", sender, values, signals["Mac"], 23):
+            return "bad_mac"
+        return None
 
     def _on_internal_frame(self, frame: Frame) -> None:
         self.frames_received += 1

@@ -1,0 +1,85 @@
+"""Hostile firmware for the security tests: what an attacker's node would run.
+
+``Sinkhole``: advertises level 0 and claims to be a target, without being one and
+without the deployment's key. ``Replayer``: sits next to a victim node, records its
+level broadcasts and plays them back later, unchanged (so after the victim dies its
+neighbours keep hearing it: a "zombie" route).
+"""
+
+from __future__ import annotations
+
+from dbc import UGV_ID
+from firmware.frames import Codec, FrameError
+from firmware.hal import Frame, Hal
+
+FAKE_MAC = 0x2A
+
+
+class Sinkhole:
+    """A node that says it is a target."""
+
+    def __init__(self, node_id: int, hal: Hal, codec: Codec, period_ms: int = 50) -> None:
+        self.node_id, self.hal, self.codec, self.period_ms = node_id, hal, codec, period_ms
+        self.frames_sent = 0
+        self._next = 0
+
+    def setup(self) -> None:
+        self._next = self.hal.millis()
+
+    def loop(self) -> None:
+        while (frame := self.hal.recv()) is not None:
+            try:
+                decoded = self.codec.decode(frame)
+            except FrameError:
+                continue
+            phase = decoded.signals.get("Phase", 0)
+            if decoded.name == "UGV_REQUEST":
+                self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=0, IsTarget=1)
+                self._send(
+                    "LEVEL_REPLY_AUTH", Dest=UGV_ID, Phase=phase, Level=0, IsTarget=1, Mac=FAKE_MAC
+                )
+            elif decoded.name == "NB_QUERY":
+                self._send("NB_REPLY", Dest=decoded.sender, Phase=phase, Level=0)
+                self._send("NB_REPLY_AUTH", Dest=decoded.sender, Phase=phase, Level=0, Mac=FAKE_MAC)
+        if self.hal.millis() >= self._next:
+            self._next = self.hal.millis() + self.period_ms
+            self._send("LEVEL", Level=0)
+            fresh = (self.hal.millis() // 8) & 0xFFFF
+            self._send("LEVEL_AUTH", Level=0, Fresh=fresh, Mac=FAKE_MAC)
+
+    def wake_at(self) -> int | None:
+        return self._next
+
+    def _send(self, name: str, **signals: int) -> None:
+        self.hal.send(self.codec.encode(name, self.node_id, **signals))
+        self.frames_sent += 1
+
+
+class Replayer:
+    """Records the level broadcasts it overhears and replays each ``delay_ms`` later."""
+
+    def __init__(self, hal: Hal, codec: Codec, delay_ms: int = 1000) -> None:
+        self.hal, self.codec, self.delay_ms = hal, codec, delay_ms
+        self.frames_sent = 0
+        self._queue: list[tuple[int, Frame]] = []
+
+    def setup(self) -> None:
+        pass
+
+    def loop(self) -> None:
+        while (frame := self.hal.recv()) is not None:
+            try:
+                decoded = self.codec.decode(frame)
+            except FrameError:
+                continue
+            if decoded.name in ("LEVEL", "LEVEL_AUTH"):
+                self._queue.append((self.hal.millis() + self.delay_ms, frame))
+        now = self.hal.millis()
+        while self._queue and self._queue[0][0] <= now:
+            _, frame = self._queue.pop(0)
+            self.hal.send(frame)
+            self.frames_sent += 1
+            self._queue.append((now + self.delay_ms, frame))  # and again, for ever
+
+    def wake_at(self) -> int | None:
+        return self._queue[0][0] if self._queue else None

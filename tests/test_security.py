@@ -1,0 +1,85 @@
+"""Security: a sinkhole drags the UGV; a replayer keeps a dead node alive; the
+authenticated mode (truncated MAC + freshness) stops both, in every run."""
+
+from __future__ import annotations
+
+import pytest
+
+from bus.factory import resolve_bus_config
+from firmware.secoc import Authenticator
+from tools.faults import parse_fault
+from tools.levels import bfs_levels, run_levels
+from tools.navigate import run_navigation
+from tools.security import deployment_key, parse_attack
+from ugv.plant.deployment import random_deployment
+
+
+def test_macs_and_freshness():
+    auth = Authenticator(deployment_key(1))
+    mac = auth.mac("LEVEL_AUTH", 7, (3, 100), 32)
+    assert auth.verify("LEVEL_AUTH", 7, (3, 100), mac, 32)
+    assert not auth.verify("LEVEL_AUTH", 8, (3, 100), mac, 32)  # another sender's key
+    assert not auth.verify("LEVEL_AUTH", 7, (2, 100), mac, 32)
+    outsider = Authenticator(deployment_key(2))
+    assert not auth.verify(
+        "LEVEL_AUTH", 7, (3, 100), outsider.mac("LEVEL_AUTH", 7, (3, 100), 32), 32
+    )
+    now = 8_000
+    fresh = Authenticator.freshness(now)
+    assert auth.fresh(7, fresh, 3, now) is None
+    assert auth.fresh(7, fresh, 3, now + 5) == "stale"  # the same frame again
+    assert auth.fresh(7, Authenticator.freshness(now - 1_000), 2, now) == "stale"  # too old
+    assert auth.fresh(7, Authenticator.freshness(now + 500), 2, now) == "future"
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_sinkhole_drags_the_ugv_unless_levels_are_authenticated(seed):
+    deployment = random_deployment(100, 400, 300, density=10, seed=seed, resample=True)
+    attack = [parse_attack("sinkhole@200,150")]
+    paper = run_navigation(deployment, resolve_bus_config(), "sched", seed, attacks=attack)
+    assert paper.hijacked and paper.target not in deployment.targets
+    assert not paper.levels.levels_match_bfs
+    secure = run_navigation(
+        deployment, resolve_bus_config(), "sched", seed, attacks=attack, auth=True
+    )
+    assert secure.reached and not secure.hijacked and secure.target in deployment.targets
+    assert secure.levels.levels_match_bfs
+    assert secure.levels.dropped["bad_mac"] > 0 and secure.levels.dropped["unauthenticated"] > 0
+
+
+def _critical_node(deployment):
+    """A node whose death changes other nodes' levels (from geometry, in the test)."""
+    before = bfs_levels(deployment)
+    for node in sorted(before, key=before.get):
+        if node in deployment.targets:
+            continue
+        graph = deployment.graph.copy()
+        graph.remove_node(node)
+        after = bfs_levels(deployment, graph)
+        if any(after.get(n) != before[n] for n in before if n != node):
+            return node
+    pytest.skip("no critical node in this field")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_replayed_frames_keep_a_dead_node_alive_unless_authenticated(seed):
+    deployment = random_deployment(100, 400, 300, density=10, seed=seed, resample=True)
+    victim = _critical_node(deployment)
+    kwargs = {
+        "hardened": True,
+        "attacks": [parse_attack(f"replay:{victim}")],
+        "node_faults": [parse_fault(f"crash:{victim}@1500ms")],
+    }
+    honest = run_levels(
+        deployment,
+        resolve_bus_config(),
+        "sched",
+        seed,
+        hardened=True,
+        node_faults=kwargs["node_faults"],
+    )
+    assert honest.levels_match_bfs  # without the attacker, soft state forgets the dead node
+    attacked = run_levels(deployment, resolve_bus_config(), "sched", seed, **kwargs)
+    assert not attacked.levels_match_bfs
+    secure = run_levels(deployment, resolve_bus_config(), "sched", seed, auth=True, **kwargs)
+    assert secure.levels_match_bfs and secure.dropped["stale"] > 0
