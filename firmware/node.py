@@ -43,7 +43,7 @@ class NodeConfig:
     refresh_ms: int = 200  # soft state: re-advertise the level this often (+ jitter)
     expiry_refreshes: int = 6  # forget a neighbour not heard for this many refreshes
     min_gap_ms: int = 15  # at most one own LEVEL per this many ms
-    max_level: int = 250  # counting up past this means "no route": unassigned
+    max_level: int = 250  # counting up past this (or 3 D) means "no route": unassigned
     rate_per_s: float = 200.0  # per-sender token bucket: sustained frames per second
     rate_burst: int = 12  # ... and the burst it tolerates
     auth_key: bytes | None = None  # authenticated mode: the deployment's SecOC master key
@@ -241,7 +241,7 @@ class NodeFirmware:
         else:
             live = [level for level, _ in self._table.values() if level != INFINITE_LEVEL]
             level = min(live) + 1 if live else INFINITE_LEVEL
-            if level > self.config.max_level:
+            if level > min(self.config.max_level, 3 * self.config.d_estimate):
                 level = INFINITE_LEVEL
         if level != self.level:
             self.level = level

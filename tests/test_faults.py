@@ -137,7 +137,7 @@ def test_a_cut_off_target_ends_with_a_clear_outcome():
         hardened=True,
         node_faults=[parse_fault(f"remove:{target}@step5")],
     )
-    assert not result.reached and result.outcome in ("unreachable", "jammed", "stuck", "no_signal")
+    assert not result.reached and result.outcome == "unreachable"
 
 
 def _flood(bus_config, sender, count):

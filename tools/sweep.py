@@ -21,8 +21,11 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bus.factory import resolve_bus_config
+from bus.faults import ChannelFaults
+from tools.faults import parse_fault
 from tools.levels import bfs_levels, run_levels
 from tools.navigate import NavigationParams, default_start, run_navigation
+from tools.security import parse_attack
 from ugv.plant.deployment import Deployment, random_deployment
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
@@ -45,6 +48,27 @@ FIELDS = {
         "messages_per_node_all",
         "messages_max",
         "levels_match_bfs",
+        "wall_s",
+    ],
+    "faults": [
+        "key",
+        "experiment",
+        "seed",
+        "loss",
+        "fail",
+        "attack",
+        "mode",
+        "reached",
+        "hijacked",
+        "outcome",
+        "phases",
+        "steps",
+        "R",
+        "frames",
+        "levels_match_bfs",
+        "levels_ms",
+        "lemma1_violations",
+        "recoveries",
         "wall_s",
     ],
     "fig5": [
@@ -80,13 +104,53 @@ class Trial:
     listeners: int = 0
     beacon: str = "triplet"
     base_density: float = 0.0  # fig5: the sparsest density, fixing topology and start
+    loss: float = 0.0  # faults: loss per delivery
+    fail: float = 0.0  # faults: share of nodes crashing mid-mission (with the current B)
+    attack: str = "none"  # faults: "none" or "sinkhole"
+    mode: str = "paper"  # faults: "paper", "hardened" or "secure" (hardened + auth)
 
     @property
     def key(self) -> str:
         """A unique, stable name: the resume key."""
-        return (
+        key = (
             f"{self.experiment}|d={self.density:g}|s={self.seed}|L={self.listeners}|b={self.beacon}"
         )
+        if self.experiment == "faults":
+            key += f"|loss={self.loss:g}|fail={self.fail:g}|atk={self.attack}|mode={self.mode}"
+        return key
+
+
+MODES = ("paper", "hardened", "secure")
+
+
+def plan_faults(
+    losses: Iterable[float] = (0.0, 0.1, 0.2),
+    fails: Iterable[float] = (0.0, 0.05),
+    attacks: Iterable[str] = ("none", "sinkhole"),
+    modes: Iterable[str] = MODES,
+    trials: int = 10,
+    seed: int = 0,
+) -> list[Trial]:
+    """The faults sweep: loss x failed nodes x attack x protocol mode x seeds."""
+    if trials < 1:
+        raise ValueError("trials must be at least 1")
+    for mode in modes:
+        if mode not in MODES:
+            raise ValueError(f"unknown mode {mode!r}; choose from {', '.join(MODES)}")
+    for attack in attacks:
+        if attack not in ("none", "sinkhole"):
+            raise ValueError(f"unknown attack {attack!r}: none or sinkhole")
+    return [
+        Trial("faults", DEFAULT_FAULT_DENSITY, s, 8, "triplet", 0.0, loss, fail, attack, mode)
+        for loss in losses
+        for fail in fails
+        for attack in attacks
+        for mode in modes
+        for s in range(seed, seed + trials)
+    ]
+
+
+DEFAULT_FAULT_DENSITY = 10.0
 
 
 def plan(
@@ -126,6 +190,8 @@ def plan(
 
 def run_trial(trial: Trial) -> dict:
     """Run one trial (in whatever process the executor chose) and return its CSV row."""
+    if trial.experiment == "faults":
+        return _run_fault_trial(trial)
     if trial.experiment == "fig4":
         # sparse random fields are rarely connected: count the nodes that can reach a target
         deployment = random_deployment(NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed)
@@ -176,6 +242,55 @@ def run_trial(trial: Trial) -> dict:
         "straight": result.straight,
         "lemma1_violations": result.lemma1_violations,
         "frames": result.frames,
+        "wall_s": result.wall_s,
+    }
+
+
+def _run_fault_trial(trial: Trial) -> dict:
+    deployment = random_deployment(
+        NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed, resample=True
+    )
+    node_faults = []
+    if trial.fail:
+        node_faults = [
+            parse_fault("crash:B@step20"),
+            parse_fault(f"crash:random{100 * trial.fail:g}%@step20"),
+        ]
+    attacks = (
+        [parse_attack(f"sinkhole@{WIDTH / 2:g},{HEIGHT / 2:g}")]
+        if trial.attack == "sinkhole"
+        else []
+    )
+    result = run_navigation(
+        deployment,
+        resolve_bus_config("radio"),
+        "sched",
+        trial.seed,
+        faults=ChannelFaults(loss=trial.loss),
+        node_faults=node_faults,
+        hardened=trial.mode != "paper",
+        attacks=attacks,
+        auth=trial.mode == "secure",
+    )
+    return {
+        "key": trial.key,
+        "experiment": "faults",
+        "seed": trial.seed,
+        "loss": trial.loss,
+        "fail": trial.fail,
+        "attack": trial.attack,
+        "mode": trial.mode,
+        "reached": result.reached and not result.hijacked,
+        "hijacked": result.hijacked,
+        "outcome": result.outcome,
+        "phases": result.phases,
+        "steps": result.steps,
+        "R": result.R,
+        "frames": result.frames,
+        "levels_match_bfs": result.levels.levels_match_bfs,
+        "levels_ms": result.levels.clock_ms,
+        "lemma1_violations": result.lemma1_violations,
+        "recoveries": sum(1 for t in result.triplets if t["end"].startswith("recovery")),
         "wall_s": result.wall_s,
     }
 
@@ -259,6 +374,8 @@ def summarize(rows: list[dict]) -> list[dict]:
     beacon, listeners and density (fig5)."""
     if not rows:
         return []
+    if rows[0]["experiment"] == "faults":
+        return _summarize_faults(rows)
     if rows[0]["experiment"] == "fig4":
         groups: dict[tuple, list[float]] = defaultdict(list)
         for row in rows:
@@ -312,6 +429,42 @@ def summarize(rows: list[dict]) -> list[dict]:
     return summary
 
 
+def _summarize_faults(rows: list[dict]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for row in rows:
+        groups[(row["mode"], row["attack"], float(row["fail"]), float(row["loss"]))].append(row)
+    clean = {  # the fault-free paper run of each seed: what "extra frames" is measured from
+        row["seed"]: float(row["frames"])
+        for row in rows
+        if row["mode"] == "paper"
+        and row["attack"] == "none"
+        and float(row["loss"]) == 0
+        and float(row["fail"]) == 0
+    }
+    summary = []
+    for (mode, attack, fail, loss), group in sorted(groups.items()):
+        ratios = [
+            float(r["R"]) for r in group if r["reached"] == "True" and r["R"] not in ("", "None")
+        ]
+        extra = [float(r["frames"]) / clean[r["seed"]] - 1 for r in group if r["seed"] in clean]
+        summary.append(
+            {
+                "mode": mode,
+                "attack": attack,
+                "fail": fail,
+                "loss": loss,
+                "trials": len(group),
+                "success": sum(r["reached"] == "True" for r in group) / len(group),
+                "hijacked": sum(r["hijacked"] == "True" for r in group) / len(group),
+                "R_mean": statistics.mean(ratios) if ratios else None,
+                "extra_frames": statistics.mean(extra) if extra else None,
+                "levels_ms": statistics.mean(float(r["levels_ms"]) for r in group),
+                "levels_bfs": sum(r["levels_match_bfs"] == "True" for r in group) / len(group),
+            }
+        )
+    return summary
+
+
 def write_outputs(summary: list[dict], out_dir: Path, experiment: str, elapsed_s: float) -> None:
     """summary.csv, summary.md and the PNG that mirrors the paper's figure."""
     if not summary:
@@ -345,7 +498,31 @@ def _plot(summary: list[dict], out_dir: Path, experiment: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    if experiment == "fig4":
+    if experiment == "faults":
+        panels = sorted({(row["attack"], row["fail"]) for row in summary})
+        figure, grid = plt.subplots(
+            1, len(panels), figsize=(4.2 * len(panels), 4), dpi=110, sharey=True, squeeze=False
+        )
+        for axes, (attack, fail) in zip(grid[0], panels, strict=True):
+            for mode in MODES:
+                rows = [
+                    r
+                    for r in summary
+                    if (r["attack"], r["fail"], r["mode"]) == (attack, fail, mode)
+                ]
+                if rows:
+                    axes.plot(
+                        [r["loss"] for r in rows],
+                        [r["success"] for r in rows],
+                        marker="o",
+                        label=mode,
+                    )
+            axes.set_title(f"attack {attack}, {100 * fail:g}% nodes fail", fontsize=9)
+            axes.set_xlabel("loss per delivery")
+            axes.grid(alpha=0.3)
+        grid[0][0].set_ylabel("target reached (share of runs)")
+        grid[0][0].legend(fontsize=8)
+    elif experiment == "fig4":
         figure, axes = plt.subplots(figsize=(7, 4.5), dpi=110)
         densities = [row["density"] for row in summary]
         axes.errorbar(

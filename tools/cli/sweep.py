@@ -11,7 +11,9 @@ from pathlib import Path
 from tools.sweep import (
     DEFAULT_DENSITIES,
     DEFAULT_LISTENERS,
+    MODES,
     plan,
+    plan_faults,
     run_sweep,
     summarize,
     write_outputs,
@@ -38,12 +40,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     for name, text in (
         ("fig4", "Algorithm 1 messages per node vs density"),
         ("fig5", "R and p_i vs density per listener count, with the baseline"),
+        ("faults", "loss x failed nodes x attack x protocol mode, 400 nodes at density 10"),
     ):
         sub = experiments.add_parser(name, help=text)
         sub.add_argument(
             "--densities", type=_floats, default=DEFAULT_DENSITIES, help="densities (6,8,...,24)"
         )
-        sub.add_argument("--trials", type=int, default=100, help="trials per point (100)")
+        sub.add_argument("--trials", type=int, help="trials per point (100; faults: 10)")
         sub.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
         sub.add_argument("--workers", type=int, default=1, help="worker processes (1)")
         sub.add_argument(
@@ -58,6 +61,28 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             help=f"output folder (sweeps/{name}); a rerun resumes there",
         )
         sub.add_argument("--no-progress", action="store_true", help="no progress bar")
+        if name == "faults":
+            sub.add_argument(
+                "--losses", type=_floats, default=(0.0, 0.1, 0.2), help="loss rates (0,0.1,0.2)"
+            )
+            sub.add_argument(
+                "--fails",
+                type=_floats,
+                default=(0.0, 0.05),
+                help="shares of nodes failing at step 20, with B (0,0.05)",
+            )
+            sub.add_argument(
+                "--attacks",
+                type=lambda t: tuple(t.split(",")),
+                default=("none", "sinkhole"),
+                help="none,sinkhole",
+            )
+            sub.add_argument(
+                "--modes",
+                type=lambda t: tuple(t.split(",")),
+                default=MODES,
+                help="paper,hardened,secure",
+            )
         if name == "fig5":
             sub.add_argument(
                 "--listeners",
@@ -96,14 +121,19 @@ def _dask_executor(address: str):
 def run(args: argparse.Namespace) -> int:
     if args.workers < 1:
         raise ValueError("--workers must be at least 1")
-    trials = plan(
-        args.experiment,
-        args.densities,
-        args.trials,
-        getattr(args, "listeners", DEFAULT_LISTENERS),
-        not getattr(args, "no_baseline", False),
-        args.seed,
-    )
+    if args.experiment == "faults":
+        trials = plan_faults(
+            args.losses, args.fails, args.attacks, args.modes, args.trials or 10, args.seed
+        )
+    else:
+        trials = plan(
+            args.experiment,
+            args.densities,
+            args.trials or 100,
+            getattr(args, "listeners", DEFAULT_LISTENERS),
+            not getattr(args, "no_baseline", False),
+            args.seed,
+        )
     started = time.perf_counter()
     progress = not args.no_progress
     if args.dask:
