@@ -118,3 +118,38 @@ def test_bad_sweep_input(tmp_path, args):
     )
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+
+
+def test_faults_sweep_end_to_end(tmp_path, capsys):
+    out = tmp_path / "faults"
+    assert (
+        main(
+            [
+                "sweep",
+                "faults",
+                "--losses",
+                "0,0.1",
+                "--fails",
+                "0",
+                "--attacks",
+                "none,sinkhole",
+                "--modes",
+                "paper,secure",
+                "--trials",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    rows = _rows(out / "results.csv")
+    assert len(rows) == 2 * 2 * 2
+    secure = [r for r in rows if r["mode"] == "secure"]
+    assert all(r["reached"] == "True" and r["hijacked"] == "False" for r in secure)
+    assert any(
+        r["hijacked"] == "True" for r in rows if r["mode"] == "paper" and r["attack"] == "sinkhole"
+    )
+    assert (out / "faults.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| mode |" in capsys.readouterr().out
