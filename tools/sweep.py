@@ -18,6 +18,7 @@ from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from bus.factory import resolve_bus_config
@@ -69,6 +70,7 @@ FIELDS = {
         "levels_ms",
         "lemma1_violations",
         "recoveries",
+        "reachable",
         "wall_s",
     ],
     "fig5": [
@@ -291,8 +293,20 @@ def _run_fault_trial(trial: Trial) -> dict:
         "levels_ms": result.levels.clock_ms,
         "lemma1_violations": result.lemma1_violations,
         "recoveries": sum(1 for t in result.triplets if t["end"].startswith("recovery")),
+        "reachable": _still_reachable(deployment, result),
         "wall_s": result.wall_s,
     }
+
+
+def _still_reachable(deployment: Deployment, result) -> bool:
+    """Could the UGV, where it ended, still reach a target through surviving nodes?"""
+    graph = deployment.graph.copy()
+    graph.remove_nodes_from(
+        {event["node"] for event in result.faults.get("applied", []) if event["kind"] != "reboot"}
+    )
+    levels = bfs_levels(deployment, graph)
+    distance = np.linalg.norm(deployment.positions - np.array(result.end), axis=1)
+    return any(levels.get(int(n)) is not None for n in np.flatnonzero(distance <= deployment.rc))
 
 
 def read_results(path: Path) -> list[dict]:
@@ -455,6 +469,10 @@ def _summarize_faults(rows: list[dict]) -> list[dict]:
                 "loss": loss,
                 "trials": len(group),
                 "success": sum(r["reached"] == "True" for r in group) / len(group),
+                # of the runs where the target could still be reached
+                "success_reachable": _share(
+                    [r["reached"] == "True" for r in group if r.get("reachable", "True") == "True"]
+                ),
                 "hijacked": sum(r["hijacked"] == "True" for r in group) / len(group),
                 "R_mean": statistics.mean(ratios) if ratios else None,
                 "extra_frames": statistics.mean(extra) if extra else None,
@@ -463,6 +481,10 @@ def _summarize_faults(rows: list[dict]) -> list[dict]:
             }
         )
     return summary
+
+
+def _share(flags: list[bool]) -> float | None:
+    return sum(flags) / len(flags) if flags else None
 
 
 def write_outputs(summary: list[dict], out_dir: Path, experiment: str, elapsed_s: float) -> None:

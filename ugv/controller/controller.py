@@ -67,6 +67,7 @@ class ControllerConfig:
     backoff_ms: int = 60  # first wait before such a phase; doubles up to 8x
     vanish_sets: int = 3  # an active channel reading zero everywhere this often: lost
     repeats: int = 2  # send UGV_OFF this many times
+    resettle_ms: int = 2000  # wait this long when levels stop decreasing (re-convergence)
     auth_key: bytes | None = None  # authenticated mode: accept only LEVEL_REPLY_AUTH
 
 
@@ -247,7 +248,8 @@ class UgvController:
         known = {node: lt for node, lt in self._replies.items() if lt[0] != UNASSIGNED_LEVEL}
         if not known:
             if self._replies:
-                self._finish(Outcome.UNREACHABLE)
+                if not self._resettle("unreachable"):  # hardened: maybe re-converging
+                    self._finish(Outcome.UNREACHABLE)
             elif self._tries >= self.config.retries:
                 self._finish(Outcome.NO_NODES)
             else:
@@ -266,7 +268,9 @@ class UgvController:
             self._stuck = self._stuck + 1 if lowest >= self._b_level else 0
         self._b_level = lowest
         if self._stuck >= self.config.max_stuck_phases:
-            self._finish(Outcome.STUCK)
+            self._stuck = 0
+            if not self._resettle("stuck"):
+                self._finish(Outcome.STUCK)
             return
         self._tries = 0
         self._send_nb_on()
@@ -303,6 +307,16 @@ class UgvController:
         self._best_centre = float("inf")
         self._stalled = 0
         self._vanished = 0
+
+    def _resettle(self, why: str) -> bool:
+        """Hardened: levels may still be re-converging after failures; wait, ask again."""
+        if not self.config.hardened or self._recovered >= self.config.recoveries:
+            return False
+        self._recovered += 1
+        self.recoveries[why] += 1
+        self.state = State.BACKOFF
+        self._deadline = self.net.millis() + self.config.resettle_ms
+        return True
 
     def _recover(self, why: str) -> bool:
         """Hardened: end this phase, wait (exponential backoff), start a new one."""
