@@ -325,12 +325,19 @@ class CooperativeScheduler:
             if not ready:
                 return RunOutcome(False, self.now, f"time limit of {time_limit_ms} ms reached")
             self._rng.shuffle(ready)
+            idle = []
             for index in ready:
-                if self._entries[index].alive:
-                    self._entries[index].device.loop()
+                entry = self._entries[index]
+                if entry.alive:
+                    taken = sum(hal.frames_delivered for hal in entry.hals)
+                    entry.device.loop()
+                    if sum(hal.frames_delivered for hal in entry.hals) == taken:
+                        idle.append(index)
             self._collect()
             for index in ready:
                 self._plan(index)
+            for index in idle:  # it left its frames unread: wake it for them only later
+                self._defer(index)
             for observer in self.observers:
                 observer()
         return RunOutcome(True, self.now, "done")
@@ -365,6 +372,18 @@ class CooperativeScheduler:
         if when is not None and when != entry.planned:
             heapq.heappush(self._timeline, (when, index))
         entry.planned = when
+
+    def _defer(self, index: int) -> None:
+        entry = self._entries[index]
+        due, timer = entry.next_due(), entry.device.wake_at()
+        if (
+            entry.planned == self.now
+            and due is not None
+            and due <= self.now
+            and (timer is None or timer > self.now)
+        ):
+            entry.planned = self.now + 1
+            heapq.heappush(self._timeline, (entry.planned, index))
 
     def _pop_ready(self, time_limit_ms: int) -> list[int] | None:
         """Advance the clock to the next event; the devices due then (None: no events)."""

@@ -83,3 +83,54 @@ class Replayer:
 
     def wake_at(self) -> int | None:
         return self._queue[0][0] if self._queue else None
+
+
+class Babbler:
+    """Floods valid, high-priority frames under a victim's sender id, every millisecond."""
+
+    def __init__(self, victim: int, hal: Hal, codec: Codec, until_ms: int = 3000) -> None:
+        self.hal, self.until_ms = hal, until_ms
+        self.frame = codec.encode("NB_ACTUATE", victim, Dest=32000, Frequency=0, Phase=0)
+        self.frames_sent = 0
+
+    def setup(self) -> None:
+        pass
+
+    def loop(self) -> None:
+        while self.hal.recv() is not None:
+            pass  # it listens to nothing
+        if self.hal.millis() < self.until_ms:
+            self.hal.send(self.frame)
+            self.frames_sent += 1
+
+    def wake_at(self) -> int | None:
+        now = self.hal.millis()
+        return now + 1 if now + 1 < self.until_ms else None
+
+
+class Spoofer:
+    """Sends frames that claim to come from each node it hears (their own id) and
+    malformed frames, every ``period_ms``."""
+
+    def __init__(self, hal: Hal, codec: Codec, period_ms: int = 20, until_ms: int = 3000) -> None:
+        self.hal, self.codec, self.period_ms, self.until_ms = hal, codec, period_ms, until_ms
+        self.frames_sent = 0
+        self._heard: set[int] = set()
+        self._next = 0
+
+    def setup(self) -> None:
+        self._next = self.hal.millis()
+
+    def loop(self) -> None:
+        while (frame := self.hal.recv()) is not None:
+            self._heard.add(frame.can_id & 0x7FFF)
+        now = self.hal.millis()
+        if now >= self._next and now < self.until_ms:
+            self._next = now + self.period_ms
+            for node in sorted(self._heard)[:8]:
+                self.hal.send(self.codec.encode("LEVEL", node, Level=0))  # "I am a target"
+                self.hal.send(Frame(self.codec.frame_id("LEVEL", node), b"\xff"))  # malformed
+                self.frames_sent += 2
+
+    def wake_at(self) -> int | None:
+        return self._next if self._next < self.until_ms else None

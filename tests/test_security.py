@@ -83,3 +83,47 @@ def test_replayed_frames_keep_a_dead_node_alive_unless_authenticated(seed):
     assert not attacked.levels_match_bfs
     secure = run_levels(deployment, resolve_bus_config(), "sched", seed, auth=True, **kwargs)
     assert secure.levels_match_bfs and secure.dropped["stale"] > 0
+
+
+def test_spoofed_level_frames_mislead_the_paper_protocol_only():
+    deployment = random_deployment(100, 400, 300, density=10, seed=1, resample=True)
+    attack = [parse_attack("spoof:5")]
+    paper = run_levels(deployment, resolve_bus_config(), "sched", 1, attacks=attack)
+    assert not paper.levels_match_bfs and paper.dropped["wrong_length"] > 0
+    healed = run_levels(deployment, resolve_bus_config(), "sched", 1, attacks=attack, hardened=True)
+    assert healed.levels_match_bfs  # soft state: the real owners' refreshes win afterwards
+    secure = run_levels(deployment, resolve_bus_config(), "sched", 1, attacks=attack, auth=True)
+    assert secure.levels_match_bfs and secure.dropped["unauthenticated"] > 0
+
+
+def test_a_frame_claiming_to_be_from_the_receiver_itself():
+    from firmware.frames import Codec
+    from firmware.node import NodeConfig, NodeFirmware
+
+    codec = Codec()
+
+    class Hal:
+        def __init__(self):
+            self.inbox = [codec.encode("LEVEL", 4, Level=0)]
+
+        def recv(self):
+            return self.inbox.pop() if self.inbox else None
+
+        def send(self, frame):
+            pass
+
+        def millis(self):
+            return 0
+
+        def actuator_on(self, frequency):
+            pass
+
+        def actuator_off(self):
+            pass
+
+    for hardened, expected in ((False, 1), (True, 65535)):
+        node = NodeFirmware(4, False, Hal(), codec, NodeConfig(hardened=hardened))
+        node.setup()
+        node.loop()
+        assert node.level == expected
+        assert node.dropped["spoofed_self"] == (1 if hardened else 0)

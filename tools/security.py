@@ -8,16 +8,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from firmware.attacks import Replayer, Sinkhole
+from bus.medium import sender_filters
+from firmware.attacks import Babbler, Replayer, Sinkhole, Spoofer
 from tools.network import Network
 from ugv.plant.deployment import Deployment
 
-_SPEC = re.compile(r"^(sinkhole)@(-?\d+(\.\d+)?),(-?\d+(\.\d+)?)$|^(replay):(\d+)$")
+_SPEC = re.compile(r"^(sinkhole)@(-?\d+(\.\d+)?),(-?\d+(\.\d+)?)$|^(replay|babble|spoof):(\d+)$")
 
 
 @dataclass(frozen=True)
 class Attack:
-    """A sinkhole at (x, y), or a replayer next to node ``victim``."""
+    """A sinkhole at (x, y), or a replayer, babbler or spoofer next to node ``victim``."""
 
     kind: str
     x: float = 0.0
@@ -26,13 +27,15 @@ class Attack:
 
 
 def parse_attack(text: str) -> Attack:
-    """``sinkhole@X,Y`` or ``replay:NODE``."""
+    """``sinkhole@X,Y``, ``replay:NODE``, ``babble:NODE`` or ``spoof:NODE``."""
     match = _SPEC.match(text.strip())
     if match is None:
-        raise ValueError(f"bad attack {text!r}: expected sinkhole@X,Y or replay:NODE")
+        raise ValueError(
+            f"bad attack {text!r}: expected sinkhole@X,Y, replay:NODE, babble:NODE or spoof:NODE"
+        )
     if match[1]:
         return Attack("sinkhole", float(match[2]), float(match[4]))
-    return Attack("replay", victim=int(match[7]))
+    return Attack(match[6], victim=int(match[7]))
 
 
 def deployment_key(seed: int | None, secret: str = "") -> bytes:
@@ -66,15 +69,22 @@ def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> li
         runtime.replace(network.entries[node], attacker)
         network.hostile.add(node)
         devices.append(attacker)
-    for attack in (a for a in attacks if a.kind == "replay"):
+    for attack in (a for a in attacks if a.kind != "sinkhole"):
         if attack.victim not in network.nodes:
-            raise ValueError(f"replay attack on node {attack.victim}: no such node")
-        bus = network.medium.config.open(
-            can_filters=[{"can_id": attack.victim, "can_mask": 0x7FFF, "extended": True}]
-        )
+            raise ValueError(f"{attack.kind} attack on node {attack.victim}: no such node")
+        # a radio next to the victim: it hears what the victim hears, and is heard by
+        # the victim's neighbours when it sends with the victim's id
+        heard = sorted(network.medium.neighbours(attack.victim) | {attack.victim})
+        bus = network.medium.config.open(can_filters=sender_filters(heard))
         network.extra_buses.append(bus)
-        hal = runtime.hal(bus, f"replayer-{attack.victim}")
-        replayer = Replayer(hal, network.codec)
-        runtime.add(replayer, hal)
-        devices.append(replayer)
+        hal = runtime.hal(bus, f"{attack.kind}-{attack.victim}")
+        if attack.kind == "replay":
+            device = Replayer(hal, network.codec)
+            bus.set_filters(sender_filters({attack.victim}))
+        elif attack.kind == "babble":
+            device = Babbler(attack.victim, hal, network.codec)
+        else:
+            device = Spoofer(hal, network.codec)
+        runtime.add(device, hal)
+        devices.append(device)
     return devices
