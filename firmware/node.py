@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from dbc import MAX_NODE_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from firmware.frames import Codec, FrameError
 from firmware.hal import Hal
 from firmware.prng import XorShift32, mix_seed
@@ -72,6 +72,8 @@ class NodeFirmware:
         self.codec = codec
         self.config = config
         self._settle_ms = config.settle_ms
+        self._hardened = config.hardened
+        self._frames_per_loop = config.frames_per_loop
         self.level = INFINITE_LEVEL
         self.broadcasts = 0
         self.frames_sent = 0
@@ -114,25 +116,26 @@ class NodeFirmware:
         Every received frame ends up counted once: handled, ignored (valid, not for
         this node) or dropped with a reason.
         """
-        for _ in range(self.config.frames_per_loop):
-            frame = self.hal.recv()
+        recv, decode, hardened = self.hal.recv, self.codec.decode, self._hardened
+        for _ in range(self._frames_per_loop):
+            frame = recv()
             if frame is None:
                 break
             self.frames_received += 1
             try:
-                decoded = self.codec.decode(frame)
+                name, sender, signals = decode(frame)
             except FrameError as error:
                 self.dropped[error.reason.value] += 1
                 continue
-            handler = self._handlers.get(decoded.name)
+            handler = self._handlers.get(name)
             if handler is None:
                 outcome = "not_for_nodes"
-            elif not self._plausible_sender(decoded.name, decoded.sender):
-                outcome = "bad_sender"
-            elif self.config.hardened and (outcome := self._screen(decoded.sender)):
+            elif (sender == UGV_ID) != (name in _FROM_UGV) or sender > UGV_ID:
+                outcome = "bad_sender"  # UGV frames from the UGV's id, node frames from nodes'
+            elif hardened and (outcome := self._screen(sender)):
                 pass
             else:
-                outcome = handler(self, decoded.sender, decoded.signals)
+                outcome = handler(self, sender, signals)
             if outcome is None:
                 self.frames_handled += 1
             elif outcome == IGNORED:
@@ -143,13 +146,6 @@ class NodeFirmware:
             self._finish_as_b()
         if self.config.hardened:
             self._soft_state_timers()
-
-    @staticmethod
-    def _plausible_sender(name: str, sender: int) -> bool:
-        """UGV frames come from the UGV's id, node frames from a node id."""
-        if name in _FROM_UGV:
-            return sender == UGV_ID
-        return 0 <= sender <= MAX_NODE_ID
 
     @property
     def settled(self) -> bool:
