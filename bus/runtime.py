@@ -221,6 +221,11 @@ class _Entry:
     started: bool = False
     alive: bool = True
 
+    def delivered(self) -> int:
+        if len(self.hals) == 1:
+            return self.hals[0].frames_delivered
+        return sum(hal.frames_delivered for hal in self.hals)
+
     def next_due(self) -> int | None:
         if len(self.hals) == 1:
             return self.hals[0].next_due()
@@ -326,12 +331,13 @@ class CooperativeScheduler:
                 return RunOutcome(False, self.now, f"time limit of {time_limit_ms} ms reached")
             self._rng.shuffle(ready)
             idle = []
+            entries = self._entries
             for index in ready:
-                entry = self._entries[index]
+                entry = entries[index]
                 if entry.alive:
-                    taken = sum(hal.frames_delivered for hal in entry.hals)
+                    taken = entry.delivered()
                     entry.device.loop()
-                    if sum(hal.frames_delivered for hal in entry.hals) == taken:
+                    if entry.delivered() == taken:
                         idle.append(index)
             self._collect()
             for index in ready:

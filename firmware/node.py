@@ -105,7 +105,7 @@ class NodeFirmware:
         """Power-on: actuator off; Algorithm 1 lines 1-5."""
         self._actuate(None)
         self._last_change_ms = self.hal.millis()
-        if self.config.hardened:
+        if self._hardened:
             self._next_refresh = self.hal.millis() + self._jitter()
         if self.is_target:
             self._set_level(0)
@@ -144,7 +144,7 @@ class NodeFirmware:
                 self.dropped[outcome] += 1
         if self._b_phase is not None and self.hal.millis() >= self._b_deadline:
             self._finish_as_b()
-        if self.config.hardened:
+        if self._hardened:
             self._soft_state_timers()
 
     @property
@@ -155,7 +155,7 @@ class NodeFirmware:
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
         settle = self._last_change_ms + self._settle_ms
-        if self.config.hardened:
+        if self._hardened:
             timers = [self._next_refresh]
             if self._broadcast_due is not None:
                 timers.append(self._broadcast_due)
@@ -178,7 +178,7 @@ class NodeFirmware:
         if self._auth is not None and not verified:
             return "unauthenticated"
         received = signals["Level"]
-        if self.config.hardened:
+        if self._hardened:
             self._table[sender] = (received, self.hal.millis())
             self._recompute()
         elif self.level > received + 1:
@@ -265,11 +265,7 @@ class NodeFirmware:
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
         if sender != UGV_ID:
             return "not_from_ugv"
-        if (
-            self.config.hardened
-            and self.actuating is not None
-            and signals["Phase"] != self._act_phase
-        ):
+        if self._hardened and self.actuating is not None and signals["Phase"] != self._act_phase:
             self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
         phase, target = signals["Phase"], int(self.is_target)
         if self._auth is None:
@@ -293,9 +289,9 @@ class NodeFirmware:
             return "not_from_ugv"
         if self.level == INFINITE_LEVEL:
             return "no_level"
-        if self.config.hardened and signals["Phase"] == self._b_phase:
+        if self._hardened and signals["Phase"] == self._b_phase:
             return IGNORED  # a repeated request while still asking the neighbours
-        if self.config.hardened and self._served and self._served[0] == signals["Phase"]:
+        if self._hardened and self._served and self._served[0] == signals["Phase"]:
             self._announce(*self._served)  # our NB_IDS was lost: the same triplet again
             return None
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
@@ -349,7 +345,7 @@ class NodeFirmware:
         phase, replies = self._b_phase, self._b_replies
         lower = sorted(node for node, level in replies.items() if level < self.level)
         if (
-            self.config.hardened
+            self._hardened
             and self._b_rounds < self.config.query_rounds
             and (not lower or len(replies) < 2)
         ):
@@ -366,7 +362,7 @@ class NodeFirmware:
 
     def _announce(self, phase: int, node_a: int, node_c: int) -> None:
         """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on."""
-        for _ in range(self.config.repeats if self.config.hardened else 1):
+        for _ in range(self.config.repeats if self._hardened else 1):
             if node_a != NONE_ID:
                 self._send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
             if node_c != NONE_ID:
