@@ -63,7 +63,10 @@ def with_sinkholes(deployment: Deployment, attacks: list[Attack]) -> tuple[Deplo
 
 def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> list:
     """Flash the attackers' firmware; a replayer gets its own radio next to its victim."""
-    runtime, devices = network._scheduler(), []
+    devices: list = []
+    if not attacks:
+        return devices
+    runtime = network._scheduler()
     for node in sinkholes:
         attacker = Sinkhole(node, network.hals[node], network.codec)
         runtime.replace(network.entries[node], attacker)
