@@ -133,7 +133,11 @@ class UgvController:
         self._start_phase()
 
     def loop(self) -> None:
-        if self.state is State.DONE:
+        if self.state is State.DONE:  # finished: frames still arrive, and are counted
+            for hal in (self.net, self.internal):
+                while hal.recv() is not None:
+                    self.frames_received += 1
+                    self.frames_ignored += 1
             return
         for _ in range(self.config.frames_per_loop):
             frame = self.net.recv()
