@@ -123,13 +123,18 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError("--workers must be at least 1")
     if args.experiment == "faults":
         trials = plan_faults(
-            args.losses, args.fails, args.attacks, args.modes, args.trials or 10, args.seed
+            args.losses,
+            args.fails,
+            args.attacks,
+            args.modes,
+            10 if args.trials is None else args.trials,
+            args.seed,
         )
     else:
         trials = plan(
             args.experiment,
             args.densities,
-            args.trials or 100,
+            100 if args.trials is None else args.trials,
             getattr(args, "listeners", DEFAULT_LISTENERS),
             not getattr(args, "no_baseline", False),
             args.seed,
