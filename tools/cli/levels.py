@@ -10,10 +10,9 @@ from tools.cli.options import (
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
-    attacks_from_args,
     bus_config_from_args,
     deployment_from_args,
-    faults_from_args,
+    fault_kwargs,
 )
 from tools.levels import LevelsResult, run_levels
 from tools.scenario import levels_scenario
@@ -34,18 +33,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     bus_config = bus_config_from_args(args)
-    channel, node_faults = faults_from_args(args)
     result = run_levels(
         deployment,
         bus_config,
         args.runtime,
         args.seed,
         trace_path=args.trace,
-        faults=channel,
-        node_faults=node_faults,
-        hardened=args.hardened,
-        attacks=attacks_from_args(args),
-        auth=args.auth,
+        **fault_kwargs(args),
     )
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))

@@ -10,10 +10,9 @@ from tools.cli.options import (
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
-    attacks_from_args,
     bus_config_from_args,
     deployment_from_args,
-    faults_from_args,
+    fault_kwargs,
 )
 from tools.navigate import NavigationParams, NavigationResult, run_navigation
 from tools.scenario import navigation_scenario
@@ -112,7 +111,6 @@ def run(args: argparse.Namespace) -> int:
             f"--ra must be at least 2 r_c = {2 * deployment.rc:.2f} (the paper's r_a >= 2 r_c)"
         )
     bus_config = bus_config_from_args(args)
-    channel, node_faults = faults_from_args(args)
     result = run_navigation(
         deployment,
         bus_config,
@@ -120,11 +118,7 @@ def run(args: argparse.Namespace) -> int:
         args.seed,
         params,
         args.trace,
-        faults=channel,
-        node_faults=node_faults,
-        hardened=args.hardened,
-        attacks=attacks_from_args(args),
-        auth=args.auth,
+        **fault_kwargs(args),
     )
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(navigation_scenario(deployment, result), indent=1))

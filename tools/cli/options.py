@@ -10,7 +10,7 @@ from bus.faults import ChannelFaults
 from bus.trace import check_trace_path
 from tools.faults import NodeFault, parse_fault
 from tools.network import RUNTIMES
-from tools.security import Attack, parse_attack
+from tools.security import parse_attack
 from ugv.plant.deployment import (
     DEFAULT_AREA,
     DEFAULT_NODES,
@@ -121,9 +121,17 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def attacks_from_args(args: argparse.Namespace) -> list[Attack]:
-    """The attacks the options describe."""
-    return [parse_attack(text) for text in args.attack]
+def fault_kwargs(args: argparse.Namespace) -> dict:
+    """The keyword arguments of ``run_levels``/``run_navigation`` that the fault,
+    hardening and attack options describe."""
+    channel, node_faults = faults_from_args(args)
+    return {
+        "faults": channel,
+        "node_faults": node_faults,
+        "hardened": args.hardened,
+        "attacks": [parse_attack(text) for text in args.attack],
+        "auth": args.auth,
+    }
 
 
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:
