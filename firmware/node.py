@@ -21,6 +21,7 @@ F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL", "LEVEL_AUTH"})
 IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
 _FROM_UGV = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF"})
+_FROM_ANYONE = "REFLOOD"  # sent by the UGV and forwarded by nodes
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,8 @@ class NodeConfig:
     auth_key: bytes | None = None  # authenticated mode: the deployment's SecOC master key
     query_rounds: int = 3  # as B: ask again while no lower-level neighbour answered
     repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
+    reflood_window_ms: int = 80  # after a REFLOOD: forget neighbours not heard again by then
+    reflood_holdoff_ms: int = 1000  # act on at most one REFLOOD per this many ms
 
     @property
     def settle_ms(self) -> int:
@@ -99,6 +102,9 @@ class NodeFirmware:
         self._last_broadcast = -(10**9)
         self._broadcast_due: int | None = None
         self._buckets: dict[int, tuple[float, int]] = {}
+        self._reflood_epoch: int | None = None
+        self._reflood_at = -(10**9)  # when the last REFLOOD was acted on
+        self._purge_at: int | None = None  # forget neighbours not re-heard by then
 
     # -- superloop -------------------------------------------------------------------
     def setup(self) -> None:
@@ -130,7 +136,9 @@ class NodeFirmware:
             handler = self._handlers.get(name)
             if handler is None:
                 outcome = "not_for_nodes"
-            elif (sender == UGV_ID) != (name in _FROM_UGV) or sender > UGV_ID:
+            elif (sender == UGV_ID) != (name in _FROM_UGV) and name != _FROM_ANYONE:
+                outcome = "bad_sender"  # UGV frames from the UGV's id, node frames from nodes'
+            elif sender > UGV_ID:
                 outcome = "bad_sender"  # UGV frames from the UGV's id, node frames from nodes'
             elif hardened and (outcome := self._screen(sender)):
                 pass
@@ -161,6 +169,8 @@ class NodeFirmware:
                 timers.append(self._broadcast_due)
             if self._b_phase is not None:
                 timers.append(self._b_deadline)
+            if self._purge_at is not None:
+                timers.append(self._purge_at)
             if settle > self.hal.millis():
                 timers.append(settle)
             return min(timers)
@@ -227,10 +237,15 @@ class NodeFirmware:
     def _jitter(self) -> int:
         return self.config.refresh_ms + self._rng.below(max(1, self.config.refresh_ms // 4))
 
-    def _recompute(self) -> None:
-        """Level = 1 + the lowest level of a neighbour heard recently (0 for targets)."""
+    def _recompute(self, heard_since: int | None = None) -> None:
+        """Level = 1 + the lowest level of a neighbour heard recently (0 for targets).
+
+        Neighbours not heard within the expiry time, or since ``heard_since``, are
+        forgotten first.
+        """
         now, expiry = self.hal.millis(), self.config.refresh_ms * self.config.expiry_refreshes
-        for node in [n for n, (_, heard) in self._table.items() if now - heard > expiry]:
+        oldest = now - expiry if heard_since is None else max(now - expiry, heard_since)
+        for node in [n for n, (_, heard) in self._table.items() if heard < oldest]:
             del self._table[node]
         if self.is_target:
             level = 0
@@ -248,8 +263,29 @@ class NodeFirmware:
         earliest = self._last_broadcast + self.config.min_gap_ms
         self._broadcast_due = max(now, earliest)
 
+    def _on_reflood(self, sender: int, signals: dict[str, int]) -> str | None:
+        """Hardened: pass the request on once, re-advertise now, and forget at the end
+        of the window every neighbour that did not re-advertise (dead nodes' levels
+        go without waiting for them to expire)."""
+        if not self._hardened:
+            return IGNORED  # the paper's nodes know no re-flood
+        now = self.hal.millis()
+        if signals["Epoch"] == self._reflood_epoch:
+            return IGNORED  # already acted on (the flood comes back from every side)
+        if now - self._reflood_at < self.config.reflood_holdoff_ms:
+            return "rate_limited"  # bounds what a forged request can make the field send
+        self._reflood_epoch, self._reflood_at = signals["Epoch"], now
+        self._purge_at = now + self.config.reflood_window_ms
+        self._send("REFLOOD", Epoch=signals["Epoch"])
+        self._schedule_broadcast(now)
+        self._next_refresh = min(self._next_refresh, now + self.config.reflood_window_ms // 2)
+        return None
+
     def _soft_state_timers(self) -> None:
         now = self.hal.millis()
+        if self._purge_at is not None and now >= self._purge_at:
+            self._purge_at = None
+            self._recompute(heard_since=self._reflood_at)
         if now >= self._next_refresh:
             self._next_refresh = now + self._jitter()
             self._recompute()
@@ -421,4 +457,5 @@ class NodeFirmware:
         "LEVEL_AUTH": _on_level_auth,
         "NB_REPLY_AUTH": _on_nb_reply_auth,
         "LEVEL_REPLY_AUTH": _on_ugv_only,
+        "REFLOOD": _on_reflood,
     }

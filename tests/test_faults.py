@@ -140,6 +140,87 @@ def test_a_cut_off_target_ends_with_a_clear_outcome():
     assert not result.reached and result.outcome == "unreachable"
 
 
+class _ClockHal:
+    """A HAL whose clock the test sets; frames are handed in one by one."""
+
+    def __init__(self):
+        self.inbox, self.sent, self.now = [], [], 0
+
+    def recv(self):
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, frame):
+        self.sent.append(CODEC.decode(frame))
+
+    def millis(self):
+        return self.now
+
+    def actuator_on(self, frequency):
+        pass
+
+    def actuator_off(self):
+        pass
+
+
+def _deliver(node, hal, at_ms, name, sender, **signals):
+    hal.now = at_ms
+    hal.inbox.append(CODEC.encode(name, sender, **signals))
+    node.loop()
+
+
+def test_reflood_forgets_a_dead_neighbour_long_before_it_expires():
+    hal = _ClockHal()
+    node = NodeFirmware(5, False, hal, CODEC, NodeConfig(hardened=True))
+    node.setup()
+    _deliver(node, hal, 10, "LEVEL", 7, Level=2)  # 7 will die
+    _deliver(node, hal, 12, "LEVEL", 8, Level=3)
+    assert node.level == 3
+    _deliver(node, hal, 100, "REFLOOD", 32766, Epoch=4)
+    assert [d.name for d in hal.sent].count("REFLOOD") == 1  # passed on once
+    _deliver(node, hal, 110, "LEVEL", 8, Level=3)  # 8 is alive and re-advertises
+    _deliver(node, hal, 120, "REFLOOD", 8, Epoch=4)  # the flood coming back: no echo
+    assert node.dropped["rate_limited"] == 0 and node.frames_ignored == 1
+    hal.now = 100 + node.config.reflood_window_ms
+    node.loop()
+    assert node.level == 4  # 7's level is forgotten: expiry alone would take 1,200 ms
+    assert [d.signals["Level"] for d in hal.sent if d.name == "LEVEL"][-1] == 4
+    _deliver(node, hal, 300, "REFLOOD", 9, Epoch=5)  # a new epoch too soon: bounded
+    assert node.dropped["rate_limited"] == 1
+    assert [d.name for d in hal.sent].count("REFLOOD") == 1
+
+
+def test_paper_nodes_ignore_a_reflood():
+    hal = _ClockHal()
+    node = NodeFirmware(5, False, hal, CODEC, NodeConfig())
+    node.setup()
+    _deliver(node, hal, 10, "LEVEL", 7, Level=2)
+    _deliver(node, hal, 100, "REFLOOD", 32766, Epoch=0)
+    assert node.frames_ignored == 1 and not hal.sent[1:] and node.level == 3
+
+
+def test_a_jammed_ugv_asks_for_a_reflood_and_gets_going_sooner(monkeypatch):
+    # C dies; in the next phase B finds no lower neighbour: the paper's "jammed" UGV
+    deployment = random_deployment(100, 400, 300, density=10, seed=3, resample=True)
+
+    def mission():
+        return run_navigation(
+            deployment,
+            resolve_bus_config(),
+            "sched",
+            3,
+            hardened=True,
+            node_faults=[parse_fault("crash:C@step10")],
+        )
+
+    asked = mission()
+    assert asked.reached
+    assert asked.frames_by_type["REFLOOD"] >= deployment.n // 2  # it went across the field
+    monkeypatch.setattr(UgvController, "_request_reflood", lambda self: None)
+    waited = mission()
+    assert waited.reached and "REFLOOD" not in waited.frames_by_type
+    assert asked.mission_ms < waited.mission_ms - 300
+
+
 def _flood(bus_config, sender, count):
     rogue = bus_config.open()
     # high priority (the second-highest id type), valid, addressed to somebody else

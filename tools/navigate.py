@@ -71,6 +71,7 @@ class NavigationResult:
     end: tuple[float, float]
     target: int | None
     wall_s: float
+    mission_ms: int  # emulated time from the UGV's first request to its last decision
     levels: LevelsResult = field(repr=False)
     path: list[tuple[float, float]] = field(repr=False)
     minima: list[dict] = field(repr=False)
@@ -86,7 +87,7 @@ class NavigationResult:
             "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
             "frequency_conflicts "
             "actuators_on_at_end hijacked "
-            "zero_readings saturated_readings start end target wall_s"
+            "zero_readings saturated_readings start end target wall_s mission_ms"
         ).split()
         data = {key: getattr(self, key) for key in keys}
         data["levels_match_bfs"] = self.levels.levels_match_bfs
@@ -202,13 +203,14 @@ def run_navigation(
             if controller.phases
             else {}
         )
-        began = time.perf_counter()
+        began, mission_start = time.perf_counter(), network.runtime.clock()
         network.runtime.run(
             lambda: controller.finished, time_limit_ms=network.runtime.clock() + 86_400_000
         )
         wall_s = levels_wall + time.perf_counter() - began
         network.runtime.stop()
-        result = _result(network, levels, plant, controller, adc, params, start, wall_s)
+        mission_ms = network.runtime.clock() - mission_start
+        result = _result(network, levels, plant, controller, adc, params, start, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
         result.levels.faults = result.faults
@@ -282,6 +284,7 @@ def _result(
     params: NavigationParams,
     start: tuple[float, float],
     wall_s: float,
+    mission_ms: int,
 ) -> NavigationResult:
     deployment = network.deployment
     positions, rc = deployment.positions, deployment.rc
@@ -359,6 +362,7 @@ def _result(
         end=path[-1],
         target=target,
         wall_s=wall_s,
+        mission_ms=mission_ms,
         levels=levels,
         path=path,
         minima=minima,

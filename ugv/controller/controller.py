@@ -68,6 +68,7 @@ class ControllerConfig:
     vanish_sets: int = 3  # an active channel reading zero everywhere this often: lost
     repeats: int = 2  # send UGV_OFF this many times
     resettle_ms: int = 2000  # wait this long when levels stop decreasing (re-convergence)
+    reflood_wait_ms: int = 600  # after asking for a re-flood, wait at least this long
     auth_key: bytes | None = None  # authenticated mode: accept only LEVEL_REPLY_AUTH
 
 
@@ -115,6 +116,7 @@ class UgvController:
         self._b_level = UNASSIGNED_LEVEL
         self._stuck = 0
         self._recovered = 0
+        self._epoch = 0  # REFLOOD requests sent
         self._vanished = 0
         self.recoveries: Counter[str] = Counter()
         self._active: tuple[int, ...] = ()
@@ -318,6 +320,7 @@ class UgvController:
             return False
         self._recovered += 1
         self.recoveries[why] += 1
+        self._request_reflood()
         self.state = State.BACKOFF
         self._deadline = self.net.millis() + self.config.resettle_ms
         return True
@@ -335,8 +338,16 @@ class UgvController:
         self._tries = 0
         self.state = State.BACKOFF
         wait = self.config.backoff_ms * (1 << min(3, self._recovered - 1))
+        if why == "jammed":  # no lower neighbour: levels are stale somewhere
+            self._request_reflood()
+            wait = max(wait, self.config.reflood_wait_ms)
         self._deadline = self.net.millis() + wait
         return True
+
+    def _request_reflood(self) -> None:
+        """Hardened: ask the field to re-advertise its levels and drop dead neighbours."""
+        self._send_net("REFLOOD", Epoch=self._epoch % 256)
+        self._epoch += 1
 
     def _step(self, samples: dict[int, tuple[int, int, int]]) -> None:
         """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
