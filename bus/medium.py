@@ -31,13 +31,19 @@ def drain(bus: can.BusABC) -> Iterator[can.Message]:
     ``BusABC.recv(timeout=0)`` gives up after the first frame its filters reject,
     leaving matching frames queued (python-can PR #1686); this reads on until the
     queue is really empty. A bus that offers ``pending()`` (the ``radio`` interface)
-    is emptied in one call.
+    is emptied in one call. A bus that overrides ``recv`` itself instead of
+    ``_recv_internal`` (python-can-remote's ``remote``) filters on its server: it is
+    read with ``recv(timeout=0)``.
     """
     pending = getattr(bus, "pending", None)
     if pending is not None:
         for message, already_filtered in pending():
             if already_filtered or bus._matches_filters(message):
                 yield message
+        return
+    if type(bus)._recv_internal is can.BusABC._recv_internal:
+        while (message := bus.recv(timeout=0)) is not None:
+            yield message
         return
     while True:
         message, already_filtered = bus._recv_internal(timeout=0)

@@ -30,10 +30,11 @@ NETWORK = {
 }
 INTERNAL = {"MOVE_CMD", "ADC_SAMPLE"}
 AUTH = {"LEVEL_AUTH", "LEVEL_REPLY_AUTH", "NB_REPLY_AUTH"}
+SIMULATION = {"SIM_EVENT", "SIM_RANGE", "SIM_ACTUATOR"}
 
 
 def test_every_frame_of_the_system_is_defined():
-    assert {m.name for m in DB.messages} == NETWORK | INTERNAL | AUTH | {"SIM_EVENT"}
+    assert {m.name for m in DB.messages} == NETWORK | INTERNAL | AUTH | SIMULATION
 
 
 def test_classic_can_extended_ids_and_metadata():
@@ -89,7 +90,7 @@ def _signal_values(message):
     )
 
 
-@pytest.mark.parametrize("name", sorted(NETWORK | INTERNAL | AUTH | {"SIM_EVENT"}))
+@pytest.mark.parametrize("name", sorted(NETWORK | INTERNAL | AUTH | SIMULATION))
 @settings(max_examples=40, deadline=None)
 @given(data=st.data(), sender=st.integers(0, SENDER_MASK - 1))
 def test_round_trip_through_cantools(name, data, sender):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from tools.levels import LevelsResult, assign_levels, levels_result
 from tools.network import Network, build_network, default_node_config
 from tools.security import Attack, deployment_key, install, with_sinkholes
 from ugv.adc import AdcSpec
-from ugv.controller.controller import ControllerConfig, Outcome, UgvController
+from ugv.controller.controller import ControllerConfig, Outcome, PhaseRecord, UgvController
 from ugv.plant.deployment import Deployment
 from ugv.plant.physics import ActuatorPhysics, ListenerArray
 from ugv.plant.world import AdcFrontEnd, Drive, Plant
@@ -287,31 +288,9 @@ def _result(
     mission_ms: int,
 ) -> NavigationResult:
     deployment = network.deployment
-    positions, rc = deployment.positions, deployment.rc
+    positions = deployment.positions
     path = plant.path
-    minima, violations = [], 0
-    for record in controller.phases:
-        if record.step_at_minimum is None:
-            continue
-        point = np.array(path[record.step_at_minimum])
-        distances = {
-            role: float(np.linalg.norm(positions[node] - point))
-            for role, node in (("A", record.a), ("B", record.b), ("C", record.c))
-            if node is not None
-        }
-        ok = all(d <= rc * (1 + 1e-9) for d in distances.values())
-        violations += not ok
-        minima.append(
-            {
-                "phase": record.phase,
-                "step": record.step_at_minimum,
-                "x": float(point[0]),
-                "y": float(point[1]),
-                "reason": record.end,
-                "distances": distances,
-                "lemma1": ok,
-            }
-        )
+    minima, violations = phase_minima(controller.phases, path, deployment)
     waypoints = [start] + [(m["x"], m["y"]) for m in minima]
     shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
     distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
@@ -326,18 +305,7 @@ def _result(
     by_type.update(controller.frames_sent)
     by_type["ADC_SAMPLE"] += adc.sets_published * (params.listeners + 1)
     alg2 = [firmware.algorithm2_frames for firmware in network.nodes.values()]
-    triplets = [
-        {
-            "phase": r.phase,
-            "A": r.a,
-            "B": r.b,
-            "C": r.c,
-            "b_level": r.b_level,
-            "steps": r.steps,
-            "end": r.end,
-        }
-        for r in controller.phases
-    ]
+    triplets = triplet_rows(controller.phases)
     return NavigationResult(
         reached=controller.outcome is Outcome.REACHED,
         outcome=controller.outcome.value if controller.outcome else "unfinished",
@@ -373,7 +341,7 @@ def _result(
             "step": params.step or params.rho,
             "m": params.m,
             "a": params.a,
-            "ra": params.ra or 2.0 * rc,
+            "ra": params.ra or 2.0 * deployment.rc,
             "adc": vars(params.adc),
             "adc_period_ms": params.adc_period_ms,
             "runtime": levels.runtime,
@@ -382,3 +350,51 @@ def _result(
             "beacon": "single" if params.single_beacon else "triplet",
         },
     )
+
+
+def phase_minima(
+    phases: Iterable[PhaseRecord], path: list[tuple[float, float]], deployment: Deployment
+) -> tuple[list[dict], int]:
+    """Every phase's local minimum with its distances to A, B and C (Lemma 1: all
+    within r_c), and how many minima break Lemma 1."""
+    positions, rc = deployment.positions, deployment.rc
+    minima, violations = [], 0
+    for record in phases:
+        if record.step_at_minimum is None:
+            continue
+        point = np.array(path[record.step_at_minimum])
+        distances = {
+            role: float(np.linalg.norm(positions[node] - point))
+            for role, node in (("A", record.a), ("B", record.b), ("C", record.c))
+            if node is not None
+        }
+        ok = all(d <= rc * (1 + 1e-9) for d in distances.values())
+        violations += not ok
+        minima.append(
+            {
+                "phase": record.phase,
+                "step": record.step_at_minimum,
+                "x": float(point[0]),
+                "y": float(point[1]),
+                "reason": record.end,
+                "distances": distances,
+                "lemma1": ok,
+            }
+        )
+    return minima, violations
+
+
+def triplet_rows(phases: Iterable[PhaseRecord]) -> list[dict]:
+    """The phases as the scenario file's ``triplets``."""
+    return [
+        {
+            "phase": r.phase,
+            "A": r.a,
+            "B": r.b,
+            "C": r.c,
+            "b_level": r.b_level,
+            "steps": r.steps,
+            "end": r.end,
+        }
+        for r in phases
+    ]

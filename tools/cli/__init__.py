@@ -8,10 +8,10 @@ from collections.abc import Sequence
 
 import can
 
-from tools.cli import bench, levels, navigate, sweep, trace
+from tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
 from ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = (levels, navigate, trace, bench, sweep)
+SUBCOMMANDS = (levels, navigate, trace, bench, sweep, hil, node, plant, ugv)
 
 
 class _Parser(argparse.ArgumentParser):

@@ -32,6 +32,19 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_deployment_options(parser)
     add_runtime_options(parser)
     add_fault_options(parser)
+    add_ugv_options(parser)
+    parser.add_argument(
+        "--ugv-channel", help="channel of the UGV's internal bus (default: CHANNEL-ugv)"
+    )
+    out = parser.add_argument_group("output")
+    out.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the path like Fig. 3")
+    out.add_argument("--scenario-out", type=Path, metavar="FILE", help="write the scenario as JSON")
+    out.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.set_defaults(func=run)
+
+
+def add_ugv_options(parser: argparse.ArgumentParser) -> None:
+    """The UGV, its listeners and ADC, and the actuators' physics."""
     ugv = parser.add_argument_group("UGV and actuators")
     ugv.add_argument("--listeners", type=int, default=8, help="listeners on the circle, 3..64 (8)")
     ugv.add_argument("--rho", type=float, default=5.0, help="listener circle radius (5)")
@@ -48,9 +61,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         default="triplet",
         help="triplet A, B, C (the paper) or single B (the prior work's baseline)",
     )
-    ugv.add_argument(
-        "--ugv-channel", help="channel of the UGV's internal bus (default: CHANNEL-ugv)"
-    )
     adc = parser.add_argument_group("listener ADC")
     adc.add_argument("--adc-bits", type=int, default=12, help="resolution, 4..16 bits (12)")
     adc.add_argument(
@@ -62,11 +72,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     adc.add_argument("--adc-range-db", type=float, default=60.0, help="log: dB below full scale")
     adc.add_argument("--adc-noise", type=float, default=0.0, help="noise std dev in LSB (0)")
     adc.add_argument("--adc-period", type=int, default=10, help="sample period in ms (10)")
-    out = parser.add_argument_group("output")
-    out.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the path like Fig. 3")
-    out.add_argument("--scenario-out", type=Path, metavar="FILE", help="write the scenario as JSON")
-    out.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.set_defaults(func=run)
 
 
 def params_from_args(args: argparse.Namespace) -> NavigationParams:
@@ -98,7 +103,7 @@ def params_from_args(args: argparse.Namespace) -> NavigationParams:
         adc=spec,
         adc_period_ms=args.adc_period,
         start=args.start,
-        ugv_channel=args.ugv_channel,
+        ugv_channel=getattr(args, "ugv_channel", None),
         single_beacon=args.beacon == "single",
     )
 

@@ -10,6 +10,8 @@ from bus.trace import TraceFrame, TraceProblem, read_trace
 from firmware.frames import Codec, FrameError
 from firmware.hal import Frame
 
+INTERNAL_NAMES = frozenset({"ADC_SAMPLE", "MOVE_CMD"})  # the UGV internal channel's frames
+
 
 @dataclass(frozen=True)
 class Record:

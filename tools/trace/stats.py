@@ -5,9 +5,10 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
+from bus.trace import SIMULATION
 from dbc import UGV_ID
 from tools.trace.busload import bus_load, frame_bits
-from tools.trace.records import Record
+from tools.trace.records import INTERNAL_NAMES, Record
 
 LEVELS_STAGE = "levels"
 
@@ -49,7 +50,7 @@ def trace_stats(
     """Everything ``stats`` prints, from the trace alone (``nodes`` if known)."""
     by_type = Counter(record.name for record in records)
     channels = Counter(record.channel for record in records)
-    network = [r for r in records if r.name not in ("ADC_SAMPLE", "MOVE_CMD")]
+    network = [r for r in records if r.name not in INTERNAL_NAMES and r.channel != SIMULATION]
     by_node = Counter(r.sender for r in network if r.sender != UGV_ID)
     by_phase: dict[str, Counter[str]] = defaultdict(Counter)
     for record, phase in zip(records, phase_of_each(records), strict=True):

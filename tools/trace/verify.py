@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bus.trace import TraceProblem
+from bus.trace import SIMULATION, TraceProblem
 from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from tools.trace.records import Record
+from tools.trace.records import INTERNAL_NAMES, Record
 
 _F1, _F3 = 0, 2
 _RECOVERY = 3  # UGV_OFF Reason: the phase ended without a local minimum
@@ -108,7 +108,7 @@ def verify(records: list[Record], problems: list[TraceProblem], scenario: dict) 
         for key, value in scenario.get("faults", {}).get("channel", {}).items()
         if key in ("loss", "burst_enter", "duplicate", "reorder", "jitter_ms")
     )
-    network = [r for r in records if r.name not in ("ADC_SAMPLE", "MOVE_CMD", "SIM_EVENT")]
+    network = [r for r in records if r.name not in INTERNAL_NAMES and r.channel != SIMULATION]
     network = _without_repeats(network)
     checks += _check_levels(network, geometry)
     navigation = scenario.get("navigation")

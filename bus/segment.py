@@ -1,0 +1,276 @@
+"""The radio medium split over programs that share one real (or remote) CAN bus.
+
+When the field runs as several programs, each program's medium layer owns one
+socket per channel and sets its acceptance filters itself:
+
+``FieldSegment``: the nodes of one program. Its socket on the network channel passes
+the senders some local node can hear (grouped into masks where a kernel's filter
+limit would be exceeded), the UGV and the plant's ``SIM_RANGE``; inside the program
+each frame goes to the local nodes that hear its sender, the UGV's frames to the
+local nodes within its range, and local frames go to the bus and to local hearers.
+
+``UgvRadio``: the plant's radio link between the network channel and the UGV's radio
+channel. It forwards the frames of the nodes within r_c of the UGV to the UGV and the
+UGV's frames to the field, and publishes every change of range as ``SIM_RANGE``
+before it forwards anything sent after the change, on the same socket: each segment
+hears the new range before the UGV frame that depends on it.
+
+Firmware never sees a ``SIM_*`` frame: medium layers and the plant consume them.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Callable, Collection, Iterable, Mapping
+
+import can
+
+from bus.factory import BusConfig
+from bus.medium import drain
+from dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from firmware.frames import Codec
+from firmware.hal import Frame
+
+#: Linux's CAN_RAW_FILTER_MAX: acceptance filters one SocketCAN socket may carry.
+KERNEL_FILTER_LIMIT = 512
+_DB = load_database()
+SIM_RANGE_ID = _DB.get_message_by_name("SIM_RANGE").frame_id
+SIM_ACTUATOR_ID = _DB.get_message_by_name("SIM_ACTUATOR").frame_id
+FIRST_SIMULATION_TYPE = _DB.get_message_by_name("SIM_EVENT").frame_id
+SIM_SENDER = 0  # the sender bits of every SIM_* frame (the payload names the node)
+
+
+def cover_filters(senders: Collection[int], limit: int = KERNEL_FILTER_LIMIT) -> list[dict]:
+    """At most ``limit`` sender-id filters that pass every sender in ``senders``.
+
+    Exact-match filters when they fit; otherwise aligned blocks of 2, 4, 8, ... ids
+    (the smallest block size that fits), so some other senders pass too and the
+    medium layer must still check senders in software.
+    """
+    if limit < 1:
+        raise ValueError(f"the filter limit must be at least 1, got {limit}")
+    ids = sorted(set(senders))
+    shift = 0
+    while len({sender >> shift for sender in ids}) > limit:
+        shift += 1
+    mask = SENDER_MASK & ~((1 << shift) - 1)
+    blocks = sorted({(sender >> shift) << shift for sender in ids})
+    return [{"can_id": block, "can_mask": mask, "extended": True} for block in blocks]
+
+
+def type_filter(frame_id: int) -> dict:
+    """A filter that passes one message type from any sender."""
+    return {"can_id": frame_id, "can_mask": TYPE_MASK, "extended": True}
+
+
+def _message(frame: Frame) -> can.Message:
+    return can.Message(
+        arbitration_id=frame.can_id, is_extended_id=frame.extended, data=frame.data, check=False
+    )
+
+
+def _frame(message: can.Message) -> Frame:
+    return Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+
+
+class SegmentHal:
+    """The firmware HAL of one node of a ``FieldSegment``."""
+
+    def __init__(self, segment: FieldSegment, node: int, clock: Callable[[], int]) -> None:
+        self.segment, self.node, self._clock = segment, node, clock
+        self.inbox: deque[Frame] = deque()
+        self.actuator: int | None = None
+        self.frames_delivered = 0
+
+    def millis(self) -> int:
+        return self._clock()
+
+    def recv(self) -> Frame | None:
+        if self.inbox:
+            self.frames_delivered += 1
+            return self.inbox.popleft()
+        return None
+
+    def send(self, frame: Frame) -> None:
+        self.segment.transmit(self.node, frame)
+
+    def actuator_on(self, frequency: int) -> None:
+        self._set(frequency)
+
+    def actuator_off(self) -> None:
+        self._set(None)
+
+    def _set(self, frequency: int | None) -> None:
+        if frequency != self.actuator:
+            self.actuator = frequency
+            self.segment.report_actuator(self.node, frequency)
+
+
+class FieldSegment:
+    """The medium layer of a program that runs the nodes ``local`` of a field."""
+
+    def __init__(
+        self,
+        config: BusConfig,
+        neighbours: Mapping[int, Collection[int]],
+        local: Iterable[int],
+        clock: Callable[[], int],
+        filter_limit: int = KERNEL_FILTER_LIMIT,
+    ) -> None:
+        self.local = sorted(set(local))
+        if not self.local:
+            raise ValueError("a segment needs at least one node")
+        unknown = [node for node in self.local if node not in neighbours]
+        if unknown:
+            raise ValueError(f"node {unknown[0]} is not in the deployment")
+        local_set = set(self.local)
+        self._hearers: dict[int, tuple[int, ...]] = {}  # sender -> local nodes hearing it
+        for node in self.local:
+            for sender in neighbours[node]:
+                self._hearers[sender] = (*self._hearers.get(sender, ()), node)
+        external = {sender for sender in self._hearers if sender not in local_set}
+        self.filters = [
+            *cover_filters(external | {UGV_ID}, filter_limit - 1),
+            type_filter(SIM_RANGE_ID),
+        ]
+        self.codec = Codec()
+        self.hals = {node: SegmentHal(self, node, clock) for node in self.local}
+        self.in_range: set[int] = set()
+        self.counters: Counter[str] = Counter()
+        self.bus = config.open(can_filters=self.filters)
+
+    def pump(self) -> int:
+        """Hand every frame the socket holds now to the local nodes; how many there were."""
+        count = 0
+        for message in drain(self.bus):
+            self.dispatch(message)
+            count += 1
+        return count
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until the socket has a frame (then dispatch it) or the timeout passes."""
+        message = self.bus.recv(timeout=timeout_s)
+        if message is not None:
+            self.dispatch(message)
+
+    def dispatch(self, message: can.Message) -> None:
+        """Deliver one frame from the bus (or count why not)."""
+        self.counters["received"] += 1
+        if message.is_error_frame or message.is_remote_frame or not message.is_extended_id:
+            self.counters["not_a_data_frame"] += 1
+            return
+        can_id = message.arbitration_id
+        if can_id & TYPE_MASK == SIM_RANGE_ID:
+            self._on_range(message)
+            return
+        if can_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
+            self.counters["simulation"] += 1
+            return
+        sender = can_id & SENDER_MASK
+        if sender == UGV_ID:
+            hearers: Iterable[int] = [node for node in self.local if node in self.in_range]
+        else:
+            hearers = self._hearers.get(sender, ())
+        if not hearers:
+            self.counters["out_of_range"] += 1  # passed a grouped filter, heard by nobody
+            return
+        frame = _frame(message)
+        for node in hearers:
+            self.hals[node].inbox.append(frame)
+            self.counters["delivered"] += 1
+
+    def transmit(self, node: int, frame: Frame) -> None:
+        """A local node sends: to the bus, and to the local nodes in its range."""
+        self.bus.send(_message(frame))
+        self.counters["sent"] += 1
+        for hearer in self._hearers.get(node, ()):
+            self.hals[hearer].inbox.append(frame)
+            self.counters["delivered"] += 1
+
+    def report_actuator(self, node: int, frequency: int | None) -> None:
+        """Tell the plant (``SIM_ACTUATOR``) that a node's actuator switched."""
+        frame = self.codec.encode(
+            "SIM_ACTUATOR",
+            SIM_SENDER,
+            Node=node,
+            Frequency=frequency or 0,
+            On=int(frequency is not None),
+        )
+        self.bus.send(_message(frame))
+
+    def _on_range(self, message: can.Message) -> None:
+        try:
+            decoded = self.codec.decode(_frame(message))
+        except ValueError:
+            self.counters["bad_simulation_frame"] += 1
+            return
+        node = decoded.signals["Node"]
+        if decoded.signals["InRange"]:
+            self.in_range.add(node)
+        else:
+            self.in_range.discard(node)
+        self.counters["range_updates"] += 1
+
+    def shutdown(self) -> None:
+        """Close the socket."""
+        self.bus.shutdown()
+
+
+class UgvRadio:
+    """The plant's radio between the field (network channel) and the UGV (radio channel)."""
+
+    def __init__(
+        self,
+        network: can.BusABC,
+        radio: can.BusABC,
+        on_actuator: Callable[[int, int | None], None],
+    ) -> None:
+        self.network, self.radio, self._on_actuator = network, radio, on_actuator
+        self.codec = Codec()
+        self.in_range: frozenset[int] = frozenset()
+        self.counters: Counter[str] = Counter()
+
+    def set_range(self, nodes: Collection[int]) -> None:
+        """The UGV now hears ``nodes``: tell every segment what changed."""
+        new = frozenset(nodes)
+        for node in sorted(new ^ self.in_range):
+            frame = self.codec.encode("SIM_RANGE", SIM_SENDER, Node=node, InRange=int(node in new))
+            self.network.send(_message(frame))
+            self.counters["range_updates"] += 1
+        self.in_range = new
+
+    def pump(self) -> int:
+        """Forward what both sides hold now; how many frames were read."""
+        count = 0
+        for message in drain(self.network):
+            count += 1
+            self._from_field(message)
+        for message in drain(self.radio):
+            count += 1
+            if message.arbitration_id & SENDER_MASK == UGV_ID and message.is_extended_id:
+                self.network.send(message)
+                self.counters["to_field"] += 1
+            else:
+                self.counters["not_from_ugv"] += 1
+        return count
+
+    def _from_field(self, message: can.Message) -> None:
+        can_id = message.arbitration_id
+        if message.is_error_frame or message.is_remote_frame or not message.is_extended_id:
+            self.counters["not_a_data_frame"] += 1
+        elif can_id & TYPE_MASK == SIM_ACTUATOR_ID:
+            try:
+                signals = self.codec.decode(_frame(message)).signals
+            except ValueError:
+                self.counters["bad_simulation_frame"] += 1
+                return
+            frequency = signals["Frequency"] if signals["On"] else None
+            self._on_actuator(signals["Node"], frequency)
+            self.counters["actuator_updates"] += 1
+        elif can_id & TYPE_MASK >= FIRST_SIMULATION_TYPE or can_id & SENDER_MASK == UGV_ID:
+            self.counters["ignored"] += 1  # our own range updates and forwards
+        elif can_id & SENDER_MASK in self.in_range:
+            self.radio.send(message)
+            self.counters["to_ugv"] += 1
+        else:
+            self.counters["out_of_range"] += 1

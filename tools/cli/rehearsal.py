@@ -1,0 +1,48 @@
+"""Options shared by the rehearsal programs ``wsan node|plant|ugv|hil``."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from bus.factory import BusConfig, resolve_bus_config
+from tools.hil.mission import Mission, load_mission
+
+
+def add_mission_option(parser: argparse.ArgumentParser) -> None:
+    """--mission FILE (written by ``wsan hil --mission-out``)."""
+    parser.add_argument(
+        "--mission", type=Path, required=True, metavar="FILE", help="the mission file (JSON)"
+    )
+
+
+def add_bus_options(parser: argparse.ArgumentParser, *channels: str) -> None:
+    """--interface and one --NAME-channel option per channel this program uses."""
+    group = parser.add_argument_group("bus")
+    group.add_argument(
+        "--interface", help="python-can interface, e.g. remote or socketcan (python-can config)"
+    )
+    helps = {
+        "channel": "network channel, e.g. vcan0 or 127.0.0.1:54701",
+        "radio-channel": "the UGV's radio channel, e.g. vcan1",
+        "ugv-channel": "the UGV's internal channel (ADC, drive), e.g. vcan2",
+    }
+    for name in channels:
+        group.add_argument(f"--{name}", required=True, help=helps[name])
+
+
+def mission_from_args(args: argparse.Namespace) -> Mission:
+    """The mission file the options name."""
+    if not args.mission.exists():
+        raise ValueError(f"--mission: {args.mission}: no such file")
+    return load_mission(args.mission)
+
+
+def bus(args: argparse.Namespace, channel: str) -> BusConfig:
+    """The bus of one channel option (e.g. ``"radio_channel"``)."""
+    return resolve_bus_config(args.interface, getattr(args, channel))
+
+
+def status(word: str) -> None:
+    """One progress word on stdout, flushed (``wsan hil`` reads it)."""
+    print(word, flush=True)

@@ -1,0 +1,422 @@
+"""``wsan hil``: a whole mission as separate programs on a shared bus.
+
+The launcher starts the buses (python-can-remote servers on 127.0.0.1, unless given
+channels), the node programs, the plant and the UGV, in that order and each once the
+previous ones say they are ready; it records one merged trace from its own taps, waits
+for the UGV to finish, stops the rest and merges their reports. If any program dies
+early, or on Ctrl-C, it stops every program it started (they also get SIGTERM if the
+launcher itself dies: Linux's parent-death signal) and raises ``HilError``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
+from bus.segment import FIRST_SIMULATION_TYPE
+from bus.trace import INTERNAL, NETWORK, SIMULATION, check_trace_path
+from dbc import TYPE_MASK, UNASSIGNED_LEVEL
+from tools.hil.mission import Mission, load_mission
+from tools.levels import bfs_levels
+from tools.navigate import phase_minima, triplet_rows
+from ugv.controller.controller import PhaseRecord
+
+CHANNELS = ("network", "radio", "ugv")
+SOCKETCAN_CHANNELS = {"network": "vcan0", "radio": "vcan1", "ugv": "vcan2"}
+READY_TIMEOUT_S = 120.0  # imports on a loaded 2-core machine take a while
+STOP_TIMEOUT_S = 10.0
+
+
+class HilError(Exception):
+    """A rehearsal that could not run to its end (the message says which program)."""
+
+
+@dataclass
+class _Program:
+    name: str
+    argv: list[str]
+    report: Path | None = None
+    process: subprocess.Popen | None = None
+    expected_exit: bool = False
+    ok_statuses: tuple[int, ...] = (0,)
+    lines: list[str] = field(default_factory=list)
+
+
+def _die_with_parent() -> None:  # runs in the child between fork and exec
+    if sys.platform.startswith("linux"):
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def _wait_for_port(port: int, program: _Program, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if program.process is not None and program.process.poll() is not None:
+            raise HilError(f"{program.name} exited with status {program.process.returncode}")
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+            return
+        except OSError:
+            time.sleep(0.05)
+    raise HilError(f"{program.name} did not listen on port {port} within {timeout_s:.0f} s")
+
+
+def node_ranges(n: int, programs: int) -> list[tuple[int, int]]:
+    """``programs`` contiguous, near-equal ranges (first, last) of node ids 0..n-1."""
+    if not 1 <= programs <= n:
+        raise ValueError(f"--node-programs must be 1..{n}, got {programs}")
+    size = math.ceil(n / programs)
+    return [(lo, min(n, lo + size) - 1) for lo in range(0, n, size)]
+
+
+class _Supervisor:
+    """Starts programs, reads their status lines, and stops them all at the end."""
+
+    def __init__(self, workdir: Path, log: Callable[[str], None]) -> None:
+        self.workdir, self.log = workdir, log
+        self.programs: list[_Program] = []
+        self._events: queue.Queue[tuple[_Program, str | None]] = queue.Queue()
+
+    def start(self, program: _Program, stdout_to_log: bool = False) -> _Program:
+        self.log(f"starting {program.name}")
+        out = open(self.workdir / f"{program.name.replace(' ', '-')}.log", "wb")
+        program.process = subprocess.Popen(
+            program.argv,
+            stdin=subprocess.PIPE,
+            stdout=out if stdout_to_log else subprocess.PIPE,
+            stderr=out,
+            preexec_fn=_die_with_parent,
+        )
+        out.close()
+        self.programs.append(program)
+        if not stdout_to_log:
+            threading.Thread(target=self._read, args=(program,), daemon=True).start()
+        return program
+
+    def _read(self, program: _Program) -> None:
+        assert program.process is not None and program.process.stdout is not None
+        for raw in program.process.stdout:
+            self._events.put((program, raw.decode(errors="replace").strip()))
+        self._events.put((program, None))
+
+    def wait_for(self, programs: Sequence[_Program], word: str, timeout_s: float) -> None:
+        """Until every one of ``programs`` has said ``word``; a death is an error."""
+        missing = {id(p) for p in programs if word not in p.lines}
+        deadline = time.monotonic() + timeout_s
+        while missing:
+            self.check()
+            try:
+                program, line = self._events.get(timeout=0.1)
+            except queue.Empty:
+                if time.monotonic() > deadline:
+                    names = ", ".join(p.name for p in programs if id(p) in missing)
+                    raise HilError(f"{names}: no '{word}' within {timeout_s:.0f} s") from None
+                continue
+            if line is not None:
+                program.lines.append(line)
+                if line == word:
+                    missing.discard(id(program))
+
+    def check(self) -> None:
+        """Raise if a program ended that should still be running."""
+        for program in self.programs:
+            status = program.process.poll() if program.process else None
+            if status is not None and not (program.expected_exit and status in program.ok_statuses):
+                detail = f"; see {self.workdir}" if status != 0 else ""
+                raise HilError(
+                    f"{program.name} (pid {program.process.pid}) exited with status {status} "
+                    f"before the mission ended{detail}"
+                )
+
+    def release(self, program: _Program) -> None:
+        """Tell one program to stop (SIGTERM) and wait for its clean exit."""
+        program.expected_exit = True
+        assert program.process is not None
+        program.process.send_signal(signal.SIGTERM)
+        try:
+            status = program.process.wait(STOP_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            raise HilError(f"{program.name} did not stop within {STOP_TIMEOUT_S:.0f} s") from None
+        if status != 0:
+            raise HilError(f"{program.name} exited with status {status} when told to stop")
+
+    def stop_all(self) -> None:
+        """SIGTERM, then SIGKILL, every program still running; reap them all."""
+        alive = [p.process for p in self.programs if p.process and p.process.poll() is None]
+        for process in alive:
+            process.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 3.0
+        for process in alive:
+            try:
+                process.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+
+
+class _Tap:
+    """The launcher's own listener on the network and UGV channels: the merged trace."""
+
+    def __init__(self, path: Path, network: BusConfig, internal: BusConfig) -> None:
+        self._named = path.suffix.lower() == ".log"
+        self._writer = can.Logger(str(path))
+        self._buses = [(NETWORK, network.open()), (INTERNAL, internal.open())]
+        self._start = time.monotonic()
+        self._stop = threading.Event()
+        self.frames = 0
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _label(self, label: str, message: can.Message) -> object:
+        if message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
+            label = SIMULATION
+        return label if self._named else {NETWORK: 0, INTERNAL: 1, SIMULATION: 2}[label]
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            quiet = True
+            for label, bus in self._buses:
+                message = bus.recv(timeout=0)
+                if message is None:
+                    continue
+                quiet = False
+                self._writer.on_message_received(
+                    can.Message(
+                        timestamp=time.monotonic() - self._start,
+                        arbitration_id=message.arbitration_id,
+                        is_extended_id=message.is_extended_id,
+                        is_remote_frame=message.is_remote_frame,
+                        is_error_frame=message.is_error_frame,
+                        channel=self._label(label, message),
+                        dlc=message.dlc,
+                        data=message.data,
+                        is_rx=True,
+                        check=False,
+                    )
+                )
+                self.frames += 1
+            if quiet:
+                time.sleep(0.001)
+
+    def close(self, linger_s: float = 0.3) -> None:
+        """Let the last frames arrive, then stop and close the file and the taps."""
+        time.sleep(linger_s)
+        self._stop.set()
+        self._thread.join()
+        self._writer.stop()
+        for _, bus in self._buses:
+            bus.shutdown()
+
+
+def _program_argv(python: str, command: str, *args: str) -> list[str]:
+    return [python, "-m", "tools.cli", command, *args]
+
+
+def run_hil(
+    mission_path: Path,
+    workdir: Path,
+    interface: str = "remote",
+    channels: dict[str, str] | None = None,
+    node_programs: int = 2,
+    trace: Path | None = None,
+    timeout_s: float = 600.0,
+    log: Callable[[str], None] = lambda text: None,
+    python: str = sys.executable,
+) -> dict:
+    """Run the mission in ``mission_path`` as separate programs; the merged summary."""
+    mission = load_mission(mission_path)
+    if trace is not None:
+        check_trace_path(trace)
+    if interface in IN_PROCESS_INTERFACES:
+        raise ValueError(
+            f"interface {interface!r} lives inside one process; use remote or socketcan"
+        )
+    ranges = node_ranges(mission.deployment.n, node_programs)
+    workdir.mkdir(parents=True, exist_ok=True)
+    supervisor, tap = _Supervisor(workdir, log), None
+    try:
+        if channels is None:
+            if interface == "remote":
+                channels = _start_servers(supervisor, python)
+            elif interface == "socketcan":
+                channels = dict(SOCKETCAN_CHANNELS)
+            else:
+                raise ValueError(f"give the channels of interface {interface!r}")
+        configs = {name: resolve_bus_config(interface, channels[name]) for name in CHANNELS}
+        if trace is not None:
+            tap = _Tap(trace, configs["network"], configs["ugv"])
+        bus_args = ["--interface", interface]
+        nodes = [
+            supervisor.start(
+                _Program(
+                    f"nodes {lo}-{hi}",
+                    _program_argv(
+                        python,
+                        "node",
+                        "--mission",
+                        str(mission_path),
+                        "--nodes",
+                        f"{lo}-{hi}",
+                        *bus_args,
+                        "--channel",
+                        channels["network"],
+                        "--report",
+                        str(workdir / f"nodes-{lo}-{hi}.json"),
+                        "--hold",
+                    ),
+                    workdir / f"nodes-{lo}-{hi}.json",
+                )
+            )
+            for lo, hi in ranges
+        ]
+        supervisor.wait_for(nodes, "ready", READY_TIMEOUT_S)
+        for program in nodes:  # every socket is open: power the field on
+            assert program.process is not None and program.process.stdin is not None
+            program.process.stdin.write(b"go\n")
+            program.process.stdin.flush()
+        supervisor.wait_for(nodes, "settled", timeout_s)
+        log("levels settled")
+        channel_args = ["--radio-channel", channels["radio"], "--ugv-channel", channels["ugv"]]
+        plant = supervisor.start(
+            _Program(
+                "plant",
+                _program_argv(
+                    python,
+                    "plant",
+                    "--mission",
+                    str(mission_path),
+                    *bus_args,
+                    "--channel",
+                    channels["network"],
+                    *channel_args,
+                    "--report",
+                    str(workdir / "plant.json"),
+                ),
+                workdir / "plant.json",
+            )
+        )
+        supervisor.wait_for([plant], "ready", READY_TIMEOUT_S)
+        ugv = supervisor.start(
+            _Program(
+                "ugv",
+                _program_argv(
+                    python,
+                    "ugv",
+                    "--mission",
+                    str(mission_path),
+                    *bus_args,
+                    *channel_args,
+                    "--report",
+                    str(workdir / "ugv.json"),
+                ),
+                workdir / "ugv.json",
+                ok_statuses=(0, 1),  # 1: the mission ended without reaching a target
+            )
+        )
+        ugv.expected_exit = True
+        assert ugv.process is not None
+        deadline = time.monotonic() + timeout_s
+        while ugv.process.poll() is None:
+            supervisor.check()
+            if time.monotonic() > deadline:
+                raise HilError(f"the mission did not end within {timeout_s:.0f} s")
+            time.sleep(0.05)
+        supervisor.check()
+        log(f"ugv finished; stopping the plant and {len(nodes)} node program(s)")
+        for program in [plant, *nodes]:
+            supervisor.release(program)
+        if tap is not None:
+            tap.close()
+            tap = None
+        return _merge(mission, ugv, plant, nodes, node_programs)
+    finally:
+        if tap is not None:
+            tap.close(linger_s=0)
+        supervisor.stop_all()
+
+
+def _start_servers(supervisor: _Supervisor, python: str) -> dict[str, str]:
+    """One python-can-remote server per channel on 127.0.0.1; their addresses."""
+    channels = {}
+    for name in CHANNELS:
+        port = _free_port()
+        server = supervisor.start(
+            _Program(
+                f"{name} bus server",
+                [python, "-m", "can_remote", "-i", "virtual", "-c", f"wsan-{name}"]
+                + ["-H", "127.0.0.1", "-p", str(port)],
+            ),
+            stdout_to_log=True,
+        )
+        _wait_for_port(port, server, READY_TIMEOUT_S)
+        channels[name] = f"127.0.0.1:{port}"
+    return channels
+
+
+def _merge(
+    mission: Mission,
+    ugv: _Program,
+    plant: _Program,
+    nodes: list[_Program],
+    node_programs: int,
+) -> dict:
+    reports = {p.name: json.loads(p.report.read_text()) for p in [ugv, plant, *nodes] if p.report}
+    levels: dict[int, int] = {}
+    for program in nodes:
+        for node, entry in reports[program.name]["nodes"].items():
+            levels[int(node)] = entry["level"]
+    deployment = mission.deployment
+    reference = bfs_levels(deployment)
+    level_list = [None if levels[n] == UNASSIGNED_LEVEL else levels[n] for n in range(deployment.n)]
+    phases = [PhaseRecord(**entry) for entry in reports["ugv"]["phases"]]
+    path = [tuple(point) for point in reports["plant"]["path"]]
+    minima, violations = phase_minima(phases, path, deployment)
+    waypoints = [mission.start] + [(m["x"], m["y"]) for m in minima]
+    shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
+    distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
+    return {
+        "outcome": reports["ugv"]["outcome"],
+        "reached": reports["ugv"]["outcome"] == "reached",
+        "phases": len(phases),
+        "steps": reports["ugv"]["steps"],
+        "distance": distance,
+        "shortest": shortest,
+        "R": distance / shortest if shortest > 0 else None,
+        "target": reports["ugv"]["final_b"],
+        "lemma1_violations": violations,
+        "levels_match_bfs": all(level_list[n] == reference.get(n) for n in range(deployment.n)),
+        "node_programs": node_programs,
+        "levels": level_list,
+        "triplets": triplet_rows(phases),
+        "path": [list(point) for point in path],
+        "minima": minima,
+        "reports": reports,
+    }
+
+
+def signal_to_interrupt() -> None:
+    """Make SIGTERM end the launcher like Ctrl-C does (so it cleans up)."""
+
+    def interrupt(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)

@@ -1,0 +1,65 @@
+"""The mission file: a deployment, the seed and the UGV's parameters, as JSON.
+
+It is a scenario file (``wsan navigate --deployment`` reads it too) with one more
+key, ``mission``; every program of a rehearsal reads the same file.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+from tools.levels import bfs_levels
+from tools.navigate import NavigationParams, default_start
+from ugv.adc import AdcSpec
+from ugv.plant.deployment import Deployment, DeploymentError, load_deployment
+
+
+@dataclass(frozen=True)
+class Mission:
+    """What every program of a rehearsal must agree on."""
+
+    deployment: Deployment
+    seed: int
+    params: NavigationParams
+
+    @property
+    def start(self) -> tuple[float, float]:
+        """The UGV's start (the mission file always has one)."""
+        assert self.params.start is not None
+        return self.params.start
+
+
+def make_mission(deployment: Deployment, seed: int, params: NavigationParams) -> Mission:
+    """A mission; without a given start, the one ``wsan navigate`` would choose."""
+    if params.start is None:
+        levels = bfs_levels(deployment)
+        start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
+        params = replace(params, start=start)
+    return Mission(deployment, seed, params)
+
+
+def write_mission(mission: Mission, path: str | Path) -> Path:
+    """Write the mission file."""
+    document = mission.deployment.to_json()
+    params = asdict(mission.params)
+    params["start"] = list(mission.start)
+    document["mission"] = {"seed": mission.seed, "params": params}
+    path = Path(path)
+    path.write_text(json.dumps(document, indent=1))
+    return path
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read a mission file (``DeploymentError`` if it is not one)."""
+    deployment = load_deployment(path)
+    document = json.loads(Path(path).read_text())
+    try:
+        entry = document["mission"]
+        params = dict(entry["params"])
+        params["adc"] = AdcSpec(**params["adc"])
+        params["start"] = tuple(float(v) for v in params["start"])
+        return Mission(deployment, int(entry["seed"]), NavigationParams(**params))
+    except (KeyError, TypeError, ValueError) as error:
+        raise DeploymentError(f"{path}: not a mission file ({error})") from None

@@ -1,0 +1,220 @@
+"""The three programs of a rehearsal, each on its own python-can buses.
+
+- ``run_nodes``: the firmware of a range of nodes (a ``FieldSegment``);
+- ``run_plant``: geometry, actuator physics, the listener ADC feed, the drive and the
+  UGV's radio (``UgvRadio``);
+- ``run_ugv``: the UGV controller alone, the device under test.
+
+Each runs on the wall clock until it is done (the UGV) or told to stop (SIGTERM or
+SIGINT), then writes a JSON report. Progress goes to ``status`` one word a line
+("ready", "settled"), which is how ``wsan hil`` sequences them.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from bus.factory import BusConfig
+from bus.runtime import ThreadedHal
+from bus.segment import FieldSegment, UgvRadio
+from firmware.frames import Codec
+from firmware.node import NodeFirmware
+from tools.hil.mission import Mission
+from tools.navigate import controller_config
+from tools.network import default_node_config
+from ugv.controller.controller import UgvController
+from ugv.plant.physics import ActuatorPhysics, ListenerArray
+from ugv.plant.world import AdcFrontEnd, Drive, Plant
+
+Status = Callable[[str], None]
+IDLE_S = 0.002  # longest nap of a superloop with nothing to do (the plant's and UGV's)
+
+
+class _Clock:
+    """Milliseconds since the program started: the HAL clock."""
+
+    def __init__(self) -> None:
+        self._start = time.monotonic()
+
+    def __call__(self) -> int:
+        return int((time.monotonic() - self._start) * 1000)
+
+
+def _stop_on_signals() -> threading.Event:
+    stop = threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for number in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(number, lambda *_: stop.set())
+    return stop
+
+
+def _write(report: Path | None, document: dict) -> None:
+    if report is not None:
+        report.write_text(json.dumps(document, indent=1))
+
+
+def run_nodes(
+    mission: Mission,
+    network: BusConfig,
+    nodes: Iterable[int],
+    report: Path | None = None,
+    status: Status = print,
+    hold: Callable[[], None] | None = None,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Run the firmware of ``nodes`` until stopped; their levels and counters.
+
+    ``hold`` (e.g. read a line of stdin) is called between "ready" (the socket is
+    open) and power-on, so that every program is listening before the first flood.
+    """
+    stop = stop or _stop_on_signals()
+    deployment, clock = mission.deployment, _Clock()
+    segment = FieldSegment(network, deployment.neighbours(), nodes, clock)
+    try:
+        status("ready")
+        if hold is not None:
+            hold()
+        config = default_node_config(deployment, "threads", mission.seed)
+        codec, targets = Codec(cache_size=1 << 16), set(deployment.targets)
+        firmware = {
+            node: NodeFirmware(node, node in targets, segment.hals[node], codec, config)
+            for node in segment.local
+        }
+        for image in firmware.values():
+            image.setup()
+        settled = False
+        while not stop.is_set():
+            segment.pump()
+            now, wake = clock(), clock() + 50
+            for node, image in firmware.items():
+                hal = segment.hals[node]
+                due = image.wake_at()
+                if hal.inbox or (due is not None and due <= now):
+                    image.loop()
+                    due = image.wake_at()
+                wake = now if hal.inbox else min(wake, due if due is not None else wake)
+            if not settled and all(image.settled for image in firmware.values()):
+                settled = True
+                status("settled")
+            if wake > clock():
+                segment.wait((wake - clock()) / 1000)
+        document = {
+            "program": "nodes",
+            "filters": len(segment.filters),
+            "segment": dict(segment.counters),
+            "nodes": {
+                str(node): {
+                    "level": image.level,
+                    "broadcasts": image.broadcasts,
+                    "sent_by_type": dict(image.sent_by_type),
+                    "received": image.frames_received,
+                    "dropped": dict(image.dropped),
+                }
+                for node, image in firmware.items()
+            },
+        }
+        _write(report, document)
+        return document
+    finally:
+        segment.shutdown()
+
+
+def run_plant(
+    mission: Mission,
+    network: BusConfig,
+    radio: BusConfig,
+    internal: BusConfig,
+    report: Path | None = None,
+    status: Status = print,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Run the world until stopped; the UGV's true path and the plant's counters."""
+    stop = stop or _stop_on_signals()
+    deployment, params, clock = mission.deployment, mission.params, _Clock()
+    buses = []
+    try:
+        for config in (network, radio, internal, internal):
+            buses.append(config.open())
+        net_bus, radio_bus, adc_bus, drive_bus = buses
+        physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
+        listeners = ListenerArray(params.listeners, params.rho)
+        plant: Plant | None = None
+        link = UgvRadio(net_bus, radio_bus, lambda node, f: plant.actuator_changed(node, f))
+        plant = Plant(
+            deployment, physics, listeners, mission.start, params.step or params.rho, link.set_range
+        )
+        codec = Codec()
+        rng = np.random.default_rng([mission.seed, 0xADC])
+        period = max(params.adc_period_ms, 20)
+        adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
+        drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
+        adc.setup()
+        status("ready")
+        while not stop.is_set():
+            busy = link.pump()
+            drive.loop()
+            adc.loop()
+            if not busy:
+                time.sleep(IDLE_S)
+        document = {
+            "program": "plant",
+            "path": [list(point) for point in plant.path],
+            "frequency_conflicts": plant.frequency_conflicts,
+            "actuators_on_at_end": len(plant.actuators),
+            "adc_sets": adc.sets_published,
+            "drive_dropped": dict(drive.dropped),
+            "radio": dict(link.counters),
+        }
+        _write(report, document)
+        return document
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def run_ugv(
+    mission: Mission,
+    radio: BusConfig,
+    internal: BusConfig,
+    report: Path | None = None,
+    status: Status = print,
+    stop: threading.Event | None = None,
+) -> dict:
+    """Run the UGV controller to the end of the mission (or until stopped)."""
+    stop = stop or _stop_on_signals()
+    clock, buses = _Clock(), []
+    try:
+        for config in (radio, internal):
+            buses.append(config.open())
+        net_hal, internal_hal = ThreadedHal(buses[0], clock), ThreadedHal(buses[1], clock)
+        config = controller_config(mission.params, "threads", mission.seed)
+        controller = UgvController(net_hal, internal_hal, Codec(), config)
+        status("ready")
+        controller.setup()
+        while not controller.finished and not stop.is_set():
+            controller.loop()
+            if net_hal.idle() and internal_hal.idle():
+                net_hal.wait(IDLE_S)
+        document = {
+            "program": "ugv",
+            "outcome": controller.outcome.value if controller.outcome else "unfinished",
+            "final_b": controller.final_b,
+            "steps": controller.steps,
+            "phases": [asdict(record) for record in controller.phases],
+            "frames_sent": dict(controller.frames_sent),
+            "frames_received": controller.frames_received,
+            "dropped": dict(controller.dropped),
+        }
+        _write(report, document)
+        return document
+    finally:
+        for bus in buses:
+            bus.shutdown()
