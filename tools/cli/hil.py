@@ -12,9 +12,7 @@ from pathlib import Path
 from tools.cli.navigate import add_ugv_options, params_from_args
 from tools.cli.options import add_deployment_options, deployment_from_args
 from tools.hil.launcher import HilError, run_hil, signal_to_interrupt
-from tools.hil.mission import load_mission, make_mission, write_mission
-
-SCENARIO_SUMMARY = ("reached", "outcome", "phases", "steps", "distance", "shortest", "R", "target")
+from tools.hil.mission import load_mission, make_mission, rehearsal_scenario, write_mission
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -30,9 +28,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     group.add_argument(
         "--interface",
-        choices=("remote", "socketcan"),
         default="remote",
-        help="remote: python-can-remote servers on 127.0.0.1 (default); socketcan: vcan0-2",
+        help="remote: python-can-remote servers on 127.0.0.1 (default); socketcan: vcan0-2; "
+        "any other python-can interface that spans processes, with the three channels",
     )
     group.add_argument("--channel", help="network channel (default: vcan0, or a new server)")
     group.add_argument("--radio-channel", help="the UGV's radio channel (vcan1)")
@@ -96,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         summary["matches_in_process"] = compare_in_process(mission, summary)
     if args.trace is not None:
-        _write_scenario(mission, summary, args.trace.with_suffix(".json"))
+        scenario = rehearsal_scenario(mission, summary)
+        args.trace.with_suffix(".json").write_text(json.dumps(scenario, indent=1))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
     print(json.dumps(shown) if args.json else _format(shown))
     ok = summary["reached"] and summary.get("matches_in_process", True)
@@ -116,26 +115,6 @@ def compare_in_process(mission, summary: dict) -> dict[str, bool]:
         "triplets": reference.triplets == summary["triplets"],
         "path": [list(point) for point in reference.path] == summary["path"],
     }
-
-
-def _write_scenario(mission, summary: dict, path: Path) -> None:
-    """The scenario ``wsan trace verify TRACE --scenario`` needs, next to the trace."""
-    document = mission.deployment.to_json()
-    for node, level in zip(document["nodes"], summary["levels"], strict=True):
-        node["level"] = level
-    document["navigation"] = {
-        "params": {
-            **vars(mission.params),
-            "step": mission.params.step or mission.params.rho,
-            "ra": mission.params.ra or 2.0 * mission.deployment.rc,
-            "adc": vars(mission.params.adc),
-        },
-        "summary": {k: summary[k] for k in SCENARIO_SUMMARY},
-        "path": summary["path"],
-        "minima": summary["minima"],
-        "triplets": summary["triplets"],
-    }
-    path.write_text(json.dumps(document, indent=1))
 
 
 def _format(summary: dict) -> str:

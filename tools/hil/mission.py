@@ -63,3 +63,26 @@ def load_mission(path: str | Path) -> Mission:
         return Mission(deployment, int(entry["seed"]), NavigationParams(**params))
     except (KeyError, TypeError, ValueError) as error:
         raise DeploymentError(f"{path}: not a mission file ({error})") from None
+
+
+SCENARIO_SUMMARY = ("reached", "outcome", "phases", "steps", "distance", "shortest", "R", "target")
+
+
+def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
+    """The scenario of a rehearsal's result (what ``wsan trace verify`` checks against)."""
+    document = mission.deployment.to_json()
+    for node, level in zip(document["nodes"], summary["levels"], strict=True):
+        node["level"] = level
+    params = mission.params
+    document["navigation"] = {
+        "params": {
+            **asdict(params),
+            "step": params.step or params.rho,
+            "ra": params.ra or 2.0 * mission.deployment.rc,
+        },
+        "summary": {key: summary[key] for key in SCENARIO_SUMMARY},
+        "path": summary["path"],
+        "minima": summary["minima"],
+        "triplets": summary["triplets"],
+    }
+    return document

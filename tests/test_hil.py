@@ -1,0 +1,230 @@
+"""The mission as separate programs: segments, the UGV's radio, the launcher."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from bus.factory import resolve_bus_config
+from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
+from dbc import SENDER_MASK, UGV_ID
+from firmware.frames import Codec
+from firmware.hal import Frame
+from tools.cli.hil import compare_in_process
+from tools.hil.launcher import node_ranges, run_hil
+from tools.hil.mission import load_mission, make_mission, rehearsal_scenario, write_mission
+from tools.navigate import NavigationParams
+from ugv.plant.deployment import random_deployment
+
+CODEC = Codec()
+
+
+def _decode(message: can.Message):
+    return CODEC.decode(Frame(message.arbitration_id, bytes(message.data), True))
+
+
+def _passes(filters: list[dict], sender: int) -> bool:
+    return any(sender & f["can_mask"] == f["can_id"] & f["can_mask"] for f in filters)
+
+
+def test_cover_filters_are_exact_when_they_fit_and_grouped_when_not():
+    senders = set(range(0, 3000, 3))  # 1,000 senders
+    exact = cover_filters(senders, limit=1000)
+    assert len(exact) == 1000 and all(f["can_mask"] == SENDER_MASK for f in exact)
+    grouped = cover_filters(senders, limit=KERNEL_FILTER_LIMIT)
+    assert len(grouped) <= KERNEL_FILTER_LIMIT
+    assert all(_passes(grouped, s) for s in senders)
+    extra = [s for s in range(3000) if s not in senders and _passes(grouped, s)]
+    assert 0 < len(extra) < 3 * len(senders)  # blocks of 4: some others pass too
+    with pytest.raises(ValueError):
+        cover_filters(senders, limit=0)
+
+
+def _message(name, sender, **signals):
+    frame = CODEC.encode(name, sender, **signals)
+    return can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=True)
+
+
+def test_a_segment_delivers_by_range_and_follows_the_ugv():
+    # a line 0 - 1 - 2 - 3; the segment runs nodes 1 and 2
+    neighbours = {0: {1}, 1: {0, 2}, 2: {1, 3}, 3: {2}}
+    config = resolve_bus_config("virtual", "segment-test")
+    segment = FieldSegment(config, neighbours, [1, 2], lambda: 0)
+    field = config.open()
+    try:
+        field.send(_message("LEVEL", 0, Level=0))  # heard by 1 only
+        field.send(_message("LEVEL", 3, Level=5))  # heard by 2 only
+        field.send(_message("UGV_REQUEST", UGV_ID, Phase=0))  # the UGV is far away
+        field.send(_message("SIM_RANGE", 0, Node=2, InRange=1))
+        field.send(_message("UGV_REQUEST", UGV_ID, Phase=1))  # now 2 hears it
+        time.sleep(0.05)
+        segment.pump()
+        inbox = {n: [CODEC.decode(f) for f in segment.hals[n].inbox] for n in (1, 2)}
+        assert [(d.name, d.sender) for d in inbox[1]] == [("LEVEL", 0)]
+        assert [(d.name, d.sender, d.signals.get("Phase")) for d in inbox[2]] == [
+            ("LEVEL", 3, None),
+            ("UGV_REQUEST", UGV_ID, 1),
+        ]
+        assert segment.counters["out_of_range"] == 1 and segment.counters["range_updates"] == 1
+        segment.hals[1].send(CODEC.encode("LEVEL", 1, Level=1))  # local: to 2, and to the bus
+        assert CODEC.decode(segment.hals[2].inbox[-1]).sender == 1
+        segment.hals[2].actuator_on(2)
+        heard = [_decode(m) for m in iter(lambda: field.recv(0.2), None)]
+        assert [(d.name, d.sender) for d in heard] == [("LEVEL", 1), ("SIM_ACTUATOR", 0)]
+        assert heard[1].signals == {"Node": 2, "Frequency": 2, "On": 1}
+    finally:
+        field.shutdown()
+        segment.shutdown()
+
+
+def test_the_plant_radio_forwards_only_within_range_and_ranges_first():
+    net, radio = (resolve_bus_config("virtual", f"radio-test-{n}") for n in ("net", "radio"))
+    buses = [net.open(), radio.open(), net.open(), radio.open()]
+    plant_net, plant_radio, field, ugv = buses
+    switched = []
+    link = UgvRadio(plant_net, plant_radio, lambda node, f: switched.append((node, f)))
+    try:
+        link.set_range({4})
+        field.send(_message("LEVEL_REPLY", 4, Dest=UGV_ID, Phase=0, Level=3, IsTarget=0))
+        field.send(_message("LEVEL_REPLY", 5, Dest=UGV_ID, Phase=0, Level=2, IsTarget=0))
+        field.send(_message("SIM_ACTUATOR", 0, Node=5, Frequency=1, On=0))
+        ugv.send(_message("UGV_REQUEST", UGV_ID, Phase=1))
+        ugv.send(_message("LEVEL", 9, Level=1))  # not the UGV's: not forwarded
+        time.sleep(0.05)
+        link.pump()
+        to_ugv = [_decode(m) for m in iter(lambda: ugv.recv(0.1), None)]
+        assert [d.sender for d in to_ugv] == [4]
+        to_field = [_decode(m) for m in iter(lambda: field.recv(0.1), None)]
+        assert [d.name for d in to_field] == ["SIM_RANGE", "UGV_REQUEST"]  # range first
+        assert switched == [(5, None)]
+        assert link.counters["out_of_range"] == 1 and link.counters["not_from_ugv"] == 1
+    finally:
+        for bus in buses:
+            bus.shutdown()
+
+
+def test_node_ranges_cover_the_field():
+    assert node_ranges(10, 3) == [(0, 3), (4, 7), (8, 9)]
+    with pytest.raises(ValueError):
+        node_ranges(10, 0)
+
+
+def _mission(tmp_path: Path, nodes: int = 100, seed: int = 3) -> Path:
+    deployment = random_deployment(nodes, 400, 300, density=10, seed=seed, resample=True)
+    return write_mission(make_mission(deployment, seed, NavigationParams()), tmp_path / "m.json")
+
+
+def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
+    mission_path = _mission(tmp_path)
+    trace = tmp_path / "hil.log"
+    summary = run_hil(mission_path, tmp_path / "work", "remote", node_programs=3, trace=trace)
+    assert summary["reached"] and summary["levels_match_bfs"]
+    mission = load_mission(mission_path)
+    assert compare_in_process(mission, summary) == {"levels": True, "triplets": True, "path": True}
+    reports = summary["reports"]
+    assert sum(len(reports[f"nodes {lo}-{hi}"]["nodes"]) for lo, hi in node_ranges(100, 3)) == 100
+    assert reports["plant"]["radio"]["to_ugv"] > 0 and reports["plant"]["frequency_conflicts"] == 0
+    # the merged trace verifies against the mission's geometry
+    scenario = tmp_path / "hil.json"
+    scenario.write_text(json.dumps(rehearsal_scenario(mission, summary)))
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.cli",
+            "trace",
+            "verify",
+            str(trace),
+            "--scenario",
+            str(scenario),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout
+    assert "0 failed" in result.stdout
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_path):
+    mission_path = _mission(tmp_path, nodes=60, seed=4)
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "hil", "--mission", str(mission_path)]
+        + ["--workdir", str(tmp_path / "work")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        victim, deadline = None, time.monotonic() + 120
+        while victim is None and time.monotonic() < deadline:
+            for child in _children(launcher.pid):
+                cmdline = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
+                if b"node" in cmdline and b"--hold" in cmdline:
+                    victim = child
+            time.sleep(0.2)
+        assert victim is not None, "no node program started"
+        time.sleep(1.0)  # mid-run: the programs are up
+        family = _children(launcher.pid)
+        os.kill(victim, signal.SIGKILL)
+        _, stderr = launcher.communicate(timeout=60)
+    finally:
+        if launcher.poll() is None:
+            launcher.kill()
+    assert launcher.returncode != 0
+    assert f"(pid {victim}) exited with status -9 before the mission ended" in stderr
+    assert stderr.strip().splitlines()[-1].startswith("wsan hil: error: nodes ")
+    assert "Traceback" not in stderr
+    time.sleep(0.5)
+    assert [pid for pid in family if _alive(pid)] == []
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["hil", "--interface", "virtual", "--nodes", "20"], "lives inside one process"),
+        (["hil", "--node-programs", "0", "--nodes", "20"], "--node-programs must be 1..20"),
+        (["node", "--mission", "nope.json", "--nodes", "0-3", "--channel", "x"], "no such file"),
+        (["node", "--mission", "m.json", "--nodes", "5-2", "--channel", "x"], "FIRST <= LAST"),
+        (["hil", "--channel", "vcan0"], "give all of --channel"),
+    ],
+)
+def test_bad_rehearsal_options_are_one_line_errors(argv, message, tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "tools.cli", *argv],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=60,
+    )
+    assert result.returncode != 0
+    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
