@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Run a command where real SocketCAN exists: boot Debian's stock kernel under qemu
-# (software emulation), bring up vcan0 and vcan1, and run the command in a chroot of the
+# (software emulation), bring up vcan0, vcan1 and vcan2, and run the command in a chroot of the
 # host root (read-only) with the current directory shared writable.
 # The recipe and its measured costs: shared/notes/vcan-vm.md.
 set -euo pipefail
@@ -9,8 +9,8 @@ usage() {
     cat <<'EOF'
 usage: tools/vcan-vm.sh [--setup-only] -- COMMAND [ARGS...]
 
-Runs COMMAND inside a small qemu VM whose Linux kernel has SocketCAN, with vcan0 and
-vcan1 up. The host's root is visible read-only, the current directory read-write (at the
+Runs COMMAND inside a small qemu VM whose Linux kernel has SocketCAN, with vcan0, vcan1
+and vcan2 up. The host's root is visible read-only, the current directory read-write (at the
 same path), and COMMAND starts there with the host's environment, TMPDIR=/run/tmp
 (a tmpfs) and no stdin. The guest console streams to stdout; the exit status is
 COMMAND's.
@@ -58,7 +58,7 @@ for m in $(cat /modules.list); do
     insmod "/lib/modules/$m.ko" || fail "insmod $m failed"
 done
 ip link set up dev lo
-for i in 0 1; do
+for i in 0 1 2; do
     ip link add dev "vcan$i" type vcan && ip link set up dev "vcan$i" \
         || fail "cannot create vcan$i"
 done

@@ -369,6 +369,7 @@ def _start_servers(supervisor: _Supervisor, python: str) -> dict[str, str]:
         )
         _wait_for_port(port, server, READY_TIMEOUT_S)
         channels[name] = f"127.0.0.1:{port}"
+        supervisor.log(f"{name} channel: -i remote -c {channels[name]}")
     return channels
 
 

@@ -1,0 +1,102 @@
+"""On a real Linux kernel's vcan: acceptance filters in the kernel, and a mission.
+
+These tests skip themselves where there is no vcan0-vcan2 (``tools/vcan-vm.sh`` boots
+a kernel that has them: ``tools/vcan-vm.sh -- .venv/bin/python -m pytest
+tests/test_socketcan.py``); with ``WSAN_REQUIRE_VCAN=1`` they fail instead.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from bus.factory import resolve_bus_config
+from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment
+from dbc import UGV_ID
+from firmware.frames import Codec
+
+HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
+if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:  # CI's VM run must not skip
+    raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
+pytestmark = pytest.mark.skipif(
+    not HAVE_VCAN, reason="needs SocketCAN vcan0-vcan2 (run inside tools/vcan-vm.sh)"
+)
+CODEC = Codec()
+VCAN0 = resolve_bus_config("socketcan", "vcan0")
+
+
+def _send_from(bus: can.BusABC, senders, segment: FieldSegment | None = None) -> None:
+    """Send a LEVEL from each sender; in chunks the segment reads in between (a
+    socket's receive buffer holds a few hundred frames)."""
+    senders = list(senders)
+    for first in range(0, len(senders), 50):
+        for sender in senders[first : first + 50]:
+            frame = CODEC.encode("LEVEL", sender, Level=1)
+            bus.send(can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=True))
+        if segment is not None:
+            time.sleep(0.01)
+            segment.pump()
+
+
+def _settle(segment: FieldSegment, expect: int, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while segment.counters["received"] < expect and time.monotonic() < deadline:
+        segment.wait(0.05)
+    segment.wait(0.2)  # and nothing more arrives
+
+
+def test_a_segment_socket_never_receives_an_out_of_range_sender():
+    neighbours = {n: set() for n in range(200)}
+    neighbours[10] = {11, 12, 150}  # the local node 10 hears 11, 12 and 150
+    segment = FieldSegment(VCAN0, neighbours, [10], lambda: 0)
+    field = VCAN0.open()
+    try:
+        assert segment.bus._is_filtered  # the kernel filters, not python-can
+        _send_from(field, range(200))
+        _send_from(field, [UGV_ID])
+        _settle(segment, 4)
+        assert segment.counters["received"] == 4  # 11, 12, 150 and the UGV: nobody else
+        assert segment.counters["out_of_range"] == 1  # the UGV is not in range yet
+        heard = sorted(CODEC.decode(frame).sender for frame in segment.hals[10].inbox)
+        assert heard == [11, 12, 150]
+    finally:
+        field.shutdown()
+        segment.shutdown()
+
+
+def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_the_kernel():
+    local = list(range(0, 1200, 2))  # even ids run here and hear their odd neighbour
+    neighbours = {n: ({n + 1} if n % 2 == 0 else {n - 1}) for n in range(1201)}
+    segment = FieldSegment(VCAN0, neighbours, local, lambda: 0)
+    field = VCAN0.open()
+    try:
+        assert len(segment.filters) <= KERNEL_FILTER_LIMIT and segment.bus._is_filtered
+        _send_from(field, range(2048, 2648), segment)  # none of them is heard
+        _send_from(field, range(1, 1200, 2), segment)  # 600 heard senders
+        _settle(segment, 600)
+        assert segment.counters["received"] == 600
+        assert segment.counters["delivered"] == 600
+    finally:
+        field.shutdown()
+        segment.shutdown()
+
+
+def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
+    from tools.cli.hil import compare_in_process
+    from tools.hil.launcher import run_hil
+    from tools.hil.mission import load_mission, make_mission, write_mission
+    from tools.navigate import NavigationParams
+    from ugv.plant.deployment import random_deployment
+
+    deployment = random_deployment(30, 200, 150, density=10, seed=2, resample=True)
+    mission_path = write_mission(
+        make_mission(deployment, 2, NavigationParams()), tmp_path / "mission.json"
+    )
+    summary = run_hil(mission_path, tmp_path / "work", "socketcan", node_programs=1)
+    assert summary["reached"] and summary["levels_match_bfs"]
+    expected = {"levels": True, "triplets": True, "path": True}
+    assert compare_in_process(load_mission(mission_path), summary) == expected
