@@ -208,6 +208,28 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
     assert [pid for pid in family if _alive(pid)] == []
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGKILL])
+def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
+    mission_path = _mission(tmp_path, nodes=60, seed=4)
+    launcher = subprocess.Popen(
+        [sys.executable, "-m", "tools.cli", "hil", "--mission", str(mission_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while len(_children(launcher.pid)) < 5 and time.monotonic() < deadline:  # servers + nodes
+        time.sleep(0.2)
+    family = _children(launcher.pid)
+    launcher.send_signal(number)
+    _, stderr = launcher.communicate(timeout=60)
+    if number == signal.SIGINT:
+        assert launcher.returncode == 130 and stderr.strip().endswith("wsan hil: interrupted")
+    time.sleep(2.0)  # SIGKILL: the programs get SIGTERM from the kernel (parent death)
+    assert len(family) >= 5 and [pid for pid in family if _alive(pid)] == []
+
+
 @pytest.mark.parametrize(
     "argv, message",
     [
@@ -216,9 +238,11 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
         (["node", "--mission", "nope.json", "--nodes", "0-3", "--channel", "x"], "no such file"),
         (["node", "--mission", "m.json", "--nodes", "5-2", "--channel", "x"], "FIRST <= LAST"),
         (["hil", "--channel", "vcan0"], "give all of --channel"),
+        (["ugv", "--mission", "m.json", "--radio-channel", "a", "--ugv-channel", "b"], "inside"),
     ],
 )
 def test_bad_rehearsal_options_are_one_line_errors(argv, message, tmp_path):
+    _mission(tmp_path, nodes=20)
     result = subprocess.run(
         [sys.executable, "-m", "tools.cli", *argv],
         capture_output=True,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bus.factory import BusConfig, resolve_bus_config
+from bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
 from tools.hil.mission import Mission, load_mission
 
 
@@ -39,8 +39,15 @@ def mission_from_args(args: argparse.Namespace) -> Mission:
 
 
 def bus(args: argparse.Namespace, channel: str) -> BusConfig:
-    """The bus of one channel option (e.g. ``"radio_channel"``)."""
-    return resolve_bus_config(args.interface, getattr(args, channel))
+    """The bus of one channel option (e.g. ``"radio_channel"``): one that other
+    programs can share (not ``virtual`` or ``radio``, which live in one process)."""
+    config = resolve_bus_config(args.interface, getattr(args, channel))
+    if config.interface in IN_PROCESS_INTERFACES:
+        raise ValueError(
+            f"interface {config.interface!r} lives inside one process: "
+            "give --interface (e.g. socketcan or remote)"
+        )
+    return config
 
 
 def status(word: str) -> None:
