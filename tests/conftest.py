@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import networkx as nx
 import numpy as np
 import pytest
@@ -33,3 +36,11 @@ def reference_levels(positions: np.ndarray, rc: float, targets) -> dict[int, int
 def bus_config() -> BusConfig:
     """A private virtual channel for one test."""
     return resolve_bus_config("virtual")
+
+
+def wsan(*args: str, **options) -> subprocess.CompletedProcess:
+    """Run the ``wsan`` command line in a child process (text output captured)."""
+    options.setdefault("timeout", 300)
+    return subprocess.run(
+        [sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, **options
+    )

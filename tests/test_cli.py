@@ -3,22 +3,15 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import pytest
 
+from tests.conftest import wsan
 from tools.cli import main
 
 
 def _wsan(*args, env=None):
-    return subprocess.run(
-        [sys.executable, "-m", "tools.cli", *args],
-        capture_output=True,
-        text=True,
-        env=env,
-        timeout=120,
-    )
+    return wsan(*args, env=env, timeout=120)
 
 
 def test_levels_json_has_the_documented_keys(capsys):

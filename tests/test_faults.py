@@ -14,7 +14,7 @@ from bus.faults import ChannelFaults, LinkFaults
 from firmware.frames import Codec
 from firmware.hal import Frame
 from firmware.node import NodeConfig, NodeFirmware
-from tests.conftest import geometric_graph
+from tests.conftest import geometric_graph, wsan
 from tools.faults import parse_fault
 from tools.levels import run_levels
 from tools.navigate import run_navigation
@@ -140,28 +140,6 @@ def test_a_cut_off_target_ends_with_a_clear_outcome():
     assert not result.reached and result.outcome == "unreachable"
 
 
-class _ClockHal:
-    """A HAL whose clock the test sets; frames are handed in one by one."""
-
-    def __init__(self):
-        self.inbox, self.sent, self.now = [], [], 0
-
-    def recv(self):
-        return self.inbox.pop(0) if self.inbox else None
-
-    def send(self, frame):
-        self.sent.append(CODEC.decode(frame))
-
-    def millis(self):
-        return self.now
-
-    def actuator_on(self, frequency):
-        pass
-
-    def actuator_off(self):
-        pass
-
-
 def _deliver(node, hal, at_ms, name, sender, **signals):
     hal.now = at_ms
     hal.inbox.append(CODEC.encode(name, sender, **signals))
@@ -273,6 +251,19 @@ class _Hal:
         pass
 
 
+class _ClockHal(_Hal):
+    """A ``_Hal`` whose clock only the test moves; sent frames kept decoded."""
+
+    def __init__(self):
+        super().__init__([])
+
+    def recv(self):
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, frame):
+        self.sent.append(CODEC.decode(frame))
+
+
 def _random_frames(rng, count, sender_pool):
     known = [m.frame_id for m in CODEC.database.messages]
     frames = []
@@ -353,20 +344,7 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
     assert document["faults"]["channel"]["loss"] == 0.05
     assert document["faults"]["applied"][0]["kind"] == "crash"
     assert " sim 01700000#" in trace.read_text()
-    verified = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "trace",
-            "verify",
-            str(trace),
-            "--scenario",
-            str(scenario),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    verified = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
     assert verified.returncode == 0, verified.stdout
 
 

@@ -18,6 +18,7 @@ from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filte
 from dbc import SENDER_MASK, UGV_ID
 from firmware.frames import Codec
 from firmware.hal import Frame
+from tests.conftest import wsan
 from tools.cli.hil import compare_in_process
 from tools.hil.launcher import node_ranges, run_hil
 from tools.hil.mission import load_mission, make_mission, rehearsal_scenario, write_mission
@@ -135,20 +136,7 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     # the merged trace verifies against the mission's geometry
     scenario = tmp_path / "hil.json"
     scenario.write_text(json.dumps(rehearsal_scenario(mission, summary)))
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "tools.cli",
-            "trace",
-            "verify",
-            str(trace),
-            "--scenario",
-            str(scenario),
-        ],
-        capture_output=True,
-        text=True,
-    )
+    result = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
     assert result.returncode == 0, result.stdout
     assert "0 failed" in result.stdout
 
@@ -243,12 +231,6 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
 )
 def test_bad_rehearsal_options_are_one_line_errors(argv, message, tmp_path):
     _mission(tmp_path, nodes=20)
-    result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", *argv],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        timeout=60,
-    )
+    result = wsan(*argv, cwd=tmp_path)
     assert result.returncode != 0
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
