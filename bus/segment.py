@@ -27,7 +27,7 @@ import can
 
 from bus.factory import BusConfig
 from bus.medium import drain
-from dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from firmware.frames import Codec
 from firmware.hal import Frame
 
@@ -37,7 +37,7 @@ _DB = load_database()
 SIM_RANGE_ID = _DB.get_message_by_name("SIM_RANGE").frame_id
 SIM_ACTUATOR_ID = _DB.get_message_by_name("SIM_ACTUATOR").frame_id
 FIRST_SIMULATION_TYPE = _DB.get_message_by_name("SIM_EVENT").frame_id
-SIM_SENDER = 0  # the sender bits of every SIM_* frame (the payload names the node)
+SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node filter ever passes it
 
 
 def cover_filters(senders: Collection[int], limit: int = KERNEL_FILTER_LIMIT) -> list[dict]:

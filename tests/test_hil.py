@@ -15,7 +15,7 @@ import pytest
 
 from bus.factory import resolve_bus_config
 from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
-from dbc import SENDER_MASK, UGV_ID
+from dbc import NONE_ID, SENDER_MASK, UGV_ID
 from firmware.frames import Codec
 from firmware.hal import Frame
 from tests.conftest import wsan
@@ -64,7 +64,7 @@ def test_a_segment_delivers_by_range_and_follows_the_ugv():
         field.send(_message("LEVEL", 0, Level=0))  # heard by 1 only
         field.send(_message("LEVEL", 3, Level=5))  # heard by 2 only
         field.send(_message("UGV_REQUEST", UGV_ID, Phase=0))  # the UGV is far away
-        field.send(_message("SIM_RANGE", 0, Node=2, InRange=1))
+        field.send(_message("SIM_RANGE", NONE_ID, Node=2, InRange=1))
         field.send(_message("UGV_REQUEST", UGV_ID, Phase=1))  # now 2 hears it
         time.sleep(0.05)
         segment.pump()
@@ -79,7 +79,7 @@ def test_a_segment_delivers_by_range_and_follows_the_ugv():
         assert CODEC.decode(segment.hals[2].inbox[-1]).sender == 1
         segment.hals[2].actuator_on(2)
         heard = [_decode(m) for m in iter(lambda: field.recv(0.2), None)]
-        assert [(d.name, d.sender) for d in heard] == [("LEVEL", 1), ("SIM_ACTUATOR", 0)]
+        assert [(d.name, d.sender) for d in heard] == [("LEVEL", 1), ("SIM_ACTUATOR", NONE_ID)]
         assert heard[1].signals == {"Node": 2, "Frequency": 2, "On": 1}
     finally:
         field.shutdown()
@@ -96,7 +96,7 @@ def test_the_plant_radio_forwards_only_within_range_and_ranges_first():
         link.set_range({4})
         field.send(_message("LEVEL_REPLY", 4, Dest=UGV_ID, Phase=0, Level=3, IsTarget=0))
         field.send(_message("LEVEL_REPLY", 5, Dest=UGV_ID, Phase=0, Level=2, IsTarget=0))
-        field.send(_message("SIM_ACTUATOR", 0, Node=5, Frequency=1, On=0))
+        field.send(_message("SIM_ACTUATOR", NONE_ID, Node=5, Frequency=1, On=0))
         ugv.send(_message("UGV_REQUEST", UGV_ID, Phase=1))
         ugv.send(_message("LEVEL", 9, Level=1))  # not the UGV's: not forwarded
         time.sleep(0.05)

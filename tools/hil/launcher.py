@@ -415,9 +415,11 @@ def _merge(
 
 
 def signal_to_interrupt() -> None:
-    """Make SIGTERM end the launcher like Ctrl-C does (so it cleans up)."""
+    """Make SIGINT and SIGTERM end the launcher with ``KeyboardInterrupt`` (so it cleans
+    up), even where it was started with SIGINT ignored (a background job of a shell)."""
 
     def interrupt(*_: object) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, interrupt)
+    for number in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(number, interrupt)

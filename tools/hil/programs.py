@@ -23,8 +23,10 @@ from pathlib import Path
 import numpy as np
 
 from bus.factory import BusConfig
+from bus.medium import sender_filters
 from bus.runtime import ThreadedHal
 from bus.segment import FieldSegment, UgvRadio
+from dbc import CONTROLLER_ID
 from firmware.frames import Codec
 from firmware.node import NodeFirmware
 from tools.hil.mission import Mission
@@ -141,8 +143,14 @@ def run_plant(
     deployment, params, clock = mission.deployment, mission.params, _Clock()
     buses = []
     try:
-        for config in (network, radio, internal, internal):
-            buses.append(config.open())
+        move = CONTROLLER_ID | Codec().database.get_message_by_name("MOVE_CMD").frame_id
+        for config, filters in (
+            (network, None),  # the radio hears the whole field (and SIM_ACTUATOR)
+            (radio, None),
+            (internal, sender_filters(())),  # the ADC listens to nothing
+            (internal, [{"can_id": move, "can_mask": 0x1FFFFFFF, "extended": True}]),  # drive
+        ):
+            buses.append(config.open(can_filters=filters))
         net_bus, radio_bus, adc_bus, drive_bus = buses
         physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
         listeners = ListenerArray(params.listeners, params.rho)
