@@ -128,6 +128,7 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     trace = tmp_path / "hil.log"
     summary = run_hil(mission_path, tmp_path / "work", "remote", node_programs=3, trace=trace)
     assert summary["reached"] and summary["levels_match_bfs"]
+    assert set(summary["exit_statuses"].values()) == {0} and len(summary["exit_statuses"]) == 5
     mission = load_mission(mission_path)
     assert compare_in_process(mission, summary) == {"levels": True, "triplets": True, "path": True}
     reports = summary["reports"]

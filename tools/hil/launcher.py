@@ -347,7 +347,11 @@ def run_hil(
         if tap is not None:
             tap.close()
             tap = None
-        return _merge(mission, ugv, plant, nodes, node_programs)
+        summary = _merge(mission, ugv, plant, nodes, node_programs)
+        summary["exit_statuses"] = {
+            p.name: p.process.returncode for p in [*nodes, plant, ugv] if p.process
+        }
+        return summary
     finally:
         if tap is not None:
             tap.close(linger_s=0)
