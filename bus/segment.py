@@ -135,7 +135,8 @@ class FieldSegment:
         ]
         self.codec = Codec()
         self.hals = {node: SegmentHal(self, node, clock) for node in self.local}
-        self.in_range: set[int] = set()
+        self.in_range: set[int] = set()  # local nodes within the UGV's range
+        self.ready: set[int] = set()  # local nodes frames reached since ``take_ready``
         self.counters: Counter[str] = Counter()
         self.bus = config.open(can_filters=self.filters)
 
@@ -167,25 +168,28 @@ class FieldSegment:
             self.counters["simulation"] += 1
             return
         sender = can_id & SENDER_MASK
-        if sender == UGV_ID:
-            hearers: Iterable[int] = [node for node in self.local if node in self.in_range]
-        else:
-            hearers = self._hearers.get(sender, ())
+        hearers = self.in_range if sender == UGV_ID else self._hearers.get(sender, ())
         if not hearers:
             self.counters["out_of_range"] += 1  # passed a grouped filter, heard by nobody
             return
-        frame = _frame(message)
-        for node in hearers:
-            self.hals[node].inbox.append(frame)
-            self.counters["delivered"] += 1
+        self._deliver(_frame(message), hearers)
 
     def transmit(self, node: int, frame: Frame) -> None:
         """A local node sends: to the bus, and to the local nodes in its range."""
         self.bus.send(_message(frame))
         self.counters["sent"] += 1
-        for hearer in self._hearers.get(node, ()):
-            self.hals[hearer].inbox.append(frame)
-            self.counters["delivered"] += 1
+        self._deliver(frame, self._hearers.get(node, ()))
+
+    def take_ready(self) -> set[int]:
+        """The local nodes that frames reached since the last call."""
+        ready, self.ready = self.ready, set()
+        return ready
+
+    def _deliver(self, frame: Frame, hearers: Collection[int]) -> None:
+        for node in hearers:
+            self.hals[node].inbox.append(frame)
+        self.ready.update(hearers)
+        self.counters["delivered"] += len(hearers)
 
     def report_actuator(self, node: int, frequency: int | None) -> None:
         """Tell the plant (``SIM_ACTUATOR``) that a node's actuator switched."""
@@ -206,7 +210,8 @@ class FieldSegment:
             return
         node = decoded.signals["Node"]
         if decoded.signals["InRange"]:
-            self.in_range.add(node)
+            if node in self.hals:
+                self.in_range.add(node)
         else:
             self.in_range.discard(node)
         self.counters["range_updates"] += 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dbc import UGV_ID
 from firmware.frames import Codec, FrameError
 from firmware.hal import Frame, Hal
+from firmware.secoc import Authenticator
 
 FAKE_MAC = 0x2A
 
@@ -44,7 +45,7 @@ class Sinkhole:
         if self.hal.millis() >= self._next:
             self._next = self.hal.millis() + self.period_ms
             self._send("LEVEL", Level=0)
-            fresh = (self.hal.millis() // 8) & 0xFFFF
+            fresh = Authenticator.freshness(self.hal.millis())
             self._send("LEVEL_AUTH", Level=0, Fresh=fresh, Mac=FAKE_MAC)
 
     def wake_at(self) -> int | None:

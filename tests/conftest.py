@@ -44,3 +44,29 @@ def wsan(*args: str, **options) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, **options
     )
+
+
+class ListHal:
+    """A firmware HAL over Python lists: ``inbox`` to receive, ``sent`` of what was sent.
+
+    The clock is ``now``, set by the test; with ``tick_ms`` every ``recv`` moves it on.
+    """
+
+    def __init__(self, frames=(), tick_ms: int = 0) -> None:
+        self.inbox, self.sent, self.now, self.tick_ms = list(frames), [], 0, tick_ms
+
+    def recv(self):
+        self.now += self.tick_ms
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, frame):
+        self.sent.append(frame)
+
+    def millis(self):
+        return self.now
+
+    def actuator_on(self, frequency):
+        pass
+
+    def actuator_off(self):
+        pass

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from bus.factory import resolve_bus_config
 from firmware.frames import Codec
+from tests.conftest import ListHal
 from tools.navigate import NavigationParams, run_navigation
 from ugv.adc import AdcSpec
 from ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
@@ -81,29 +82,9 @@ def test_listener_geometry():
     assert np.allclose(ListenerArray.direction(2, 4), [0, 1])
 
 
-class _Hal:
-    def __init__(self):
-        self.sent, self.inbox, self.now = [], [], 0
-
-    def recv(self):
-        return self.inbox.pop(0) if self.inbox else None
-
-    def send(self, frame):
-        self.sent.append(frame)
-
-    def millis(self):
-        return self.now
-
-    def actuator_on(self, frequency):
-        pass
-
-    def actuator_off(self):
-        pass
-
-
 def _moving_controller(listeners=4):
     codec = Codec()
-    net, internal = _Hal(), _Hal()
+    net, internal = ListHal(), ListHal()
     controller = UgvController(net, internal, codec, ControllerConfig(listeners=listeners))
     controller.setup()
     net.inbox.append(codec.encode("LEVEL_REPLY", 7, Dest=32766, Phase=0, Level=5, IsTarget=0))

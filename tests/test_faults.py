@@ -14,7 +14,7 @@ from bus.faults import ChannelFaults, LinkFaults
 from firmware.frames import Codec
 from firmware.hal import Frame
 from firmware.node import NodeConfig, NodeFirmware
-from tests.conftest import geometric_graph, wsan
+from tests.conftest import ListHal, geometric_graph, wsan
 from tools.faults import parse_fault
 from tools.levels import run_levels
 from tools.navigate import run_navigation
@@ -230,35 +230,8 @@ def test_rate_limit_stops_a_babbling_node():
     assert drops[False] == 0 and drops[True] >= 400
 
 
-class _Hal:
-    def __init__(self, frames):
-        self.inbox, self.sent, self.now = list(frames), [], 0
-
-    def recv(self):
-        self.now += 1
-        return self.inbox.pop(0) if self.inbox else None
-
-    def send(self, frame):
-        self.sent.append(frame)
-
-    def millis(self):
-        return self.now
-
-    def actuator_on(self, frequency):
-        pass
-
-    def actuator_off(self):
-        pass
-
-
-class _ClockHal(_Hal):
-    """A ``_Hal`` whose clock only the test moves; sent frames kept decoded."""
-
-    def __init__(self):
-        super().__init__([])
-
-    def recv(self):
-        return self.inbox.pop(0) if self.inbox else None
+class _ClockHal(ListHal):
+    """A ``ListHal`` that keeps what was sent decoded."""
 
     def send(self, frame):
         self.sent.append(CODEC.decode(frame))
@@ -284,7 +257,7 @@ def _random_frames(rng, count, sender_pool):
 def test_fuzz_node_firmware_accounts_for_every_frame(hardened):
     rng = random.Random(7 + hardened)
     frames = _random_frames(rng, 12_000, [0, 1, 2, 5, 9, 32766])
-    hal = _Hal(frames)
+    hal = ListHal(frames, tick_ms=1)
     node = NodeFirmware(5, False, hal, CODEC, NodeConfig(hardened=hardened, rate_per_s=1e9))
     node.setup()
     while hal.inbox:
@@ -298,8 +271,8 @@ def test_fuzz_node_firmware_accounts_for_every_frame(hardened):
 
 def test_fuzz_ugv_controller_accounts_for_every_frame():
     rng = random.Random(11)
-    net = _Hal(_random_frames(rng, 6_000, [1, 2, 3, 32766]))
-    internal = _Hal(_random_frames(rng, 6_000, [0, 1, 2]))
+    net = ListHal(_random_frames(rng, 6_000, [1, 2, 3, 32766]), tick_ms=1)
+    internal = ListHal(_random_frames(rng, 6_000, [0, 1, 2]), tick_ms=1)
     controller = UgvController(net, internal, CODEC, ControllerConfig(hardened=True))
     controller.setup()
     while net.inbox or internal.inbox:

@@ -12,7 +12,7 @@ from dbc import SENDER_MASK
 from firmware.frames import Codec
 from firmware.hal import Frame
 from firmware.node import INFINITE_LEVEL, NodeConfig, NodeFirmware
-from tests.conftest import reference_levels
+from tests.conftest import ListHal, reference_levels
 from tools.levels import assign_levels, levels_result
 from tools.network import build_network
 from ugv.plant.deployment import random_deployment
@@ -87,27 +87,6 @@ def test_injected_garbage_is_dropped_counted_and_harmless(bus_config):
     assert {"unknown_id", "wrong_length", "out_of_range"} <= set(result.dropped)
 
 
-class _ListHal:
-    def __init__(self, frames):
-        self.inbox = list(frames)
-        self.sent = []
-
-    def recv(self):
-        return self.inbox.pop(0) if self.inbox else None
-
-    def send(self, frame):
-        self.sent.append(frame)
-
-    def millis(self):
-        return 0
-
-    def actuator_on(self, frequency):
-        pass
-
-    def actuator_off(self):
-        pass
-
-
 @settings(max_examples=300, deadline=None)
 @given(
     st.lists(
@@ -116,7 +95,7 @@ class _ListHal:
 )
 def test_firmware_survives_any_frames_and_accounts_for_each(raw):
     frames = [Frame(can_id, data, extended) for can_id, data, extended in raw]
-    hal = _ListHal(frames)
+    hal = ListHal(frames)
     firmware = NodeFirmware(3, False, hal, CODEC, NodeConfig(frames_per_loop=4))
     firmware.setup()
     while hal.inbox:

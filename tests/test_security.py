@@ -7,6 +7,7 @@ import pytest
 
 from bus.factory import resolve_bus_config
 from firmware.secoc import Authenticator
+from tests.conftest import ListHal
 from tools.faults import parse_fault
 from tools.levels import bfs_levels, run_levels
 from tools.navigate import run_navigation
@@ -102,27 +103,9 @@ def test_a_frame_claiming_to_be_from_the_receiver_itself():
 
     codec = Codec()
 
-    class Hal:
-        def __init__(self):
-            self.inbox = [codec.encode("LEVEL", 4, Level=0)]
-
-        def recv(self):
-            return self.inbox.pop() if self.inbox else None
-
-        def send(self, frame):
-            pass
-
-        def millis(self):
-            return 0
-
-        def actuator_on(self, frequency):
-            pass
-
-        def actuator_off(self):
-            pass
-
     for hardened, expected in ((False, 1), (True, 65535)):
-        node = NodeFirmware(4, False, Hal(), codec, NodeConfig(hardened=hardened))
+        hal = ListHal([codec.encode("LEVEL", 4, Level=0)])
+        node = NodeFirmware(4, False, hal, codec, NodeConfig(hardened=hardened))
         node.setup()
         node.loop()
         assert node.level == expected

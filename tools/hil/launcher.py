@@ -347,7 +347,7 @@ def run_hil(
         if tap is not None:
             tap.close()
             tap = None
-        summary = _merge(mission, ugv, plant, nodes, node_programs)
+        summary = _merge(mission, ugv, plant, nodes)
         summary["exit_statuses"] = {
             p.name: p.process.returncode for p in [*nodes, plant, ugv] if p.process
         }
@@ -382,7 +382,6 @@ def _merge(
     ugv: _Program,
     plant: _Program,
     nodes: list[_Program],
-    node_programs: int,
 ) -> dict:
     reports = {p.name: json.loads(p.report.read_text()) for p in [ugv, plant, *nodes] if p.report}
     levels: dict[int, int] = {}
@@ -409,7 +408,7 @@ def _merge(
         "target": reports["ugv"]["final_b"],
         "lemma1_violations": violations,
         "levels_match_bfs": all(level_list[n] == reference.get(n) for n in range(deployment.n)),
-        "node_programs": node_programs,
+        "node_programs": len(nodes),
         "levels": level_list,
         "triplets": triplet_rows(phases),
         "path": [list(point) for point in path],

@@ -12,6 +12,7 @@ SIGINT), then writes a JSON report. Progress goes to ``status`` one word a line
 
 from __future__ import annotations
 
+import heapq
 import json
 import signal
 import threading
@@ -38,6 +39,8 @@ from ugv.plant.world import AdcFrontEnd, Drive, Plant
 
 Status = Callable[[str], None]
 IDLE_S = 0.002  # longest nap of a superloop with nothing to do (the plant's and UGV's)
+IDLE_MS = 50  # longest nap of the nodes' superloop (stop requests are seen this often)
+SETTLE_CHECK_MS = 50  # how often the nodes' superloop asks whether all levels settled
 
 
 class _Clock:
@@ -92,22 +95,7 @@ def run_nodes(
         }
         for image in firmware.values():
             image.setup()
-        settled = False
-        while not stop.is_set():
-            segment.pump()
-            now, wake = clock(), clock() + 50
-            for node, image in firmware.items():
-                hal = segment.hals[node]
-                due = image.wake_at()
-                if hal.inbox or (due is not None and due <= now):
-                    image.loop()
-                    due = image.wake_at()
-                wake = now if hal.inbox else min(wake, due if due is not None else wake)
-            if not settled and all(image.settled for image in firmware.values()):
-                settled = True
-                status("settled")
-            if wake > clock():
-                segment.wait((wake - clock()) / 1000)
+        _superloop(segment, firmware, clock, stop, lambda: status("settled"))
         document = {
             "program": "nodes",
             "filters": len(segment.filters),
@@ -129,6 +117,53 @@ def run_nodes(
         segment.shutdown()
 
 
+def _superloop(
+    segment: FieldSegment,
+    firmware: dict[int, NodeFirmware],
+    clock: _Clock,
+    stop: threading.Event,
+    on_settled: Callable[[], None],
+) -> None:
+    """Run each node's ``loop()`` when frames reach it or its timer is due (tickless:
+    a heap of wake-up times, so an idle node costs nothing); nap on the socket."""
+    planned: dict[int, int] = {}  # node -> the wake-up time its heap entry stands for
+    timers: list[tuple[int, int]] = []
+
+    def plan(node: int) -> None:
+        due = firmware[node].wake_at()
+        if due is not None and planned.get(node) != due:
+            planned[node] = due
+            heapq.heappush(timers, (due, node))
+
+    for node in firmware:
+        plan(node)
+    settled, settle_check = False, 0
+    while not stop.is_set():
+        segment.pump()
+        now = clock()
+        ready = segment.take_ready()
+        while timers and timers[0][0] <= now:
+            due, node = heapq.heappop(timers)
+            if planned.get(node) == due:
+                del planned[node]
+                ready.add(node)
+        for node in sorted(ready):
+            firmware[node].loop()
+            if segment.hals[node].inbox:  # more frames than one loop() takes
+                segment.ready.add(node)
+            plan(node)
+        if not settled and now >= settle_check:
+            settle_check = now + SETTLE_CHECK_MS
+            if all(image.settled for image in firmware.values()):
+                settled = True
+                on_settled()
+        if segment.ready:
+            continue
+        wake = min(timers[0][0] if timers else now + IDLE_MS, now + IDLE_MS)
+        if wake > clock():
+            segment.wait((wake - clock()) / 1000)
+
+
 def run_plant(
     mission: Mission,
     network: BusConfig,
@@ -143,7 +178,8 @@ def run_plant(
     deployment, params, clock = mission.deployment, mission.params, _Clock()
     buses = []
     try:
-        move = CONTROLLER_ID | Codec().database.get_message_by_name("MOVE_CMD").frame_id
+        codec = Codec()
+        move = CONTROLLER_ID | codec.database.get_message_by_name("MOVE_CMD").frame_id
         for config, filters in (
             (network, None),  # the radio hears the whole field (and SIM_ACTUATOR)
             (radio, None),
@@ -159,7 +195,6 @@ def run_plant(
         plant = Plant(
             deployment, physics, listeners, mission.start, params.step or params.rho, link.set_range
         )
-        codec = Codec()
         rng = np.random.default_rng([mission.seed, 0xADC])
         period = max(params.adc_period_ms, 20)
         adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
