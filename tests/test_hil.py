@@ -19,9 +19,14 @@ from dbc import NONE_ID, SENDER_MASK, UGV_ID
 from firmware.frames import Codec
 from firmware.hal import Frame
 from tests.conftest import wsan
-from tools.cli.hil import compare_in_process
 from tools.hil.launcher import node_ranges, run_hil
-from tools.hil.mission import load_mission, make_mission, rehearsal_scenario, write_mission
+from tools.hil.mission import (
+    compare_in_process,
+    load_mission,
+    make_mission,
+    rehearsal_scenario,
+    write_mission,
+)
 from tools.navigate import NavigationParams
 from ugv.plant.deployment import random_deployment
 

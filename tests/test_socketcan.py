@@ -86,9 +86,8 @@ def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_th
 
 
 def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
-    from tools.cli.hil import compare_in_process
     from tools.hil.launcher import run_hil
-    from tools.hil.mission import load_mission, make_mission, write_mission
+    from tools.hil.mission import compare_in_process, load_mission, make_mission, write_mission
     from tools.navigate import NavigationParams
     from ugv.plant.deployment import random_deployment
 

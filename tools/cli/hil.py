@@ -12,7 +12,13 @@ from pathlib import Path
 from tools.cli.navigate import add_ugv_options, params_from_args
 from tools.cli.options import add_deployment_options, deployment_from_args
 from tools.hil.launcher import HilError, run_hil, signal_to_interrupt
-from tools.hil.mission import load_mission, make_mission, rehearsal_scenario, write_mission
+from tools.hil.mission import (
+    compare_in_process,
+    load_mission,
+    make_mission,
+    rehearsal_scenario,
+    write_mission,
+)
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -100,21 +106,6 @@ def run(args: argparse.Namespace) -> int:
     print(json.dumps(shown) if args.json else _format(shown))
     ok = summary["reached"] and summary.get("matches_in_process", True)
     return 0 if ok else 1
-
-
-def compare_in_process(mission, summary: dict) -> dict[str, bool]:
-    """Run the same mission in one process (cooperative scheduler); what matches."""
-    from bus.factory import resolve_bus_config
-    from tools.navigate import run_navigation
-
-    reference = run_navigation(
-        mission.deployment, resolve_bus_config(), "sched", mission.seed, mission.params
-    )
-    return {
-        "levels": reference.levels.levels == summary["levels"],
-        "triplets": reference.triplets == summary["triplets"],
-        "path": [list(point) for point in reference.path] == summary["path"],
-    }
 
 
 def _format(summary: dict) -> str:

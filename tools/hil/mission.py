@@ -10,8 +10,9 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from bus.factory import resolve_bus_config
 from tools.levels import bfs_levels
-from tools.navigate import NavigationParams, default_start
+from tools.navigate import NavigationParams, default_start, run_navigation
 from ugv.adc import AdcSpec
 from ugv.plant.deployment import Deployment, DeploymentError, load_deployment
 
@@ -86,3 +87,16 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
         "triplets": summary["triplets"],
     }
     return document
+
+
+def compare_in_process(mission: Mission, summary: dict) -> dict[str, bool]:
+    """Run the same mission in one process (cooperative scheduler): which of levels,
+    triplets and path equal those of a rehearsal's ``summary``."""
+    reference = run_navigation(
+        mission.deployment, resolve_bus_config(), "sched", mission.seed, mission.params
+    )
+    return {
+        "levels": reference.levels.levels == summary["levels"],
+        "triplets": reference.triplets == summary["triplets"],
+        "path": [list(point) for point in reference.path] == summary["path"],
+    }
