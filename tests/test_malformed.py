@@ -5,11 +5,11 @@ from __future__ import annotations
 import random
 
 import can
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from dbc import SENDER_MASK
-from firmware.frames import Codec
+from dbc import MAX_NODE_ID, SENDER_MASK
+from firmware.frames import Codec, DropReason
 from firmware.hal import Frame
 from firmware.node import INFINITE_LEVEL, NodeConfig, NodeFirmware
 from tests.conftest import ListHal, reference_levels
@@ -93,6 +93,7 @@ def test_injected_garbage_is_dropped_counted_and_harmless(bus_config):
         st.tuples(st.integers(0, (1 << 29) - 1), st.binary(max_size=8), st.booleans()), max_size=40
     )
 )
+@example(raw=[(0x014 << 15, b"\x00", True)])  # a valid UGV_REQUEST from node 0: bad sender
 def test_firmware_survives_any_frames_and_accounts_for_each(raw):
     frames = [Frame(can_id, data, extended) for can_id, data, extended in raw]
     hal = ListHal(frames)
@@ -108,19 +109,23 @@ def test_firmware_survives_any_frames_and_accounts_for_each(raw):
         and f.can_id & ~SENDER_MASK == LEVEL_ID
         and len(f.data) == 2
         and CODEC.decode(f).signals["Level"] <= 65534
+        and f.can_id & SENDER_MASK <= MAX_NODE_ID  # the UGV's and reserved ids send no levels
     ]
-    assert sum(firmware.dropped.values()) + len(valid_levels) == len(frames) - _other_valid(frames)
+    # every frame that does not decode is dropped for that reason; every frame is counted
+    decode_drops = sum(firmware.dropped[reason.value] for reason in DropReason)
+    assert decode_drops == _undecodable(frames)
+    counted = firmware.frames_handled + firmware.frames_ignored + sum(firmware.dropped.values())
+    assert counted == len(frames)
     expected = min(valid_levels) + 1 if valid_levels else INFINITE_LEVEL
     assert firmware.level == min(expected, INFINITE_LEVEL)
 
 
-def _other_valid(frames):
-    """Frames that decode as a message other than LEVEL (valid, but not for Algorithm 1)."""
+def _undecodable(frames):
+    """Frames the DBC codec refuses (unknown id, wrong length, out of range, standard id)."""
     count = 0
     for frame in frames:
         try:
-            decoded = CODEC.decode(frame)
+            CODEC.decode(frame)
         except ValueError:
-            continue
-        count += decoded.name != "LEVEL"
+            count += 1
     return count
