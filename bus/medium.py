@@ -11,8 +11,8 @@ from collections.abc import Collection, Iterator, Mapping
 
 import can
 
-from bus.factory import BusConfig
-from dbc import NONE_ID, SENDER_MASK, UGV_ID
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
 
 
 def sender_filters(senders: Collection[int]) -> list[dict]:

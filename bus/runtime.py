@@ -22,9 +22,9 @@ from typing import Protocol
 
 import can
 
-from bus.faults import ChannelFaults, LinkFaults
-from bus.medium import drain
-from firmware.hal import Frame
+from wsan_nav.bus.faults import ChannelFaults, LinkFaults
+from wsan_nav.bus.medium import drain
+from wsan_nav.firmware.hal import Frame
 
 
 class Device(Protocol):

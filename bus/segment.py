@@ -25,11 +25,11 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 
 import can
 
-from bus.factory import BusConfig
-from bus.medium import drain
-from dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
-from firmware.frames import Codec
-from firmware.hal import Frame
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.medium import drain
+from wsan_nav.dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.hal import Frame
 
 #: Linux's CAN_RAW_FILTER_MAX: acceptance filters one SocketCAN socket may carry.
 KERNEL_FILTER_LIMIT = 512

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import can
 
-from bus.medium import drain
-from dbc import TYPE_MASK
+from wsan_nav.bus.medium import drain
+from wsan_nav.dbc import TYPE_MASK
 
 FORMATS = (".log", ".asc", ".blf", ".csv", ".trc")
 NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"

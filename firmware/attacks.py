@@ -8,10 +8,10 @@ neighbours keep hearing it: a "zombie" route).
 
 from __future__ import annotations
 
-from dbc import UGV_ID
-from firmware.frames import Codec, FrameError
-from firmware.hal import Frame, Hal
-from firmware.secoc import Authenticator
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Frame, Hal
+from wsan_nav.firmware.secoc import Authenticator
 
 FAKE_MAC = 0x2A
 

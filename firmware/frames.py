@@ -10,8 +10,8 @@ from typing import NamedTuple
 
 import cantools
 
-from dbc import SENDER_MASK, TYPE_MASK, load_database
-from firmware.hal import Frame
+from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
+from wsan_nav.firmware.hal import Frame
 
 
 class DropReason(str, Enum):

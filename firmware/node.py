@@ -10,11 +10,11 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from firmware.frames import Codec, FrameError
-from firmware.hal import Hal
-from firmware.prng import XorShift32, mix_seed
-from firmware.secoc import Authenticator
+from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Hal
+from wsan_nav.firmware.prng import XorShift32, mix_seed
+from wsan_nav.firmware.secoc import Authenticator
 
 INFINITE_LEVEL = UNASSIGNED_LEVEL
 F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C

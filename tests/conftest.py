@@ -9,7 +9,7 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from bus.factory import BusConfig, resolve_bus_config
+from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 
 
 def geometric_graph(positions: np.ndarray, rc: float) -> nx.Graph:
@@ -42,7 +42,10 @@ def wsan(*args: str, **options) -> subprocess.CompletedProcess:
     """Run the ``wsan`` command line in a child process (text output captured)."""
     options.setdefault("timeout", 300)
     return subprocess.run(
-        [sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True, **options
+        [sys.executable, "-m", "wsan_nav.tools.cli", *args],
+        capture_output=True,
+        text=True,
+        **options,
     )
 
 

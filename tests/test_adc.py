@@ -9,14 +9,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bus.factory import resolve_bus_config
-from firmware.frames import Codec
 from tests.conftest import ListHal
-from tools.navigate import NavigationParams, run_navigation
-from ugv.adc import AdcSpec
-from ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
-from ugv.plant.deployment import random_deployment
-from ugv.plant.physics import ActuatorPhysics, ListenerArray
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.navigate import NavigationParams, run_navigation
+from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
+from wsan_nav.ugv.plant.deployment import random_deployment
+from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
 
 @given(

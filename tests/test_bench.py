@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from tools.bench import floor_row
-from tools.cli import main
+from wsan_nav.tools.bench import floor_row
+from wsan_nav.tools.cli import main
 
 
 def test_bench_prints_rows_and_targets(capsys):

@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+_OURS = ("wsan_nav.bus", "wsan_nav.tools")
 FORBIDDEN = {
-    "firmware": {"can", "numpy", "networkx", "bus", "ugv", "tools", "matplotlib"},
-    "ugv/controller": {"can", "numpy", "networkx", "bus", "ugv.plant", "tools", "matplotlib"},
+    "firmware": {"can", "numpy", "networkx", "matplotlib", *_OURS, "wsan_nav.ugv"},
+    "ugv/controller": {"can", "numpy", "networkx", "matplotlib", *_OURS, "wsan_nav.ugv.plant"},
 }
 
 
@@ -46,9 +47,9 @@ def test_controller_reads_no_positions():
 def test_importing_the_controller_loads_no_plant():
     # (python-can does get loaded: cantools imports it; our firmware never calls it)
     code = (
-        "import sys, ugv.controller.controller, firmware.node;"
-        "bad = [m for m in sys.modules if m.split('.')[0] in ('networkx', 'bus', 'tools')"
-        " or m.startswith('ugv.plant')];"
+        "import sys, wsan_nav.ugv.controller.controller, wsan_nav.firmware.node;"
+        "bad = [m for m in sys.modules if m.split('.')[0] == 'networkx'"
+        " or m.startswith(('wsan_nav.bus', 'wsan_nav.tools', 'wsan_nav.ugv.plant'))];"
         "print(bad); sys.exit(1 if bad else 0)"
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)

@@ -14,7 +14,7 @@ import pytest
 from cantools.database.can import Message
 from cantools.database.can.c_source import camel_to_snake_case
 
-from dbc import DBC_PATH, load_database
+from wsan_nav.dbc import DBC_PATH, load_database
 
 DB_NAME = "wsan"
 SEED = 20240501

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from tests.conftest import wsan
-from tools.cli import main
+from wsan_nav.tools.cli import main
 
 
 def _wsan(*args, env=None):

@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import DBC_PATH, MAX_NODE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
-from firmware.frames import Codec, DropReason, FrameError
-from firmware.hal import Frame
+from wsan_nav.dbc import DBC_PATH, MAX_NODE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.firmware.frames import Codec, DropReason, FrameError
+from wsan_nav.firmware.hal import Frame
 
 DB = load_database()
 CODEC = Codec()

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import geometric_graph
-from ugv.plant.deployment import (
+from wsan_nav.ugv.plant.deployment import (
     DeploymentError,
     load_deployment,
     random_deployment,

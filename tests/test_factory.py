@@ -5,7 +5,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
+from wsan_nav.bus.factory import resolve_bus_config
 
 
 @pytest.fixture(autouse=True)

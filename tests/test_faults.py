@@ -9,17 +9,17 @@ import sys
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
-from bus.faults import ChannelFaults, LinkFaults
-from firmware.frames import Codec
-from firmware.hal import Frame
-from firmware.node import NodeConfig, NodeFirmware
 from tests.conftest import ListHal, geometric_graph, wsan
-from tools.faults import parse_fault
-from tools.levels import run_levels
-from tools.navigate import run_navigation
-from ugv.controller.controller import ControllerConfig, UgvController
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.faults import ChannelFaults, LinkFaults
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.hal import Frame
+from wsan_nav.firmware.node import NodeConfig, NodeFirmware
+from wsan_nav.tools.faults import parse_fault
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.ugv.controller.controller import ControllerConfig, UgvController
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 CODEC = Codec()
 
@@ -213,8 +213,8 @@ def test_rate_limit_stops_a_babbling_node():
     for hardened in (False, True):
         deployment = random_deployment(40, 300, 200, density=10, seed=1, resample=True)
         config = resolve_bus_config()
-        from tools.levels import assign_levels
-        from tools.network import build_network, default_node_config
+        from wsan_nav.tools.levels import assign_levels
+        from wsan_nav.tools.network import build_network, default_node_config
 
         network = build_network(
             deployment, config, "sched", 1, default_node_config(deployment, "sched", 1, hardened)
@@ -288,7 +288,7 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
         [
             sys.executable,
             "-m",
-            "tools.cli",
+            "wsan_nav.tools.cli",
             "navigate",
             "--nodes",
             "80",
@@ -326,7 +326,7 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
 )
 def test_bad_fault_specs_are_one_line_errors(spec):
     result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", "levels", "--nodes", "20", "--fail", spec],
+        [sys.executable, "-m", "wsan_nav.tools.cli", "levels", "--nodes", "20", "--fail", spec],
         capture_output=True,
         text=True,
     )

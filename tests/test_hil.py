@@ -13,22 +13,22 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
-from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
-from dbc import NONE_ID, SENDER_MASK, UGV_ID
-from firmware.frames import Codec
-from firmware.hal import Frame
 from tests.conftest import wsan
-from tools.hil.launcher import node_ranges, run_hil
-from tools.hil.mission import (
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
+from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.hal import Frame
+from wsan_nav.tools.hil.launcher import node_ranges, run_hil
+from wsan_nav.tools.hil.mission import (
     compare_in_process,
     load_mission,
     make_mission,
     rehearsal_scenario,
     write_mission,
 )
-from tools.navigate import NavigationParams
-from ugv.plant.deployment import random_deployment
+from wsan_nav.tools.navigate import NavigationParams
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 CODEC = Codec()
 
@@ -172,7 +172,7 @@ def _alive(pid: int) -> bool:
 def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_path):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "hil", "--mission", str(mission_path)]
+        [sys.executable, "-m", "wsan_nav.tools.cli", "hil", "--mission", str(mission_path)]
         + ["--workdir", str(tmp_path / "work")],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -207,7 +207,7 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
 def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
-        [sys.executable, "-m", "tools.cli", "hil", "--mission", str(mission_path)],
+        [sys.executable, "-m", "wsan_nav.tools.cli", "hil", "--mission", str(mission_path)],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,

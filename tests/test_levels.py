@@ -7,10 +7,10 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.factory import resolve_bus_config
 from tests.conftest import geometric_graph, reference_levels
-from tools.levels import run_levels
-from ugv.plant.deployment import lattice_deployment, random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.ugv.plant.deployment import lattice_deployment, random_deployment
 
 
 def _check_against_reference(deployment, result):
@@ -84,7 +84,7 @@ def test_same_seed_same_run_and_asynchrony_is_real():
 
 def test_disconnected_deployment_is_reported():
     positions = np.array([[0, 0], [10, 0], [20, 0], [200, 0], [210, 0]], dtype=float)
-    from ugv.plant.deployment import Deployment
+    from wsan_nav.ugv.plant.deployment import Deployment
 
     deployment = Deployment(positions, 15.0, (0,), 300, 100)
     result = run_levels(deployment, resolve_bus_config("virtual"), "sched", 1)

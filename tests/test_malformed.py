@@ -8,14 +8,14 @@ import can
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from dbc import MAX_NODE_ID, SENDER_MASK
-from firmware.frames import Codec, DropReason
-from firmware.hal import Frame
-from firmware.node import INFINITE_LEVEL, NodeConfig, NodeFirmware
 from tests.conftest import ListHal, reference_levels
-from tools.levels import assign_levels, levels_result
-from tools.network import build_network
-from ugv.plant.deployment import random_deployment
+from wsan_nav.dbc import MAX_NODE_ID, SENDER_MASK
+from wsan_nav.firmware.frames import Codec, DropReason
+from wsan_nav.firmware.hal import Frame
+from wsan_nav.firmware.node import INFINITE_LEVEL, NodeConfig, NodeFirmware
+from wsan_nav.tools.levels import assign_levels, levels_result
+from wsan_nav.tools.network import build_network
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 CODEC = Codec()
 LEVEL_ID = CODEC.frame_id("LEVEL", 0)

@@ -8,12 +8,12 @@ import can
 import numpy as np
 import pytest
 
-from bus.medium import RadioMedium, drain, sender_filters
-from dbc import UGV_ID
-from firmware.frames import Codec
-from tools.levels import assign_levels
-from tools.network import build_network
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.medium import RadioMedium, drain, sender_filters
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.levels import assign_levels
+from wsan_nav.tools.network import build_network
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 CODEC = Codec()
 

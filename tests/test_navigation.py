@@ -8,9 +8,9 @@ import statistics
 import numpy as np
 import pytest
 
-from bus.factory import resolve_bus_config
-from tools.navigate import NavigationParams, run_navigation
-from ugv.plant.deployment import Deployment, lattice_deployment, random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.navigate import NavigationParams, run_navigation
+from wsan_nav.ugv.plant.deployment import Deployment, lattice_deployment, random_deployment
 
 
 def _navigate(deployment, seed=1, runtime="sched", **params):
@@ -87,7 +87,7 @@ def test_same_seed_same_run():
 
 
 def _noisy():
-    from ugv.adc import AdcSpec
+    from wsan_nav.ugv.adc import AdcSpec
 
     return AdcSpec(noise_lsb=4.0)
 

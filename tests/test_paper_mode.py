@@ -7,10 +7,10 @@ from __future__ import annotations
 import hashlib
 import json
 
-from bus.factory import resolve_bus_config
-from tools.levels import run_levels
-from tools.navigate import run_navigation
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 PINNED = "eb5c5460b6b10ea9cc4ee75cd372f4bc9b4cd96cde503e9aed2e5c1c54658cad"
 

@@ -8,12 +8,12 @@ import sys
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
-from bus.medium import drain
-from bus.radio import RadioBus
-from tools.levels import run_levels
-from tools.navigate import run_navigation
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.medium import drain
+from wsan_nav.bus.radio import RadioBus
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 INTERFACES = ["virtual", "radio"]
 

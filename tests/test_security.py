@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import pytest
 
-from bus.factory import resolve_bus_config
-from firmware.secoc import Authenticator
 from tests.conftest import ListHal
-from tools.faults import parse_fault
-from tools.levels import bfs_levels, run_levels
-from tools.navigate import run_navigation
-from tools.security import deployment_key, parse_attack
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.firmware.secoc import Authenticator
+from wsan_nav.tools.faults import parse_fault
+from wsan_nav.tools.levels import bfs_levels, run_levels
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.tools.security import deployment_key, parse_attack
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 
 def test_macs_and_freshness():
@@ -98,8 +98,8 @@ def test_spoofed_level_frames_mislead_the_paper_protocol_only():
 
 
 def test_a_frame_claiming_to_be_from_the_receiver_itself():
-    from firmware.frames import Codec
-    from firmware.node import NodeConfig, NodeFirmware
+    from wsan_nav.firmware.frames import Codec
+    from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 
     codec = Codec()
 

@@ -14,10 +14,10 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
-from bus.segment import KERNEL_FILTER_LIMIT, FieldSegment
-from dbc import UGV_ID
-from firmware.frames import Codec
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.frames import Codec
 
 HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
 if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:  # CI's VM run must not skip
@@ -86,10 +86,15 @@ def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_th
 
 
 def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
-    from tools.hil.launcher import run_hil
-    from tools.hil.mission import compare_in_process, load_mission, make_mission, write_mission
-    from tools.navigate import NavigationParams
-    from ugv.plant.deployment import random_deployment
+    from wsan_nav.tools.hil.launcher import run_hil
+    from wsan_nav.tools.hil.mission import (
+        compare_in_process,
+        load_mission,
+        make_mission,
+        write_mission,
+    )
+    from wsan_nav.tools.navigate import NavigationParams
+    from wsan_nav.ugv.plant.deployment import random_deployment
 
     deployment = random_deployment(30, 200, 150, density=10, seed=2, resample=True)
     mission_path = write_mission(

@@ -8,8 +8,8 @@ import sys
 
 import pytest
 
-import tools.sweep as sweep
-from tools.cli import main
+import wsan_nav.tools.sweep as sweep
+from wsan_nav.tools.cli import main
 
 
 def _rows(path):
@@ -104,7 +104,7 @@ def test_bad_sweep_input(tmp_path, args):
         [
             sys.executable,
             "-m",
-            "tools.cli",
+            "wsan_nav.tools.cli",
             "sweep",
             "fig4",
             "--no-progress",

@@ -11,17 +11,17 @@ from pathlib import Path
 import can
 import pytest
 
-from bus.factory import resolve_bus_config
-from bus.trace import TraceFrame, TraceProblem, read_trace
-from tools.cli import main
-from tools.navigate import run_navigation
-from tools.scenario import navigation_scenario
-from tools.trace.busload import frame_bits, stuffed_length
-from tools.trace.records import load
-from tools.trace.replay import replay
-from tools.trace.stats import trace_stats
-from tools.trace.verify import verify
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.trace import TraceFrame, TraceProblem, read_trace
+from wsan_nav.tools.cli import main
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.tools.scenario import navigation_scenario
+from wsan_nav.tools.trace.busload import frame_bits, stuffed_length
+from wsan_nav.tools.trace.records import load
+from wsan_nav.tools.trace.replay import replay
+from wsan_nav.tools.trace.stats import trace_stats
+from wsan_nav.tools.trace.verify import verify
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -286,7 +286,7 @@ def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
 )
 def test_trace_cli_bad_input(args):
     result = subprocess.run(
-        [sys.executable, "-m", "tools.cli", *args], capture_output=True, text=True
+        [sys.executable, "-m", "wsan_nav.tools.cli", *args], capture_output=True, text=True
     )
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1, result.stderr

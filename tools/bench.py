@@ -17,11 +17,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from bus.factory import resolve_bus_config
-from firmware.frames import Codec
-from tools.levels import run_levels
-from tools.navigate import run_navigation
-from ugv.plant.deployment import random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 SCALING_SIZES = (100, 400, 1_600, 6_400, 10_000)
 DENSITY = 10.0

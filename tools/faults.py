@@ -12,8 +12,8 @@ import re
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
-from bus.trace import TraceRecorder
-from tools.network import Network
+from wsan_nav.bus.trace import TraceRecorder
+from wsan_nav.tools.network import Network
 
 KINDS = ("crash", "reboot", "remove")
 _EVENT_CODES = {"crash": 0, "reboot": 1, "remove": 2}

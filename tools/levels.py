@@ -9,14 +9,14 @@ from pathlib import Path
 
 import networkx as nx
 
-from bus.factory import BusConfig
-from bus.faults import ChannelFaults
-from bus.trace import TraceRecorder
-from firmware.node import INFINITE_LEVEL, NodeConfig
-from tools.faults import NodeFault, attach
-from tools.network import Network, build_network, default_node_config
-from tools.security import Attack, deployment_key, install, with_sinkholes
-from ugv.plant.deployment import Deployment
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.trace import TraceRecorder
+from wsan_nav.firmware.node import INFINITE_LEVEL, NodeConfig
+from wsan_nav.tools.faults import NodeFault, attach
+from wsan_nav.tools.network import Network, build_network, default_node_config
+from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
+from wsan_nav.ugv.plant.deployment import Deployment
 
 
 def bfs_levels(deployment: Deployment, graph: nx.Graph | None = None) -> dict[int, int]:

@@ -12,20 +12,20 @@ from pathlib import Path
 import can
 import numpy as np
 
-from bus.factory import BusConfig
-from bus.faults import ChannelFaults
-from bus.medium import drain
-from bus.trace import INTERNAL, TraceRecorder
-from dbc import UGV_ID
-from tools.faults import NodeFault, attach
-from tools.levels import LevelsResult, assign_levels, levels_result
-from tools.network import Network, build_network, default_node_config
-from tools.security import Attack, deployment_key, install, with_sinkholes
-from ugv.adc import AdcSpec
-from ugv.controller.controller import ControllerConfig, Outcome, PhaseRecord, UgvController
-from ugv.plant.deployment import Deployment
-from ugv.plant.physics import ActuatorPhysics, ListenerArray
-from ugv.plant.world import AdcFrontEnd, Drive, Plant
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.medium import drain
+from wsan_nav.bus.trace import INTERNAL, TraceRecorder
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.tools.faults import NodeFault, attach
+from wsan_nav.tools.levels import LevelsResult, assign_levels, levels_result
+from wsan_nav.tools.network import Network, build_network, default_node_config
+from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
+from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, PhaseRecord, UgvController
+from wsan_nav.ugv.plant.deployment import Deployment
+from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
+from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
 
 
 @dataclass(frozen=True)

@@ -4,14 +4,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from bus.factory import BusConfig
-from bus.faults import ChannelFaults
-from bus.medium import RadioMedium
-from bus.runtime import BusHal, CooperativeScheduler, ThreadedRuntime
-from bus.trace import NETWORK, TraceRecorder
-from firmware.frames import Codec
-from firmware.node import NodeConfig, NodeFirmware
-from ugv.plant.deployment import Deployment
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.medium import RadioMedium
+from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, ThreadedRuntime
+from wsan_nav.bus.trace import NETWORK, TraceRecorder
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.node import NodeConfig, NodeFirmware
+from wsan_nav.ugv.plant.deployment import Deployment
 
 RUNTIMES = ("sched", "threads")
 

@@ -10,8 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
-from tools.navigate import NavigationResult  # noqa: E402
-from ugv.plant.deployment import Deployment  # noqa: E402
+from wsan_nav.tools.navigate import NavigationResult  # noqa: E402
+from wsan_nav.ugv.plant.deployment import Deployment  # noqa: E402
 
 
 def plot_navigation(deployment: Deployment, result: NavigationResult, out: str | Path) -> None:

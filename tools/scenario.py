@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from ugv.plant.deployment import Deployment
+from wsan_nav.ugv.plant.deployment import Deployment
 
 if TYPE_CHECKING:
-    from tools.levels import LevelsResult
-    from tools.navigate import NavigationResult
+    from wsan_nav.tools.levels import LevelsResult
+    from wsan_nav.tools.navigate import NavigationResult
 
 
 def levels_scenario(deployment: Deployment, result: LevelsResult) -> dict:

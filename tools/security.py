@@ -8,10 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bus.medium import sender_filters
-from firmware.attacks import Babbler, Replayer, Sinkhole, Spoofer
-from tools.network import Network
-from ugv.plant.deployment import Deployment
+from wsan_nav.bus.medium import sender_filters
+from wsan_nav.firmware.attacks import Babbler, Replayer, Sinkhole, Spoofer
+from wsan_nav.tools.network import Network
+from wsan_nav.ugv.plant.deployment import Deployment
 
 _SPEC = re.compile(r"^(sinkhole)@(-?\d+(\.\d+)?),(-?\d+(\.\d+)?)$|^(replay|babble|spoof):(\d+)$")
 

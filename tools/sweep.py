@@ -21,13 +21,13 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from bus.factory import resolve_bus_config
-from bus.faults import ChannelFaults
-from tools.faults import parse_fault
-from tools.levels import bfs_levels, run_levels
-from tools.navigate import NavigationParams, default_start, run_navigation
-from tools.security import parse_attack
-from ugv.plant.deployment import Deployment, random_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.tools.faults import parse_fault
+from wsan_nav.tools.levels import bfs_levels, run_levels
+from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
+from wsan_nav.tools.security import parse_attack
+from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
 DEFAULT_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)

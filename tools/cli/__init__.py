@@ -8,8 +8,8 @@ from collections.abc import Sequence
 
 import can
 
-from tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
-from ugv.plant.deployment import DeploymentError
+from wsan_nav.tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
+from wsan_nav.ugv.plant.deployment import DeploymentError
 
 SUBCOMMANDS = (levels, navigate, trace, bench, sweep, hil, node, plant, ugv)
 

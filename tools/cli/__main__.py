@@ -1,7 +1,7 @@
-"""``python -m tools.cli`` is ``wsan``."""
+"""``python -m wsan_nav.tools.cli`` is ``wsan``."""
 
 import sys
 
-from tools.cli import main
+from wsan_nav.tools.cli import main
 
 sys.exit(main())

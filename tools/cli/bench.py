@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from tools.bench import SCALING_SIZES, run_bench
+from wsan_nav.tools.bench import SCALING_SIZES, run_bench
 
 
 def _sizes(text: str) -> tuple[int, ...]:

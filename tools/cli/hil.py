@@ -9,10 +9,10 @@ import tempfile
 from dataclasses import replace
 from pathlib import Path
 
-from tools.cli.navigate import add_ugv_options, params_from_args
-from tools.cli.options import add_deployment_options, deployment_from_args
-from tools.hil.launcher import HilError, run_hil, signal_to_interrupt
-from tools.hil.mission import (
+from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args
+from wsan_nav.tools.cli.options import add_deployment_options, deployment_from_args
+from wsan_nav.tools.hil.launcher import HilError, run_hil, signal_to_interrupt
+from wsan_nav.tools.hil.mission import (
     compare_in_process,
     load_mission,
     make_mission,

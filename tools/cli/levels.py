@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from tools.cli.options import (
+from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
@@ -14,8 +14,8 @@ from tools.cli.options import (
     deployment_from_args,
     fault_kwargs,
 )
-from tools.levels import LevelsResult, run_levels
-from tools.scenario import levels_scenario
+from wsan_nav.tools.levels import LevelsResult, run_levels
+from wsan_nav.tools.scenario import levels_scenario
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from tools.cli.options import (
+from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
@@ -14,9 +14,9 @@ from tools.cli.options import (
     deployment_from_args,
     fault_kwargs,
 )
-from tools.navigate import NavigationParams, NavigationResult, run_navigation
-from tools.scenario import navigation_scenario
-from ugv.adc import TRANSFERS, AdcSpec
+from wsan_nav.tools.navigate import NavigationParams, NavigationResult, run_navigation
+from wsan_nav.tools.scenario import navigation_scenario
+from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario_out:
         args.scenario_out.write_text(json.dumps(navigation_scenario(deployment, result), indent=1))
     if args.plot:
-        from tools.plot import plot_navigation
+        from wsan_nav.tools.plot import plot_navigation
 
         plot_navigation(deployment, result, args.plot)
     print(json.dumps(result.summary()) if args.json else format_summary(result))

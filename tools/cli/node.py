@@ -6,8 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from tools.cli.rehearsal import add_bus_options, add_mission_option, bus, mission_from_args, status
-from tools.hil.programs import run_nodes
+from wsan_nav.tools.cli.rehearsal import (
+    add_bus_options,
+    add_mission_option,
+    bus,
+    mission_from_args,
+    status,
+)
+from wsan_nav.tools.hil.programs import run_nodes
 
 
 def _id_range(text: str) -> range:

@@ -5,13 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bus.factory import BusConfig, resolve_bus_config
-from bus.faults import ChannelFaults
-from bus.trace import check_trace_path
-from tools.faults import NodeFault, parse_fault
-from tools.network import RUNTIMES
-from tools.security import parse_attack
-from ugv.plant.deployment import (
+from wsan_nav.bus.factory import BusConfig, resolve_bus_config
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.trace import check_trace_path
+from wsan_nav.tools.faults import NodeFault, parse_fault
+from wsan_nav.tools.network import RUNTIMES
+from wsan_nav.tools.security import parse_attack
+from wsan_nav.ugv.plant.deployment import (
     DEFAULT_AREA,
     DEFAULT_NODES,
     Deployment,

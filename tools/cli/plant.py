@@ -5,8 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from tools.cli.rehearsal import add_bus_options, add_mission_option, bus, mission_from_args, status
-from tools.hil.programs import run_plant
+from wsan_nav.tools.cli.rehearsal import (
+    add_bus_options,
+    add_mission_option,
+    bus,
+    mission_from_args,
+    status,
+)
+from wsan_nav.tools.hil.programs import run_plant
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:

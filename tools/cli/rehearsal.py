@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
-from tools.hil.mission import Mission, load_mission
+from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
+from wsan_nav.tools.hil.mission import Mission, load_mission
 
 
 def add_mission_option(parser: argparse.ArgumentParser) -> None:

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from tools.sweep import (
+from wsan_nav.tools.sweep import (
     DEFAULT_DENSITIES,
     DEFAULT_LISTENERS,
     MODES,

@@ -7,12 +7,12 @@ import json
 import sys
 from pathlib import Path
 
-from bus.factory import resolve_bus_config
-from bus.trace import TraceProblem
-from tools.trace.records import Record, decoded_records, load
-from tools.trace.replay import replay
-from tools.trace.stats import trace_stats
-from tools.trace.verify import verify
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.trace import TraceProblem
+from wsan_nav.tools.trace.records import Record, decoded_records, load
+from wsan_nav.tools.trace.replay import replay
+from wsan_nav.tools.trace.stats import trace_stats
+from wsan_nav.tools.trace.verify import verify
 
 
 def _bitrates(text: str) -> tuple[int, ...]:

@@ -26,14 +26,14 @@ from pathlib import Path
 
 import can
 
-from bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
-from bus.segment import FIRST_SIMULATION_TYPE
-from bus.trace import INTERNAL, NETWORK, SIMULATION, check_trace_path
-from dbc import TYPE_MASK, UNASSIGNED_LEVEL
-from tools.hil.mission import Mission, load_mission
-from tools.levels import bfs_levels
-from tools.navigate import phase_minima, triplet_rows
-from ugv.controller.controller import PhaseRecord
+from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
+from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
+from wsan_nav.bus.trace import INTERNAL, NETWORK, SIMULATION, check_trace_path
+from wsan_nav.dbc import TYPE_MASK, UNASSIGNED_LEVEL
+from wsan_nav.tools.hil.mission import Mission, load_mission
+from wsan_nav.tools.levels import bfs_levels
+from wsan_nav.tools.navigate import phase_minima, triplet_rows
+from wsan_nav.ugv.controller.controller import PhaseRecord
 
 CHANNELS = ("network", "radio", "ugv")
 SOCKETCAN_CHANNELS = {"network": "vcan0", "radio": "vcan1", "ugv": "vcan2"}
@@ -228,7 +228,7 @@ class _Tap:
 
 
 def _program_argv(python: str, command: str, *args: str) -> list[str]:
-    return [python, "-m", "tools.cli", command, *args]
+    return [python, "-m", "wsan_nav.tools.cli", command, *args]
 
 
 def run_hil(

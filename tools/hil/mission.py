@@ -10,11 +10,11 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from bus.factory import resolve_bus_config
-from tools.levels import bfs_levels
-from tools.navigate import NavigationParams, default_start, run_navigation
-from ugv.adc import AdcSpec
-from ugv.plant.deployment import Deployment, DeploymentError, load_deployment
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.levels import bfs_levels
+from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
+from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.plant.deployment import Deployment, DeploymentError, load_deployment
 
 
 @dataclass(frozen=True)

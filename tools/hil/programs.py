@@ -23,19 +23,19 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.factory import BusConfig
-from bus.medium import sender_filters
-from bus.runtime import ThreadedHal
-from bus.segment import FieldSegment, UgvRadio
-from dbc import CONTROLLER_ID
-from firmware.frames import Codec
-from firmware.node import NodeFirmware
-from tools.hil.mission import Mission
-from tools.navigate import controller_config
-from tools.network import default_node_config
-from ugv.controller.controller import UgvController
-from ugv.plant.physics import ActuatorPhysics, ListenerArray
-from ugv.plant.world import AdcFrontEnd, Drive, Plant
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.medium import sender_filters
+from wsan_nav.bus.runtime import ThreadedHal
+from wsan_nav.bus.segment import FieldSegment, UgvRadio
+from wsan_nav.dbc import CONTROLLER_ID
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.node import NodeFirmware
+from wsan_nav.tools.hil.mission import Mission
+from wsan_nav.tools.navigate import controller_config
+from wsan_nav.tools.network import default_node_config
+from wsan_nav.ugv.controller.controller import UgvController
+from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
+from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
 
 Status = Callable[[str], None]
 IDLE_S = 0.002  # longest nap of a superloop with nothing to do (the plant's and UGV's)

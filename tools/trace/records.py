@@ -6,9 +6,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from bus.trace import TraceFrame, TraceProblem, read_trace
-from firmware.frames import Codec, FrameError
-from firmware.hal import Frame
+from wsan_nav.bus.trace import TraceFrame, TraceProblem, read_trace
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Frame
 
 INTERNAL_NAMES = frozenset({"ADC_SAMPLE", "MOVE_CMD"})  # the UGV internal channel's frames
 

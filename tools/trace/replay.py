@@ -6,8 +6,8 @@ from pathlib import Path
 
 import can
 
-from bus.factory import BusConfig
-from bus.trace import TraceProblem, read_trace
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.trace import TraceProblem, read_trace
 
 
 def trace_messages(

@@ -5,10 +5,10 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from dataclasses import dataclass, field
 
-from bus.trace import SIMULATION
-from dbc import UGV_ID
-from tools.trace.busload import bus_load, frame_bits
-from tools.trace.records import INTERNAL_NAMES, Record
+from wsan_nav.bus.trace import SIMULATION
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.tools.trace.busload import bus_load, frame_bits
+from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 
 LEVELS_STAGE = "levels"
 

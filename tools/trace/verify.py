@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bus.trace import SIMULATION, TraceProblem
-from dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from tools.trace.records import INTERNAL_NAMES, Record
+from wsan_nav.bus.trace import SIMULATION, TraceProblem
+from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 
 _F1, _F3 = 0, 2
 _RECOVERY = 3  # UGV_OFF Reason: the phase ended without a local minimum

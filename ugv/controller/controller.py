@@ -11,12 +11,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 
-from dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from firmware.frames import Codec, FrameError
-from firmware.hal import Frame, Hal
-from firmware.prng import XorShift32, mix_seed
-from firmware.secoc import Authenticator
-from ugv.adc import AdcSpec
+from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Frame, Hal
+from wsan_nav.firmware.prng import XorShift32, mix_seed
+from wsan_nav.firmware.secoc import Authenticator
+from wsan_nav.ugv.adc import AdcSpec
 
 F1, F2, F3 = 0, 1, 2
 

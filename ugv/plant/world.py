@@ -12,12 +12,12 @@ from collections.abc import Callable, Collection
 
 import numpy as np
 
-from dbc import ADC_ID, CONTROLLER_ID
-from firmware.frames import Codec, FrameError
-from firmware.hal import Hal
-from ugv.adc import AdcSpec
-from ugv.plant.deployment import Deployment
-from ugv.plant.physics import ActuatorPhysics, ListenerArray
+from wsan_nav.dbc import ADC_ID, CONTROLLER_ID
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Hal
+from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.plant.deployment import Deployment
+from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
 FREQUENCIES = 3
 
