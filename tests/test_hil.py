@@ -19,6 +19,8 @@ from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, co
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
+from wsan_nav.tools.cli import hil as hil_cli
+from wsan_nav.tools.cli import main
 from wsan_nav.tools.hil.launcher import node_ranges, run_hil
 from wsan_nav.tools.hil.mission import (
     compare_in_process,
@@ -27,7 +29,7 @@ from wsan_nav.tools.hil.mission import (
     rehearsal_scenario,
     write_mission,
 )
-from wsan_nav.tools.navigate import NavigationParams
+from wsan_nav.tools.navigate import NavigationParams, run_navigation
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 CODEC = Codec()
@@ -128,6 +130,37 @@ def _mission(tmp_path: Path, nodes: int = 100, seed: int = 3) -> Path:
     return write_mission(make_mission(deployment, seed, NavigationParams()), tmp_path / "m.json")
 
 
+def _in_process_summary(mission) -> dict:
+    """What a rehearsal that matched the in-process run would report."""
+    result = run_navigation(
+        mission.deployment, resolve_bus_config(), "sched", mission.seed, mission.params
+    )
+    return {
+        "reached": result.reached,
+        "levels": list(result.levels.levels),
+        "triplets": result.triplets,
+        "path": [list(point) for point in result.path],
+    }
+
+
+def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, capsys):
+    mission_path = _mission(tmp_path, nodes=40, seed=4)
+    mission = load_mission(mission_path)
+    summary = _in_process_summary(mission)
+    assert summary["reached"] and compare_in_process(mission, summary) == {}
+    doctored = dict(summary, levels=[*summary["levels"][:5], 99, *summary["levels"][6:]])
+    doctored["path"] = summary["path"][:-1]
+    differences = compare_in_process(mission, doctored)
+    assert differences["levels"] == f"node 5: rehearsal 99, in-process {summary['levels'][5]}"
+    assert "path" in differences and "triplets" not in differences
+    monkeypatch.setattr(hil_cli, "signal_to_interrupt", lambda: None)
+    for rehearsed, status in ((summary, 0), (doctored, 1)):
+        monkeypatch.setattr(hil_cli, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
+        assert main(["hil", "--mission", str(mission_path), "--check", "--json"]) == status
+        err = capsys.readouterr().err
+        assert ("levels differ from the in-process run: node 5" in err) == bool(status)
+
+
 def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     mission_path = _mission(tmp_path)
     trace = tmp_path / "hil.log"
@@ -135,7 +168,7 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     assert summary["reached"] and summary["levels_match_bfs"]
     assert set(summary["exit_statuses"].values()) == {0} and len(summary["exit_statuses"]) == 5
     mission = load_mission(mission_path)
-    assert compare_in_process(mission, summary) == {"levels": True, "triplets": True, "path": True}
+    assert compare_in_process(mission, summary) == {}
     reports = summary["reports"]
     assert sum(len(reports[f"nodes {lo}-{hi}"]["nodes"]) for lo, hi in node_ranges(100, 3)) == 100
     assert reports["plant"]["radio"]["to_ugv"] > 0 and reports["plant"]["frequency_conflicts"] == 0

@@ -102,5 +102,4 @@ def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
     )
     summary = run_hil(mission_path, tmp_path / "work", "socketcan", node_programs=1)
     assert summary["reached"] and summary["levels_match_bfs"]
-    expected = {"levels": True, "triplets": True, "path": True}
-    assert compare_in_process(load_mission(mission_path), summary) == expected
+    assert compare_in_process(load_mission(mission_path), summary) == {}

@@ -97,15 +97,17 @@ def run(args: argparse.Namespace) -> int:
         except HilError as error:
             print(f"wsan hil: error: {error}", file=sys.stderr)
             return 1
+    differences = compare_in_process(mission, summary) if args.check else {}
     if args.check:
-        summary["matches_in_process"] = compare_in_process(mission, summary)
+        summary["differences_from_in_process"] = differences
     if args.trace is not None:
         scenario = rehearsal_scenario(mission, summary)
         args.trace.with_suffix(".json").write_text(json.dumps(scenario, indent=1))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
     print(json.dumps(shown) if args.json else _format(shown))
-    ok = summary["reached"] and summary.get("matches_in_process", True)
-    return 0 if ok else 1
+    for aspect, detail in differences.items():
+        print(f"wsan hil: {aspect} differ from the in-process run: {detail}", file=sys.stderr)
+    return 0 if summary["reached"] and not differences else 1
 
 
 def _format(summary: dict) -> str:

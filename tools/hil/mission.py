@@ -89,14 +89,31 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
     return document
 
 
-def compare_in_process(mission: Mission, summary: dict) -> dict[str, bool]:
-    """Run the same mission in one process (cooperative scheduler): which of levels,
-    triplets and path equal those of a rehearsal's ``summary``."""
+def compare_in_process(mission: Mission, summary: dict) -> dict[str, str]:
+    """Run the same mission in one process (cooperative scheduler) and compare its
+    levels, triplets and path with a rehearsal's ``summary``: what differs, by aspect
+    (empty when they are equal)."""
     reference = run_navigation(
         mission.deployment, resolve_bus_config(), "sched", mission.seed, mission.params
     )
-    return {
-        "levels": reference.levels.levels == summary["levels"],
-        "triplets": reference.triplets == summary["triplets"],
-        "path": [list(point) for point in reference.path] == summary["path"],
+    aspects = {
+        "levels": (summary["levels"], reference.levels.levels, "node"),
+        "triplets": (summary["triplets"], reference.triplets, "phase"),
+        "path": (summary["path"], [list(point) for point in reference.path], "step"),
     }
+    differences = {}
+    for aspect, (rehearsed, in_process, unit) in aspects.items():
+        detail = first_difference(rehearsed, in_process, unit)
+        if detail is not None:
+            differences[aspect] = detail
+    return differences
+
+
+def first_difference(rehearsed: list, in_process: list, unit: str) -> str | None:
+    """Where two sequences first differ, in words (None if they are equal)."""
+    if rehearsed == in_process:
+        return None
+    for index, (one, other) in enumerate(zip(rehearsed, in_process, strict=False)):
+        if one != other:
+            return f"{unit} {index}: rehearsal {one}, in-process {other}"
+    return f"rehearsal has {len(rehearsed)} entries, in-process {len(in_process)}"
