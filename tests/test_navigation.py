@@ -108,6 +108,19 @@ def test_unreachable_start_is_reported_not_a_hang():
     assert not nowhere.reached and nowhere.outcome == "no_nodes_in_range"
 
 
+def test_nodes_in_range_that_never_answer_are_not_reported_as_absent():
+    from wsan_nav.bus.faults import ChannelFaults
+
+    deployment = random_deployment(40, 300, 200, density=10, seed=2, resample=True)
+    lost = run_navigation(
+        deployment, resolve_bus_config(), "sched", 2, faults=ChannelFaults(loss=1.0)
+    )
+    # every delivery is lost: nodes are within r_c of the UGV, but no reply arrives
+    start = np.array(lost.start)
+    in_range = np.linalg.norm(deployment.positions - start, axis=1) <= deployment.rc
+    assert in_range.any() and lost.outcome == "no_reply" and not lost.reached
+
+
 def test_b_with_a_single_neighbour_at_the_start():
     # a path 0-1-2-3-4: node 4 has one neighbour; the UGV starts next to it alone
     positions = np.array([[0, 0], [20, 0], [40, 0], [60, 0], [80, 0]], dtype=float)

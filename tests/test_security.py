@@ -39,6 +39,7 @@ def test_sinkhole_drags_the_ugv_unless_levels_are_authenticated(seed):
     attack = [parse_attack("sinkhole@200,150")]
     paper = run_navigation(deployment, resolve_bus_config(), "sched", seed, attacks=attack)
     assert paper.hijacked and paper.target not in deployment.targets
+    assert paper.outcome == "hijacked" and not paper.reached  # never "reached" an attacker
     assert not paper.levels.levels_match_bfs
     secure = run_navigation(
         deployment, resolve_bus_config(), "sched", seed, attacks=attack, auth=True
@@ -110,3 +111,14 @@ def test_a_frame_claiming_to_be_from_the_receiver_itself():
         node.loop()
         assert node.level == expected
         assert node.dropped["spoofed_self"] == (1 if hardened else 0)
+
+
+def test_a_hijacked_mission_prints_hijacked_and_exits_non_zero(capsys):
+    from wsan_nav.tools.cli import main
+
+    args = ["navigate", "--nodes", "100", "--area", "400x300", "--seed", "0", "--resample"]
+    assert main([*args, "--attack", "sinkhole@200,150"]) == 1
+    out = capsys.readouterr().out
+    assert "outcome           hijacked (B = node 100, an attacker, not a target)" in out
+    assert "reached" not in out.split("outcome", 1)[1].splitlines()[0]
+    assert main([*args, "--attack", "sinkhole@200,150", "--auth"]) == 0

@@ -295,6 +295,7 @@ def _result(
     shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
     distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
     target = controller.final_b
+    outcome = mission_outcome(controller, plant, network)
     if target is not None:
         straight = math.dist(start, positions[target])
     else:
@@ -307,8 +308,8 @@ def _result(
     alg2 = [firmware.algorithm2_frames for firmware in network.nodes.values()]
     triplets = triplet_rows(controller.phases)
     return NavigationResult(
-        reached=controller.outcome is Outcome.REACHED,
-        outcome=controller.outcome.value if controller.outcome else "unfinished",
+        reached=outcome == Outcome.REACHED.value,
+        outcome=outcome,
         phases=len(controller.phases),
         steps=controller.steps,
         distance=distance,
@@ -350,6 +351,26 @@ def _result(
             "beacon": "single" if params.single_beacon else "triplet",
         },
     )
+
+
+#: Outcomes only the mission can tell, beside the controller's own (``Outcome``).
+HIJACKED = "hijacked"  # the controller "reached" a B that is an attacker, not a target
+NO_NODES = "no_nodes_in_range"  # nobody replied because no node is within r_c of the UGV
+UNFINISHED = "unfinished"  # the run ended (time limit) before the controller decided
+
+
+def mission_outcome(controller: UgvController, plant: Plant, network: Network) -> str:
+    """The controller's outcome, told apart with what the world knows: a "target"
+    that is an attacker, and whether an unanswered request had anyone to answer it."""
+    if controller.outcome is None:
+        return UNFINISHED
+    if controller.outcome is Outcome.REACHED and controller.final_b in network.hostile:
+        return HIJACKED
+    if controller.outcome is Outcome.NO_REPLY:
+        gone = network.down | network.hostile
+        if not [node for node in plant.nodes_in_range() if node not in gone]:
+            return NO_NODES
+    return controller.outcome.value
 
 
 def phase_minima(

@@ -135,6 +135,14 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.reached else 1
 
 
+def _outcome_detail(result: NavigationResult) -> str:
+    if result.reached:
+        return f" (B = target {result.target})"
+    if result.outcome == "hijacked":
+        return f" (B = node {result.target}, an attacker, not a target)"
+    return ""
+
+
 def format_summary(result: NavigationResult) -> str:
     """The one-screen summary."""
     levels = result.levels
@@ -152,8 +160,7 @@ def format_summary(result: NavigationResult) -> str:
         f"ADC {result.params['adc']['bits']}-bit {result.params['adc']['transfer']}",
         f"start -> end      ({result.start[0]:.1f}, {result.start[1]:.1f}) -> "
         f"({result.end[0]:.1f}, {result.end[1]:.1f})",
-        f"outcome           {result.outcome}"
-        + (f" (B = target {result.target})" if result.reached else ""),
+        f"outcome           {result.outcome}" + _outcome_detail(result),
         f"phases, steps     {result.phases}, {result.steps}",
         f"distance d        {result.distance:.1f}",
         f"shortest d*       {result.shortest:.1f}   R = d/d* = {r_text}",

@@ -36,7 +36,7 @@ class Outcome(str, Enum):
 
     REACHED = "reached"  # B is a target
     UNREACHABLE = "unreachable"  # every node in range has no level
-    NO_NODES = "no_nodes_in_range"  # nobody answered the request
+    NO_REPLY = "no_reply"  # nobody answered the request (none in range, or all lost)
     JAMMED = "jammed"  # B found no lower-level neighbour
     B_SILENT = "b_silent"  # B never reported A and C
     NO_SIGNAL = "no_signal"  # every listener reads the same: the ADC sees no gradient
@@ -257,7 +257,7 @@ class UgvController:
                 if not self._resettle("unreachable"):  # hardened: maybe re-converging
                     self._finish(Outcome.UNREACHABLE)
             elif self._tries >= self.config.retries:
-                self._finish(Outcome.NO_NODES)
+                self._finish(Outcome.NO_REPLY)
             else:
                 self._start_phase()
             return
