@@ -40,6 +40,12 @@ class ChannelFaults:
         """True if any fault is switched on."""
         return self != ChannelFaults()
 
+    @property
+    def extra_delay_ms(self) -> int:
+        """The most a delivery can be late beyond the medium's own delay: what every
+        timeout that waits for an answer must allow for."""
+        return self.jitter_ms + (self.reorder_ms if self.reorder else 0)
+
     def to_json(self) -> dict:
         """The settings, for scenario files."""
         return asdict(self)

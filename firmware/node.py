@@ -78,6 +78,7 @@ class NodeFirmware:
         self._hardened = config.hardened
         self._frames_per_loop = config.frames_per_loop
         self.level = INFINITE_LEVEL
+        self.advertised: int | None = None  # the level of the last LEVEL frame sent
         self.broadcasts = 0
         self.frames_sent = 0
         self.frames_received = 0
@@ -208,6 +209,7 @@ class NodeFirmware:
             mac = self._auth.mac("LEVEL_AUTH", self.node_id, (self.level, fresh), 32)
             self._send("LEVEL_AUTH", Level=self.level, Fresh=fresh, Mac=mac)
         self.broadcasts += 1
+        self.advertised = self.level
 
     def _on_level_auth(self, sender: int, signals: dict[str, int]) -> str | None:
         if self._auth is None:

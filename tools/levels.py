@@ -12,11 +12,11 @@ import networkx as nx
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.trace import TraceRecorder
-from wsan_nav.firmware.node import INFINITE_LEVEL, NodeConfig
+from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import NodeFault, attach
 from wsan_nav.tools.network import Network, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
-from wsan_nav.ugv.plant.deployment import Deployment
+from wsan_nav.ugv.plant.deployment import Deployment, density_of
 
 
 def bfs_levels(deployment: Deployment, graph: nx.Graph | None = None) -> dict[int, int]:
@@ -56,15 +56,21 @@ class LevelsResult:
     clock_ms: int
     wall_s: float
     seed: int | None
+    mode: dict  # hardened, auth, and the scheduler's delivery delays (None: wall clock)
     levels: list[int | None] = field(repr=False)
     node_broadcasts: list[int] = field(repr=False)
+    node_sent: list[dict[str, int]] = field(repr=False)  # frames by name, per node
+    node_advertised: list[int | None] = field(repr=False)  # the last LEVEL each sent
+    attackers: list[dict] = field(default_factory=list)  # kind, where, frames sent
     faults: dict = field(default_factory=dict)
+
+    PER_NODE = ("levels", "node_broadcasts", "node_sent", "node_advertised")
 
     def summary(self) -> dict:
         """The JSON object of ``--json`` (without the per-node lists)."""
         data = asdict(self)
-        data.pop("levels")
-        data.pop("node_broadcasts")
+        for key in self.PER_NODE:
+            data.pop(key)
         return data
 
 
@@ -74,9 +80,10 @@ def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[b
     level of a running node has changed for the settle time."""
     nodes = list(network.nodes.values())
     settle = max(node.config.settle_ms for node in nodes)
-    if time_limit_ms is None:
-        time_limit_ms = 100 * settle + 60_000
     runtime = network.runtime
+    if time_limit_ms is None:
+        # long enough to settle, and to settle again after the last planned fault
+        time_limit_ms = 100 * settle + 60_000 + max(0, network.last_fault_ms - runtime.clock())
     deadline = runtime.clock() + time_limit_ms
     until = None
     # soft state never goes quiet, nor does an attacker: wait for settled levels instead
@@ -119,13 +126,18 @@ def run_levels(
     trace = TraceRecorder(trace_path) if trace_path else None
     deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
     node_config = node_config or default_node_config(
-        deployment, runtime, seed, hardened, deployment_key(seed) if auth else None
+        deployment,
+        runtime,
+        seed,
+        hardened,
+        deployment_key(seed) if auth else None,
+        (faults or ChannelFaults()).extra_delay_ms,
     )
     network = build_network(
         deployment, bus_config, runtime, seed, node_config, trace=trace, faults=faults
     )
     try:
-        install(network, list(attacks or []), sinkholes)
+        arm(network, list(attacks or []), sinkholes)
         injector = attach(network, list(node_faults or []), seed)
         finished, reason, wall_s = assign_levels(network)
         seen = 0
@@ -144,23 +156,28 @@ def run_levels(
 def levels_result(
     network: Network, finished: bool, reason: str, wall_s: float, runtime: str, seed: int | None
 ) -> LevelsResult:
-    """Collect the figures of a finished Algorithm 1 run."""
+    """Collect the figures of a finished Algorithm 1 run, over the field's own nodes
+    (attackers' nodes are reported apart, in ``attackers``)."""
     deployment = network.deployment
+    field_nodes = range(network.field_nodes)
     reference = bfs_levels(deployment, network.surviving_graph())
-    firmware = [network.nodes[i] for i in range(deployment.n)]
+    firmware = [network.nodes[i] for i in field_nodes]
     levels = [None if fw.level == INFINITE_LEVEL else fw.level for fw in firmware]
-    alive = [i for i in range(deployment.n) if i not in network.down | network.hostile]
+    alive = [i for i in field_nodes if i not in network.down]
     mismatches = sum(levels[i] != reference.get(i) for i in alive)
-    broadcasts = [fw.broadcasts for fw in firmware]
+    sent = [network.sent_by_type(i) for i in field_nodes]
+    broadcasts = [sum(by_type[name] for name in ALGORITHM_1) for by_type in sent]
     dropped: Counter[str] = Counter()
-    for fw in firmware:
-        dropped.update(fw.dropped)
+    for node in field_nodes:
+        for image in network.images(node):
+            dropped.update(image.dropped)
     finite = [level for level in levels if level is not None]
+    legit = firmware[0].config
     return LevelsResult(
-        nodes=deployment.n,
-        edges=deployment.graph.number_of_edges(),
+        nodes=network.field_nodes,
+        edges=deployment.graph.subgraph(field_nodes).number_of_edges(),
         rc=deployment.rc,
-        density=deployment.density,
+        density=density_of(network.field_nodes, deployment.width, deployment.height, deployment.rc),
         targets=list(deployment.targets),
         runtime=runtime,
         interface=network.medium.config.interface,
@@ -170,7 +187,7 @@ def levels_result(
         unreachable=len(deployment.unreachable()),
         broadcasts=sum(broadcasts),
         messages_per_node={
-            "mean": sum(broadcasts) / deployment.n,
+            "mean": sum(broadcasts) / network.field_nodes,
             "max": float(max(broadcasts)),
         },
         frames=network.frames_sent(),
@@ -181,6 +198,44 @@ def levels_result(
         clock_ms=network.runtime.clock(),
         wall_s=wall_s,
         seed=seed,
+        mode={
+            "hardened": legit.hardened,
+            "auth": legit.auth_key is not None,
+            "delay_ms": list(getattr(network.runtime, "delay_ms", ())) or None,
+        },
         levels=levels,
         node_broadcasts=broadcasts,
+        node_sent=[dict(sorted(by_type.items())) for by_type in sent],
+        node_advertised=[network.advertised(i) for i in field_nodes],
+        attackers=attacker_rows(network),
     )
+
+
+def arm(network: Network, attacks: list[Attack], sinkholes: list[int]) -> None:
+    """Install the attackers and remember which attack each device is (sinkholes come
+    first, in the order of ``sinkholes``, then the other attacks in order)."""
+    devices = install(network, attacks, sinkholes)
+    ordered = [a for a in attacks if a.kind == "sinkhole"] + [
+        a for a in attacks if a.kind != "sinkhole"
+    ]
+    nodes = [*sinkholes, *[None] * (len(attacks) - len(sinkholes))]
+    network.attackers = list(zip(ordered, devices, nodes, strict=True))
+
+
+def attacker_rows(network: Network) -> list[dict]:
+    """Each attacker for the scenario: its kind, where it is (its own node, or the
+    victim it sits next to) and what it sent, by claimed sender and message name."""
+    rows = []
+    for attack, device, node in network.attackers:
+        row: dict = {"kind": attack.kind}
+        if node is None:
+            row["victim"] = attack.victim
+        else:
+            x, y = network.deployment.positions[node]
+            row.update(id=node, x=float(x), y=float(y))
+        sent: dict[str, dict[str, int]] = {}
+        for (sender, name), count in sorted(device.sent.items()):
+            sent.setdefault(str(sender), {})[name] = count
+        row["sent"] = sent
+        rows.append(row)
+    return rows

@@ -18,19 +18,24 @@ from wsan_nav.bus.medium import drain
 from wsan_nav.bus.trace import INTERNAL, TraceRecorder
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.tools.faults import NodeFault, attach
-from wsan_nav.tools.levels import LevelsResult, assign_levels, levels_result
+from wsan_nav.tools.levels import LevelsResult, arm, assign_levels, levels_result
 from wsan_nav.tools.network import Network, build_network, default_node_config
-from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
-from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.tools.security import Attack, deployment_key, with_sinkholes
+from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check_magnitude
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, PhaseRecord, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
-from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
+from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray, check_physics
 from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
 
 
 @dataclass(frozen=True)
 class NavigationParams:
-    """The UGV, its listeners and ADC, and the actuators' physics."""
+    """The UGV, its listeners and ADC, and the actuators' physics.
+
+    Checked when made, and against the field by ``check_against``: the command line
+    and a mission file pass the same checks, before anything starts. A bad value
+    raises ``ParamError`` naming its field.
+    """
 
     listeners: int = 8
     rho: float = 5.0
@@ -43,6 +48,38 @@ class NavigationParams:
     start: tuple[float, float] | None = None
     ugv_channel: str | None = None
     single_beacon: bool = False  # baseline of the prior work: only B actuates
+
+    def __post_init__(self) -> None:
+        ListenerArray(self.listeners, self.rho)
+        check_physics(self.a, self.m, self.ra)
+        if self.step is not None:
+            check_magnitude("step", self.step)
+        if not isinstance(self.adc, AdcSpec):
+            raise ParamError("adc", f"must be an ADC specification, got {self.adc!r}")
+        # a feed that samples less than once a minute leaves the controller blind
+        check_int("adc_period_ms", self.adc_period_ms, 1, 60_000)
+        if self.start is not None:
+            if not (isinstance(self.start, tuple | list) and len(self.start) == 2):
+                raise ParamError("start", f"must be a point X,Y, got {self.start!r}")
+            for coordinate in self.start:
+                check_finite("start", coordinate)
+        if not (self.ugv_channel is None or isinstance(self.ugv_channel, str)):
+            raise ParamError("ugv_channel", f"must be a channel name, got {self.ugv_channel!r}")
+        if not isinstance(self.single_beacon, bool):
+            raise ParamError("single_beacon", f"must be true or false, got {self.single_beacon!r}")
+
+    def check_against(self, deployment: Deployment) -> None:
+        """What only the field can tell: the paper's r_a >= 2 r_c, and a start inside
+        the field (``ParamError`` naming ``ra`` or ``start``)."""
+        rc, width, height = deployment.rc, deployment.width, deployment.height
+        if self.ra is not None and self.ra < 2 * rc:
+            raise ParamError("ra", f"must be at least 2 r_c = {2 * rc:.6g}, got {self.ra:g}")
+        if self.start is not None:
+            x, y = self.start
+            if not (0 <= x <= width and 0 <= y <= height):
+                raise ParamError(
+                    "start", f"({x:g}, {y:g}) is outside the {width:g}x{height:g} field"
+                )
 
 
 @dataclass
@@ -127,26 +164,21 @@ def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[flo
 
 
 def controller_config(
-    params: NavigationParams, runtime: str, seed: int, hardened: bool = False
+    params: NavigationParams, runtime: str, seed: int, hardened: bool = False, late_ms: int = 0
 ) -> ControllerConfig:
-    """Controller timing for a runtime (on the wall clock every window is wider)."""
-    if runtime == "sched":
-        return ControllerConfig(
-            listeners=params.listeners,
-            adc=params.adc,
-            single_beacon=params.single_beacon,
-            seed=seed,
-            hardened=hardened,
-        )
+    """Controller timing for a runtime (on the wall clock every window is wider);
+    ``late_ms``: how late the channel may deliver beyond that, which every wait for an
+    answer allows for (a request and its reply: twice; B's query on top: three times)."""
+    reply, ids, settle = (30, 80, 25) if runtime == "sched" else (250, 1000, 150)
     return ControllerConfig(
         listeners=params.listeners,
         adc=params.adc,
         single_beacon=params.single_beacon,
-        hardened=hardened,
-        reply_window_ms=250,
-        ids_timeout_ms=1000,
-        actuation_settle_ms=150,
         seed=seed,
+        hardened=hardened,
+        reply_window_ms=reply + 2 * late_ms,
+        ids_timeout_ms=ids + 3 * late_ms,
+        actuation_settle_ms=settle + late_ms,
     )
 
 
@@ -171,9 +203,11 @@ def run_navigation(
     """
     params = params or NavigationParams()
     trace = TraceRecorder(trace_path) if trace_path else None
+    field = deployment
     deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
     key = deployment_key(seed) if auth else None
-    node_config = default_node_config(deployment, runtime, seed, hardened, key)
+    late_ms = (faults or ChannelFaults()).extra_delay_ms
+    node_config = default_node_config(deployment, runtime, seed, hardened, key, late_ms)
     network = build_network(
         deployment,
         bus_config,
@@ -188,12 +222,14 @@ def run_navigation(
     try:
         time_faults = [f for f in node_faults or [] if f.at_step is None]
         step_faults = [f for f in node_faults or [] if f.at_step is not None]
-        install(network, list(attacks or []), sinkholes)
+        arm(network, list(attacks or []), sinkholes)
         injector = attach(network, time_faults + step_faults, seed)
         finished, reason, levels_wall = assign_levels(network)
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
-        start = params.start or default_start(deployment, levels.levels)
-        plant, controller, adc = _attach_ugv(network, params, runtime, seed, start, internal)
+        start = params.start or default_start(field, levels.levels)
+        plant, controller, adc = _attach_ugv(
+            network, params, runtime, seed, start, internal, late_ms
+        )
         injector.steps = lambda: controller.steps
         injector.triplet = lambda: (
             {
@@ -229,6 +265,7 @@ def _attach_ugv(
     seed: int,
     start: tuple[float, float],
     buses: list[can.BusABC],
+    late_ms: int = 0,
 ) -> tuple[Plant, UgvController, AdcFrontEnd]:
     """Build the plant, the UGV's internal channel (its buses go in ``buses``) and
     the UGV's three devices: controller, ADC front end, drive."""
@@ -260,7 +297,8 @@ def _attach_ugv(
     net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
     controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")
     legit = [network.nodes[n] for n in network.nodes if n not in network.hostile]
-    config = controller_config(params, runtime, seed, any(n.config.hardened for n in legit))
+    hardened = any(n.config.hardened for n in legit)
+    config = controller_config(params, runtime, seed, hardened, late_ms)
     config = replace(config, auth_key=legit[0].config.auth_key)
     controller = UgvController(net_hal, controller_hal, codec, config)
     rng = np.random.default_rng([seed, 0xADC])

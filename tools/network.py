@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 from wsan_nav.bus.factory import BusConfig
@@ -32,6 +33,28 @@ class Network:
     down: set[int] = field(default_factory=set)  # crashed or removed nodes
     hostile: set[int] = field(default_factory=set)  # attackers' nodes, not of the network
     extra_buses: list = field(default_factory=list)  # attackers' own radios
+    last_fault_ms: int = 0  # when the last node fault planned at a time is due
+    attackers: list[tuple] = field(default_factory=list)  # (attack, device, its node or None)
+    retired: dict[int, list[NodeFirmware]] = field(default_factory=dict)  # images a
+    # reboot replaced, oldest first: what a node sent is what all its images sent
+
+    @property
+    def field_nodes(self) -> int:
+        """Nodes of the deployment proper (ids from here up are attackers' nodes)."""
+        return self.deployment.n - len(self.hostile)
+
+    def images(self, node: int) -> list[NodeFirmware]:
+        """Every firmware image node ``node`` ran, oldest first (more after reboots)."""
+        return [*self.retired.get(node, ()), self.nodes[node]]
+
+    def sent_by_type(self, node: int) -> Counter[str]:
+        """Frames node ``node`` sent, by message name, over all its images."""
+        return sum((image.sent_by_type for image in self.images(node)), Counter())
+
+    def advertised(self, node: int) -> int | None:
+        """The level of the last LEVEL frame node ``node`` sent (by any image)."""
+        levels = [image.advertised for image in self.images(node) if image.advertised is not None]
+        return levels[-1] if levels else None
 
     def crash(self, node: int) -> None:
         """The node stops (power loss): no loop, no radio, actuator off."""
@@ -44,6 +67,7 @@ class Network:
     def reboot(self, node: int) -> None:
         """The node comes back with empty RAM: a fresh firmware image, set up again."""
         old = self.nodes[node]
+        self.retired.setdefault(node, []).append(old)
         fresh = NodeFirmware(node, old.is_target, self.hals[node], self.codec, old.config)
         self.nodes[node] = fresh
         self.down.discard(node)
@@ -93,20 +117,16 @@ def default_node_config(
     seed: int = 1,
     hardened: bool = False,
     auth_key: bytes | None = None,
+    late_ms: int = 0,
 ) -> NodeConfig:
-    """Node tunables for a runtime (on the wall clock a hop takes longer) and mode."""
-    if runtime == "sched":
-        return NodeConfig(
-            d_estimate=deployment.d_estimate(),
-            hop_ms=10,
-            seed=seed,
-            hardened=hardened,
-            auth_key=auth_key,
-        )
+    """Node tunables for a runtime (on the wall clock a hop takes longer) and mode;
+    ``late_ms``: how late the channel may deliver beyond that (jitter, reordering), so
+    that a hop and B's query (a frame there, its answer back) wait for it."""
+    hop_ms, query_window_ms = (10, 30) if runtime == "sched" else (40, 250)
     return NodeConfig(
         d_estimate=deployment.d_estimate(),
-        hop_ms=40,
-        query_window_ms=250,
+        hop_ms=hop_ms + late_ms,
+        query_window_ms=query_window_ms + 2 * late_ms,
         seed=seed,
         hardened=hardened,
         auth_key=auth_key,
