@@ -145,14 +145,17 @@ def test_navigate_json_plot_and_scenario(tmp_path, capsys):
     assert all("level" in node for node in document["nodes"])
 
 
-def test_navigate_text_summary_and_unreachable_start(capsys):
+def test_navigate_text_summary_and_unreachable_start(tmp_path, capsys):
     assert (
         main(["navigate", "--nodes", "60", "--area", "300x200", "--seed", "2", "--resample"]) == 0
     )
     assert "outcome           reached" in capsys.readouterr().out
-    code = main(
-        ["navigate", "--nodes", "60", "--area", "300x200", "--start", "5000,5000", "--json"]
-    )
+    # nodes in one corner of the field; the UGV starts in the far corner, out of range
+    corner = [{"id": 3 * i + j, "x": 20.0 * i, "y": 20.0 * j} for i in range(3) for j in range(3)]
+    corner[0]["target"] = True
+    field = tmp_path / "corner.json"
+    field.write_text(json.dumps({"rc": 25, "width": 500, "height": 500, "nodes": corner}))
+    code = main(["navigate", "--deployment", str(field), "--start", "490,490", "--json"])
     assert code == 1
     assert json.loads(capsys.readouterr().out)["outcome"] == "no_nodes_in_range"
 

@@ -11,6 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import geometric_graph
+from wsan_nav.ugv.adc import ParamError
 from wsan_nav.ugv.plant.deployment import (
     DeploymentError,
     load_deployment,
@@ -82,13 +83,21 @@ def test_bad_files_raise_deployment_error(tmp_path, text):
     [
         {"nodes": 0},
         {"nodes": -3},
+        {"nodes": 2.5},
         {"rc": 0.0},
+        {"rc": 1e-320},
+        {"rc": float("nan")},
         {"density": -1.0},
+        {"density": float("inf")},
         {"targets": 0},
         {"width": 0.0},
-        {"rc": float("nan")},
+        {"height": float("-inf")},
+        {"seed": -1},
+        {"seed": 2**32},
+        {"seed": True},
     ],
 )
-def test_bad_parameters_raise_deployment_error(kwargs):
-    with pytest.raises(DeploymentError):
+def test_bad_parameters_raise_a_param_error_naming_the_parameter(kwargs):
+    with pytest.raises(ParamError) as error:
         random_deployment(**kwargs)
+    assert error.value.name == next(iter(kwargs))

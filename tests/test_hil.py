@@ -153,7 +153,6 @@ def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, ca
     differences = compare_in_process(mission, doctored)
     assert differences["levels"] == f"node 5: rehearsal 99, in-process {summary['levels'][5]}"
     assert "path" in differences and "triplets" not in differences
-    monkeypatch.setattr(hil_cli, "signal_to_interrupt", lambda: None)
     for rehearsed, status in ((summary, 0), (doctored, 1)):
         monkeypatch.setattr(hil_cli, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
         assert main(["hil", "--mission", str(mission_path), "--check", "--json"]) == status
@@ -261,7 +260,7 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
     "argv, message",
     [
         (["hil", "--interface", "virtual", "--nodes", "20"], "lives inside one process"),
-        (["hil", "--node-programs", "0", "--nodes", "20"], "--node-programs must be 1..20"),
+        (["hil", "--node-programs", "21", "--nodes", "20"], "--node-programs must be 1..20"),
         (["node", "--mission", "nope.json", "--nodes", "0-3", "--channel", "x"], "no such file"),
         (["node", "--mission", "m.json", "--nodes", "5-2", "--channel", "x"], "FIRST <= LAST"),
         (["hil", "--channel", "vcan0"], "give all of --channel"),

@@ -33,6 +33,12 @@ class NodeFault:
     at_step: int | None = None
     share: float = 0.0  # for "random": the fraction of running non-target nodes
 
+    def __str__(self) -> str:
+        """The fault as ``parse_fault`` reads it."""
+        target = f"random{100 * self.share:g}%" if self.target == "random" else self.target
+        when = f"{self.at_ms}ms" if self.at_ms is not None else f"step{self.at_step}"
+        return f"{self.kind}:{target}@{when}"
+
 
 def parse_fault(text: str) -> NodeFault:
     """``KIND:TARGET@WHEN``, e.g. ``crash:17@500ms``, ``remove:B@step40``,
@@ -50,6 +56,17 @@ def parse_fault(text: str) -> NodeFault:
     if not 0 < share <= 1 and target == "random":
         raise ValueError(f"bad fault {text!r}: the random share must be in (0, 100]%")
     return NodeFault(match["kind"], target, at_ms, at_step, share)
+
+
+def check_faults(faults: list[NodeFault], nodes: int, navigation: bool) -> None:
+    """Refuse, before a run starts, a fault that could never apply: a node id not in
+    the field, or (``navigation`` False: Algorithm 1 alone, no UGV) a fault on a
+    triplet role or at a UGV step."""
+    for fault in faults:
+        if fault.target.isdigit() and int(fault.target) >= nodes:
+            raise ValueError(f"{fault}: no node {fault.target} (the field has 0..{nodes - 1})")
+        if not navigation and (fault.target in ("A", "B", "C") or fault.at_step is not None):
+            raise ValueError(f"{fault}: without a UGV there is no triplet and no step")
 
 
 class FaultInjector:
@@ -146,6 +163,7 @@ class FaultInjector:
 def attach(network: Network, faults: list[NodeFault], seed: int) -> FaultInjector:
     """Register an injector with the network's scheduler (time and step faults)."""
     injector = FaultInjector(network, faults, seed, network.trace)
+    network.last_fault_ms = max((f.at_ms for f in faults if f.at_ms is not None), default=0)
     if faults:
         scheduler = network._scheduler()
         scheduler.add(injector)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import re
 from dataclasses import dataclass
 
@@ -11,7 +12,7 @@ import numpy as np
 from wsan_nav.bus.medium import sender_filters
 from wsan_nav.firmware.attacks import Babbler, Replayer, Sinkhole, Spoofer
 from wsan_nav.tools.network import Network
-from wsan_nav.ugv.plant.deployment import Deployment
+from wsan_nav.ugv.plant.deployment import MAX_NODES, Deployment
 
 _SPEC = re.compile(r"^(sinkhole)@(-?\d+(\.\d+)?),(-?\d+(\.\d+)?)$|^(replay|babble|spoof):(\d+)$")
 
@@ -34,8 +35,25 @@ def parse_attack(text: str) -> Attack:
             f"bad attack {text!r}: expected sinkhole@X,Y, replay:NODE, babble:NODE or spoof:NODE"
         )
     if match[1]:
-        return Attack("sinkhole", float(match[2]), float(match[4]))
+        x, y = float(match[2]), float(match[4])
+        if not (math.isfinite(x) and math.isfinite(y)):
+            raise ValueError(f"bad attack {text!r}: the sinkhole's X,Y must be finite numbers")
+        return Attack("sinkhole", x, y)
     return Attack(match[6], victim=int(match[7]))
+
+
+def check_attacks(attacks: list[Attack], nodes: int) -> None:
+    """Refuse, before a run starts, an attack on a node not in the field, or more
+    sinkholes (extra nodes) than the frame ids leave room for."""
+    for attack in attacks:
+        if attack.kind != "sinkhole" and attack.victim >= nodes:
+            raise ValueError(
+                f"{attack.kind}:{attack.victim}: no node {attack.victim} "
+                f"(the field has 0..{nodes - 1})"
+            )
+    sinkholes = sum(attack.kind == "sinkhole" for attack in attacks)
+    if nodes + sinkholes > MAX_NODES:
+        raise ValueError(f"{sinkholes} sinkholes do not fit beside {nodes} nodes ({MAX_NODES} ids)")
 
 
 def deployment_key(seed: int | None, secret: str = "") -> bytes:

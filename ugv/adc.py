@@ -8,9 +8,63 @@ values (``from_code``). Codes are what travels in ``ADC_SAMPLE`` frames.
 from __future__ import annotations
 
 import math
+import numbers
+import sys
 from dataclasses import dataclass
 
 TRANSFERS = ("log", "linear")
+
+#: The magnitudes a length, amplitude or full scale may have: the squares, products
+#: and reciprocals of two of them are still normal floats (no overflow to infinity,
+#: no underflow to zero), which is what the geometry and Eq. 3 compute with.
+TINY = math.sqrt(sys.float_info.min)
+HUGE = math.sqrt(sys.float_info.max)
+
+
+class ParamError(ValueError):
+    """A parameter outside its domain.
+
+    ``name`` is the parameter's own name (``rho``, ``adc.noise_lsb``): the command
+    line turns it into its option, a mission file into its key, so that each error
+    names what to fix. Every parameter check of the ADC, the physics, the deployment
+    and the UGV raises it.
+    """
+
+    def __init__(self, name: str, problem: str) -> None:
+        super().__init__(f"{name} {problem}")
+        self.name, self.problem = name, problem
+
+    def within(self, prefix: str) -> ParamError:
+        """The same error, for a parameter nested in ``prefix`` (``adc.bits``)."""
+        return ParamError(f"{prefix}.{self.name}", self.problem)
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
+def check_int(name: str, value: object, low: int, high: int) -> int:
+    """An integer (not a bool, not a float) in ``low..high``."""
+    if not (
+        isinstance(value, numbers.Integral) and not isinstance(value, bool) and low <= value <= high
+    ):
+        raise ParamError(name, f"must be an integer in {low}..{high}, got {value!r}")
+    return int(value)
+
+
+def check_magnitude(name: str, value: object, zero: bool = False) -> float:
+    """A positive real number between ``TINY`` and ``HUGE`` (or 0 when ``zero``)."""
+    if _is_number(value) and (TINY <= value <= HUGE or (zero and value == 0)):
+        return float(value)
+    kind = "zero or a positive" if zero else "a positive"
+    raise ParamError(name, f"must be {kind} number in [{TINY:.3g}, {HUGE:.3g}], got {value!r}")
+
+
+def check_finite(name: str, value: object, low: float = -HUGE, high: float = HUGE) -> float:
+    """A real number in ``[low, high]`` (never NaN or an infinity)."""
+    if _is_number(value) and low <= value <= high:
+        return float(value)
+    raise ParamError(name, f"must be a number in [{low:.6g}, {high:.6g}], got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -30,16 +84,19 @@ class AdcSpec:
     noise_lsb: float = 0.0
 
     def __post_init__(self) -> None:
-        if not 4 <= self.bits <= 16:
-            raise ValueError(f"ADC resolution must be 4..16 bits, got {self.bits}")
+        check_int("bits", self.bits, 4, 16)
         if self.transfer not in TRANSFERS:
-            raise ValueError(f"ADC transfer must be one of {', '.join(TRANSFERS)}")
-        if not (self.full_scale > 0 and math.isfinite(self.full_scale)):
-            raise ValueError(f"ADC full scale must be positive, got {self.full_scale}")
-        if not (self.dynamic_range_db > 0 and math.isfinite(self.dynamic_range_db)):
-            raise ValueError("ADC dynamic range must be a positive number of dB")
-        if not (self.noise_lsb >= 0 and math.isfinite(self.noise_lsb)):
-            raise ValueError("ADC noise must be a non-negative number of LSB")
+            raise ParamError("transfer", f"must be one of {', '.join(TRANSFERS)}")
+        check_magnitude("full_scale", self.full_scale)
+        check_magnitude("dynamic_range_db", self.dynamic_range_db)
+        check_magnitude("noise_lsb", self.noise_lsb, zero=True)
+        if not TINY <= self.floor:  # the controller divides by readings (Eq. 3)
+            blame = "dynamic_range_db" if self.transfer == "log" else "full_scale"
+            raise ParamError(
+                blame,
+                f"puts the smallest reading at {self.floor:.3g}, below {TINY:.3g} "
+                f"(full scale {self.full_scale:g}, {self.dynamic_range_db:g} dB, {self.bits} bits)",
+            )
 
     @property
     def max_code(self) -> int:
@@ -65,9 +122,11 @@ class AdcSpec:
     def to_code(self, value: float, noise: float = 0.0) -> int:
         """Quantize: add ``noise`` codes, round, clip (saturate) to 0..max_code."""
         ideal = self.ideal_code(value) + noise
-        if ideal != ideal or ideal <= 0.0:  # NaN or below range
+        if not ideal > 0.0:  # NaN or below range
             return 0
-        return min(self.max_code, math.floor(ideal + 0.5))
+        if ideal >= self.max_code:  # saturated, infinity included
+            return self.max_code
+        return math.floor(ideal + 0.5)
 
     def from_code(self, code: int) -> float:
         """The field value a code stands for.

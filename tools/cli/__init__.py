@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 
 import can
 
@@ -30,12 +33,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(*_: object) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _signals_interrupt() -> Iterator[None]:
+    """SIGTERM (and SIGINT, even where a shell started the job with it ignored) raise
+    ``KeyboardInterrupt``, so that a stopped run takes the one clean path: files
+    written atomically are left as they were, recorders leave a partial file. The
+    previous handlers are back afterwards (``main`` may run inside a test)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    numbers = (signal.SIGINT, signal.SIGTERM)
+    previous = {number: signal.signal(number, _interrupt) for number in numbers}
+    try:
+        yield
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``wsan`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        with _signals_interrupt():
+            return args.func(args)
     except (DeploymentError, ValueError, OSError, can.CanError) as error:
         print(f"wsan {args.command}: error: {error}".replace("\n", " "), file=sys.stderr)
         return 2

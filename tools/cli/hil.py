@@ -3,22 +3,61 @@
 from __future__ import annotations
 
 import argparse
-import json
+import math
 import sys
 import tempfile
-from dataclasses import replace
+import threading
 from pathlib import Path
 
-from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args
-from wsan_nav.tools.cli.options import add_deployment_options, deployment_from_args
-from wsan_nav.tools.hil.launcher import HilError, run_hil, signal_to_interrupt
+from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
+from wsan_nav.tools.cli.options import (
+    add_deployment_options,
+    check_run_outputs,
+    deployment_from_args,
+    deployment_options_given,
+    refuse_ignored,
+    seed_from_args,
+)
+from wsan_nav.tools.files import OutputError, dumps_json, write_json
+from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
 from wsan_nav.tools.hil.mission import (
+    Mission,
     compare_in_process,
     load_mission,
     make_mission,
     rehearsal_scenario,
     write_mission,
 )
+
+_RUN_OPTIONS = {
+    "trace": "--trace",
+    "workdir": "--workdir",
+    "channel": "--channel",
+    "radio_channel": "--radio-channel",
+    "ugv_channel": "--ugv-channel",
+}
+
+
+def _seconds(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 < value <= threading.TIMEOUT_MAX:
+        raise argparse.ArgumentTypeError(
+            f"expected seconds in (0, {threading.TIMEOUT_MAX:.0f}], got {text!r}"
+        )
+    return value
+
+
+def _programs(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of programs >= 1, got {text!r}")
+    return value
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -42,46 +81,103 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     group.add_argument("--radio-channel", help="the UGV's radio channel (vcan1)")
     group.add_argument("--ugv-channel", help="the UGV's internal channel (vcan2)")
     group.add_argument(
-        "--node-programs", type=int, default=2, help="node programs to split the field over (2)"
+        "--node-programs",
+        type=_programs,
+        default=2,
+        help="node programs to split the field over (2)",
     )
-    group.add_argument("--trace", type=Path, metavar="FILE", help="merged trace (.log, .asc, ...)")
+    group.add_argument(
+        "--trace",
+        type=Path,
+        metavar="FILE",
+        help="merged trace (.log, .asc, ...), and its scenario next to it (FILE.json)",
+    )
     group.add_argument("--workdir", type=Path, help="reports and logs (default: a temporary one)")
-    group.add_argument("--timeout", type=float, default=600.0, help="seconds per stage (600)")
+    group.add_argument("--timeout", type=_seconds, default=600.0, help="seconds per stage (600)")
     group.add_argument(
         "--check",
         action="store_true",
+        default=None,
         help="also run the mission in-process and compare levels, triplets and path",
     )
-    group.add_argument("--json", action="store_true", help="print one JSON object")
+    group.add_argument("--json", action="store_true", default=None, help="print one JSON object")
     parser.set_defaults(func=run)
 
 
+def _given(args: argparse.Namespace, options: dict[str, str]) -> list[str]:
+    return [option for dest, option in options.items() if getattr(args, dest) is not None]
+
+
 def _channels(args: argparse.Namespace) -> dict[str, str] | None:
-    given = {"network": args.channel, "radio": args.radio_channel, "ugv": args.ugv_channel}
+    given = {"--channel": args.channel, "--radio-channel": args.radio_channel}
+    given["--ugv-channel"] = args.ugv_channel
     if all(value is None for value in given.values()):
         return None
-    missing = [name for name, value in given.items() if value is None]
-    if missing:
+    if any(value is None for value in given.values()):
         raise ValueError("give all of --channel, --radio-channel and --ugv-channel, or none")
-    return given
+    options = list(given)
+    for i, option in enumerate(options):
+        for other in options[i + 1 :]:
+            if given[option] == given[other]:
+                raise ValueError(f"{option} and {other} are the same channel {given[option]}")
+    return dict(zip(("network", "radio", "ugv"), given.values(), strict=True))
+
+
+def _check_workdir(workdir: Path | None, trace: Path | None) -> None:
+    """--workdir: a folder that is there or can be made, and that holds no output."""
+    if workdir is None:
+        return
+    if workdir.exists() and not workdir.is_dir():
+        raise OutputError(f"--workdir: {workdir} is not a folder")
+    if not workdir.exists() and not workdir.parent.is_dir():
+        raise OutputError(f"--workdir: {workdir}: folder {workdir.parent} does not exist")
+    try:  # the only reliable test: make a file there (and remove it)
+        with tempfile.NamedTemporaryFile(dir=workdir if workdir.exists() else workdir.parent):
+            pass
+    except OSError as error:
+        raise OutputError(f"--workdir: {workdir}: cannot write there ({error.strerror})") from None
+    if trace is not None and workdir.resolve() in trace.resolve().parents:
+        raise OutputError(f"--trace {trace} is inside --workdir, where the programs write theirs")
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output, before anything is read or started."""
+    if args.mission_out is not None:
+        refuse_ignored(_given(args, {"check": "--check", "json": "--json"}), "with --mission-out")
+        refuse_ignored(_given(args, _RUN_OPTIONS), "with --mission-out, which only writes")
+    scenario = None if args.trace is None else args.trace.with_suffix(".json")
+    check_run_outputs(
+        {
+            "--mission-out": args.mission_out,
+            "--trace": args.trace,
+            "--trace's scenario": scenario,
+        },
+        {"--mission": args.mission},
+    )
+    _check_workdir(args.workdir, args.trace)
+
+
+def _mission(args: argparse.Namespace) -> Mission:
+    """The mission a file or the options describe, checked alike."""
+    if args.mission is None:
+        deployment = deployment_from_args(args)
+        params = params_from_args(args, deployment)
+        return make_mission(deployment, seed_from_args(args), params)
+    refuse_ignored(deployment_options_given(args) + ugv_options_given(args), "with --mission")
+    return load_mission(args.mission)
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.mission is not None:
-        if not args.mission.exists():
-            raise ValueError(f"--mission: {args.mission}: no such file")
-        mission = load_mission(args.mission)
-    else:
-        params = replace(params_from_args(args), ugv_channel=None)
-        mission = make_mission(deployment_from_args(args), args.seed, params)
+    channels = _channels(args)
+    _check_outputs(args)
+    mission = _mission(args)
     if args.mission_out is not None:
         write_mission(mission, args.mission_out)
         return 0
-    channels = _channels(args)
-    signal_to_interrupt()
+    node_ranges(mission.deployment.n, args.node_programs)
     with tempfile.TemporaryDirectory(prefix="wsan-hil-") as scratch:
         workdir = args.workdir or Path(scratch)
-        workdir.mkdir(parents=True, exist_ok=True)
+        workdir.mkdir(exist_ok=True)
         mission_path = write_mission(mission, workdir / "mission.json")
         try:
             summary = run_hil(
@@ -101,10 +197,9 @@ def run(args: argparse.Namespace) -> int:
     if args.check:
         summary["differences_from_in_process"] = differences
     if args.trace is not None:
-        scenario = rehearsal_scenario(mission, summary)
-        args.trace.with_suffix(".json").write_text(json.dumps(scenario, indent=1))
+        write_json(args.trace.with_suffix(".json"), rehearsal_scenario(mission, summary))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
-    print(json.dumps(shown) if args.json else _format(shown))
+    print(dumps_json(shown) if args.json else _format(shown))
     for aspect, detail in differences.items():
         print(f"wsan hil: {aspect} differ from the in-process run: {detail}", file=sys.stderr)
     return 0 if summary["reached"] and not differences else 1

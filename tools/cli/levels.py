@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from wsan_nav.tools.cli.options import (
@@ -11,9 +10,14 @@ from wsan_nav.tools.cli.options import (
     add_fault_options,
     add_runtime_options,
     bus_config_from_args,
+    check_faults_fit,
+    check_run_outputs,
+    deployment_file,
     deployment_from_args,
     fault_kwargs,
+    seed_from_args,
 )
+from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.levels import LevelsResult, run_levels
 from wsan_nav.tools.scenario import levels_scenario
 
@@ -31,22 +35,24 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    check_run_outputs(
+        {"--trace": args.trace, "--scenario-out": args.scenario_out},
+        {"--deployment": deployment_file(args)},
+    )
     deployment = deployment_from_args(args)
+    check_faults_fit(args, deployment, navigation=False)
     bus_config = bus_config_from_args(args)
     result = run_levels(
         deployment,
         bus_config,
         args.runtime,
-        args.seed,
+        seed_from_args(args),
         trace_path=args.trace,
         **fault_kwargs(args),
     )
     if args.scenario_out:
-        args.scenario_out.write_text(json.dumps(levels_scenario(deployment, result), indent=1))
-    if args.json:
-        print(json.dumps(result.summary()))
-    else:
-        print(format_summary(result))
+        write_json(args.scenario_out, levels_scenario(deployment, result))
+    print(dumps_json(result.summary()) if args.json else format_summary(result))
     return 0 if result.levels_match_bfs else 1
 
 

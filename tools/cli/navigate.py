@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 from wsan_nav.tools.cli.options import (
@@ -11,12 +10,39 @@ from wsan_nav.tools.cli.options import (
     add_fault_options,
     add_runtime_options,
     bus_config_from_args,
+    check_faults_fit,
+    check_run_outputs,
+    deployment_file,
     deployment_from_args,
     fault_kwargs,
+    naming,
+    seed_from_args,
 )
+from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.navigate import NavigationParams, NavigationResult, run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
 from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
+from wsan_nav.ugv.plant.deployment import Deployment
+
+#: The option of each ``NavigationParams`` field, and of each ``AdcSpec`` field.
+PARAM_OPTIONS = {
+    "listeners": "--listeners",
+    "rho": "--rho",
+    "step": "--step",
+    "m": "--m",
+    "a": "--a",
+    "ra": "--ra",
+    "start": "--start",
+    "adc_period_ms": "--adc-period",
+}
+ADC_OPTIONS = {
+    "bits": "--adc-bits",
+    "transfer": "--adc-transfer",
+    "full_scale": "--adc-full-scale",
+    "dynamic_range_db": "--adc-range-db",
+    "noise_lsb": "--adc-noise",
+}
+UGV_OPTIONS = {**PARAM_OPTIONS, **ADC_OPTIONS, "beacon": "--beacon"}
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -44,94 +70,106 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def add_ugv_options(parser: argparse.ArgumentParser) -> None:
-    """The UGV, its listeners and ADC, and the actuators' physics."""
+    """The UGV, its listeners and ADC, and the actuators' physics. Their defaults
+    are ``NavigationParams``'s and ``AdcSpec``'s (None here: "not given")."""
+    p, adc_spec = NavigationParams, AdcSpec
     ugv = parser.add_argument_group("UGV and actuators")
-    ugv.add_argument("--listeners", type=int, default=8, help="listeners on the circle, 3..64 (8)")
-    ugv.add_argument("--rho", type=float, default=5.0, help="listener circle radius (5)")
+    ugv.add_argument(
+        "--listeners", type=int, help=f"listeners on the circle, 3..64 ({p.listeners})"
+    )
+    ugv.add_argument("--rho", type=float, help=f"listener circle radius ({p.rho:g})")
     ugv.add_argument("--step", type=float, help="step length (default: rho)")
-    ugv.add_argument("--m", type=float, default=2.0, help="path-loss exponent, >= 1 (2)")
-    ugv.add_argument("--a", type=float, default=1.0, help="actuation amplitude (1)")
-    ugv.add_argument("--ra", type=float, help="actuation range (default: 2 r_c)")
+    ugv.add_argument("--m", type=float, help=f"path-loss exponent, >= 1 ({p.m:g})")
+    ugv.add_argument("--a", type=float, help=f"actuation amplitude ({p.a:g})")
+    ugv.add_argument("--ra", type=float, help="actuation range, >= 2 r_c (default: 2 r_c)")
     ugv.add_argument(
         "--start", type=_point, metavar="X,Y", help="UGV start (default: near the edge)"
     )
     ugv.add_argument(
         "--beacon",
         choices=("triplet", "single"),
-        default="triplet",
-        help="triplet A, B, C (the paper) or single B (the prior work's baseline)",
+        help="triplet A, B, C (the paper, the default) or single B (the prior work's baseline)",
     )
     adc = parser.add_argument_group("listener ADC")
-    adc.add_argument("--adc-bits", type=int, default=12, help="resolution, 4..16 bits (12)")
+    adc.add_argument("--adc-bits", type=int, help=f"resolution, 4..16 bits ({adc_spec.bits})")
     adc.add_argument(
-        "--adc-transfer", choices=TRANSFERS, default="log", help="log (RSSI) or linear"
+        "--adc-transfer", choices=TRANSFERS, help=f"log (RSSI) or linear ({adc_spec.transfer})"
     )
     adc.add_argument(
-        "--adc-full-scale", type=float, default=1.0, help="field value of the top code"
+        "--adc-full-scale",
+        type=float,
+        help=f"field value of the top code ({adc_spec.full_scale:g})",
     )
-    adc.add_argument("--adc-range-db", type=float, default=60.0, help="log: dB below full scale")
-    adc.add_argument("--adc-noise", type=float, default=0.0, help="noise std dev in LSB (0)")
-    adc.add_argument("--adc-period", type=int, default=10, help="sample period in ms (10)")
+    adc.add_argument(
+        "--adc-range-db",
+        type=float,
+        help=f"log: dB below full scale ({adc_spec.dynamic_range_db:g})",
+    )
+    adc.add_argument("--adc-noise", type=float, help="noise std dev in LSB (0)")
+    adc.add_argument(
+        "--adc-period", type=int, help=f"sample period in ms, 1..60000 ({p.adc_period_ms})"
+    )
 
 
-def params_from_args(args: argparse.Namespace) -> NavigationParams:
-    """The UGV parameters the options describe (validated by the plant and the ADC)."""
-    if args.adc_period < 1:
-        raise ValueError(f"--adc-period must be at least 1 ms, got {args.adc_period}")
-    for name in ("rho", "step", "a", "ra"):
-        value = getattr(args, name)
-        if value is not None and not value > 0:
-            raise ValueError(f"--{name} must be positive, got {value}")
-    if not 3 <= args.listeners <= 64:
-        raise ValueError(f"--listeners must be 3..64, got {args.listeners}")
-    if not args.m >= 1:
-        raise ValueError(f"--m must be >= 1, got {args.m}")
-    spec = AdcSpec(
-        bits=args.adc_bits,
-        transfer=args.adc_transfer,
-        full_scale=args.adc_full_scale,
-        dynamic_range_db=args.adc_range_db,
-        noise_lsb=args.adc_noise,
-    )
-    return NavigationParams(
-        listeners=args.listeners,
-        rho=args.rho,
-        step=args.step,
-        m=args.m,
-        a=args.a,
-        ra=args.ra,
-        adc=spec,
-        adc_period_ms=args.adc_period,
-        start=args.start,
-        ugv_channel=getattr(args, "ugv_channel", None),
-        single_beacon=args.beacon == "single",
-    )
+def _given(args: argparse.Namespace, options: dict[str, str]) -> dict:
+    values = {
+        field: getattr(args, option[2:].replace("-", "_")) for field, option in options.items()
+    }
+    return {field: value for field, value in values.items() if value is not None}
+
+
+def ugv_options_given(args: argparse.Namespace) -> list[str]:
+    """The UGV options given on the command line."""
+    return [
+        option
+        for option in UGV_OPTIONS.values()
+        if getattr(args, option[2:].replace("-", "_")) is not None
+    ]
+
+
+def params_from_args(
+    args: argparse.Namespace, deployment: Deployment, ugv_channel: str | None = None
+) -> NavigationParams:
+    """The UGV parameters the options describe, checked as a mission file's are
+    (``NavigationParams`` and ``check_against`` the field); errors name the option."""
+    with naming(ADC_OPTIONS):
+        adc = AdcSpec(**_given(args, ADC_OPTIONS))
+    kwargs = _given(args, PARAM_OPTIONS)
+    if args.beacon is not None:
+        kwargs["single_beacon"] = args.beacon == "single"
+    with naming(PARAM_OPTIONS):
+        params = NavigationParams(adc=adc, ugv_channel=ugv_channel, **kwargs)
+        params.check_against(deployment)
+    return params
 
 
 def run(args: argparse.Namespace) -> int:
-    params = params_from_args(args)
+    check_run_outputs(
+        {"--trace": args.trace, "--scenario-out": args.scenario_out, "--plot": args.plot},
+        {"--deployment": deployment_file(args)},
+    )
     deployment = deployment_from_args(args)
-    if params.ra is not None and params.ra < 2 * deployment.rc:
-        raise ValueError(
-            f"--ra must be at least 2 r_c = {2 * deployment.rc:.2f} (the paper's r_a >= 2 r_c)"
-        )
+    params = params_from_args(args, deployment, args.ugv_channel)
+    check_faults_fit(args, deployment, navigation=True)
     bus_config = bus_config_from_args(args)
+    if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
+        raise ValueError(f"--ugv-channel {args.ugv_channel} is the network's channel too")
     result = run_navigation(
         deployment,
         bus_config,
         args.runtime,
-        args.seed,
+        seed_from_args(args),
         params,
         args.trace,
         **fault_kwargs(args),
     )
     if args.scenario_out:
-        args.scenario_out.write_text(json.dumps(navigation_scenario(deployment, result), indent=1))
+        write_json(args.scenario_out, navigation_scenario(deployment, result))
     if args.plot:
         from wsan_nav.tools.plot import plot_navigation
 
         plot_navigation(deployment, result, args.plot)
-    print(json.dumps(result.summary()) if args.json else format_summary(result))
+    print(dumps_json(result.summary()) if args.json else format_summary(result))
     return 0 if result.reached else 1
 
 

@@ -1,25 +1,76 @@
-"""Options shared by the subcommands: deployment, runtime and bus."""
+"""Options shared by the subcommands: deployment, runtime, bus, faults and outputs.
+
+Every option is checked before anything starts: its value by the library's own
+checks (a ``ParamError`` is renamed to the option that set it), combinations that
+would silently ignore an option are refused, and every output is checked (and
+never two on one path) before the run spends its time.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.trace import check_trace_path
-from wsan_nav.tools.faults import NodeFault, parse_fault
+from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
+from wsan_nav.tools.files import check_outputs
 from wsan_nav.tools.network import RUNTIMES
-from wsan_nav.tools.security import parse_attack
+from wsan_nav.tools.security import check_attacks, parse_attack
+from wsan_nav.ugv.adc import ParamError
 from wsan_nav.ugv.plant.deployment import (
     DEFAULT_AREA,
     DEFAULT_NODES,
     Deployment,
     DeploymentError,
+    check_seed,
     lattice_deployment,
     load_deployment,
     random_deployment,
 )
+
+DEFAULT_SEED = 1
+MAX_JITTER_MS = 60_000  # a delay beyond a minute is a lost frame, not jitter
+
+#: The option that sets each deployment parameter (``ParamError.name``).
+DEPLOYMENT_OPTIONS = {
+    "nodes": "--nodes",
+    "width": "--area width",
+    "height": "--area height",
+    "rc": "--rc",
+    "density": "--density",
+    "targets": "--targets",
+    "seed": "--seed",
+}
+
+
+@contextlib.contextmanager
+def naming(options: Mapping[str, str]) -> Iterator[None]:
+    """Turn a ``ParamError`` into a one-line error naming the option that set the
+    parameter (``rho`` -> ``--rho must be ...``)."""
+    try:
+        yield
+    except ParamError as error:
+        if error.name not in options:
+            raise
+        raise ValueError(f"{options[error.name]} {error.problem}") from None
+
+
+def _argument_type(parse):
+    """An argparse type from a parser that raises ValueError (its message kept)."""
+
+    def convert(text: str):
+        try:
+            return parse(text)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+
+    convert.__name__ = parse.__name__
+    return convert
 
 
 def _area(text: str) -> tuple[float, float]:
@@ -30,12 +81,45 @@ def _area(text: str) -> tuple[float, float]:
     return width, height
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return value
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        enter, leave = (_probability(part) for part in text.split(","))
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(
+            f"expected ENTER,EXIT probabilities in [0, 1], got {text!r}"
+        ) from None
+    return enter, leave
+
+
+def _jitter(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_JITTER_MS:
+        raise argparse.ArgumentTypeError(f"expected 0..{MAX_JITTER_MS} ms, got {text!r}")
+    return value
+
+
 def add_deployment_options(parser: argparse.ArgumentParser) -> None:
-    """--nodes, --area, --rc/--density, --deployment, --targets, --seed, --resample."""
+    """--nodes, --area, --rc/--density, --deployment, --targets, --seed, --resample.
+
+    Their defaults are None, so that an option given where it has no effect (a
+    deployment file, a lattice fixed by --rc, a mission file) can be refused."""
     group = parser.add_argument_group("deployment")
-    group.add_argument("--nodes", type=int, default=DEFAULT_NODES, help="number of nodes (400)")
+    group.add_argument("--nodes", type=int, help=f"number of nodes ({DEFAULT_NODES})")
     group.add_argument(
-        "--area", type=_area, default=DEFAULT_AREA, metavar="WxH", help="field size (800x600)"
+        "--area", type=_area, metavar="WxH", help="field size ({:g}x{:g})".format(*DEFAULT_AREA)
     )
     radius = group.add_mutually_exclusive_group()
     radius.add_argument("--rc", type=float, help="communication radius r_c")
@@ -48,17 +132,20 @@ def add_deployment_options(parser: argparse.ArgumentParser) -> None:
         metavar="random|lattice|FILE",
         help="uniform random, the triangle lattice of Fig. 3, or a JSON file",
     )
-    group.add_argument("--targets", type=int, default=1, help="number of target nodes (1)")
-    group.add_argument("--seed", type=int, default=1, help="seed of deployment and asynchrony")
+    group.add_argument("--targets", type=int, help="number of target nodes (1)")
+    group.add_argument(
+        "--seed", type=int, help=f"seed of deployment and asynchrony, 0..2^32-1 ({DEFAULT_SEED})"
+    )
     group.add_argument(
         "--resample",
         action="store_true",
+        default=None,
         help="redraw a random deployment until every node can reach a target",
     )
 
 
 def add_runtime_options(parser: argparse.ArgumentParser) -> None:
-    """--runtime, --interface, --channel."""
+    """--runtime, --interface, --channel, --trace."""
     group = parser.add_argument_group("runtime and bus")
     group.add_argument("--runtime", choices=RUNTIMES, default="sched", help="sched or threads")
     group.add_argument(
@@ -73,32 +160,25 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _pair(text: str) -> tuple[float, float]:
-    try:
-        enter, leave = (float(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected ENTER,EXIT probabilities, got {text!r}"
-        ) from None
-    return enter, leave
-
-
 def add_fault_options(parser: argparse.ArgumentParser) -> None:
-    """--loss, --burst, --jitter, --duplicate, --reorder, --fail, --hardened."""
+    """--loss, --burst, --jitter, --duplicate, --reorder, --fail, --hardened, --attack."""
     group = parser.add_argument_group("faults and hardening (cooperative scheduler)")
-    group.add_argument("--loss", type=float, default=0.0, help="loss probability per delivery")
+    group.add_argument(
+        "--loss", type=_probability, default=0.0, help="loss probability per delivery"
+    )
     group.add_argument(
         "--burst",
         type=_pair,
         metavar="ENTER,EXIT",
         help="bursty loss: Gilbert-Elliott P(good->bad),P(bad->good)",
     )
-    group.add_argument("--jitter", type=int, default=0, metavar="MS", help="extra delay 0..MS")
-    group.add_argument("--duplicate", type=float, default=0.0, help="duplicate probability")
-    group.add_argument("--reorder", type=float, default=0.0, help="reorder probability")
+    group.add_argument("--jitter", type=_jitter, default=0, metavar="MS", help="extra delay 0..MS")
+    group.add_argument("--duplicate", type=_probability, default=0.0, help="duplicate probability")
+    group.add_argument("--reorder", type=_probability, default=0.0, help="reorder probability")
     group.add_argument(
         "--fail",
         action="append",
+        type=_argument_type(parse_fault),
         default=[],
         metavar="KIND:NODE@WHEN",
         help="node fault, e.g. crash:17@500ms, remove:B@step40, "
@@ -112,9 +192,10 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--attack",
         action="append",
+        type=_argument_type(parse_attack),
         default=[],
         metavar="SPEC",
-        help="sinkhole@X,Y (a fake target) or replay:NODE (repeatable)",
+        help="sinkhole@X,Y (a fake target), replay:NODE, babble:NODE or spoof:NODE (repeatable)",
     )
     group.add_argument(
         "--auth", action="store_true", help="authenticated levels (SecOC-style MAC, freshness)"
@@ -129,7 +210,7 @@ def fault_kwargs(args: argparse.Namespace) -> dict:
         "faults": channel,
         "node_faults": node_faults,
         "hardened": args.hardened,
-        "attacks": [parse_attack(text) for text in args.attack],
+        "attacks": list(args.attack),
         "auth": args.auth,
     }
 
@@ -145,27 +226,138 @@ def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[Node
         duplicate=args.duplicate,
         reorder=args.reorder,
     )
-    return channel, [parse_fault(text) for text in args.fail]
+    return channel, list(args.fail)
+
+
+def check_faults_fit(args: argparse.Namespace, deployment: Deployment, navigation: bool) -> None:
+    """Refuse --fail and --attack specs that could never apply to this field (and,
+    without ``navigation``, faults on the triplet or at a UGV step)."""
+    faults_from_args(args)  # the channel faults' own checks
+    wanted = {
+        "--loss": args.loss,
+        "--burst": args.burst,
+        "--jitter": args.jitter,
+        "--duplicate": args.duplicate,
+        "--reorder": args.reorder,
+        "--fail": args.fail,
+        "--attack": args.attack,
+    }
+    needs_scheduler = [option for option, value in wanted.items() if value]
+    if needs_scheduler and args.runtime != "sched":
+        raise ValueError(f"{needs_scheduler[0]} needs the cooperative scheduler (--runtime sched)")
+    with _prefixed("--fail"):
+        check_faults(args.fail, deployment.n, navigation)
+    with _prefixed("--attack"):
+        check_attacks(list(args.attack), deployment.n)
+
+
+@contextlib.contextmanager
+def _prefixed(option: str) -> Iterator[None]:
+    try:
+        yield
+    except ValueError as error:
+        raise ValueError(f"{option} {error}") from None
+
+
+def _given(args: argparse.Namespace, options: Mapping[str, str]) -> list[str]:
+    return [option for dest, option in options.items() if getattr(args, dest, None) is not None]
+
+
+_SHAPE_OPTIONS = {
+    "nodes": "--nodes",
+    "area": "--area",
+    "rc": "--rc",
+    "density": "--density",
+    "targets": "--targets",
+    "resample": "--resample",
+}
+
+
+def deployment_options_given(args: argparse.Namespace) -> list[str]:
+    """The deployment options given on the command line (--deployment: not random)."""
+    given = _given(args, {**_SHAPE_OPTIONS, "seed": "--seed"})
+    return given + (["--deployment"] if args.deployment != "random" else [])
+
+
+def refuse_ignored(given: list[str], reason: str) -> None:
+    """Refuse options that would be silently ignored (``reason`` says why)."""
+    if given:
+        raise ValueError(f"{given[0]} has no effect {reason}")
+
+
+def seed_from_args(args: argparse.Namespace) -> int:
+    """--seed, checked (numpy and the firmware's 32-bit PRNG take it as it is)."""
+    seed = DEFAULT_SEED if args.seed is None else args.seed
+    with naming(DEPLOYMENT_OPTIONS):
+        return check_seed(seed)
+
+
+def deployment_file(args: argparse.Namespace) -> str | None:
+    """The deployment file --deployment names (None for random and lattice)."""
+    return None if args.deployment in ("random", "lattice") else args.deployment
 
 
 def deployment_from_args(args: argparse.Namespace) -> Deployment:
-    """Build the deployment the options describe."""
-    width, height = args.area
-    if args.deployment == "random":
-        return random_deployment(
-            args.nodes, width, height, args.rc, args.density, args.targets, args.seed, args.resample
-        )
-    if args.deployment == "lattice":
-        if args.density is not None:
-            raise DeploymentError("the lattice takes --rc (its edge length), not --density")
-        return lattice_deployment(args.nodes, width, height, args.rc, args.targets, args.seed)
-    if not Path(args.deployment).exists():
+    """Build the deployment the options describe (refusing options it would ignore)."""
+    seed = seed_from_args(args)
+    width, height = args.area or DEFAULT_AREA
+    nodes = DEFAULT_NODES if args.nodes is None else args.nodes
+    targets = 1 if args.targets is None else args.targets
+    with naming(DEPLOYMENT_OPTIONS):
+        if args.deployment == "random":
+            return random_deployment(
+                nodes, width, height, args.rc, args.density, targets, seed, bool(args.resample)
+            )
+        if args.deployment == "lattice":
+            refuse_ignored(_given(args, {"density": "--density"}), "on the lattice: give --rc")
+            refuse_ignored(_given(args, {"resample": "--resample"}), "on the lattice")
+            if args.rc is not None:
+                refuse_ignored(
+                    _given(args, {"nodes": "--nodes"}),
+                    "on a lattice of edge --rc: --area and --rc fix the number of nodes",
+                )
+            return lattice_deployment(nodes, width, height, args.rc, targets, seed)
+    refuse_ignored(_given(args, _SHAPE_OPTIONS), f"with the deployment file {args.deployment}")
+    if not Path(args.deployment).is_file():
         raise DeploymentError(f"--deployment: {args.deployment}: no such file")
     return load_deployment(args.deployment)
 
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     """The bus configuration the options (and python-can's config) describe."""
-    if args.trace is not None:
-        check_trace_path(args.trace)
     return resolve_bus_config(args.interface, args.channel)
+
+
+def plot_formats() -> set[str]:
+    """The file suffixes matplotlib can save a figure as (nothing is drawn)."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return {f".{name}" for name in FigureCanvasBase.get_supported_filetypes()}
+
+
+def check_run_outputs(
+    outputs: Mapping[str, Path | None],
+    inputs: Mapping[str, Path | str | None] | None = None,
+    traces: tuple[str, ...] = ("--trace",),
+    plots: tuple[str, ...] = ("--plot",),
+) -> None:
+    """Before a run: every output can be written (``tools.files.check_outputs``),
+    no two on one path, none over an input file, a trace's suffix is a trace format
+    and a plot's one matplotlib writes."""
+    for option in traces:
+        if outputs.get(option) is not None:
+            with _prefixed(f"{option}:"):
+                check_trace_path(outputs[option])
+    for option in plots:
+        path = outputs.get(option)
+        if path is not None and Path(path).suffix.lower() not in plot_formats():
+            raise ValueError(
+                f"{option}: {path}: matplotlib writes {', '.join(sorted(plot_formats()))}"
+            )
+    resolved = check_outputs(outputs)
+    for name, path in (inputs or {}).items():
+        if path is None or not Path(path).exists():
+            continue
+        for option, output in resolved.items():
+            if Path(path).resolve() == output:
+                raise ValueError(f"{option} {output} would overwrite the {name} file")

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
+from wsan_nav.tools.cli.options import check_run_outputs
 from wsan_nav.tools.hil.mission import Mission, load_mission
 
 
@@ -32,9 +33,9 @@ def add_bus_options(parser: argparse.ArgumentParser, *channels: str) -> None:
 
 
 def mission_from_args(args: argparse.Namespace) -> Mission:
-    """The mission file the options name."""
-    if not args.mission.exists():
-        raise ValueError(f"--mission: {args.mission}: no such file")
+    """The mission file the options name, checked as ``wsan hil`` checks it, after
+    --report (before anything starts)."""
+    check_run_outputs({"--report": args.report}, {"--mission": args.mission})
     return load_mission(args.mission)
 
 

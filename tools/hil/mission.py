@@ -6,15 +6,20 @@ key, ``mission``; every program of a rehearsal reads the same file.
 
 from __future__ import annotations
 
-import json
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.files import InputError, read_json, write_json
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
-from wsan_nav.ugv.adc import AdcSpec
-from wsan_nav.ugv.plant.deployment import Deployment, DeploymentError, load_deployment
+from wsan_nav.ugv.adc import AdcSpec, ParamError
+from wsan_nav.ugv.plant.deployment import (
+    Deployment,
+    DeploymentError,
+    check_seed,
+    deployment_from_json,
+)
 
 
 @dataclass(frozen=True)
@@ -42,28 +47,75 @@ def make_mission(deployment: Deployment, seed: int, params: NavigationParams) ->
 
 
 def write_mission(mission: Mission, path: str | Path) -> Path:
-    """Write the mission file."""
+    """Write the mission file (atomically)."""
     document = mission.deployment.to_json()
     params = asdict(mission.params)
     params["start"] = list(mission.start)
     document["mission"] = {"seed": mission.seed, "params": params}
-    path = Path(path)
-    path.write_text(json.dumps(document, indent=1))
-    return path
+    write_json(path, document)
+    return Path(path)
 
 
 def load_mission(path: str | Path) -> Mission:
-    """Read a mission file (``DeploymentError`` if it is not one)."""
-    deployment = load_deployment(path)
-    document = json.loads(Path(path).read_text())
+    """Read a mission file, checked exactly as the command line's options are (the
+    deployment's checks, ``NavigationParams`` and ``check_against``), so that a bad
+    value is refused before any program starts: ``DeploymentError`` naming the file
+    and the key (``m.json: mission.params.adc.bits must be ...``)."""
     try:
-        entry = document["mission"]
-        params = dict(entry["params"])
-        params["adc"] = AdcSpec(**params["adc"])
-        params["start"] = tuple(float(v) for v in params["start"])
-        return Mission(deployment, int(entry["seed"]), NavigationParams(**params))
-    except (KeyError, TypeError, ValueError) as error:
-        raise DeploymentError(f"{path}: not a mission file ({error})") from None
+        document = read_json(path, "mission file")
+    except InputError as error:
+        raise DeploymentError(str(error)) from None
+    try:
+        deployment = deployment_from_json(document)
+        return Mission(deployment, *_mission_entry(document, deployment))
+    except (DeploymentError, ParamError) as error:
+        raise DeploymentError(f"{path}: {error}") from None
+
+
+def _mission_entry(document: dict, deployment: Deployment) -> tuple[int, NavigationParams]:
+    entry = _object(document.get("mission"), "mission")
+    try:
+        return check_seed(entry.get("seed")), _params(entry.get("params"), deployment)
+    except ParamError as error:
+        raise error.within("mission") from None
+
+
+def _params(document: object, deployment: Deployment) -> NavigationParams:
+    params = _keys_of(document, NavigationParams, "mission.params")
+    adc = _keys_of(params["adc"], AdcSpec, "mission.params.adc")
+    start = params["start"]
+    try:
+        try:
+            spec = AdcSpec(**adc)
+        except ParamError as error:
+            raise error.within("adc") from None
+        if start is None:
+            raise ParamError("start", "is missing (a mission file always has one)")
+        start = tuple(start) if isinstance(start, list) else start
+        navigation = NavigationParams(**{**params, "adc": spec, "start": start})
+        navigation.check_against(deployment)
+    except ParamError as error:
+        raise error.within("params") from None
+    return navigation
+
+
+def _object(value: object, key: str) -> dict:
+    if not isinstance(value, dict):
+        raise DeploymentError(f"not a mission file: '{key}' must be an object, got {value!r:.40}")
+    return value
+
+
+def _keys_of(value: object, kind: type, key: str) -> dict:
+    """``value``, an object with exactly the fields of the dataclass ``kind``."""
+    document = _object(value, key)
+    expected = {f.name for f in fields(kind)}
+    for problem, names in (
+        ("lacks", expected - set(document)),
+        ("has unknown", set(document) - expected),
+    ):
+        if names:
+            raise DeploymentError(f"'{key}' {problem} keys: {', '.join(sorted(names))}")
+    return document
 
 
 SCENARIO_SUMMARY = ("reached", "outcome", "phases", "steps", "distance", "shortest", "R", "target")

@@ -12,12 +12,12 @@ SIGINT), then writes a JSON report. Progress goes to ``status`` one word a line
 
 from __future__ import annotations
 
+import contextlib
 import heapq
-import json
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict
 from pathlib import Path
 
@@ -30,6 +30,7 @@ from wsan_nav.bus.segment import FieldSegment, UgvRadio
 from wsan_nav.dbc import CONTROLLER_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeFirmware
+from wsan_nav.tools.files import write_json
 from wsan_nav.tools.hil.mission import Mission
 from wsan_nav.tools.navigate import controller_config
 from wsan_nav.tools.network import default_node_config
@@ -53,17 +54,27 @@ class _Clock:
         return int((time.monotonic() - self._start) * 1000)
 
 
-def _stop_on_signals() -> threading.Event:
+@contextlib.contextmanager
+def _stopped_by_signals(stop: threading.Event | None) -> Iterator[threading.Event]:
+    """``stop``, or an event that SIGTERM and SIGINT set (the program then ends its
+    loop and writes its report: how ``wsan hil`` releases it); the previous
+    handlers are back afterwards."""
+    if stop is not None or threading.current_thread() is not threading.main_thread():
+        yield stop or threading.Event()
+        return
     stop = threading.Event()
-    if threading.current_thread() is threading.main_thread():
-        for number in (signal.SIGTERM, signal.SIGINT):
-            signal.signal(number, lambda *_: stop.set())
-    return stop
+    numbers = (signal.SIGTERM, signal.SIGINT)
+    previous = {number: signal.signal(number, lambda *_: stop.set()) for number in numbers}
+    try:
+        yield stop
+    finally:
+        for number, handler in previous.items():
+            signal.signal(number, handler)
 
 
 def _write(report: Path | None, document: dict) -> None:
     if report is not None:
-        report.write_text(json.dumps(document, indent=1))
+        write_json(report, document)
 
 
 def run_nodes(
@@ -80,41 +91,41 @@ def run_nodes(
     ``hold`` (e.g. read a line of stdin) is called between "ready" (the socket is
     open) and power-on, so that every program is listening before the first flood.
     """
-    stop = stop or _stop_on_signals()
-    deployment, clock = mission.deployment, _Clock()
-    segment = FieldSegment(network, deployment.neighbours(), nodes, clock)
-    try:
-        status("ready")
-        if hold is not None:
-            hold()
-        config = default_node_config(deployment, "threads", mission.seed)
-        codec, targets = Codec(cache_size=1 << 16), set(deployment.targets)
-        firmware = {
-            node: NodeFirmware(node, node in targets, segment.hals[node], codec, config)
-            for node in segment.local
-        }
-        for image in firmware.values():
-            image.setup()
-        _superloop(segment, firmware, clock, stop, lambda: status("settled"))
-        document = {
-            "program": "nodes",
-            "filters": len(segment.filters),
-            "segment": dict(segment.counters),
-            "nodes": {
-                str(node): {
-                    "level": image.level,
-                    "broadcasts": image.broadcasts,
-                    "sent_by_type": dict(image.sent_by_type),
-                    "received": image.frames_received,
-                    "dropped": dict(image.dropped),
-                }
-                for node, image in firmware.items()
-            },
-        }
-        _write(report, document)
-        return document
-    finally:
-        segment.shutdown()
+    with _stopped_by_signals(stop) as stop:
+        deployment, clock = mission.deployment, _Clock()
+        segment = FieldSegment(network, deployment.neighbours(), nodes, clock)
+        try:
+            status("ready")
+            if hold is not None:
+                hold()
+            config = default_node_config(deployment, "threads", mission.seed)
+            codec, targets = Codec(cache_size=1 << 16), set(deployment.targets)
+            firmware = {
+                node: NodeFirmware(node, node in targets, segment.hals[node], codec, config)
+                for node in segment.local
+            }
+            for image in firmware.values():
+                image.setup()
+            _superloop(segment, firmware, clock, stop, lambda: status("settled"))
+            document = {
+                "program": "nodes",
+                "filters": len(segment.filters),
+                "segment": dict(segment.counters),
+                "nodes": {
+                    str(node): {
+                        "level": image.level,
+                        "broadcasts": image.broadcasts,
+                        "sent_by_type": dict(image.sent_by_type),
+                        "received": image.frames_received,
+                        "dropped": dict(image.dropped),
+                    }
+                    for node, image in firmware.items()
+                },
+            }
+            _write(report, document)
+            return document
+        finally:
+            segment.shutdown()
 
 
 def _superloop(
@@ -174,53 +185,58 @@ def run_plant(
     stop: threading.Event | None = None,
 ) -> dict:
     """Run the world until stopped; the UGV's true path and the plant's counters."""
-    stop = stop or _stop_on_signals()
-    deployment, params, clock = mission.deployment, mission.params, _Clock()
-    buses = []
-    try:
-        codec = Codec()
-        move = CONTROLLER_ID | codec.database.get_message_by_name("MOVE_CMD").frame_id
-        for config, filters in (
-            (network, None),  # the radio hears the whole field (and SIM_ACTUATOR)
-            (radio, None),
-            (internal, sender_filters(())),  # the ADC listens to nothing
-            (internal, [{"can_id": move, "can_mask": 0x1FFFFFFF, "extended": True}]),  # drive
-        ):
-            buses.append(config.open(can_filters=filters))
-        net_bus, radio_bus, adc_bus, drive_bus = buses
-        physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
-        listeners = ListenerArray(params.listeners, params.rho)
-        plant: Plant | None = None
-        link = UgvRadio(net_bus, radio_bus, lambda node, f: plant.actuator_changed(node, f))
-        plant = Plant(
-            deployment, physics, listeners, mission.start, params.step or params.rho, link.set_range
-        )
-        rng = np.random.default_rng([mission.seed, 0xADC])
-        period = max(params.adc_period_ms, 20)
-        adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
-        drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
-        adc.setup()
-        status("ready")
-        while not stop.is_set():
-            busy = link.pump()
-            drive.loop()
-            adc.loop()
-            if not busy:
-                time.sleep(IDLE_S)
-        document = {
-            "program": "plant",
-            "path": [list(point) for point in plant.path],
-            "frequency_conflicts": plant.frequency_conflicts,
-            "actuators_on_at_end": len(plant.actuators),
-            "adc_sets": adc.sets_published,
-            "drive_dropped": dict(drive.dropped),
-            "radio": dict(link.counters),
-        }
-        _write(report, document)
-        return document
-    finally:
-        for bus in buses:
-            bus.shutdown()
+    with _stopped_by_signals(stop) as stop:
+        deployment, params, clock = mission.deployment, mission.params, _Clock()
+        buses = []
+        try:
+            codec = Codec()
+            move = CONTROLLER_ID | codec.database.get_message_by_name("MOVE_CMD").frame_id
+            for config, filters in (
+                (network, None),  # the radio hears the whole field (and SIM_ACTUATOR)
+                (radio, None),
+                (internal, sender_filters(())),  # the ADC listens to nothing
+                (internal, [{"can_id": move, "can_mask": 0x1FFFFFFF, "extended": True}]),  # drive
+            ):
+                buses.append(config.open(can_filters=filters))
+            net_bus, radio_bus, adc_bus, drive_bus = buses
+            physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
+            listeners = ListenerArray(params.listeners, params.rho)
+            plant: Plant | None = None
+            link = UgvRadio(net_bus, radio_bus, lambda node, f: plant.actuator_changed(node, f))
+            plant = Plant(
+                deployment,
+                physics,
+                listeners,
+                mission.start,
+                params.step or params.rho,
+                link.set_range,
+            )
+            rng = np.random.default_rng([mission.seed, 0xADC])
+            period = max(params.adc_period_ms, 20)
+            adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
+            drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
+            adc.setup()
+            status("ready")
+            while not stop.is_set():
+                busy = link.pump()
+                drive.loop()
+                adc.loop()
+                if not busy:
+                    time.sleep(IDLE_S)
+            document = {
+                "program": "plant",
+                "path": [list(point) for point in plant.path],
+                "frequency_conflicts": plant.frequency_conflicts,
+                "actuators_on_at_end": len(plant.actuators),
+                "adc_sets": adc.sets_published,
+                "drive_dropped": dict(drive.dropped),
+                "radio": dict(link.counters),
+            }
+            _write(report, document)
+            return document
+        finally:
+            for bus in buses:
+                bus.shutdown()
 
 
 def run_ugv(
@@ -232,32 +248,32 @@ def run_ugv(
     stop: threading.Event | None = None,
 ) -> dict:
     """Run the UGV controller to the end of the mission (or until stopped)."""
-    stop = stop or _stop_on_signals()
-    clock, buses = _Clock(), []
-    try:
-        for config in (radio, internal):
-            buses.append(config.open())
-        net_hal, internal_hal = ThreadedHal(buses[0], clock), ThreadedHal(buses[1], clock)
-        config = controller_config(mission.params, "threads", mission.seed)
-        controller = UgvController(net_hal, internal_hal, Codec(), config)
-        status("ready")
-        controller.setup()
-        while not controller.finished and not stop.is_set():
-            controller.loop()
-            if net_hal.idle() and internal_hal.idle():
-                net_hal.wait(IDLE_S)
-        document = {
-            "program": "ugv",
-            "outcome": controller.outcome.value if controller.outcome else "unfinished",
-            "final_b": controller.final_b,
-            "steps": controller.steps,
-            "phases": [asdict(record) for record in controller.phases],
-            "frames_sent": dict(controller.frames_sent),
-            "frames_received": controller.frames_received,
-            "dropped": dict(controller.dropped),
-        }
-        _write(report, document)
-        return document
-    finally:
-        for bus in buses:
-            bus.shutdown()
+    with _stopped_by_signals(stop) as stop:
+        clock, buses = _Clock(), []
+        try:
+            for config in (radio, internal):
+                buses.append(config.open())
+            net_hal, internal_hal = ThreadedHal(buses[0], clock), ThreadedHal(buses[1], clock)
+            config = controller_config(mission.params, "threads", mission.seed)
+            controller = UgvController(net_hal, internal_hal, Codec(), config)
+            status("ready")
+            controller.setup()
+            while not controller.finished and not stop.is_set():
+                controller.loop()
+                if net_hal.idle() and internal_hal.idle():
+                    net_hal.wait(IDLE_S)
+            document = {
+                "program": "ugv",
+                "outcome": controller.outcome.value if controller.outcome else "unfinished",
+                "final_b": controller.final_b,
+                "steps": controller.steps,
+                "phases": [asdict(record) for record in controller.phases],
+                "frames_sent": dict(controller.frames_sent),
+                "frames_received": controller.frames_received,
+                "dropped": dict(controller.dropped),
+            }
+            _write(report, document)
+            return document
+        finally:
+            for bus in buses:
+                bus.shutdown()

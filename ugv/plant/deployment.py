@@ -6,7 +6,6 @@ only gets each node's neighbour set.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,14 +13,45 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
+from wsan_nav.dbc import MAX_NODE_ID, UNASSIGNED_LEVEL
+from wsan_nav.tools.files import InputError, read_json
+from wsan_nav.ugv.adc import HUGE, ParamError, check_int, check_magnitude
+
 DEFAULT_NODES = 400
 DEFAULT_AREA = (800.0, 600.0)
 DEFAULT_DENSITY = 10.0
-MAX_NODES = 32766  # node ids 0..32765 fit the frame id's sender bits
+MAX_NODES = MAX_NODE_ID + 1  # node ids fit the frame id's sender bits
+MAX_HOPS = UNASSIGNED_LEVEL - 1  # the highest level a LEVEL frame can carry
+MAX_SEED = 2**32 - 1  # the firmware's PRNG (XorShift32) takes 32-bit seeds
 
 
 class DeploymentError(ValueError):
     """A deployment that cannot be built or read."""
+
+
+def check_geometry(nodes: int, width: float, height: float, rc: float) -> None:
+    """A field and an r_c the emulation can compute with, or ``ParamError`` naming
+    ``width``, ``height`` or ``rc``: magnitudes whose squares are normal floats, a
+    finite density, and a field at most ``MAX_HOPS`` r_c across (levels are 16 bits,
+    and the nodes' settle time grows with the field's width in hops)."""
+    check_magnitude("width", width)
+    check_magnitude("height", height)
+    check_magnitude("rc", rc)
+    hops = math.hypot(width, height) / rc
+    if hops > MAX_HOPS:
+        raise ParamError(
+            "rc",
+            f"{rc:g} makes the {width:g}x{height:g} field {hops:.3g} hops across, "
+            f"more than a level counts ({MAX_HOPS})",
+        )
+    density = density_of(nodes, width, height, rc)
+    if not density <= HUGE:
+        raise ParamError("rc", f"{rc:g} gives the density {density:.3g}, beyond {HUGE:.3g}")
+
+
+def check_seed(seed: object) -> int:
+    """A seed that numpy and the firmware's 32-bit PRNG both take as it is."""
+    return check_int("seed", seed, 0, MAX_SEED)
 
 
 def rc_for_density(nodes: int, width: float, height: float, density: float) -> float:
@@ -75,8 +105,7 @@ class Deployment:
             raise DeploymentError("a deployment needs at least one node")
         if n > MAX_NODES:
             raise DeploymentError(f"at most {MAX_NODES} nodes fit the frame ids, got {n}")
-        if not (math.isfinite(self.rc) and self.rc > 0):
-            raise DeploymentError(f"r_c must be a positive number, got {self.rc}")
+        check_geometry(n, self.width, self.height, self.rc)
         if not np.isfinite(self.positions).all():
             raise DeploymentError("node positions must be finite numbers")
         if not self.targets:
@@ -135,8 +164,7 @@ class Deployment:
 
 
 def _pick_targets(rng: np.random.Generator, n: int, count: int) -> tuple[int, ...]:
-    if not 1 <= count <= n:
-        raise DeploymentError(f"--targets must be between 1 and the number of nodes ({n})")
+    check_int("targets", count, 1, n)
     return tuple(int(t) for t in rng.choice(n, size=count, replace=False))
 
 
@@ -154,6 +182,7 @@ def random_deployment(
     """n nodes uniform in the field; r_c given or from density; optionally resampled
     until every node can reach a target."""
     _check_field(nodes, width, height)
+    check_seed(seed)
     rc = _resolve_rc(nodes, width, height, rc, density)
     rng = np.random.default_rng(seed)
     for _ in range(max_attempts):
@@ -181,10 +210,10 @@ def lattice_deployment(
     Without r_c the edge is chosen so that about ``nodes`` points fill the field.
     """
     _check_field(nodes, width, height)
+    check_seed(seed)
     if rc is None:
         rc = math.sqrt(2.0 * width * height / (math.sqrt(3.0) * nodes))
-    elif not (math.isfinite(rc) and rc > 0):
-        raise DeploymentError(f"r_c must be a positive number, got {rc}")
+    check_geometry(1, width, height, rc)
     row_height = rc * math.sqrt(3.0) / 2.0
     points = []
     for row in range(int(height // row_height) + 1):
@@ -192,9 +221,11 @@ def lattice_deployment(
         x = offset
         while x <= width:
             points.append((x, row * row_height))
+            if len(points) > MAX_NODES:  # stop here: memory follows the field, not r_c
+                about = (height // row_height + 1) * (width // rc + 1)
+                problem = f"{rc:g} makes a lattice of about {about:.3g} nodes, over {MAX_NODES}"
+                raise ParamError("rc", problem)
             x += rc
-    if len(points) > MAX_NODES:
-        raise DeploymentError(f"lattice of {len(points)} nodes exceeds {MAX_NODES}")
     rng = np.random.default_rng(seed)
     return Deployment(
         np.array(points),
@@ -208,33 +239,89 @@ def lattice_deployment(
 
 
 def load_deployment(path: str | Path) -> Deployment:
-    """Read a deployment (or a scenario file written by ``--scenario-out``)."""
+    """Read a deployment (or a scenario file written by ``--scenario-out``).
+
+    Everything in the file is checked before anything is built, and every problem is
+    a one-line error naming the file: not JSON, not an object, a missing key, more
+    nodes than frame ids, ids that are not exactly 0..n-1 (integers, not 1.5 or
+    true), ``target`` other than true or false, a node outside the field.
+    """
     try:
-        document = json.loads(Path(path).read_text())
-        nodes = sorted(document["nodes"], key=lambda node: int(node["id"]))
-        if [int(node["id"]) for node in nodes] != list(range(len(nodes))):
-            raise DeploymentError(f"{path}: node ids must be 0..n-1")
-        positions = np.array([[float(node["x"]), float(node["y"])] for node in nodes])
-        targets = tuple(int(node["id"]) for node in nodes if node.get("target"))
-        xs, ys = (positions[:, 0], positions[:, 1]) if len(nodes) else ([0.0], [0.0])
-        width = float(document.get("width", max(xs)))
-        height = float(document.get("height", max(ys)))
-        return Deployment(
-            positions, float(document["rc"]), targets, width, height, "file", document.get("seed")
+        document = read_json(path, "deployment file")
+    except InputError as error:
+        raise DeploymentError(str(error)) from None
+    try:
+        return deployment_from_json(document)
+    except (DeploymentError, ParamError) as error:
+        raise DeploymentError(f"{path}: {error}") from None
+
+
+def deployment_from_json(document: object) -> Deployment:
+    """The deployment a parsed deployment file describes (see ``load_deployment``)."""
+    if not isinstance(document, dict):
+        raise DeploymentError("not a deployment (a JSON object with 'nodes' and 'rc')")
+    for key in ("nodes", "rc"):
+        if key not in document:
+            raise DeploymentError(f"not a deployment: no '{key}'")
+    nodes = document["nodes"]
+    if not isinstance(nodes, list) or not 1 <= len(nodes) <= MAX_NODES:
+        raise DeploymentError(f"'nodes' must be a list of 1..{MAX_NODES} nodes")
+    positions = np.empty((len(nodes), 2))
+    seen = np.zeros(len(nodes), dtype=bool)
+    targets = []
+    for entry in nodes:
+        node = _node_id(entry, len(nodes))
+        if seen[node]:
+            raise DeploymentError(f"node id {node} appears twice")
+        seen[node] = True
+        positions[node] = (_number(entry, "x", node), _number(entry, "y", node))
+        target = entry.get("target", False)
+        if not isinstance(target, bool):
+            raise DeploymentError(f"node {node}: 'target' must be true or false, got {target!r}")
+        if target:
+            targets.append(node)
+    width = document.get("width", float(positions[:, 0].max()))
+    height = document.get("height", float(positions[:, 1].max()))
+    _check_inside(positions, width, height)
+    seed = document.get("seed")
+    if seed is not None:
+        check_seed(seed)
+    return Deployment(positions, document["rc"], tuple(targets), width, height, "file", seed)
+
+
+def _node_id(entry: object, n: int) -> int:
+    if not isinstance(entry, dict):
+        raise DeploymentError(f"a node must be an object with id, x, y, got {entry!r:.40}")
+    node = entry.get("id")
+    if not (isinstance(node, int) and not isinstance(node, bool) and 0 <= node < n):
+        raise DeploymentError(f"node ids must be the integers 0..{n - 1}, got {node!r:.40}")
+    return node
+
+
+def _number(entry: dict, key: str, node: int) -> float:
+    value = entry.get(key)
+    if not (isinstance(value, int | float) and not isinstance(value, bool)):
+        raise DeploymentError(f"node {node}: '{key}' must be a number, got {value!r:.40}")
+    return float(value)
+
+
+def _check_inside(positions: np.ndarray, width: object, height: object) -> None:
+    check_magnitude("width", width)
+    check_magnitude("height", height)
+    outside = np.flatnonzero(
+        ~((positions >= 0) & (positions <= np.array([width, height]))).all(axis=1)
+    )
+    if len(outside):
+        x, y = positions[outside[0]]
+        raise DeploymentError(
+            f"node {outside[0]} at ({x:g}, {y:g}) is outside the {width:g}x{height:g} field"
         )
-    except FileNotFoundError:
-        raise DeploymentError(f"{path}: no such file") from None
-    except (OSError, ValueError, KeyError, TypeError) as error:
-        if isinstance(error, DeploymentError):
-            raise
-        raise DeploymentError(f"{path}: not a deployment file ({error})") from None
 
 
 def _check_field(nodes: int, width: float, height: float) -> None:
-    if not 1 <= nodes <= MAX_NODES:
-        raise DeploymentError(f"--nodes must be between 1 and {MAX_NODES}, got {nodes}")
-    if not (width > 0 and height > 0 and math.isfinite(width) and math.isfinite(height)):
-        raise DeploymentError(f"--area must be two positive numbers, got {width}x{height}")
+    check_int("nodes", nodes, 1, MAX_NODES)
+    check_magnitude("width", width)
+    check_magnitude("height", height)
 
 
 def _resolve_rc(
@@ -243,10 +330,13 @@ def _resolve_rc(
     if rc is not None and density is not None:
         raise DeploymentError("give r_c or the density, not both")
     if rc is None:
-        density = DEFAULT_DENSITY if density is None else density
-        if not (math.isfinite(density) and density > 0):
-            raise DeploymentError(f"density must be a positive number, got {density}")
+        density = check_magnitude("density", DEFAULT_DENSITY if density is None else density)
         rc = rc_for_density(nodes, width, height, density)
-    if not (math.isfinite(rc) and rc > 0):
-        raise DeploymentError(f"r_c must be a positive number, got {rc}")
+        try:
+            check_geometry(nodes, width, height, rc)
+        except ParamError as error:  # the density chose this r_c: name the density
+            raise ParamError(
+                "density", f"{density:g} gives r_c = {rc:.3g}, and r_c {error.problem}"
+            ) from None
+    check_geometry(nodes, width, height, rc)
     return rc

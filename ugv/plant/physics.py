@@ -7,6 +7,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from wsan_nav.ugv.adc import HUGE, check_finite, check_int, check_magnitude
+
+
+def check_physics(a: float, m: float, ra: float | None) -> None:
+    """The amplitude ``a``, the path-loss exponent ``m`` (>= 1) and the actuation
+    range ``ra`` (None: not chosen yet), or ``ParamError`` naming the bad one."""
+    check_magnitude("a", a)
+    check_finite("m", m, 1.0, HUGE)
+    if ra is not None:
+        check_magnitude("ra", ra)
+
 
 @dataclass(frozen=True)
 class ActuatorPhysics:
@@ -18,12 +29,7 @@ class ActuatorPhysics:
     min_distance: float = 1e-6
 
     def __post_init__(self) -> None:
-        if not (self.a > 0 and math.isfinite(self.a)):
-            raise ValueError(f"amplitude a must be positive, got {self.a}")
-        if not (self.m >= 1 and math.isfinite(self.m)):
-            raise ValueError(f"path-loss exponent m must be >= 1, got {self.m}")
-        if not (self.ra > 0 and math.isfinite(self.ra)):
-            raise ValueError(f"actuation range r_a must be positive, got {self.ra}")
+        check_physics(self.a, self.m, self.ra)
 
     def field(self, sources: np.ndarray, points: np.ndarray) -> np.ndarray:
         """The combined field of ``sources`` (k x 2) at each of ``points`` (L x 2)."""
@@ -47,10 +53,8 @@ class ListenerArray:
     rho: float
 
     def __post_init__(self) -> None:
-        if not 3 <= self.count <= 64:
-            raise ValueError(f"the listener circle takes 3..64 listeners, got {self.count}")
-        if not (self.rho > 0 and math.isfinite(self.rho)):
-            raise ValueError(f"listener radius rho must be positive, got {self.rho}")
+        check_int("listeners", self.count, 3, 64)
+        check_magnitude("rho", self.rho)
 
     def offsets(self) -> np.ndarray:
         """Listener positions relative to the centre, (N+1) x 2."""
