@@ -3,13 +3,18 @@
 python-can's ``VirtualBus.send`` deep-copies every frame into every bus on the
 channel and filters at ``recv``: O(buses) per frame. ``RadioBus`` keeps an index of
 its channel's acceptance filters (by id kind, mask, and masked id) and hands each
-frame only to the buses whose filters accept it: one copy, built field by field (no
-deep copy), shared by all receivers, so received frames are to be treated as
-read-only, as python-can's own listeners and writers do.
+frame only to the buses whose filters accept it. Each of them gets its own
+``Message`` with its own data buffer, as from ``virtual``'s deep copy (python-can's
+back-to-back contract: received messages are unique instances, and changing one, or
+the sent message after ``send``, changes no other); the copies are filled field by
+field, a third of the cost of the ``Message`` constructor, which re-checks fields
+the sent message already has in converted form.
 A bus whose filters the index cannot hold gets every frame and python-can's own
 software filtering. Semantics follow ``virtual``: ``set_filters`` at run time also
 applies to frames already queued, ``receive_own_messages``, ``preserve_timestamps``,
-``rx_queue_size``, shutdown.
+``rx_queue_size``, shutdown. One difference: a frame the filters in force at its send
+rejected is never queued, as with a controller's hardware filters, so filters widened
+later do not bring it back (on ``virtual`` they do).
 
 Registered as the python-can interface ``radio`` (entry point ``can.interface``), so
 ``can.Bus(interface="radio", channel=...)`` and python-can's CLIs open it.
@@ -113,6 +118,28 @@ def _index_entries(filters: list[dict]) -> list[tuple[bool, int, int]] | None:
     return entries
 
 
+_new_message = Message.__new__
+
+
+def _copy(msg: Message, timestamp: float, channel: Any, is_rx: bool) -> Message:
+    """What ``virtual`` queues for one receiver of ``msg``: a deep copy of its fields
+    (a remote frame carries no data), with the send's timestamp and the channel."""
+    copy = _new_message(Message)
+    copy.timestamp = timestamp
+    copy.arbitration_id = msg.arbitration_id
+    copy.is_extended_id = msg.is_extended_id
+    copy.is_remote_frame = msg.is_remote_frame
+    copy.is_error_frame = msg.is_error_frame
+    copy.channel = channel
+    copy.dlc = msg.dlc
+    copy.data = bytearray() if msg.is_remote_frame or not msg.data else bytearray(msg.data)
+    copy.is_fd = msg.is_fd
+    copy.is_rx = is_rx
+    copy.bitrate_switch = msg.bitrate_switch
+    copy.error_state_indicator = msg.error_state_indicator
+    return copy
+
+
 class RadioBus(VirtualBus):
     """A virtual bus whose channel delivers each frame only to the buses that accept it.
 
@@ -186,17 +213,11 @@ class RadioBus(VirtualBus):
         radio = self._radio
         with radio.lock:
             receivers = radio.receivers(msg.arbitration_id, msg.is_extended_id)
-        if self.receive_own_messages and self not in receivers:
-            receivers.append(self)
         all_sent = True
-        shared = None  # one copy for every receiver but the sender itself
         for bus in receivers:
-            if bus is self:
-                if not self.receive_own_messages:
-                    continue
-                copy = self._copy(msg, timestamp, is_rx=False)
-            else:
-                copy = shared = shared or self._copy(msg, timestamp, is_rx=True)
+            if bus is self and not self.receive_own_messages:
+                continue
+            copy = _copy(msg, timestamp, self.channel_id, is_rx=bus is not self)
             try:
                 bus.queue.put((copy, bus._generation), True, timeout)
             except queue.Full:
@@ -206,23 +227,6 @@ class RadioBus(VirtualBus):
                 bus.rx_callback()
         if not all_sent:
             raise CanOperationError("Could not send message to one or more recipients")
-
-    def _copy(self, msg: Message, timestamp: float, is_rx: bool) -> Message:
-        return Message(
-            timestamp=timestamp,
-            arbitration_id=msg.arbitration_id,
-            is_extended_id=msg.is_extended_id,
-            is_remote_frame=msg.is_remote_frame,
-            is_error_frame=msg.is_error_frame,
-            channel=self.channel_id,
-            dlc=msg.dlc,
-            data=msg.data,
-            is_fd=msg.is_fd,
-            is_rx=is_rx,
-            bitrate_switch=msg.bitrate_switch,
-            error_state_indicator=msg.error_state_indicator,
-            check=False,
-        )
 
     def shutdown(self) -> None:
         BusABC.shutdown(self)
