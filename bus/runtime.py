@@ -106,7 +106,6 @@ class ScheduledHal(BusHal):
         rng: random.Random,
         delay_ms: tuple[int, int],
         group: str = "network",
-        frames: dict[int, tuple[can.Message, Frame]] | None = None,
         link: LinkFaults | None = None,
     ) -> None:
         super().__init__(bus, clock)
@@ -114,7 +113,6 @@ class ScheduledHal(BusHal):
         self.link = link
         self.powered = True
         self.frames_missed = 0  # arrived while the device was off
-        self._frames = {} if frames is None else frames
         self._rng = rng
         self._delay_ms = delay_ms
         self._pending: list[tuple[int, int, Frame]] = []
@@ -125,7 +123,7 @@ class ScheduledHal(BusHal):
         now = self._clock()
         low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
         draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals, frames, link = self._arrivals, self._frames, self.link
+        arrivals, link = self._arrivals, self.link
         for message in drain(self.bus):
             if not self.powered:
                 self.frames_missed += 1
@@ -134,13 +132,7 @@ class ScheduledHal(BusHal):
                 self.non_data_frames += 1
                 continue
             arrivals += 1
-            # receivers of one send often share one message: convert it once
-            known = frames.get(id(message))
-            if known is not None and known[0] is message:
-                frame = known[1]
-            else:
-                frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
-                frames[id(message)] = (message, frame)
+            frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
             due = now + low + int(draw() * span)
             if link is None:
                 push(pending, (due, arrivals, frame))
@@ -255,7 +247,6 @@ class CooperativeScheduler:
         self._dirty: set[str] = set()
         self._polled: list[tuple[int, ScheduledHal]] = []  # buses without an RX signal
         self._signalled: dict[int, None] = {}  # entries whose buses raised RX
-        self._frames: dict[int, tuple[can.Message, Frame]] = {}  # this step's conversions
         self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
@@ -268,7 +259,7 @@ class CooperativeScheduler:
         link = None
         if self.faults is not None and group == "network":
             link = LinkFaults(self.faults, random.Random(f"{self.seed}:faults:{name}"))
-        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link)
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, link)
 
     def add(self, device: Device, *hals: ScheduledHal) -> int:
         """Register a device and the HAL(s) it was built with.
@@ -291,9 +282,15 @@ class CooperativeScheduler:
         self._entries[index].device = device
 
     def power_off(self, index: int) -> None:
-        """A device stops: no loop, no reception (a crash or a removal)."""
+        """A device stops: no loop, no reception (a crash or a removal).
+
+        Its plan is dropped at once: left on the timeline, it would make the device
+        "ready" later (moving the clock there and drawing on the loop-order shuffle) or
+        not, depending on whether a frame for it came in first.
+        """
         entry = self._entries[index]
         entry.alive = False
+        entry.planned = None
         for hal in entry.hals:
             hal.power(False)
 
@@ -412,15 +409,21 @@ class CooperativeScheduler:
         return ready
 
     def _collect(self) -> None:
+        """Read the buses that may hold frames; re-plan the devices that got any.
+
+        A bus that raises RX is read after it did, any other bus after a send on its
+        group; either way only a data frame taken in for a powered device re-plans it,
+        so both ways of learning of arrivals give the same events.
+        """
         if not self._dirty:
             return
         dirty, self._dirty = self._dirty, set()
-        self._frames.clear()
-        arrived = set(self._signalled)
+        signalled = list(self._signalled)
         self._signalled.clear()
-        for index in arrived:
-            for hal in self._entries[index].hals:
-                hal.collect()
+        arrived = set()
+        for index in signalled:
+            if any([hal.collect() for hal in self._entries[index].hals]):  # read them all
+                arrived.add(index)
         for index, hal in self._polled:
             if hal.group in dirty and hal.collect():
                 arrived.add(index)

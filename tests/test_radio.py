@@ -1,4 +1,5 @@
-"""The ``radio`` interface: same semantics as ``virtual``, same runs, routed at send."""
+"""The ``radio`` interface: same frames as ``virtual`` through ``drain``, same traces in
+every mode of a mission. python-can's own bus contract is in test_radio_contract.py."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ import pytest
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.radio import RadioBus
+from wsan_nav.tools.cli import main
 from wsan_nav.tools.levels import run_levels
-from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 INTERFACES = ["virtual", "radio"]
@@ -78,46 +79,63 @@ def test_runtime_set_filters_applies_to_queued_frames(config):
         receiver.shutdown()
 
 
-def test_own_messages_timestamps_and_shutdown(config):
-    own = config.open(receive_own_messages=True)
-    other = config.open(preserve_timestamps=False)
-    try:
-        own.send(can.Message(arbitration_id=9, data=b"\x02", timestamp=12.5))
-        mine, theirs = own.recv(0), other.recv(0)
-        assert mine.arbitration_id == theirs.arbitration_id == 9
-        assert not mine.is_rx and theirs.is_rx
-        assert mine.timestamp == theirs.timestamp == 12.5  # preserve_timestamps is the sender's
-        assert mine is not theirs and mine.channel == config.channel
-        other.send(can.Message(arbitration_id=4, timestamp=1.0))
-        assert own.recv(0).timestamp != 1.0
-    finally:
-        other.shutdown()
-    _send(own, 5)  # nobody else left: fine
-    own.shutdown()
-    with pytest.raises(can.CanOperationError):
-        _send(own, 5)
-
-
-def test_full_receiver_raises_with_a_zero_timeout(config):
+def test_widened_filters_do_not_bring_back_frames_rejected_at_send():
+    """radio's one documented difference from virtual (see bus.radio): filters act when
+    a frame is sent, as a controller's do, and are checked again at recv."""
+    config = resolve_bus_config("radio")
     sender = config.open()
-    small = config.open(rx_queue_size=1)
+    receiver = config.open(can_filters=[{"can_id": 1, "can_mask": 0xFF}])
     try:
-        _send(sender, 1)
-        with pytest.raises(can.CanOperationError):
-            sender.send(can.Message(arbitration_id=2), timeout=0)
+        _send(sender, 3)
+        receiver.set_filters([{"can_id": 3, "can_mask": 0xFF}])
+        _send(sender, 3)
+        assert len(_ids(receiver)) == 1
     finally:
         sender.shutdown()
-        small.shutdown()
+        receiver.shutdown()
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_a_run_gives_the_same_trace_on_both(tmp_path, seed):
-    deployment = random_deployment(70, 400, 300, density=10, seed=seed, resample=True)
-    traces = {}
+#: Every mode of a mission, with the seeds it is compared on: the paper's protocol, the
+#: hardened one under loss, crashes, reboots and removals, authenticated levels, each
+#: attack, and each channel fault.
+MODES = {
+    "paper": ((), (0, 1)),
+    "hardened-crash": (
+        ("--hardened", "--loss", "0.1", "--fail", "crash:B@step20")
+        + ("--fail", "crash:random5%@step20"),
+        (2, 5),
+    ),
+    "hardened-reboot": (
+        ("--hardened", "--fail", "reboot:random10%@step10", "--fail", "crash:5@300ms")
+        + ("--fail", "remove:A@step15"),
+        (3,),
+    ),
+    "auth": (("--auth",), (1,)),
+    "sinkhole": (("--attack", "sinkhole@200,150"), (2,)),
+    "replay": (("--attack", "replay:5"), (3,)),
+    "babble": (("--attack", "babble:5"), (1,)),
+    "spoof": (("--attack", "spoof:5"), (2,)),
+    "jitter": (("--jitter", "5"), (3,)),
+    "duplicate": (("--duplicate", "0.2"), (4,)),
+    "reorder": (("--reorder", "0.2"), (5,)),
+}
+
+
+@pytest.mark.parametrize(
+    ("mode", "seed"), [(mode, seed) for mode, (_, seeds) in MODES.items() for seed in seeds]
+)
+def test_a_mission_gives_the_same_trace_on_both(tmp_path, capsys, mode, seed):
+    options, _ = MODES[mode]
+    traces, statuses = {}, {}
     for interface in INTERFACES:
         path = tmp_path / f"{interface}.log"
-        run_navigation(deployment, resolve_bus_config(interface), "sched", seed, trace_path=path)
+        statuses[interface] = main(
+            ["navigate", "--nodes", "60", "--area", "320x240", "--seed", str(seed), *options]
+            + ["--interface", interface, "--trace", str(path)]
+        )
+        assert statuses[interface] in (0, 1), capsys.readouterr().err  # 1: led astray
         traces[interface] = path.read_bytes()
+    assert statuses["virtual"] == statuses["radio"]
     assert traces["virtual"] == traces["radio"] and len(traces["radio"]) > 1000
 
 
