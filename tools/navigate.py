@@ -117,6 +117,9 @@ class NavigationResult:
     params: dict = field(repr=False)
     faults: dict = field(default_factory=dict, repr=False)
     final_levels: LevelsResult | None = field(default=None, repr=False)  # after navigation
+    ugv_sent: dict[str, int] = field(default_factory=dict, repr=False)  # the controller's
+    adc_frames: int = 0  # ADC_SAMPLE frames the listener ADC published
+    end_ms: int = 0  # the emulated (or wall) clock when the run ended
 
     def summary(self) -> dict:
         """The JSON object of ``--json``."""
@@ -339,11 +342,15 @@ def _result(
     else:
         straight = min(math.dist(start, positions[t]) for t in deployment.targets)
     by_type: Counter[str] = Counter()
-    for firmware in network.nodes.values():
-        by_type.update(firmware.sent_by_type)
+    for node in range(network.field_nodes):
+        by_type.update(network.sent_by_type(node))
     by_type.update(controller.frames_sent)
-    by_type["ADC_SAMPLE"] += adc.sets_published * (params.listeners + 1)
-    alg2 = [firmware.algorithm2_frames for firmware in network.nodes.values()]
+    adc_frames = adc.sets_published * (params.listeners + 1)
+    by_type["ADC_SAMPLE"] += adc_frames
+    alg2 = [
+        sum(image.algorithm2_frames for image in network.images(node))
+        for node in range(network.field_nodes)
+    ]
     triplets = triplet_rows(controller.phases)
     return NavigationResult(
         reached=outcome == Outcome.REACHED.value,
@@ -371,6 +378,9 @@ def _result(
         wall_s=wall_s,
         mission_ms=mission_ms,
         levels=levels,
+        ugv_sent=dict(sorted(controller.frames_sent.items())),
+        adc_frames=adc_frames,
+        end_ms=network.runtime.clock(),
         path=path,
         minima=minima,
         triplets=triplets,
@@ -387,8 +397,15 @@ def _result(
             "seed": levels.seed,
             "ugv_id": UGV_ID,
             "beacon": "single" if params.single_beacon else "triplet",
+            "controller": controller_limits(controller.config),
         },
     )
+
+
+def controller_limits(config: ControllerConfig) -> dict:
+    """The controller's retry and phase limits: what decides when a mission ends."""
+    keys = ("retries", "max_phases", "max_steps_per_phase", "max_stuck_phases", "repeats")
+    return {key: getattr(config, key) for key in keys}
 
 
 #: Outcomes only the mission can tell, beside the controller's own (``Outcome``).

@@ -8,24 +8,38 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 from matplotlib.collections import LineCollection  # noqa: E402
 
+from wsan_nav.tools.files import atomic_output  # noqa: E402
 from wsan_nav.tools.navigate import NavigationResult  # noqa: E402
 from wsan_nav.ugv.plant.deployment import Deployment  # noqa: E402
 
 
+def device_positions(deployment: Deployment, result: NavigationResult) -> np.ndarray:
+    """Where every id a triplet may name stands: the field's nodes, then the nodes of
+    attackers (a sinkhole has an id and a place of its own)."""
+    attackers = result.levels.attackers
+    extra = sorted((row["id"], row["x"], row["y"]) for row in attackers if "id" in row)
+    if [row[0] for row in extra] != list(range(deployment.n, deployment.n + len(extra))):
+        raise ValueError("attackers' node ids must follow the field's")
+    return np.vstack([deployment.positions, [(x, y) for _, x, y in extra] or np.empty((0, 2))])
+
+
 def plot_navigation(deployment: Deployment, result: NavigationResult, out: str | Path) -> None:
-    """Nodes with levels, edges, the target (star), start and end (boxes), the UGV's
-    path, and each phase's triplet A, B, C; written as a PNG."""
-    positions = deployment.positions
+    """Nodes with levels, edges, the target (star), attackers (red crosses), start and
+    end (boxes), the UGV's path, and each phase's triplet A, B, C; written atomically
+    in the format the suffix names."""
+    positions = device_positions(deployment, result)
     levels = result.levels.levels
     width, height = deployment.width, deployment.height
     figure, axes = plt.subplots(figsize=(11, 11 * height / width + 0.6), dpi=110)
     edges = [(positions[u], positions[v]) for u, v in deployment.graph.edges()]
     axes.add_collection(LineCollection(edges, colors="0.82", linewidths=0.5, zorder=1))
-    axes.scatter(positions[:, 0], positions[:, 1], s=9, c="0.35", zorder=2)
+    field = deployment.positions
+    axes.scatter(field[:, 0], field[:, 1], s=9, c="0.35", zorder=2)
     if deployment.n <= 800:
-        for node, (x, y) in enumerate(positions):
+        for node, (x, y) in enumerate(field):
             label = "-" if levels[node] is None else str(levels[node])
             axes.annotate(
                 label,
@@ -70,6 +84,11 @@ def plot_navigation(deployment: Deployment, result: NavigationResult, out: str |
     for point, name in ((result.start, "start"), (result.end, "end")):
         axes.scatter([point[0]], [point[1]], marker="s", s=90, c="k", zorder=9)
         axes.annotate(name, point, xytext=(6, -10), textcoords="offset points", fontsize=9)
+    hostile = positions[deployment.n :]
+    if len(hostile):
+        axes.scatter(
+            hostile[:, 0], hostile[:, 1], marker="X", s=160, c="tab:red", label="attacker", zorder=8
+        )
     axes.set_xlim(-0.03 * width, 1.03 * width)
     axes.set_ylim(-0.03 * height, 1.03 * height)
     axes.set_aspect("equal")
@@ -81,5 +100,6 @@ def plot_navigation(deployment: Deployment, result: NavigationResult, out: str |
     )
     axes.legend(loc="upper right", fontsize=8)
     figure.tight_layout()
-    figure.savefig(out)
+    with atomic_output(out, "wb") as handle:
+        figure.savefig(handle, format=Path(out).suffix.lstrip(".").lower())
     plt.close(figure)

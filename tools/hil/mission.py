@@ -10,9 +10,18 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.firmware.node import ALGORITHM_1
 from wsan_nav.tools.files import InputError, read_json, write_json
 from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
+from wsan_nav.tools.navigate import (
+    NavigationParams,
+    controller_config,
+    controller_limits,
+    default_start,
+    run_navigation,
+)
+from wsan_nav.tools.provenance import provenance
+from wsan_nav.tools.scenario import FORMAT
 from wsan_nav.ugv.adc import AdcSpec, ParamError
 from wsan_nav.ugv.plant.deployment import (
     Deployment,
@@ -118,25 +127,58 @@ def _keys_of(value: object, kind: type, key: str) -> dict:
     return document
 
 
-SCENARIO_SUMMARY = ("reached", "outcome", "phases", "steps", "distance", "shortest", "R", "target")
+SCENARIO_SUMMARY = (
+    "reached",
+    "outcome",
+    "phases",
+    "steps",
+    "distance",
+    "shortest",
+    "R",
+    "target",
+    "lemma1_violations",
+)
 
 
 def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
-    """The scenario of a rehearsal's result (what ``wsan trace verify`` checks against)."""
-    document = mission.deployment.to_json()
+    """The scenario of a rehearsal's result (what ``wsan trace verify`` checks against):
+    the mission's field, each node's level and frames from its program's report, the
+    controller's and the ADC's frames, on the wall clock (no delivery bound)."""
+    document = {"format": FORMAT, "provenance": provenance(), **mission.deployment.to_json()}
+    reports = summary["reports"]
+    by_node = {
+        int(node): entry
+        for name, report in reports.items()
+        if report.get("program") == "nodes"
+        for node, entry in report["nodes"].items()
+    }
     for node, level in zip(document["nodes"], summary["levels"], strict=True):
-        node["level"] = level
+        entry = by_node[node["id"]]
+        node.update(level=level, final_level=level, sent=entry["sent_by_type"])
+        node["broadcasts"] = sum(entry["sent_by_type"].get(name, 0) for name in ALGORITHM_1)
+        if "advertised" in entry:
+            node["advertised"] = entry["advertised"]
+    document["mode"] = {"runtime": "rehearsal", "hardened": False, "auth": False}
+    document["mode"].update(delay_ms=None, rehearsal=True)
+    document["attackers"] = []
+    document["faults"] = {"applied": [], "pending": []}
+    document["levels"] = {"levels_match_bfs": summary["levels_match_bfs"], "finished": True}
     params = mission.params
+    controller = controller_config(params, "threads", mission.seed)
     document["navigation"] = {
         "params": {
             **asdict(params),
             "step": params.step or params.rho,
             "ra": params.ra or 2.0 * mission.deployment.rc,
+            "beacon": "single" if params.single_beacon else "triplet",
+            "controller": controller_limits(controller),
         },
         "summary": {key: summary[key] for key in SCENARIO_SUMMARY},
         "path": summary["path"],
         "minima": summary["minima"],
         "triplets": summary["triplets"],
+        "ugv_sent": reports["ugv"]["frames_sent"],
+        "adc_frames": reports["plant"]["adc_sets"] * (params.listeners + 1),
     }
     return document
 

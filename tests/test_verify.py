@@ -1,0 +1,283 @@
+"""``wsan trace verify``: no false failure on a clean trace of any mode, and tampering
+caught: the attacks named in the issue one by one, then a seeded mutation score."""
+
+from __future__ import annotations
+
+import json
+import random
+import struct
+from pathlib import Path
+
+import pytest
+
+from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.tools.faults import parse_fault
+from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.navigate import NavigationParams, run_navigation
+from wsan_nav.tools.scenario import levels_scenario, navigation_scenario
+from wsan_nav.tools.security import parse_attack
+from wsan_nav.tools.trace.records import load
+from wsan_nav.tools.trace.verify import FAIL, WARN, verify
+from wsan_nav.ugv.plant.deployment import random_deployment
+
+_DB = load_database()
+ADC_TYPE = _DB.get_message_by_name("ADC_SAMPLE").frame_id & TYPE_MASK
+END_TYPE = _DB.get_message_by_name("SIM_TRACE_END").frame_id & TYPE_MASK
+SIM_EVENT_ID = _DB.get_message_by_name("SIM_EVENT").frame_id & 0x1FFFFFFF
+F, A = parse_fault, parse_attack
+
+MODES = {
+    "paper": {},
+    "paper, 4 listeners": {"params": NavigationParams(listeners=4)},
+    "paper, single beacon": {"params": NavigationParams(single_beacon=True)},
+    "paper, 10 % loss": {"faults": ChannelFaults(loss=0.1)},
+    "paper, jitter, duplicates, reordering": {
+        "faults": ChannelFaults(jitter_ms=20, duplicate=0.05, reorder=0.1)
+    },
+    "paper, B crashes": {"node_faults": [F("crash:B@step10")]},
+    "hardened, loss, crashes": {
+        "hardened": True,
+        "faults": ChannelFaults(loss=0.1),
+        "node_faults": [F("crash:B@step20"), F("crash:random5%@step20")],
+    },
+    "hardened, reboot and removal": {
+        "hardened": True,
+        "node_faults": [F("reboot:12@900ms"), F("remove:17@400ms")],
+    },
+    "auth": {"auth": True},
+    "hardened + auth, loss": {"hardened": True, "auth": True, "faults": ChannelFaults(loss=0.1)},
+    "sinkhole": {"attacks": [A("sinkhole@200,150")]},
+    "sinkhole, hardened": {"attacks": [A("sinkhole@200,150")], "hardened": True},
+    "sinkhole, auth": {"attacks": [A("sinkhole@200,150")], "auth": True},
+    "replay": {"attacks": [A("replay:5")]},
+    "replay of a dead node, hardened": {
+        "attacks": [A("replay:5")],
+        "hardened": True,
+        "node_faults": [F("crash:5@2000ms")],
+    },
+    "replay, hardened + auth": {"attacks": [A("replay:5")], "hardened": True, "auth": True},
+    "babble": {"attacks": [A("babble:5")]},
+    "babble, hardened": {"attacks": [A("babble:5")], "hardened": True},
+    "spoof": {"attacks": [A("spoof:5")]},
+    "spoof, hardened": {"attacks": [A("spoof:5")], "hardened": True},
+    "spoof, auth": {"attacks": [A("spoof:5")], "auth": True},
+    "threads runtime": {"runtime": "threads", "nodes": 40},
+    "levels only": {"levels_only": True},
+    "levels only, hardened, 20 % loss": {
+        "levels_only": True,
+        "hardened": True,
+        "faults": ChannelFaults(loss=0.2),
+    },
+    "levels only, a crash at 5 s": {"levels_only": True, "node_faults": [F("crash:17@5000ms")]},
+}
+
+
+def record_run(
+    tmp_path: Path, seed: int, nodes=100, levels_only=False, runtime="sched", params=None, **kw
+) -> tuple[Path, dict]:
+    """A run's trace and scenario, as ``--trace`` and ``--scenario-out`` write them."""
+    scale = (nodes / 100) ** 0.5
+    deployment = random_deployment(
+        nodes, 400 * scale, 300 * scale, density=10, seed=seed, resample=True
+    )
+    trace = tmp_path / f"run-{seed}.log"
+    if levels_only:
+        result = run_levels(
+            deployment, resolve_bus_config(), runtime, seed, trace_path=trace, **kw
+        )
+        scenario = levels_scenario(deployment, result)
+    else:
+        result = run_navigation(
+            deployment, resolve_bus_config(), runtime, seed, params, trace_path=trace, **kw
+        )
+        scenario = navigation_scenario(deployment, result)
+    return trace, json.loads(json.dumps(scenario))
+
+
+def failures(trace: Path, scenario: dict) -> list:
+    records, problems = load(trace)
+    return [c for c in verify(records, problems, scenario) if c.status == FAIL]
+
+
+def statuses(trace: Path, scenario: dict) -> dict[str, str]:
+    records, problems = load(trace)
+    return {c.name: c.status for c in verify(records, problems, scenario)}
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("seed", (1, 2))
+def test_a_clean_trace_of_every_mode_verifies(tmp_path, mode, seed):
+    trace, scenario = record_run(tmp_path, seed, **MODES[mode])
+    assert failures(trace, scenario) == []
+
+
+def test_facts_the_run_reported_are_warnings_not_passes(tmp_path):
+    trace, scenario = record_run(tmp_path, 1, **MODES["sinkhole"])
+    assert scenario["navigation"]["summary"]["outcome"] == "hijacked"
+    assert statuses(trace, scenario)["levels equal BFS"] == WARN
+
+
+@pytest.fixture(scope="module")
+def paper(tmp_path_factory) -> tuple[Path, dict]:
+    return record_run(tmp_path_factory.mktemp("paper"), 3)
+
+
+def _lines(trace: Path) -> list[str]:
+    return trace.read_text().splitlines()
+
+
+def _write(tmp_path: Path, lines: list[str], name: str = "tampered.log") -> Path:
+    """A tampered copy, its end-of-trace record's count made to agree (a careful
+    tamperer), so only the checks of meaning can catch it."""
+    end = [i for i, line in enumerate(lines) if _frame(line)[0] & TYPE_MASK == END_TYPE]
+    if end:
+        can_id, _ = _frame(lines[end[0]])
+        lines = [*lines[: end[0]], *lines[end[0] + 1 :]]
+        count = struct.pack("<I", len(lines)).hex().upper()
+        lines.append(f"{lines[-1].split(')')[0]}) sim {can_id:08X}#{count} R")
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _frame(line: str) -> tuple[int, bytes]:
+    can_id, _, data = line.split()[2].partition("#")
+    return int(can_id, 16), bytes.fromhex(data)
+
+
+def _with(line: str, can_id: int | None = None, data: bytes | None = None) -> str:
+    old_id, old_data = _frame(line)
+    stamp, channel, _, *rest = line.split()
+    can_id = old_id if can_id is None else can_id
+    data = old_data if data is None else data
+    return " ".join([stamp, channel, f"{can_id:08X}#{data.hex().upper()}", *rest])
+
+
+def _type_name(line: str) -> str:
+    return _DB.get_message_by_frame_id(_frame(line)[0] | 0x80000000).name
+
+
+def test_a_superseded_level_changed_is_caught(tmp_path, paper):
+    trace, scenario = paper
+    lines = _lines(trace)
+    senders: dict[int, list[int]] = {}
+    for index, line in enumerate(lines):
+        if _type_name(line) == "LEVEL":
+            senders.setdefault(_frame(line)[0] & SENDER_MASK, []).append(index)
+    node, indexes = next((n, i) for n, i in senders.items() if len(i) >= 2)
+    first = indexes[0]
+    level = int.from_bytes(_frame(lines[first])[1], "little")
+    lines[first] = _with(lines[first], data=(level + 1).to_bytes(2, "little"))
+    assert failures(_write(tmp_path, lines), scenario), f"node {node}'s first LEVEL"
+
+
+def test_a_forged_fault_cannot_explain_a_level(tmp_path, paper):
+    trace, scenario = paper
+    lines = _lines(trace)
+    # a node's last LEVEL raised, and a SIM_EVENT "crash" of its parent put before it
+    index = max(i for i, line in enumerate(lines) if _type_name(line) == "LEVEL")
+    sender = _frame(lines[index])[0] & SENDER_MASK
+    level = int.from_bytes(_frame(lines[index])[1], "little")
+    lines[index] = _with(lines[index], data=(level + 1).to_bytes(2, "little"))
+    stamp = lines[index].split()[0]
+    event = struct.pack("<BHH", 0, sender, 0).hex().upper()
+    lines.insert(index, f"{stamp} sim {SIM_EVENT_ID:08X}#{event} R")
+    failed = {c.name for c in failures(_write(tmp_path, lines), scenario)}
+    assert "faults as recorded" in failed
+
+
+def test_a_scenario_that_hides_a_success_is_caught(paper):
+    trace, scenario = paper
+    assert scenario["navigation"]["summary"]["reached"]
+    lied = json.loads(json.dumps(scenario))
+    lied["navigation"]["summary"].update(reached=False, outcome="stuck")
+    assert "outcome as reported" in {c.name for c in failures(trace, lied)}
+
+
+def test_frames_on_the_wrong_channel_and_time_jumps_are_caught(tmp_path, paper):
+    trace, scenario = paper
+    lines = _lines(trace)
+    index = next(i for i, line in enumerate(lines) if " net " in line)
+    moved = [*lines]
+    moved[index] = moved[index].replace(" net ", " ugv ", 1)
+    failed = {c.name for c in failures(_write(tmp_path, moved), scenario)}
+    assert "frames on their channels" in failed
+    jumped = [*lines]
+    jumped[index] = "(99999999.000000)" + jumped[index].split(")", 1)[1]
+    failed = {c.name for c in failures(_write(tmp_path, jumped, "jumped.log"), scenario)}
+    assert "time order" in failed
+
+
+def _mutate(lines: list[str], rng: random.Random, field_nodes: int) -> tuple[list[str], str]:
+    """One seeded single-frame tampering: a data byte changed, a frame deleted,
+    duplicated, or re-attributed to another sender (ADC samples and the end record
+    aside, timestamps untouched)."""
+    candidates = [
+        i
+        for i, line in enumerate(lines)
+        if _frame(line)[0] & TYPE_MASK not in (ADC_TYPE, END_TYPE)
+    ]
+    index = rng.choice(candidates)
+    line, kind = lines[index], rng.choice(("byte", "delete", "duplicate", "sender"))
+    can_id, data = _frame(line)
+    out = [*lines]
+    if kind == "byte" and data:
+        position = rng.randrange(len(data))
+        value = rng.choice([v for v in range(256) if v != data[position]])
+        out[index] = _with(line, data=data[:position] + bytes([value]) + data[position + 1 :])
+    elif kind == "delete" or kind == "byte":
+        del out[index]
+        kind = "delete"
+    elif kind == "duplicate":
+        out.insert(index, line)
+    else:
+        sender = can_id & SENDER_MASK
+        others = [n for n in [*range(field_nodes), UGV_ID] if n != sender]
+        out[index] = _with(line, can_id=(can_id & ~SENDER_MASK) | rng.choice(others))
+    return out, f"{kind} at line {index + 1} ({_type_name(line)})"
+
+
+def mutation_score(trace: Path, scenario: dict, tmp_path: Path, count: int, seed: int = 0):
+    """Caught tamperings / all, and the ones that escaped."""
+    rng, lines, escaped = random.Random(seed), _lines(trace), []
+    for _ in range(count):
+        tampered, what = _mutate(lines, rng, len(scenario["nodes"]))
+        if not failures(_write(tmp_path, tampered), scenario):
+            escaped.append(what)
+    return (count - len(escaped)) / count, escaped
+
+
+def test_at_least_95_percent_of_single_frame_tamperings_are_caught(tmp_path, paper):
+    trace, scenario = paper
+    score, escaped = mutation_score(trace, scenario, tmp_path, count=120)
+    print(f"verify mutation score: {score:.1%} of 120 caught; escaped: {escaped}")
+    assert score >= 0.95, escaped
+
+
+def test_a_reply_from_out_of_range_is_caught(tmp_path, paper):
+    trace, scenario = paper
+    start = scenario["navigation"]["path"][0]
+    far = max(
+        scenario["nodes"], key=lambda n: (n["x"] - start[0]) ** 2 + (n["y"] - start[1]) ** 2
+    )["id"]
+    lines = _lines(trace)
+    index = next(i for i, line in enumerate(lines) if _type_name(line) == "UGV_REQUEST")
+    reply_id = _DB.get_message_by_name("LEVEL_REPLY").frame_id & 0x1FFFFFFF | far
+    reply = bytes([0xFE, 0x7F, 0x00, 0x09, 0x00, 0x00])  # to the UGV, phase 0, level 9
+    lines.insert(index + 1, f"{lines[index].split()[0]} net {reply_id:08X}#{reply.hex()} R")
+    failed = {c.name for c in failures(_write(tmp_path, lines), scenario)}
+    assert "replies: from within r_c, the replier's own level" in failed
+
+
+def test_a_moved_node_and_a_swapped_triplet_are_caught(paper):
+    trace, scenario = paper
+    moved = json.loads(json.dumps(scenario))
+    node = moved["navigation"]["triplets"][0]["B"]
+    moved["nodes"][node]["x"] += 5 * moved["rc"]
+    assert failures(trace, moved)
+    swapped = json.loads(json.dumps(scenario))
+    first = swapped["navigation"]["triplets"][0]
+    first["A"], first["C"] = first["C"], first["A"]
+    assert "scenario triplets equal the trace's" in {c.name for c in failures(trace, swapped)}

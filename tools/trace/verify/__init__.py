@@ -1,0 +1,100 @@
+"""Check a run from its trace and scenario alone, independently of the live run.
+
+Every check recomputes from the trace's frames and the scenario's geometry: levels by
+breadth-first search on the unit-disk graph of the positions, ranges by distance, the
+UGV's pose from the recorded path replayed against the ``MOVE_CMD`` frames, the
+outcome from the UGV's own frames. A check ``FAIL``s when the trace and the scenario
+disagree (a tampered, cut or mixed-up file) or the protocol broke a promise it makes in
+the run's mode; it ``WARN``s for true facts the run itself reported (a Lemma 1
+violation; levels a lossy channel left unlike BFS).
+"""
+
+from __future__ import annotations
+
+import math
+
+from wsan_nav.bus.trace import TraceProblem
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.trace.records import Record
+from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check
+from wsan_nav.tools.trace.verify.events import Event, events
+from wsan_nav.tools.trace.verify.model import Scenario, ScenarioError, load_scenario
+from wsan_nav.tools.trace.verify.timeline import Advertised, Faults, fault_events
+
+__all__ = ["FAIL", "PASS", "WARN", "Check", "ScenarioError", "verify"]
+
+
+def verify(records: list[Record], problems: list[TraceProblem], document: object) -> list[Check]:
+    """Every check, in a fixed order."""
+    try:
+        scenario = load_scenario(document)
+    except ScenarioError as error:
+        return [Check("scenario", FAIL, str(error))]
+    try:
+        return _checks(records, problems, scenario)
+    except (KeyError, TypeError, ValueError, IndexError) as error:
+        detail = f"incomplete or inconsistent scenario ({type(error).__name__}: {error})"
+        return [Check("scenario", FAIL, detail)]
+
+
+def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scenario):
+    network = events(records, scenario)
+    node_faults = Faults(fault_events(records))
+    advertised = Advertised(network, node_faults)
+    checks = [
+        integrity.readable(records, problems, scenario),
+        integrity.canonical(records, Codec()),
+        integrity.channels(records),
+        integrity.time_order(records, scenario),
+        integrity.accounted(records, scenario),
+        faults.recorded(node_faults, scenario),
+        faults.silent_when_down(network, node_faults, scenario),
+    ]
+    checks += _levels(network, advertised, node_faults, scenario)
+    if scenario.navigation is not None:
+        checks += _navigation(records, network, advertised, node_faults, scenario)
+    elif any(event.sender == UGV_ID for event in network):
+        checks.append(Check("navigation", FAIL, "UGV frames in the trace, none in the scenario"))
+    return checks
+
+
+def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, scenario):
+    stage = next((e.line for e in network if e.name == "UGV_REQUEST"), math.inf)
+    derived, as_claimed = levels.stage_levels(advertised, scenario, stage)
+    claimed = [row.get("level", derived[i]) for i, row in enumerate(scenario.nodes)]
+    finished = bool(scenario.document.get("levels", {}).get("finished", True))
+    return [
+        levels.justified(network, scenario),
+        levels.falling(advertised, scenario, node_faults),
+        levels.responsive(network, advertised, scenario, node_faults),
+        as_claimed,
+        levels.last_advertised(advertised, scenario),
+        levels.against_bfs(claimed, scenario, node_faults.down_at(stage), finished),
+    ]
+
+
+def _navigation(records, network, advertised, node_faults, scenario) -> list[Check]:
+    section = scenario.navigation
+    path = [tuple(map(float, point)) for point in section["path"]]
+    nav = navigation.Navigation(
+        scenario=scenario,
+        records=records,
+        events=network,
+        advertised=advertised,
+        faults=node_faults,
+        pose=navigation.Pose(records, path),
+        params=section["params"],
+        summary=section["summary"],
+        triplets=section["triplets"],
+    )
+    navigation.rebuild(nav)
+    return [
+        navigation.path_follows_moves(nav),
+        *navigation.rule_checks(nav),
+        navigation.triplets_as_reported(nav),
+        navigation.lemma1(nav),
+        navigation.metrics(nav),
+        outcome.outcome(nav),
+    ]

@@ -1,0 +1,38 @@
+"""A check's verdict, and how long listings are shortened."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PASS, FAIL, WARN = "PASS", "FAIL", "WARN"
+
+
+@dataclass(frozen=True)
+class Check:
+    """One verified property.
+
+    ``PASS``: it holds. ``FAIL``: the trace and the scenario disagree, or the protocol
+    broke a promise it makes in this mode. ``WARN``: a true but unwelcome fact that the
+    run itself reported (a Lemma 1 violation, levels a lossy channel left unlike BFS);
+    it does not fail verification.
+    """
+
+    name: str
+    status: str
+    detail: str
+
+    @property
+    def passed(self) -> bool:
+        """Not a failure (a warning passes)."""
+        return self.status != FAIL
+
+
+def check(name: str, faults: list[str], ok_text: str) -> Check:
+    """PASS with ``ok_text`` when ``faults`` is empty, else FAIL listing them."""
+    return Check(name, FAIL if faults else PASS, listing(faults) if faults else ok_text)
+
+
+def listing(items: list[str], shown: int = 3) -> str:
+    """The first few items, and how many more there are."""
+    more = f" (+{len(items) - shown} more)" if len(items) > shown else ""
+    return "; ".join(items[:shown]) + more

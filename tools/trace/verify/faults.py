@@ -1,0 +1,60 @@
+"""Node faults: the trace's ``SIM_EVENT`` frames are exactly the scenario's applied
+faults, and a node that is down sends nothing."""
+
+from __future__ import annotations
+
+from wsan_nav.tools.trace.verify.checks import PASS, WARN, Check, check
+from wsan_nav.tools.trace.verify.events import Event
+from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.timeline import Faults
+
+_TOLERANCE_MS = 0.5
+
+
+def recorded(faults: Faults, scenario: Scenario) -> Check:
+    """Every fault the scenario says was applied is in the trace, when and where it says,
+    and no other: a forged or deleted ``SIM_EVENT`` cannot explain a level."""
+    trace = faults.events
+    listed = scenario.faults_applied
+    bad = []
+    for index in range(max(len(trace), len(listed))):
+        event = trace[index] if index < len(trace) else None
+        entry = listed[index] if index < len(listed) else None
+        if event is None:
+            bad.append(f"{entry['kind']} of node {entry['node']}: in the scenario, not the trace")
+        elif entry is None:
+            bad.append(f"line {event.line}: {event.kind} of node {event.node}: not in the scenario")
+        elif (
+            (event.kind, event.node, event.step) != (entry["kind"], entry["node"], _step(entry))
+            or abs(event.ms - float(entry["at_ms"])) > _TOLERANCE_MS
+        ):
+            bad.append(f"line {event.line}: {event.kind} of {event.node}, scenario {entry}")
+    if bad:
+        return check("faults as recorded", bad, "")
+    if scenario.faults_pending:
+        return Check(
+            "faults as recorded",
+            WARN,
+            f"{len(trace)} applied; {len(scenario.faults_pending)} planned never happened",
+        )
+    return Check("faults as recorded", PASS, f"{len(trace)} faults, each in the scenario")
+
+
+def _step(entry: dict) -> int:
+    return min(int(entry["at_step"]), 0xFFFF)
+
+
+def silent_when_down(events: list[Event], faults: Faults, scenario: Scenario) -> Check:
+    """A crashed or removed node sends nothing until it reboots (frames under its id
+    from an attacker that claims it are not its own)."""
+    impersonated = scenario.impersonated()
+    down: set[int] = set()
+    pending = list(faults.events)
+    bad = []
+    for event in events:
+        while pending and pending[0].line < event.line:
+            fault = pending.pop(0)
+            (down.discard if fault.kind == "reboot" else down.add)(fault.node)
+        if event.sender in down and event.sender not in impersonated:
+            bad.append(f"line {event.line}: {event.name} from node {event.sender}, which is down")
+    return check("failed nodes silent", bad, f"{len(faults.touched)} nodes failed")

@@ -1,0 +1,130 @@
+"""Is the trace what the recorder wrote? Readable, canonical, on the right channels,
+in time order, and every frame accounted for by the device that sent it."""
+
+from __future__ import annotations
+
+import re
+from collections import Counter
+
+from wsan_nav.bus.trace import INTERNAL, NETWORK, SIMULATION, TraceProblem
+from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
+from wsan_nav.firmware.attacks import MALFORMED
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
+from wsan_nav.tools.trace.verify.model import Scenario
+
+_WRONG_LENGTH = re.compile(r"^wrong_length: (\w+) has ")
+_TOLERANCE_MS = 0.5  # timestamps are written with microseconds; clocks tick in ms
+
+
+def readable(records: list[Record], problems: list[TraceProblem], scenario: Scenario) -> Check:
+    """Every line is a classic CAN frame of the DBC, and the trace is complete; the
+    only frames allowed not to decode are a spoofer's malformed ones, as many as it
+    says it sent."""
+    malformed = sum(
+        by_name.get(MALFORMED, 0) for a in scenario.attackers for by_name in a.sent.values()
+    )
+    explained = [p for p in problems if _WRONG_LENGTH.match(p.message)] if malformed else []
+    other = [p for p in problems if p not in explained]
+    faults = [f"line {p.line}: {p.message}" for p in other]
+    if malformed and len(explained) != malformed:
+        faults.append(f"{len(explained)} malformed frames, the spoofer sent {malformed}")
+    if not records:
+        faults.append("no frames")
+    extra = f", {malformed} malformed frames from the spoofer" if malformed else ""
+    return check("trace readable", faults, f"{len(records)} frames decode with the DBC{extra}")
+
+
+def canonical(records: list[Record], codec: Codec) -> Check:
+    """Each frame's bytes are exactly what encoding its signals gives (unused bits zero)."""
+    faults = []
+    for record in records:
+        again = codec.encode(record.name, record.sender, **record.signals)
+        if again.data != record.frame.data:
+            faults.append(f"line {record.line}: {record.name} {record.frame.data.hex()}")
+    return check("frames as the DBC encodes them", faults, "every frame re-encodes to its bytes")
+
+
+def channels(records: list[Record]) -> Check:
+    """Network, UGV-internal and simulation frames each on their own channel."""
+    faults = []
+    for record in records:
+        expected = _channel_of(record)
+        if record.channel != expected:
+            faults.append(f"line {record.line}: {record.name} on {record.channel}")
+    return check("frames on their channels", faults, "net, ugv and sim frames where they belong")
+
+
+def _channel_of(record: Record) -> str:
+    if record.name in INTERNAL_NAMES:
+        return INTERNAL
+    if record.name.startswith("SIM_"):
+        return SIMULATION
+    return NETWORK
+
+
+def time_order(records: list[Record], scenario: Scenario) -> Check:
+    """Timestamps never go back, and none lies beyond the end of the run."""
+    faults, last = [], 0.0
+    end = scenario.end_ms
+    for record in records:
+        ms = record.timestamp * 1000.0
+        if ms < last - _TOLERANCE_MS or ms < -_TOLERANCE_MS:
+            faults.append(f"line {record.line}: {record.timestamp:.6f} s goes back")
+        elif end is not None and scenario.mode.delay_ms and ms > end + _TOLERANCE_MS:
+            faults.append(f"line {record.line}: {record.timestamp:.6f} s after the end ({end} ms)")
+        last = max(last, ms)
+    return check("time order", faults, "timestamps monotone, within the run")
+
+
+def accounted(records: list[Record], scenario: Scenario) -> Check:
+    """Frames per (sender, message) equal what each device says it sent: every node,
+    every attacker (under the ids it claims), the controller and the ADC (simulation
+    frames are checked against the faults and the plant instead).
+
+    A frame deleted, duplicated or moved to another sender breaks this."""
+    expected = expected_frames(scenario)
+    if expected is None:
+        return Check("frames accounted for", WARN, "not checked: the scenario lists no frames")
+    devices = [r for r in records if r.channel != SIMULATION]
+    found = Counter((r.sender, r.name) for r in devices if r.name != "ADC_SAMPLE")
+    adc = sum(1 for r in devices if r.name == "ADC_SAMPLE")
+    if adc or (ADC_ID, "ADC_SAMPLE") in expected:
+        found[(ADC_ID, "ADC_SAMPLE")] = adc
+    faults = [
+        f"{_who(sender)} {name}: trace {found.get((sender, name), 0)}, scenario {count}"
+        for (sender, name), count in sorted((expected | found).items())
+        if found.get((sender, name), 0) != expected.get((sender, name), 0)
+    ]
+    total = sum(found.values())
+    return Check(
+        "frames accounted for",
+        FAIL if faults else PASS,
+        listing(faults) if faults else f"{total} frames, each from a device that says it sent it",
+    )
+
+
+def _who(sender: int) -> str:
+    return "UGV" if sender == UGV_ID else f"sender {sender}"
+
+
+def expected_frames(scenario: Scenario) -> Counter | None:
+    """(sender, message) -> frames, from the scenario's own counts (None if it has none)."""
+    if not all("sent" in node for node in scenario.nodes):
+        return None
+    expected: Counter = Counter()
+    for node in scenario.nodes:
+        for name, count in node["sent"].items():
+            expected[(int(node["id"]), name)] += int(count)
+    for attacker in scenario.attackers:
+        for sender, by_name in attacker.sent.items():
+            for name, count in by_name.items():
+                if name != MALFORMED:
+                    expected[(sender, name)] += count
+    navigation = scenario.navigation
+    if navigation is not None:
+        for name, count in navigation.get("ugv_sent", {}).items():
+            expected[(CONTROLLER_ID if name in INTERNAL_NAMES else UGV_ID, name)] += int(count)
+        expected[(ADC_ID, "ADC_SAMPLE")] = int(navigation.get("adc_frames", 0))
+    return +expected

@@ -1,0 +1,182 @@
+"""Algorithm 1 from the trace: every level a node advertised is explained by what it
+could hear, and the levels the run claims are the ones its frames carried."""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
+from wsan_nav.tools.trace.verify.events import Event
+from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
+
+_TOLERANCE_MS = 0.5
+
+
+def delivery_window(scenario: Scenario) -> tuple[float, float] | None:
+    """(soonest, latest) ms between a frame and the answers it causes, when the run's
+    clock is the scheduler's (None on the wall clock: no bound)."""
+    delay = scenario.mode.delay_ms
+    if delay is None:
+        return None
+    return delay[0] - _TOLERANCE_MS, delay[1] + scenario.mode.late_ms + _TOLERANCE_MS
+
+
+def justified(events: list[Event], scenario: Scenario) -> Check:
+    """Each level a node advertised came after a neighbour's advertised level one lower
+    (heard within the delivery window where it is known); level 0 only from a target."""
+    geometry = scenario.geometry
+    window = delivery_window(scenario) if not scenario.mode.hardened else None
+    heard: dict[tuple[int, int], list[float]] = defaultdict(list)  # (level, sender) -> ms
+    faults = []
+    for event in events:
+        if event.name != "LEVEL" or not event.accepted:
+            continue
+        sender, level = event.sender, event.signals["Level"]
+        if not event.hostile and sender < scenario.field_nodes:
+            if level == 0:
+                ok = sender in geometry.targets
+            else:
+                ok = any(
+                    _heard_in(heard.get((level - 1, other), ()), event.ms, window)
+                    for other in geometry.adjacency[sender]
+                )
+            if not ok:
+                faults.append(f"line {event.line}: node {sender} advertised {level}")
+        heard[(level, sender)].append(event.ms)
+    bound = "" if window is None else f", within {window[1]:.0f} ms"
+    return check(
+        "level frames explained",
+        faults,
+        f"every LEVEL l followed a neighbour's LEVEL l-1{bound} (or came from a target)",
+    )
+
+
+def _heard_in(times, now: float, window: tuple[float, float] | None) -> bool:
+    if window is None:
+        return bool(times)
+    return any(window[0] <= now - ms <= window[1] for ms in reversed(times))
+
+
+def falling(advertised: Advertised, scenario: Scenario, faults: Faults) -> Check:
+    """The paper's nodes advertise only when their level falls (per firmware image)."""
+    if scenario.mode.hardened:
+        return Check("levels only fall", PASS, "not the rule in hardened mode (soft state)")
+    bad = []
+    for node in range(scenario.field_nodes):
+        reboots = faults.images_of(node)
+        previous = None
+        for line, level in advertised.sequence(node):
+            if reboots and reboots[0] < line:
+                reboots.pop(0)
+                previous = None
+            if previous is not None and level >= previous:
+                bad.append(f"line {line}: node {node} {previous} -> {level}")
+            previous = level
+    return check("levels only fall", bad, "each node's advertised levels strictly decrease")
+
+
+def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, faults: Faults):
+    """On a perfect channel every neighbour hears each level within the delivery
+    window: by then it must have advertised at most that level + 1."""
+    window = delivery_window(scenario)
+    if not scenario.mode.strict or window is None:
+        return Check("levels heard in time", PASS, "not checked: no perfect channel in this mode")
+    geometry, bad = scenario.geometry, []
+    for event in events:
+        if event.name != "LEVEL" or not event.accepted:
+            continue
+        due, level = event.ms + window[1], event.signals["Level"] + 1
+        for node in geometry.adjacency[event.sender]:
+            if node >= scenario.field_nodes or node in geometry.targets or node in faults.touched:
+                continue
+            had = advertised.by_time(node, due)
+            if had is None or had > level:
+                bad.append(f"line {event.line}: node {node} still at {had} by {due:.0f} ms")
+    return check(
+        "levels heard in time",
+        bad,
+        f"every neighbour took up each level within {window[1]:.0f} ms",
+    )
+
+
+def stage_levels(
+    advertised: Advertised, scenario: Scenario, stage_line: float
+) -> tuple[list[int | None], Check]:
+    """The levels the trace shows at the end of Algorithm 1 (before the UGV's first
+    request), and whether they are those the scenario gives each node."""
+    derived = [advertised.at(node, stage_line) for node in range(scenario.field_nodes)]
+    bad = []
+    for node, row in enumerate(scenario.nodes):
+        if "level" not in row:
+            continue
+        claimed = row["level"]
+        # soft state: a node may lose its level without saying so
+        if claimed is None and scenario.mode.hardened:
+            continue
+        if derived[node] != claimed:
+            bad.append(f"node {node}: scenario {claimed}, trace {derived[node]}")
+    return derived, check(
+        "levels as the scenario says", bad, "each node's level at the end of Algorithm 1"
+    )
+
+
+def last_advertised(advertised: Advertised, scenario: Scenario) -> Check:
+    """The last level each node advertised is the one the scenario records."""
+    rows = [row for row in scenario.nodes if "advertised" in row]
+    if not rows:
+        return Check("last advertised levels", WARN, "not checked: the scenario lacks them")
+    bad = [
+        f"node {row['id']}: scenario {row['advertised']}, trace {advertised.last(row['id'])}"
+        for row in rows
+        if advertised.last(row["id"]) != row["advertised"]
+    ]
+    return check("last advertised levels", bad, f"{len(rows)} nodes")
+
+
+def against_bfs(
+    levels: list[int | None], scenario: Scenario, down: set[int], finished: bool
+) -> Check:
+    """The levels against BFS on the surviving graph (from the positions), as the run claims;
+    a mismatch fails where the protocol promises BFS in this mode, else it is reported."""
+    geometry = scenario.geometry
+    field = range(scenario.field_nodes)
+    attackers = set(range(scenario.field_nodes, geometry.devices))
+    reference = geometry.bfs(geometry.targets, gone=set(down) | attackers)
+    wrong = [n for n in field if n not in down and levels[n] != reference.get(n)]
+    claim = scenario.document.get("levels", {})
+    inconsistent = []
+    if "mismatches" in claim and claim["mismatches"] != len(wrong):
+        inconsistent.append(
+            f"{len(wrong)} nodes differ from BFS, the run says {claim['mismatches']}"
+        )
+    if "levels_match_bfs" in claim and claim["levels_match_bfs"] != (finished and not wrong):
+        inconsistent.append(f"the run says levels_match_bfs {claim['levels_match_bfs']}")
+    shown = [f"node {n}: {levels[n]}, BFS {reference.get(n)}" for n in wrong]
+    if inconsistent:
+        return Check("levels equal BFS", FAIL, listing(inconsistent + shown))
+    if not wrong:
+        return Check("levels equal BFS", PASS, f"{len(field) - len(down)} nodes checked")
+    why = no_promise(scenario, finished)
+    if why is None:
+        return Check("levels equal BFS", FAIL, "promised in this mode: " + listing(shown))
+    detail = f"{len(wrong)} differ, as reported ({why}): {listing(shown)}"
+    return Check("levels equal BFS", WARN, detail)
+
+
+def no_promise(scenario: Scenario, finished: bool) -> str | None:
+    """Why this mode does not promise levels equal to BFS (None: it does)."""
+    mode = scenario.mode
+    if not finished:
+        return "the run ended before the levels settled"
+    kinds = {attacker.kind for attacker in scenario.attackers}
+    forged = kinds & {"sinkhole", "spoof"}
+    if forged and not mode.auth:
+        return f"{', '.join(sorted(forged))} without authentication"
+    if "replay" in kinds and mode.node_faults and not mode.auth:
+        return "a replayed dead node"
+    if not mode.hardened and mode.lossy:
+        return "the paper's protocol on a lossy channel"
+    if not mode.hardened and mode.node_faults:
+        return "the paper's protocol with failed nodes"
+    return None

@@ -1,0 +1,259 @@
+"""What a scenario file tells the verifier: geometry, mode, attackers, faults, claims.
+
+Everything here comes from the scenario; nothing from the code that made the run.
+Geometry is recomputed from the node positions (the unit-disk graph by brute force),
+never read from the run.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from wsan_nav.dbc import load_database
+
+ATTACK_KINDS = ("sinkhole", "replay", "babble", "spoof")
+#: SIM_EVENT's Event codes, from the DBC's value table: 0 -> "crash", ...
+EVENTS = {
+    int(code): str(name).lower()
+    for code, name in load_database()
+    .get_message_by_name("SIM_EVENT")
+    .get_signal_by_name("Event")
+    .choices.items()
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used."""
+
+
+@dataclass
+class Geometry:
+    """Where every device is (the field's nodes, then attackers' own nodes) and r_c."""
+
+    positions: np.ndarray
+    rc: float
+    field_nodes: int
+    targets: frozenset[int]
+    adjacency: list[frozenset[int]] = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.adjacency = _adjacency(self.positions, self.rc)
+
+    @property
+    def devices(self) -> int:
+        """Field nodes plus attackers' nodes."""
+        return len(self.positions)
+
+    def near(self, node: int, point) -> bool:
+        """Within r_c of ``point`` (a known device only)."""
+        return 0 <= node < self.devices and _close(self.positions[node], point, self.rc)
+
+    def neighbours(self, a: int, b: int) -> bool:
+        """Within r_c of each other (both known devices)."""
+        return 0 <= a < self.devices and b in self.adjacency[a]
+
+    def in_range(self, point, alive) -> list[int]:
+        """Field nodes within r_c of ``point`` for which ``alive(node)`` holds."""
+        distance = np.linalg.norm(self.positions[: self.field_nodes] - np.asarray(point), axis=1)
+        limit = self.rc * (1 + 1e-9)
+        return [int(node) for node in np.flatnonzero(distance <= limit) if alive(int(node))]
+
+    def bfs(self, targets, gone=frozenset()) -> dict[int, int]:
+        """Hop distances to the nearest of ``targets`` on the graph without ``gone``."""
+        levels = {t: 0 for t in targets if t not in gone}
+        queue = deque(levels)
+        while queue:
+            node = queue.popleft()
+            for other in self.adjacency[node]:
+                if other not in levels and other not in gone:
+                    levels[other] = levels[node] + 1
+                    queue.append(other)
+        return levels
+
+
+def _close(p, q, rc: float) -> bool:
+    return math.dist(p, q) <= rc * (1 + 1e-9)
+
+
+def _adjacency(positions: np.ndarray, rc: float) -> list[frozenset[int]]:
+    """Every pair within r_c, by brute force in blocks (no grid, no project code)."""
+    n = len(positions)
+    adjacency: list[set[int]] = [set() for _ in range(n)]
+    limit = rc * (1 + 1e-9)
+    for start in range(0, n, 512):
+        block = positions[start : start + 512]
+        distance = np.linalg.norm(block[:, None, :] - positions[None, :, :], axis=2)
+        for row, column in zip(*np.nonzero(distance <= limit), strict=True):
+            if start + int(row) != int(column):
+                adjacency[start + int(row)].add(int(column))
+    return [frozenset(nodes) for nodes in adjacency]
+
+
+@dataclass(frozen=True)
+class Attacker:
+    """One attacker of the run: its kind, its node (sinkhole) or victim, what it sent
+    (claimed sender -> message name -> frames)."""
+
+    kind: str
+    node: int | None
+    victim: int | None
+    sent: dict[int, dict[str, int]]
+
+
+@dataclass(frozen=True)
+class Mode:
+    """How the run was made, as far as the checks depend on it."""
+
+    hardened: bool
+    auth: bool
+    delay_ms: tuple[int, int] | None  # the scheduler's delivery delays; None: wall clock
+    lossy: bool  # frames may be lost (loss or bursts)
+    late_ms: int  # the most a delivery may be late beyond delay_ms (jitter, reorder, dup)
+    node_faults: bool
+    rehearsal: bool
+
+    @property
+    def strict(self) -> bool:
+        """The paper's protocol on a perfect channel, on the emulated clock: where every
+        frame is heard within a known delay and nothing but the protocol changes a level."""
+        return not (self.hardened or self.lossy or self.node_faults) and self.delay_ms is not None
+
+
+@dataclass
+class Scenario:
+    """The scenario file, checked and typed."""
+
+    document: dict
+    geometry: Geometry
+    mode: Mode
+    attackers: list[Attacker]
+    faults_applied: list[dict]
+    faults_pending: list[dict]
+    seed: int | None
+    nodes: list[dict]
+    navigation: dict | None
+    end_ms: int | None
+
+    @property
+    def field_nodes(self) -> int:
+        return self.geometry.field_nodes
+
+    def fake_targets(self) -> frozenset[int]:
+        """Attackers' nodes whose level-0 frames the field accepts (no authentication)."""
+        if self.mode.auth:
+            return frozenset()
+        return frozenset(a.node for a in self.attackers if a.kind == "sinkhole")
+
+    def impersonated(self) -> frozenset[int]:
+        """Field ids some attacker sends under (a replay, babble or spoof victim; every id
+        a spoofer used)."""
+        return frozenset(
+            sender
+            for attacker in self.attackers
+            for sender in attacker.sent
+            if sender < self.field_nodes
+        )
+
+
+def load_scenario(document: object) -> Scenario:
+    """Check and type a scenario document (``ScenarioError`` saying what is wrong)."""
+    if not isinstance(document, dict):
+        raise ScenarioError("not a scenario (not a JSON object)")
+    try:
+        nodes = sorted(document["nodes"], key=lambda node: _int(node["id"], "node id"))
+        ids = [_int(node["id"], "node id") for node in nodes]
+        if ids != list(range(len(nodes))) or not nodes:
+            raise ScenarioError("node ids must be 0..n-1")
+        rc = float(document["rc"])
+        if not (math.isfinite(rc) and rc > 0):
+            raise ScenarioError(f"r_c must be a positive number, got {rc}")
+        attackers = [_attacker(row, len(nodes)) for row in document.get("attackers", [])]
+        own = sorted((a.node, a) for a in attackers if a.node is not None)
+        if [node for node, _ in own] != list(range(len(nodes), len(nodes) + len(own))):
+            raise ScenarioError("attackers' node ids must follow the field's")
+        points = [[float(n["x"]), float(n["y"])] for n in nodes]
+        positions = np.array(points + [_where(document, a.node) for _, a in own])
+        if not np.isfinite(positions).all():
+            raise ScenarioError("positions must be finite numbers")
+        targets = frozenset(int(n["id"]) for n in nodes if n.get("target") is True)
+        geometry = Geometry(positions.reshape(-1, 2), rc, len(nodes), targets)
+        faults = document.get("faults") or {}
+        navigation = document.get("navigation")
+        if navigation is not None and not isinstance(navigation, dict):
+            raise ScenarioError("navigation must be an object")
+        return Scenario(
+            document=document,
+            geometry=geometry,
+            mode=_mode(document, faults),
+            attackers=attackers,
+            faults_applied=list(faults.get("applied", [])),
+            faults_pending=list(faults.get("pending", [])),
+            seed=document.get("seed"),
+            nodes=nodes,
+            navigation=navigation,
+            end_ms=document.get("end_ms"),
+        )
+    except ScenarioError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as error:
+        raise ScenarioError(f"not a scenario ({type(error).__name__}: {error})") from None
+
+
+def _int(value: object, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ScenarioError(f"{what} must be an integer, got {value!r}")
+    return value
+
+
+def _where(document: dict, node: int) -> list[float]:
+    for row in document.get("attackers", []):
+        if row.get("id") == node:
+            return [float(row["x"]), float(row["y"])]
+    raise ScenarioError(f"attacker node {node} has no position")
+
+
+def _attacker(row: dict, field_nodes: int) -> Attacker:
+    kind = row["kind"]
+    if kind not in ATTACK_KINDS:
+        raise ScenarioError(f"unknown attack kind {kind!r}")
+    node = row.get("id")
+    victim = row.get("victim")
+    if (node is None) == (victim is None):
+        raise ScenarioError(f"a {kind} attacker needs exactly one of id and victim")
+    if node is not None:
+        _int(node, "attacker id")
+    if victim is not None and not 0 <= _int(victim, "victim") < field_nodes:
+        raise ScenarioError(f"victim {victim} is not a node")
+    sent = {
+        int(sender): {str(name): _int(count, "frame count") for name, count in by_name.items()}
+        for sender, by_name in row.get("sent", {}).items()
+    }
+    return Attacker(kind, node, victim, sent)
+
+
+def _mode(document: dict, faults: dict) -> Mode:
+    mode = document.get("mode") or {}
+    channel = faults.get("channel") or {}
+    delay = mode.get("delay_ms")
+    late = int(channel.get("jitter_ms", 0))
+    if channel.get("reorder", 0):
+        late += int(channel.get("reorder_ms", 0))
+    if channel.get("duplicate", 0):
+        late += 5  # a duplicate follows its original by 1..5 ms
+    applied = faults.get("applied") or []
+    unknown = [event for event in applied if event.get("kind") not in EVENTS.values()]
+    if unknown:
+        raise ScenarioError(f"unknown fault kind in {unknown[0]}")
+    return Mode(
+        hardened=bool(mode.get("hardened", False)),
+        auth=bool(mode.get("auth", False)),
+        delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
+        lossy=bool(channel.get("loss", 0) or channel.get("burst_enter", 0)),
+        late_ms=late,
+        node_faults=bool(applied or faults.get("pending")),
+        rehearsal=bool(mode.get("rehearsal", False)),
+    )

@@ -1,0 +1,492 @@
+"""Algorithm 2 from the trace: each phase rebuilt from the frames (request, replies, B,
+B's query, the triplet, the moves, the end), checked against geometry and the rules of
+the protocol, and the mission's outcome derived from the UGV's own frames."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL, load_database
+from wsan_nav.tools.trace.records import Record
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
+from wsan_nav.tools.trace.verify.events import Event
+from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
+
+_TOLERANCE = 1e-6
+
+
+def _choices(message: str, signal: str) -> dict[str, int]:
+    """A signal's value table from the DBC, name -> code."""
+    table = load_database().get_message_by_name(message).get_signal_by_name(signal).choices
+    return {str(name): int(code) for code, name in table.items()}
+
+
+F1, F3 = _choices("NB_ACTUATE", "Frequency")["F1"], _choices("NB_ACTUATE", "Frequency")["F3"]
+RECOVERY = _choices("UGV_OFF", "Reason")["RECOVERY"]
+
+
+class Pose:
+    """The UGV's true position at any trace line: the path index is the number of
+    ``MOVE_CMD`` frames before it (the controller waits for each move to be made)."""
+
+    def __init__(self, records: list[Record], path: list[tuple[float, float]]) -> None:
+        self.path = path
+        self._moves: dict[int, int] = {}
+        moves = 0
+        for record in records:
+            self._moves[record.line] = moves
+            moves += record.name == "MOVE_CMD"
+
+    def at(self, line: int) -> tuple[float, float] | None:
+        index = self._moves.get(line, 0)
+        return self.path[index] if index < len(self.path) else None
+
+
+@dataclass
+class Round:
+    """One round of B's: its query, the neighbours' replies, the actuations, its NB_IDS
+    (the paper's B starts a new round at every UGV_NB_ON it hears)."""
+
+    queries: list[Event] = field(default_factory=list)
+    nb_replies: dict[int, Event] = field(default_factory=dict)
+    actuated: dict[int, set[int]] = field(default_factory=dict)  # node -> frequencies
+    ids: list[Event] = field(default_factory=list)
+
+    @property
+    def announced(self) -> tuple[int, int, int] | None:
+        """(A, B, C) as the round's first NB_IDS names them (ids as on the wire)."""
+        if not self.ids:
+            return None
+        signals = self.ids[0].signals
+        return signals["NodeA"], self.ids[0].sender, signals["NodeC"]
+
+
+@dataclass
+class Phase:
+    """One phase of Algorithm 2 as the trace shows it."""
+
+    number: int  # the Phase signal (mod 256)
+    requests: list[Event] = field(default_factory=list)
+    replies: dict[int, Event] = field(default_factory=dict)  # of the latest request
+    b: int | None = None
+    nb_on: list[Event] = field(default_factory=list)
+    rounds: list[Round] = field(default_factory=lambda: [Round()])
+    moves: int = 0
+    offs: list[Event] = field(default_factory=list)
+
+    @property
+    def round(self) -> Round:
+        """B's current round."""
+        return self.rounds[-1]
+
+    @property
+    def triplet(self) -> tuple[int | None, int, int | None] | None:
+        """(A, B, C) the UGV ended the phase with (its UGV_OFF), or, if the run ended in
+        the phase, the triplet it moved with."""
+        if self.offs:
+            signals = self.offs[0].signals
+            return _id(signals["NodeA"]), signals["NodeB"], _id(signals["NodeC"])
+        announced = [r.announced for r in self.rounds if r.announced is not None]
+        if announced and self.moves:
+            a, b, c = announced[-1]
+            return _id(a), b, _id(c)
+        return None
+
+
+def _id(value: int) -> int | None:
+    return None if value == NONE_ID else value
+
+
+@dataclass
+class Navigation:
+    """Everything the navigation checks need."""
+
+    scenario: Scenario
+    records: list[Record]
+    events: list[Event]
+    advertised: Advertised
+    faults: Faults
+    pose: Pose
+    params: dict
+    summary: dict
+    triplets: list[dict]
+    phases: list[Phase] = field(default_factory=list)
+    problems: dict[str, list[str]] = field(default_factory=dict)
+
+    def fault(self, rule: str, text: str) -> None:
+        self.problems.setdefault(rule, []).append(text)
+
+
+RULES = (
+    ("requests", "UGV requests in phase order"),
+    ("replies", "replies: from within r_c, the replier's own level"),
+    ("b", "B a lowest-level replier, not a target"),
+    ("queries", "B's query and its neighbours' replies"),
+    ("triplet", "triplets (C below B, A and C neighbours of B, actuated to match)"),
+    ("moves", "moves in sequence, inside a phase"),
+    ("ends", "each phase ended with its own triplet"),
+)
+
+
+#: what an attacker sends that the UGV or B may act on (a sinkhole's answers)
+_HEEDED_FROM_ATTACKERS = frozenset({"LEVEL_REPLY", "NB_REPLY"})
+
+
+def rebuild(nav: Navigation) -> None:
+    """Walk the trace once, phase by phase, noting every rule a frame breaks."""
+    by_line = {event.line: event for event in nav.events}
+    phase: Phase | None = None
+    for record in nav.records:
+        if record.name == "MOVE_CMD":
+            _on_move(nav, phase, record)
+            continue
+        event = by_line.get(record.line)
+        if event is None or not event.accepted:
+            continue
+        if event.name == "UGV_REQUEST":
+            if phase is not None and phase.b is None and nav.scenario.mode.strict:
+                _everyone_replied(nav, phase)
+            phase = _on_request(nav, phase, event)
+        elif phase is not None and (not event.hostile or event.name in _HEEDED_FROM_ATTACKERS):
+            _on_frame(nav, phase, event)
+    if phase is not None and phase.b is None and nav.scenario.mode.strict:
+        _everyone_replied(nav, phase)
+
+
+def _on_request(nav: Navigation, phase: Phase | None, event: Event) -> Phase:
+    number = event.signals["Phase"]
+    if phase is None:
+        if number != 0:
+            nav.fault("requests", f"line {event.line}: the first phase is {number}, not 0")
+    elif number not in (phase.number, (phase.number + 1) % 256):
+        nav.fault("requests", f"line {event.line}: phase {phase.number} -> {number}")
+    if phase is None or number != phase.number:
+        phase = Phase(number)
+        nav.phases.append(phase)
+    elif phase.b is not None:
+        nav.fault("requests", f"line {event.line}: a new request in phase {number} after B")
+    phase.requests.append(event)
+    phase.replies = {}
+    return phase
+
+
+def _on_frame(nav: Navigation, phase: Phase, event: Event) -> None:
+    handler = _HANDLERS.get(event.name)
+    if handler is not None:
+        handler(nav, phase, event)
+
+
+def _on_reply(nav: Navigation, phase: Phase, event: Event) -> None:
+    geometry, signals, sender = nav.scenario.geometry, event.signals, event.sender
+    where = f"line {event.line}: LEVEL_REPLY from {sender}"
+    point = nav.pose.at(phase.requests[-1].line)
+    if signals["Phase"] != phase.number or signals["Dest"] != UGV_ID:
+        nav.fault("replies", f"{where}: phase {signals['Phase']} in phase {phase.number}")
+    if point is None or not geometry.near(sender, point):
+        nav.fault("replies", f"{where}: not within r_c of the UGV")
+    if not event.hostile:
+        if bool(signals["IsTarget"]) != (sender in geometry.targets):
+            nav.fault("replies", f"{where}: IsTarget {signals['IsTarget']}")
+        if not nav.scenario.mode.hardened:
+            own = nav.advertised.at(sender, event.line)
+            own = UNASSIGNED_LEVEL if own is None else own
+            if signals["Level"] != own:
+                nav.fault("replies", f"{where}: level {signals['Level']}, it advertised {own}")
+    phase.replies[sender] = event
+
+
+def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
+    b, signals = event.signals["Dest"], event.signals
+    where = f"line {event.line}: UGV_NB_ON to {b}"
+    single = nav.params.get("beacon") == "single"
+    if signals["Phase"] != phase.number or bool(signals["Beacon"]) != single:
+        nav.fault("b", f"{where}: phase {signals['Phase']}, beacon {signals['Beacon']}")
+    known = {n: e for n, e in phase.replies.items() if e.signals["Level"] != UNASSIGNED_LEVEL}
+    reply = known.get(b)
+    if reply is None:
+        nav.fault("b", f"{where}: not a replier with a level")
+    else:
+        if reply.signals["IsTarget"]:
+            nav.fault("b", f"{where}: a target (the mission should have ended)")
+        lowest = min(e.signals["Level"] for e in known.values())
+        if nav.scenario.mode.strict and reply.signals["Level"] != lowest:
+            nav.fault("b", f"{where}: level {reply.signals['Level']}, lowest {lowest}")
+    if phase.b is not None and phase.b != b:
+        nav.fault("b", f"{where}: B was {phase.b}")
+    if phase.b is None and nav.scenario.mode.strict:
+        _everyone_replied(nav, phase)
+    phase.b = b
+    phase.nb_on.append(event)
+
+
+def _everyone_replied(nav: Navigation, phase: Phase) -> None:
+    """Perfect channel: every live node within r_c of the UGV answered the request."""
+    request = phase.requests[-1]
+    point = nav.pose.at(request.line)
+    if point is None:
+        return
+    down = nav.faults.down_at(request.line)
+    shy = _required(nav, point, down) - set(phase.replies)
+    for node in sorted(shy):
+        nav.fault("replies", f"line {request.line}: node {node} in range did not answer")
+
+
+def _required(nav: Navigation, point, down: set[int]) -> set[int]:
+    """Live field nodes clearly within r_c of ``point`` (not on the edge of it)."""
+    geometry = nav.scenario.geometry
+    inner = geometry.rc * (1 - 1e-9)
+    return {
+        node
+        for node in geometry.in_range(point, lambda n: n not in down)
+        if math.dist(geometry.positions[node], point) <= inner
+    }
+
+
+def _on_query(nav: Navigation, phase: Phase, event: Event) -> None:
+    where = f"line {event.line}: NB_QUERY from {event.sender}"
+    if event.sender != phase.b or event.signals["Phase"] != phase.number:
+        nav.fault("queries", f"{where}: not phase {phase.number}'s B {phase.b}")
+        return
+    if not nav.scenario.mode.hardened:
+        own = nav.advertised.at(event.sender, event.line)
+        if event.signals["Level"] != own:
+            nav.fault("queries", f"{where}: level {event.signals['Level']}, advertised {own}")
+    if not nav.scenario.mode.hardened or phase.round.ids:
+        phase.rounds.append(Round())  # B starts over (hardened: it asks again in a round)
+    phase.round.queries.append(event)
+
+
+def _on_nb_reply(nav: Navigation, phase: Phase, event: Event) -> None:
+    geometry, signals = nav.scenario.geometry, event.signals
+    where = f"line {event.line}: NB_REPLY from {event.sender}"
+    if not phase.round.queries or signals["Dest"] != phase.b or signals["Phase"] != phase.number:
+        nav.fault("queries", f"{where}: to {signals['Dest']}, which did not query")
+        return
+    if not geometry.neighbours(phase.b, event.sender):
+        nav.fault("queries", f"{where}: not a neighbour of B {phase.b}")
+    if not (nav.scenario.mode.hardened or event.hostile):
+        own = nav.advertised.at(event.sender, event.line)
+        if signals["Level"] != own:
+            nav.fault("queries", f"{where}: level {signals['Level']}, advertised {own}")
+    phase.round.nb_replies[event.sender] = event
+
+
+def _on_actuate(nav: Navigation, phase: Phase, event: Event) -> None:
+    dest, frequency = event.signals["Dest"], event.signals["Frequency"]
+    where = f"line {event.line}: NB_ACTUATE {event.sender} -> {dest}"
+    if event.sender != phase.b or event.signals["Phase"] != phase.number:
+        nav.fault("triplet", f"{where}: not from phase {phase.number}'s B {phase.b}")
+    elif not nav.scenario.geometry.neighbours(event.sender, dest) or frequency not in (F1, F3):
+        nav.fault("triplet", f"{where}: not a neighbour of B, or frequency {frequency}")
+    phase.round.actuated.setdefault(dest, set()).add(frequency)
+
+
+def _on_ids(nav: Navigation, phase: Phase, event: Event) -> None:
+    signals = event.signals
+    where = f"line {event.line}: NB_IDS from {event.sender}"
+    if event.sender != phase.b or signals["Phase"] != phase.number:
+        nav.fault("triplet", f"{where}: not from phase {phase.number}'s B {phase.b}")
+        return
+    point = nav.pose.at(event.line)
+    if point is None or not nav.scenario.geometry.near(event.sender, point):
+        nav.fault("triplet", f"{where}: B not within r_c of the UGV")
+    a, c = _id(signals["NodeA"]), _id(signals["NodeC"])
+    current = phase.round
+    first = current.ids[0].signals if current.ids else signals
+    if (a, c) != (_id(first["NodeA"]), _id(first["NodeC"])):
+        nav.fault("triplet", f"{where}: another triplet than the round's first")
+    current.ids.append(event)
+    if nav.params.get("beacon") == "single":
+        if a is not None or c is not None or current.actuated or current.queries:
+            nav.fault("triplet", f"{where}: a single beacon recruited A or C")
+        return
+    _check_triplet(nav, current, a, c, where)
+
+
+def _check_triplet(nav: Navigation, rnd: Round, a: int | None, c: int | None, where: str) -> None:
+    expected = {node: {f} for node, f in ((a, F1), (c, F3)) if node is not None}
+    if rnd.actuated != expected:
+        nav.fault("triplet", f"{where}: NB_ACTUATE {rnd.actuated}, A={a} C={c}")
+    b_level = rnd.queries[-1].signals["Level"] if rnd.queries else None
+    levels = {node: e.signals["Level"] for node, e in rnd.nb_replies.items()}
+    lower = {n: level for n, level in levels.items() if b_level is not None and level < b_level}
+    if c is not None and c not in lower:
+        nav.fault("triplet", f"{where}: C {c} did not reply a level below B's {b_level}")
+    if a is not None and (a not in levels or a == c):
+        nav.fault("triplet", f"{where}: A {a} did not reply")
+    if not nav.scenario.mode.strict:
+        return
+    _everyone_answered_b(nav, rnd, where)
+    if lower and (c is None or lower[c] != min(lower.values())):
+        nav.fault("triplet", f"{where}: C {c} is not a lowest lower neighbour")
+    others = {node: level for node, level in levels.items() if node != c}
+    if (a is None) != (not others) or (a is not None and others[a] != min(others.values())):
+        nav.fault("triplet", f"{where}: A {a} is not a lowest other neighbour")
+
+
+def _everyone_answered_b(nav: Navigation, rnd: Round, where: str) -> None:
+    """Perfect channel: every live neighbour of B with a level answered its query."""
+    query = rnd.queries[-1]
+    down = nav.faults.down_at(query.line)
+    field_nodes = nav.scenario.field_nodes
+    expected = {
+        node
+        for node in nav.scenario.geometry.adjacency[query.sender]
+        if node < field_nodes
+        and node not in down
+        and nav.advertised.at(node, query.line) is not None
+    }
+    for node in sorted(expected - set(rnd.nb_replies)):
+        nav.fault("queries", f"{where}: neighbour {node} of B did not answer")
+
+
+def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
+    signals = event.signals
+    where = f"line {event.line}: UGV_OFF"
+    if signals["Phase"] != phase.number:
+        nav.fault("ends", f"{where}: phase {signals['Phase']} in phase {phase.number}")
+    announced = [r.announced for r in phase.rounds if r.announced is not None]
+    if (signals["NodeA"], signals["NodeB"], signals["NodeC"]) not in announced:
+        nav.fault("ends", f"{where}: not a triplet B announced in the phase ({announced})")
+    if phase.offs and phase.offs[0].signals != signals:
+        nav.fault("ends", f"{where}: differs from the phase's first UGV_OFF")
+    phase.offs.append(event)
+
+
+def _on_move(nav: Navigation, phase: Phase | None, record: Record) -> None:
+    signals = record.signals
+    where = f"line {record.line}: MOVE_CMD"
+    steps = sum(p.moves for p in nav.phases)
+    if phase is None or not any(r.ids for r in phase.rounds) or phase.offs:
+        nav.fault("moves", f"{where}: outside a phase with a triplet")
+    if signals["Seq"] != (steps + 1) % 256:
+        nav.fault("moves", f"{where}: Seq {signals['Seq']} after {steps} moves")
+    listeners = nav.params.get("listeners")
+    if signals["Directions"] != listeners or not 1 <= signals["Direction"] <= listeners:
+        nav.fault("moves", f"{where}: direction {signals['Direction']}/{signals['Directions']}")
+    if phase is not None:
+        phase.moves += 1
+
+
+_HANDLERS = {
+    "LEVEL_REPLY": _on_reply,
+    "UGV_NB_ON": _on_nb_on,
+    "NB_QUERY": _on_query,
+    "NB_REPLY": _on_nb_reply,
+    "NB_ACTUATE": _on_actuate,
+    "NB_IDS": _on_ids,
+    "UGV_OFF": _on_off,
+}
+
+
+def rule_checks(nav: Navigation) -> list[Check]:
+    """One check per rule of the rebuilt phases."""
+    return [check(text, nav.problems.get(rule, []), "holds") for rule, text in RULES]
+
+
+def path_follows_moves(nav: Navigation) -> Check:
+    """The recorded path is the start plus one step per ``MOVE_CMD``, in its direction."""
+    moves = [r for r in nav.records if r.name == "MOVE_CMD"]
+    path, step = nav.pose.path, float(nav.params["step"])
+    if len(moves) != len(path) - 1:
+        return Check(
+            "path follows MOVE_CMD", FAIL, f"{len(moves)} moves, {len(path) - 1} path steps"
+        )
+    bad = []
+    for index, (move, here, there) in enumerate(zip(moves, path, path[1:], strict=False)):
+        angle = 2 * math.pi * (move.signals["Direction"] - 1) / move.signals["Directions"]
+        expected = (here[0] + step * math.cos(angle), here[1] + step * math.sin(angle))
+        if math.dist(expected, there) > _TOLERANCE * max(1.0, step):
+            bad.append(f"step {index + 1} (line {move.line})")
+    return check("path follows MOVE_CMD", bad, f"{len(moves)} steps replayed")
+
+
+def triplets_as_reported(nav: Navigation) -> Check:
+    """The scenario's triplets are the phases the trace shows."""
+    trace = [p.triplet for p in nav.phases if p.triplet is not None]
+    recorded = [(t.get("A"), t.get("B"), t.get("C")) for t in nav.triplets]
+    steps = [p.moves for p in nav.phases if p.triplet is not None]
+    recorded_steps = [t.get("steps") for t in nav.triplets]
+    faults = []
+    if trace != recorded:
+        pairs = zip(trace, recorded, strict=False)
+        first = next((i for i, (x, y) in enumerate(pairs) if x != y), None)
+        where = "" if first is None else f"; phase {first}: {trace[first]} vs {recorded[first]}"
+        faults.append(f"{len(trace)} phases in the trace, {len(recorded)} in the scenario{where}")
+    elif steps != recorded_steps:
+        faults.append(f"steps per phase: trace {steps}, scenario {recorded_steps}")
+    return check("scenario triplets equal the trace's", faults, f"{len(trace)} phases")
+
+
+def minima(nav: Navigation) -> list[tuple[Phase, tuple[float, float] | None]]:
+    """The local minima: phases the UGV ended at a minimum (not by a recovery)."""
+    return [
+        (phase, nav.pose.at(phase.offs[0].line))
+        for phase in nav.phases
+        if phase.offs and phase.offs[0].signals["Reason"] != RECOVERY
+    ]
+
+
+def lemma1(nav: Navigation) -> Check:
+    """Lemma 1 at every local minimum (a fact of the run, reported; the count and the
+    number of minima must be the run's own)."""
+    geometry, violations, checked = nav.scenario.geometry, [], 0
+    for phase, point in minima(nav):
+        checked += 1
+        down = nav.faults.down_at(phase.offs[0].line)
+        for role, node in zip("ABC", phase.triplet or (), strict=False):
+            if node is None or node in down:
+                continue
+            if point is None or not geometry.near(node, point):
+                far = math.inf if point is None else math.dist(point, geometry.positions[node])
+                violations.append(f"line {phase.offs[0].line}: {role} {node} at {far:.2f} > r_c")
+    claimed = nav.summary.get("lemma1_violations")
+    claimed_minima = nav.summary.get("lemma1_checked")
+    bad_phases = len({v.split(":")[0] for v in violations})
+    if claimed is not None and claimed != bad_phases or (
+        claimed_minima is not None and claimed_minima != checked
+    ):
+        return Check(
+            "Lemma 1 at every local minimum",
+            FAIL,
+            f"trace: {bad_phases} of {checked} minima break it; run: {claimed} of "
+            f"{claimed_minima}" + (f" ({listing(violations)})" if violations else ""),
+        )
+    if violations:
+        return Check(
+            "Lemma 1 at every local minimum",
+            WARN,
+            f"{bad_phases} of {checked} minima beyond r_c of a member, as reported: "
+            + listing(violations),
+        )
+    return Check("Lemma 1 at every local minimum", PASS, f"{checked} minima")
+
+
+def metrics(nav: Navigation) -> Check:
+    """d, d*, R, steps and phases recomputed from the path and the trace."""
+    path = nav.pose.path
+    distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
+    waypoints = [path[0]] + [point for _, point in minima(nav)]
+    if any(point is None for point in waypoints):
+        return Check("d, d* and R as reported", FAIL, "a local minimum lies beyond the path")
+    shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
+    derived = {
+        "distance": distance,
+        "shortest": shortest,
+        "R": distance / shortest if shortest > 0 else None,
+        "steps": sum(1 for r in nav.records if r.name == "MOVE_CMD"),
+        "phases": sum(1 for p in nav.phases if p.triplet is not None),
+    }
+    wrong = []
+    for name, value in derived.items():
+        reported = nav.summary.get(name)
+        if value is None or reported is None:
+            if value != reported:
+                wrong.append(f"{name}: trace {value}, reported {reported}")
+        elif not math.isclose(value, reported, rel_tol=1e-9, abs_tol=1e-9):
+            wrong.append(f"{name}: trace {value:.6g}, reported {reported:.6g}")
+    ratio = derived["R"]
+    detail = f"d {distance:.3f}, d* {shortest:.3f}, R {ratio if ratio is None else round(ratio, 6)}"
+    return check("d, d* and R as reported", wrong, detail)
