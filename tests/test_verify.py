@@ -84,9 +84,7 @@ def record_run(
     )
     trace = tmp_path / f"run-{seed}.log"
     if levels_only:
-        result = run_levels(
-            deployment, resolve_bus_config(), runtime, seed, trace_path=trace, **kw
-        )
+        result = run_levels(deployment, resolve_bus_config(), runtime, seed, trace_path=trace, **kw)
         scenario = levels_scenario(deployment, result)
     else:
         result = run_navigation(
@@ -215,9 +213,7 @@ def _mutate(lines: list[str], rng: random.Random, field_nodes: int) -> tuple[lis
     duplicated, or re-attributed to another sender (ADC samples and the end record
     aside, timestamps untouched)."""
     candidates = [
-        i
-        for i, line in enumerate(lines)
-        if _frame(line)[0] & TYPE_MASK not in (ADC_TYPE, END_TYPE)
+        i for i, line in enumerate(lines) if _frame(line)[0] & TYPE_MASK not in (ADC_TYPE, END_TYPE)
     ]
     index = rng.choice(candidates)
     line, kind = lines[index], rng.choice(("byte", "delete", "duplicate", "sender"))
@@ -259,9 +255,9 @@ def test_at_least_95_percent_of_single_frame_tamperings_are_caught(tmp_path, pap
 def test_a_reply_from_out_of_range_is_caught(tmp_path, paper):
     trace, scenario = paper
     start = scenario["navigation"]["path"][0]
-    far = max(
-        scenario["nodes"], key=lambda n: (n["x"] - start[0]) ** 2 + (n["y"] - start[1]) ** 2
-    )["id"]
+    far = max(scenario["nodes"], key=lambda n: (n["x"] - start[0]) ** 2 + (n["y"] - start[1]) ** 2)[
+        "id"
+    ]
     lines = _lines(trace)
     index = next(i for i, line in enumerate(lines) if _type_name(line) == "UGV_REQUEST")
     reply_id = _DB.get_message_by_name("LEVEL_REPLY").frame_id & 0x1FFFFFFF | far

@@ -39,16 +39,47 @@ def peak_rss_mib() -> float:
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 
 
+@dataclass(frozen=True)
+class Target:
+    """One goal and where the run stands: ``value`` against ``goal``, in ``unit``."""
+
+    name: str  # what is promised, in words made from the sizes actually measured
+    value: float
+    goal: float
+    unit: str
+    at_most: bool = True  # the value must not exceed the goal (else: reach it)
+
+    @property
+    def met(self) -> bool:
+        return self.value <= self.goal if self.at_most else self.value >= self.goal
+
+    def to_json(self) -> dict:
+        """Numbers, not formatted text."""
+        return {
+            "target": self.name,
+            "value": self.value,
+            "goal": self.goal,
+            "unit": self.unit,
+            "at_most": self.at_most,
+            "met": self.met,
+        }
+
+
 @dataclass
 class BenchResult:
     """Every figure of one ``wsan bench`` run."""
 
     rows: list[dict] = field(default_factory=list)
-    targets: list[dict] = field(default_factory=list)
+    targets: list[Target] = field(default_factory=list)
 
     def add(self, **row) -> dict:
         self.rows.append(row)
         return row
+
+    @property
+    def met(self) -> bool:
+        """Every target met."""
+        return all(target.met for target in self.targets)
 
 
 def _levels_row(name: str, nodes: int, interface: str, seed: int) -> dict:
@@ -132,7 +163,6 @@ def run_bench(
         runs = [_levels_row("alg1-400", 400, interface, seed) for _ in range(repeat)]
         best[interface] = min(runs, key=lambda row: row["wall_s"])
         bench.add(**best[interface])
-    speedup = best["virtual"]["wall_s"] / best["radio"]["wall_s"]
     say("2. default navigation")
     nav = min(
         (_navigation_row("navigate-400", 400, seed) for _ in range(repeat)),
@@ -151,42 +181,42 @@ def run_bench(
     if navigate_nodes:
         say(f"   navigation, {navigate_nodes} nodes")
         big = bench.add(**_navigation_row(f"navigate-{navigate_nodes}", navigate_nodes, seed))
+    bench.targets = _targets(best, nav, floor, scaling, big)
+    return bench
+
+
+def _nodes(row: dict) -> int:
+    return row["nodes"]
+
+
+def _targets(best: dict, nav: dict, floor: dict, scaling: list[dict], big: dict | None):
+    """The goals, worded from the sizes this run measured."""
+    speedup = best["virtual"]["wall_s"] / best["radio"]["wall_s"]
     costs = [row["us_per_delivery"] for row in scaling]
-    largest = scaling[-1]
-    bench.targets = [
-        {
-            "target": "radio >= 50x faster than virtual (Alg. 1, 400 nodes)",
-            "value": f"{speedup:.1f}x",
-            "met": speedup >= 50,
-        },
-        {
-            "target": "default navigation <= 1 s wall (levels + UGV)",
-            "value": f"{nav['wall_s']:.3f} s",
-            "met": nav["wall_s"] <= 1.0,
-        },
-        {
-            "target": "cost per delivery within 2x from 100 to 10,000 nodes",
-            "value": f"{max(costs) / min(costs):.2f}x ({min(costs):.2f}..{max(costs):.2f} us)",
-            "met": max(costs) / min(costs) <= 2,
-        },
-        {
-            "target": "cost per delivery within 2x of the floor",
-            "value": f"{best['radio']['us_per_delivery'] / floor['us_per_delivery']:.2f}x "
-            f"({floor['us_per_delivery']:.2f} us floor)",
-            "met": best["radio"]["us_per_delivery"] <= 2 * floor["us_per_delivery"],
-        },
-        {
-            "target": f"{largest['nodes']}-node level assignment <= 30 s and <= 2 GiB RSS",
-            "value": f"{largest['wall_s']:.2f} s, {largest['peak_rss_mib']:.0f} MiB",
-            "met": largest["wall_s"] <= 30 and largest["peak_rss_mib"] <= 2048,
-        },
+    smallest, largest = min(scaling, key=_nodes), max(scaling, key=_nodes)
+    big_levels = f"{largest['nodes']:,}-node level assignment"
+    targets = [
+        Target("radio vs virtual, Alg. 1 at 400 nodes", speedup, 50.0, "x", at_most=False),
+        Target("default navigation, levels + UGV, wall time", nav["wall_s"], 1.0, "s"),
+        Target(
+            f"growth of the cost per delivery from {smallest['nodes']:,} to "
+            f"{largest['nodes']:,} nodes",
+            max(costs) / min(costs),
+            2.0,
+            "x",
+        ),
+        Target(
+            "cost per delivery vs the floor, Alg. 1 at 400 nodes",
+            best["radio"]["us_per_delivery"] / floor["us_per_delivery"],
+            2.0,
+            "x",
+        ),
+        Target(f"{big_levels}, wall time", largest["wall_s"], 30.0, "s"),
+        Target(f"{big_levels}, peak memory", largest["peak_rss_mib"], 2048.0, "MiB"),
     ]
     if big is not None:
-        bench.targets.append(
-            {
-                "target": f"navigation across {big['nodes']} nodes reaches the target",
-                "value": f"{big['wall_s']:.2f} s",
-                "met": big["ok"],
-            }
+        reached = 1.0 if big["ok"] else 0.0
+        targets.append(
+            Target(f"navigation across {big['nodes']:,} nodes reaches the target", reached, 1.0, "")
         )
-    return bench
+    return targets

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
-from wsan_nav.tools.bench import SCALING_SIZES, run_bench
+from wsan_nav.tools.bench import SCALING_SIZES, BenchResult, run_bench
+from wsan_nav.tools.files import dumps_json
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -45,28 +45,44 @@ def run(args: argparse.Namespace) -> int:
     progress = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
     bench = run_bench(args.sizes, args.repeat, args.seed, args.navigate_nodes or None, progress)
     if args.json:
-        print(json.dumps({"rows": bench.rows, "targets": bench.targets}))
-        return 0
+        targets = [target.to_json() for target in bench.targets]
+        print(dumps_json({"rows": bench.rows, "targets": targets, "met": bench.met}))
+    else:
+        print(format_table(bench))
+    return 0 if bench.met else 1
+
+
+def _amount(value: float, unit: str) -> str:
+    return f"{value:.3g} {unit}".rstrip()
+
+
+def format_table(bench: BenchResult) -> str:
+    """The rows, then every target with its value and goal."""
     header = (
         f"{'bench':<15} {'nodes':>6} {'iface':>7} {'wall s':>8} {'frames':>8} "
         f"{'deliv.':>9} {'us/deliv':>9} {'MiB':>6}  ok"
     )
-    print(header)
-    print("-" * len(header))
+    lines = [header, "-" * len(header)]
     for row in bench.rows:
         nodes = "" if row["nodes"] is None else row["nodes"]
         rss = row.get("peak_rss_mib")
-        print(
+        lines.append(
             f"{row['bench']:<15} {nodes:>6} {row['interface']:>7} {row['wall_s']:>8.3f} "
             f"{row['frames']:>8} {row['deliveries']:>9} {row['us_per_delivery']:>9.2f} "
             f"{'' if rss is None else f'{rss:.0f}':>6}  {'yes' if row['ok'] else 'NO'}"
         )
         if "frames_per_s" in row:
-            print(
+            lines.append(
                 f"{'':<15} {'':>6} {'':>7} {'':>8} {row['frames_per_s']:>8.0f}/s "
                 f"{row['deliveries_per_s']:>7.0f}/s  (end to end)"
             )
-    print()
+    lines.append("")
     for target in bench.targets:
-        print(f"{'MET ' if target['met'] else 'MISS'}  {target['target']}: {target['value']}")
-    return 0
+        goal = "at most" if target.at_most else "at least"
+        value, wanted = _amount(target.value, target.unit), _amount(target.goal, target.unit)
+        lines.append(
+            f"{'MET ' if target.met else 'MISS'}  {target.name}: {value} ({goal} {wanted})"
+        )
+    missed = sum(not target.met for target in bench.targets)
+    lines.append(f"{len(bench.targets) - missed} met, {missed} missed")
+    return "\n".join(lines)

@@ -24,10 +24,11 @@ def recorded(faults: Faults, scenario: Scenario) -> Check:
             bad.append(f"{entry['kind']} of node {entry['node']}: in the scenario, not the trace")
         elif entry is None:
             bad.append(f"line {event.line}: {event.kind} of node {event.node}: not in the scenario")
-        elif (
-            (event.kind, event.node, event.step) != (entry["kind"], entry["node"], _step(entry))
-            or abs(event.ms - float(entry["at_ms"])) > _TOLERANCE_MS
-        ):
+        elif (event.kind, event.node, event.step) != (
+            entry["kind"],
+            entry["node"],
+            _step(entry),
+        ) or abs(event.ms - float(entry["at_ms"])) > _TOLERANCE_MS:
             bad.append(f"line {event.line}: {event.kind} of {event.node}, scenario {entry}")
     if bad:
         return check("faults as recorded", bad, "")

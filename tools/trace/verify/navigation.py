@@ -445,8 +445,10 @@ def lemma1(nav: Navigation) -> Check:
     claimed = nav.summary.get("lemma1_violations")
     claimed_minima = nav.summary.get("lemma1_checked")
     bad_phases = len({v.split(":")[0] for v in violations})
-    if claimed is not None and claimed != bad_phases or (
-        claimed_minima is not None and claimed_minima != checked
+    if (
+        claimed is not None
+        and claimed != bad_phases
+        or (claimed_minima is not None and claimed_minima != checked)
     ):
         return Check(
             "Lemma 1 at every local minimum",

@@ -15,9 +15,7 @@ _UGV_NETWORK = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF", "REFLOOD"})
 def last_ugv_frame(nav: Navigation) -> str | None:
     """The name of the last frame the controller sent (None: it sent nothing)."""
     for record in reversed(nav.records):
-        if record.name == "MOVE_CMD" or (
-            record.name in _UGV_NETWORK and record.sender == UGV_ID
-        ):
+        if record.name == "MOVE_CMD" or (record.name in _UGV_NETWORK and record.sender == UGV_ID):
             return record.name
     return None
 
@@ -54,9 +52,11 @@ def _after_request(nav: Navigation, phase: Phase, lossy: bool) -> tuple[set[str]
     if not known:
         return possible or {"unfinished"}, set()
     lowest = min(e.signals["Level"] for e in known.values())
-    claiming = {n for n, e in known.items() if e.signals["IsTarget"] and (
-        lossy or e.signals["Level"] == lowest
-    )}
+    claiming = {
+        n
+        for n, e in known.items()
+        if e.signals["IsTarget"] and (lossy or e.signals["Level"] == lowest)
+    }
     targets = nav.scenario.geometry.targets
     if claiming & targets:
         possible.add("reached")
