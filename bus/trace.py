@@ -3,28 +3,50 @@ read traces back robustly (a bad line is reported with its number, not fatal).
 
 Formats follow the file extension, as in ``can.Logger``: ``.log`` (candump),
 ``.asc``, ``.blf``, ``.csv``, ``.trc``. Channels are named in ``.log`` traces and
-numbered (0 = network, 1 = UGV internal) in the others; python-can's ``.csv`` has no
-channel column, so there the channel is told by the message type.
+numbered (0 = network, 1 = UGV internal, 2 = simulation) in the others; python-can's
+``.csv`` has no channel column, so there the channel is told by the message type.
+
+A trace is never half-written at its path. The recorder writes a partial file next
+to it, named so that it is recognisable and still read by its suffix (``run.log`` is
+written as ``run.<pid>.partial.log``), and renames it into place only when the run
+completes (``close()``), after an end-of-trace record: ``SIM_TRACE_END`` on channel
+``sim``, counting the frames before it. A run that does not complete keeps its partial
+file (``abort()``, or a killed process), and the reader reports any trace without a
+correct end record as incomplete: cut short, interrupted, or recorded by another tool.
 """
 
 from __future__ import annotations
 
 import io
+import math
+import os
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import can
 
 from wsan_nav.bus.medium import drain
+from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE, SIM_SENDER
 from wsan_nav.dbc import TYPE_MASK
+from wsan_nav.firmware.frames import Codec, FrameError
+from wsan_nav.firmware.hal import Frame
 
 FORMATS = (".log", ".asc", ".blf", ".csv", ".trc")
 NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"
-_NUMBERED = {NETWORK: 0, INTERNAL: 1, SIMULATION: 2}
+CHANNELS = (NETWORK, INTERNAL, SIMULATION)
+END_RECORD = "SIM_TRACE_END"
+INCOMPLETE = "incomplete trace"
+#: Longest text line read: a frame takes under 200 characters in every text format.
+MAX_LINE = 4096
+_NUMBERED = {label: number for number, label in enumerate(CHANNELS)}
 _FIRST_INTERNAL_TYPE = 0x100 << 15  # MOVE_CMD and ADC_SAMPLE live from here up
-_FIRST_SIMULATION_TYPE = 0x200 << 15  # SIM_EVENT: recorded, never sent on a device bus
+_CLASSIC_MAX_BYTES = 8
+_STANDARD_ID_MAX, _EXTENDED_ID_MAX = (1 << 11) - 1, (1 << 29) - 1
+_CODEC = Codec()
+END_ID = _CODEC.frame_id(END_RECORD, SIM_SENDER)
 
 
 def check_trace_path(path: str | Path) -> Path:
@@ -35,75 +57,134 @@ def check_trace_path(path: str | Path) -> Path:
     return path
 
 
+def partial_trace_path(path: str | Path) -> Path:
+    """Where this process writes the trace ``path`` until it is complete: next to
+    it, marked partial, with the same suffix (``run.log`` -> ``run.<pid>.partial.log``)."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}.{os.getpid()}.partial{path.suffix}")
+
+
 class TraceRecorder:
     """Taps channels with one unfiltered bus each and writes what they carry.
 
     The runtime calls ``poll()`` after every step; frames are written in timestamp
-    order (the emulation's clock), kept monotone.
+    order (the emulation's clock), kept monotone. With ``clock``, frames are stamped
+    with its reading when polled instead (for buses whose timestamps come from other
+    clocks, as in a rehearsal). ``SIM_*`` frames go on channel ``sim`` whichever bus
+    carried them. The file is complete only after ``close()``; until then, and after
+    ``abort()``, it is the partial file ``partial``.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, clock: Callable[[], float] | None = None) -> None:
         self.path = check_trace_path(path)
+        self.partial = partial_trace_path(self.path)
         self._named = self.path.suffix.lower() == ".log"
-        self._writer = can.Logger(str(self.path))
+        self._clock = clock
+        self._writer = can.Logger(str(self.partial))
         self._taps: list[tuple[str, can.BusABC]] = []
         self._last = 0.0
         self._lock = threading.Lock()
+        self._finished: Path | None = None
         self.frames = 0
 
     def tap(self, bus: can.BusABC, label: str) -> None:
         """Record everything ``bus`` receives, under channel ``label`` ("net"/"ugv")."""
+        if label not in CHANNELS:
+            raise ValueError(f"trace channel must be one of {', '.join(CHANNELS)}, not {label!r}")
         self._taps.append((label, bus))
 
     def poll(self) -> None:
         """Write every frame the taps hold now."""
         with self._lock:
+            if self._finished is not None:
+                return
             batch = []
             for order, (label, bus) in enumerate(self._taps):
                 for arrival, message in enumerate(drain(bus)):
-                    batch.append((message.timestamp, order, arrival, label, message))
+                    stamp = message.timestamp if self._clock is None else self._clock()
+                    batch.append((stamp, order, arrival, label, message))
             batch.sort(key=lambda item: item[:3])
             for timestamp, _, _, label, message in batch:
-                self._last = max(self._last, timestamp)
-                record = can.Message(
-                    timestamp=self._last,
-                    arbitration_id=message.arbitration_id,
-                    is_extended_id=message.is_extended_id,
-                    is_remote_frame=message.is_remote_frame,
-                    is_error_frame=message.is_error_frame,
-                    channel=label if self._named else _NUMBERED.get(label, 0),
-                    dlc=message.dlc,
-                    data=message.data,
-                    is_rx=True,
-                    check=False,
-                )
-                self._writer.on_message_received(record)  # received frames stay untouched
+                self._write(label, message, timestamp)
                 self.frames += 1
 
     def event(self, can_id: int, data: bytes, timestamp: float) -> None:
         """Record a simulation event (e.g. an injected fault) on channel "sim"."""
         self.poll()
         with self._lock:
-            self._last = max(self._last, timestamp)
-            record = can.Message(
-                timestamp=self._last,
-                arbitration_id=can_id,
-                is_extended_id=True,
-                channel=SIMULATION if self._named else _NUMBERED[SIMULATION],
-                data=data,
-                is_rx=True,
-                check=False,
-            )
-            self._writer.on_message_received(record)
+            if self._finished is not None:
+                return
+            self._write(SIMULATION, _message(can_id, data), timestamp)
             self.frames += 1
 
-    def close(self) -> None:
-        """Write what is left, close the file and the tap buses."""
+    def close(self) -> Path:
+        """Complete the trace: write the frames left and the end record, flush, sync
+        and rename the partial file into place. Returns the trace's path.
+
+        After ``abort()`` (or a second call) it does nothing and returns where the
+        file is: the first of ``close()`` and ``abort()`` decides.
+        """
         self.poll()
+        with self._lock:
+            if self._finished is None:
+                end = _CODEC.encode(END_RECORD, SIM_SENDER, Frames=self.frames)
+                self._write(SIMULATION, _message(end.can_id, end.data), self._last)
+                self._stop()
+                _sync(self.partial)
+                os.replace(self.partial, self.path)
+                _sync(self.path.parent)
+                self._finished = self.path
+            return self._finished
+
+    def abort(self) -> Path:
+        """Stop recording, without an end record: the run did not finish. What was
+        written stays in the partial file (readers report it incomplete); returns its
+        path. The trace's path keeps its previous file, or none."""
+        with self._lock:
+            if self._finished is None:
+                self._stop()
+                self._finished = self.partial
+            return self._finished
+
+    def _write(self, label: str, message: can.Message, timestamp: float) -> None:
+        if message.is_extended_id and message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
+            label = SIMULATION
+        self._last = max(self._last, timestamp)
+        record = can.Message(
+            timestamp=self._last,
+            arbitration_id=message.arbitration_id,
+            is_extended_id=message.is_extended_id,
+            is_remote_frame=message.is_remote_frame,
+            is_error_frame=message.is_error_frame,
+            is_fd=message.is_fd,
+            bitrate_switch=message.bitrate_switch,
+            error_state_indicator=message.error_state_indicator,
+            channel=label if self._named else _NUMBERED[label],
+            dlc=message.dlc,
+            data=message.data,
+            is_rx=True,
+            check=False,
+        )
+        self._writer.on_message_received(record)  # received frames stay untouched
+
+    def _stop(self) -> None:
         self._writer.stop()
         for _, bus in self._taps:
             bus.shutdown()
         self._taps = []
+
+
+def _message(can_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=can_id, is_extended_id=True, data=data, check=False)
+
+
+def _sync(path: Path) -> None:
+    """Write a file's (or a folder's) data through to the disk."""
+    descriptor = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(descriptor)
+    finally:
+        os.close(descriptor)
 
 
 @dataclass(frozen=True)
@@ -129,30 +210,110 @@ class TraceProblem:
 
 
 def read_trace(path: str | Path) -> Iterator[TraceFrame | TraceProblem]:
-    """Every frame of a trace, and a ``TraceProblem`` for every unreadable part.
+    """Every classic CAN frame of a trace, in file order, and a ``TraceProblem`` for
+    every part that is not one; last, a problem starting "incomplete trace" unless the
+    trace ends with its end record, the only one, counting the frames read before it.
 
-    Raises ``FileNotFoundError`` or ``ValueError`` (unknown format) before reading.
+    The end record itself is not yielded: it describes the trace, it is not a frame.
+    Memory stays bounded whatever the file holds (lines are read at most
+    ``MAX_LINE`` characters at a time). Raises ``FileNotFoundError``,
+    ``IsADirectoryError`` or ``ValueError`` (unknown format) at once, before reading.
     """
     path = check_trace_path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path}: is a directory, not a trace")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
-    suffix = path.suffix.lower()
+    return _read(path)
+
+
+def _read(path: Path) -> Iterator[TraceFrame | TraceProblem]:
     if path.stat().st_size == 0:
-        yield TraceProblem(0, "empty trace")
+        yield TraceProblem(0, f"{INCOMPLETE}: empty file")
         return
-    if suffix in (".log", ".csv"):
-        yield from _read_by_line(path, suffix)
-    else:
-        yield from _read_whole(path)
+    ending, previous, suffix = _Ending(), None, path.suffix.lower()
+    for line, item in _parse(path):
+        if isinstance(item, TraceProblem):
+            yield item
+        elif not ending.take(line, item):
+            frame = _to_frame(line, item, suffix)
+            if isinstance(frame, TraceFrame):
+                if previous is not None and frame.timestamp < previous:
+                    yield TraceProblem(
+                        line, f"timestamp {frame.timestamp} s is before the previous {previous} s"
+                    )
+                previous = frame.timestamp
+            yield frame
+    problem = ending.problem()
+    if problem is not None:
+        yield problem
 
 
-def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame:
+class _Ending:
+    """Watches for the end record while a trace is read: ``take`` counts every frame
+    and says whether it was the end record."""
+
+    def __init__(self) -> None:
+        self.frames = self.after = self.last_line = 0
+        self.end: tuple[int, int, int] | None = None  # line, its count, frames before it
+
+    def take(self, line: int, message: can.Message) -> bool:
+        self.last_line = line
+        if self.end is not None:
+            self.after += 1
+            return _end_count(message) is not None
+        count = _end_count(message)
+        if count is None:
+            self.frames += 1
+            return False
+        self.end = (line, count, self.frames)
+        return True
+
+    def problem(self) -> TraceProblem | None:
+        if self.end is None:
+            return TraceProblem(
+                self.last_line + 1,
+                f"{INCOMPLETE}: no end-of-trace record: cut short, or not recorded by wsan-nav",
+            )
+        line, count, before = self.end
+        if self.after:
+            return TraceProblem(
+                line, f"{INCOMPLETE}: {self.after} frames after the end-of-trace record"
+            )
+        if count != before:
+            return TraceProblem(
+                line, f"{INCOMPLETE}: the end-of-trace record counts {count} frames, {before} read"
+            )
+        return None
+
+
+def _end_count(message: can.Message) -> int | None:
+    """The frame count of an end record; None for any other frame."""
+    if message.arbitration_id != END_ID or not message.is_extended_id or message.is_fd:
+        return None
+    try:
+        return _CODEC.decode(Frame(END_ID, bytes(message.data or b""), True)).signals["Frames"]
+    except FrameError:
+        return None  # the end record's id with a wrong payload: a frame like any other
+
+
+def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | TraceProblem:
+    data = bytes(message.data or b"")
+    if message.is_fd or max(len(data), message.dlc) > _CLASSIC_MAX_BYTES:
+        kind = "FD flag" if message.is_fd else f"{max(len(data), message.dlc)} data bytes"
+        return TraceProblem(line, f"CAN FD frame: not classic CAN ({kind})")
+    timestamp = float(message.timestamp)
+    if not math.isfinite(timestamp):
+        return TraceProblem(line, f"timestamp {timestamp} is not a finite number")
+    widest = _EXTENDED_ID_MAX if message.is_extended_id else _STANDARD_ID_MAX
+    if not message.is_error_frame and not 0 <= message.arbitration_id <= widest:
+        return TraceProblem(line, f"id {message.arbitration_id:#x} is not a CAN identifier")
     channel = message.channel
     if suffix == ".csv" or channel is None:
         kind = message.arbitration_id & TYPE_MASK if message.is_extended_id else 0
         channel = (
             SIMULATION
-            if kind >= _FIRST_SIMULATION_TYPE
+            if kind >= FIRST_SIMULATION_TYPE
             else INTERNAL
             if kind >= _FIRST_INTERNAL_TYPE
             else NETWORK
@@ -160,48 +321,152 @@ def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame:
     elif isinstance(channel, int):
         if suffix == ".trc":
             channel -= 1  # python-can writes TRC channels 1-based and reads them back as is
-        channel = {0: NETWORK, 1: INTERNAL, 2: SIMULATION}.get(channel, str(channel))
+        channel = CHANNELS[channel] if 0 <= channel < len(CHANNELS) else str(channel)
     return TraceFrame(
         line,
-        float(message.timestamp),
+        timestamp,
         str(channel),
         message.arbitration_id,
         message.is_extended_id,
-        bytes(message.data or b""),
+        data,
         message.is_remote_frame,
         message.is_error_frame,
     )
 
 
-def _read_by_line(path: Path, suffix: str) -> Iterator[TraceFrame | TraceProblem]:
-    reader_class = can.CanutilsLogReader if suffix == ".log" else can.CSVReader
-    with path.open("r", errors="replace") as lines:
-        header = ""
-        for number, text in enumerate(lines, start=1):
-            if suffix == ".csv" and number == 1:
-                header = text
-                continue
-            if not text.strip():
-                continue
-            try:
-                messages = list(reader_class(io.StringIO(header + text)))
-            except Exception as error:  # python-can readers raise anything on bad input
-                yield TraceProblem(number, f"unreadable line ({type(error).__name__}: {error})")
-                continue
-            if len(messages) != 1:
-                yield TraceProblem(number, "unreadable line")
-                continue
-            yield _to_frame(number, messages[0], suffix)
+class _Lines:
+    """A text file's lines that are not blank, numbered, none longer than
+    ``MAX_LINE``: a longer line is skipped, its number kept for ``problems()``, so one
+    huge line cannot fill the memory. An iterator over text lines, with ``close()``,
+    as python-can's readers expect of a file."""
+
+    def __init__(self, handle: TextIO) -> None:
+        self._handle = handle
+        self._pushed: list[str] = []
+        self.number = 0
+        self._too_long: list[int] = []
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        if self._pushed:
+            return self._pushed.pop()
+        while True:
+            text = self._handle.readline(MAX_LINE + 1)
+            if not text:
+                raise StopIteration
+            self.number += 1
+            if len(text) > MAX_LINE and not text.endswith("\n"):
+                while (rest := self._handle.readline(MAX_LINE)) and not rest.endswith("\n"):
+                    pass
+                self._too_long.append(self.number)
+            elif text.strip():
+                return text
+
+    def push(self, text: str) -> None:
+        """Give ``text`` back as the next line, uncounted (a header for a new reader)."""
+        self._pushed.append(text)
+
+    def problems(self) -> Iterator[tuple[int, TraceProblem]]:
+        """The lines skipped as too long since the last call, as problems."""
+        for number in self._too_long:
+            yield number, TraceProblem(number, f"line longer than {MAX_LINE} characters")
+        self._too_long.clear()
+
+    def close(self) -> None:
+        self._handle.close()
 
 
-def _read_whole(path: Path) -> Iterator[TraceFrame | TraceProblem]:
-    suffix, count = path.suffix.lower(), 0
+def _parse(path: Path) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    """python-can's reading of the file: (line, message or problem) in file order."""
+    suffix = path.suffix.lower()
+    if suffix == ".blf":
+        yield from _parse_blf(path)
+        return
+    with path.open("r", encoding="utf-8", errors="replace") as handle:
+        lines = _Lines(handle)
+        if suffix == ".log":
+            yield from _parse_each_line(lines, can.CanutilsLogReader)
+        elif suffix == ".csv":
+            yield from _parse_csv(lines)
+        else:
+            yield from _parse_with_state(
+                lines, can.ASCReader if suffix == ".asc" else can.TRCReader
+            )
+
+
+def _parse_each_line(
+    lines: _Lines, reader_class: type[can.io.generic.TextIOMessageReader], header: str = ""
+) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    """Formats whose lines stand alone (.log, .csv): past a bad line, one problem, a
+    new reader (given the format's ``header`` first) reads on from the next line."""
+    while True:
+        start = lines.number
+        if header:
+            lines.push(header)
+        try:
+            for message in reader_class(lines):
+                yield from lines.problems()
+                yield lines.number, message
+            break
+        except Exception as error:  # python-can readers raise anything on bad input
+            if lines.number == start:
+                raise  # not a line's fault (the file cannot be read): no way on
+            yield from lines.problems()
+            yield lines.number, TraceProblem(lines.number, f"unreadable line ({_describe(error)})")
+    yield from lines.problems()
+
+
+def _csv_header() -> str:
+    """The header line python-can's CSV writer starts a file with."""
+    buffer = io.StringIO()
+    can.CSVWriter(buffer)
+    return buffer.getvalue()
+
+
+_CSV_HEADER = _csv_header()
+
+
+def _parse_csv(lines: _Lines) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    first = next(lines, "")
+    yield from lines.problems()
+    if first.strip() != _CSV_HEADER.strip():
+        yield 1, TraceProblem(1, f"not a python-can CSV header (expected {_CSV_HEADER.strip()})")
+        return
+    yield from _parse_each_line(lines, can.CSVReader, _CSV_HEADER)
+
+
+def _parse_with_state(
+    lines: _Lines, reader_class: type[can.io.generic.TextIOMessageReader]
+) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    """Formats whose header sets how lines read (.asc, .trc): one reader for the whole
+    file; past an error, nothing more can be read."""
     try:
-        with can.LogReader(str(path)) as reader:
+        for message in reader_class(lines):
+            yield from lines.problems()
+            yield lines.number, message
+    except Exception as error:  # a corrupted file: python-can raises anything
+        yield from lines.problems()
+        yield (
+            lines.number,
+            TraceProblem(lines.number, f"trace unreadable from here ({_describe(error)})"),
+        )
+    yield from lines.problems()
+
+
+def _parse_blf(path: Path) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    """Binary logging: frames are numbered, there are no lines."""
+    count = 0
+    try:
+        with can.BLFReader(str(path)) as reader:
             for message in reader:
                 count += 1
-                yield _to_frame(count, message, suffix)
-    except Exception as error:  # a truncated or corrupted binary/text file
-        yield TraceProblem(
-            count + 1, f"trace unreadable from here ({type(error).__name__}: {error})"
-        )
+                yield count, message
+    except Exception as error:  # a truncated or corrupted file: python-can raises anything
+        yield count + 1, TraceProblem(count + 1, f"trace unreadable from here ({_describe(error)})")
+
+
+def _describe(error: Exception) -> str:
+    """One short line, whatever the error quotes of a hostile file."""
+    return " ".join(f"{type(error).__name__}: {error}".split())[:200]

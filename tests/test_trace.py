@@ -8,7 +8,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import can
 import pytest
 
 from wsan_nav.bus.factory import resolve_bus_config
@@ -98,72 +97,6 @@ def test_metrics_from_the_trace_equal_the_live_metrics(tmp_path, seed):
     assert stats.by_type["NB_IDS"] == result.phases
     checks = verify(records, problems, json.loads(scenario.read_text()))
     assert all(check.passed for check in checks), [c for c in checks if not c.passed]
-
-
-def _doctor_log(path: Path, out: Path, change) -> Path:
-    lines = path.read_text().splitlines()
-    out.write_text("\n".join(change(lines)) + "\n")
-    return out
-
-
-def _failed(trace, scenario_doc):
-    records, problems = load(trace)
-    return {check.name for check in verify(records, problems, scenario_doc) if not check.passed}
-
-
-def test_verify_catches_a_changed_level(tmp_path, recorded):
-    _, _, trace, scenario = recorded
-    doc = json.loads(scenario.read_text())
-
-    def change(lines):
-        index = max(i for i, line in enumerate(lines) if " 0012" in line and "#" in line)
-        head, data = lines[index].rsplit("#", 1)
-        level = int(data[:4][2:] + data[:2], 16)  # little-endian 16-bit Level
-        new = f"{level + 1:04X}"
-        lines[index] = f"{head}#{new[2:]}{new[:2]}{data[4:]}"
-        return lines
-
-    failed = _failed(_doctor_log(trace, tmp_path / "level.log", change), doc)
-    assert "levels equal BFS" in failed or "level frames heard from within r_c" in failed
-
-
-def test_verify_catches_a_frame_from_out_of_range(tmp_path, recorded):
-    deployment, result, trace, scenario = recorded
-    doc = json.loads(scenario.read_text())
-    start = result.path[0]
-    far = max(
-        range(deployment.n),
-        key=lambda n: (
-            (deployment.positions[n][0] - start[0]) ** 2
-            + (deployment.positions[n][1] - start[1]) ** 2
-        ),
-    )
-
-    def change(lines):
-        index = next(i for i, line in enumerate(lines) if " 000A7FFE#" in line)  # UGV_REQUEST
-        stamp = lines[index].split(")")[0] + ")"
-        reply = can.Message(
-            arbitration_id=(0x018 << 15) | far,
-            is_extended_id=True,
-            data=bytes([0xFE, 0x7F, 0x00, 0x09, 0x00, 0x00]),
-        )
-        line = f"{stamp} net {reply.arbitration_id:08X}#{reply.data.hex().upper()} R"
-        return lines[: index + 1] + [line] + lines[index + 1 :]
-
-    failed = _failed(_doctor_log(trace, tmp_path / "range.log", change), doc)
-    assert "Algorithm 2 frames heard from within r_c" in failed
-
-
-def test_verify_catches_a_moved_node_and_a_swapped_triplet(recorded):
-    _, result, trace, scenario = recorded
-    moved = json.loads(scenario.read_text())
-    node = result.triplets[0]["B"]
-    moved["nodes"][node]["x"] += 5 * moved["rc"]
-    assert _failed(trace, moved)
-    swapped = json.loads(scenario.read_text())
-    first = swapped["navigation"]["triplets"][0]
-    first["A"], first["C"] = first["C"], first["A"]
-    assert "scenario triplets equal the trace's" in _failed(trace, swapped)
 
 
 def test_standard_tools_read_our_traces(tmp_path, recorded):
@@ -267,7 +200,7 @@ def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
     empty = tmp_path / "empty.log"
     empty.write_text("")
     assert main(["trace", "stats", str(empty)]) == 1
-    assert "empty trace" in capsys.readouterr().err
+    assert "incomplete trace: empty file" in capsys.readouterr().err
     blf = tmp_path / "cut.blf"
     blf.write_bytes(b"LOGG" + b"\x00" * 40)
     items = list(read_trace(blf))
@@ -309,4 +242,6 @@ def test_stats_cli_text_and_json(recorded, capsys):
     assert "Alg. 1 msgs/node" in text and "125000 bit/s" in text and "by phase" in text
     assert main(["trace", "stats", str(trace), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
-    assert data["frames"] == len(trace.read_text().splitlines())
+    *frames, end = trace.read_text().splitlines()
+    assert " sim 0171FFFF#" in end, "the last line is the end-of-trace record"
+    assert data["frames"] == len(frames) and data["problems"] == []

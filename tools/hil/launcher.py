@@ -10,8 +10,8 @@ launcher itself dies: Linux's parent-death signal) and raises ``HilError``.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
-import json
 import math
 import queue
 import signal
@@ -27,9 +27,9 @@ from pathlib import Path
 import can
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
-from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
-from wsan_nav.bus.trace import INTERNAL, NETWORK, SIMULATION, check_trace_path
-from wsan_nav.dbc import TYPE_MASK, UNASSIGNED_LEVEL
+from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder, check_trace_path
+from wsan_nav.dbc import UNASSIGNED_LEVEL
+from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.hil.mission import Mission, load_mission
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.navigate import phase_minima, triplet_rows
@@ -174,57 +174,43 @@ class _Supervisor:
 
 
 class _Tap:
-    """The launcher's own listener on the network and UGV channels: the merged trace."""
+    """The launcher's own listener on the network and UGV channels: the merged trace,
+    written as every trace is (``TraceRecorder``: a partial file renamed into place
+    with its end record by ``close()``, kept partial by ``abort()``), from a thread
+    that stamps frames on arrival with the time since the tap opened."""
 
     def __init__(self, path: Path, network: BusConfig, internal: BusConfig) -> None:
-        self._named = path.suffix.lower() == ".log"
-        self._writer = can.Logger(str(path))
-        self._buses = [(NETWORK, network.open()), (INTERNAL, internal.open())]
-        self._start = time.monotonic()
+        opened = time.monotonic()
+        self._recorder = TraceRecorder(path, clock=lambda: time.monotonic() - opened)
+        self._recorder.tap(network.open(), NETWORK)
+        self._recorder.tap(internal.open(), INTERNAL)
         self._stop = threading.Event()
-        self.frames = 0
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def _label(self, label: str, message: can.Message) -> object:
-        if message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
-            label = SIMULATION
-        return label if self._named else {NETWORK: 0, INTERNAL: 1, SIMULATION: 2}[label]
+    @property
+    def frames(self) -> int:
+        """Frames recorded so far."""
+        return self._recorder.frames
 
     def _run(self) -> None:
-        while not self._stop.is_set():
-            quiet = True
-            for label, bus in self._buses:
-                message = bus.recv(timeout=0)
-                if message is None:
-                    continue
-                quiet = False
-                self._writer.on_message_received(
-                    can.Message(
-                        timestamp=time.monotonic() - self._start,
-                        arbitration_id=message.arbitration_id,
-                        is_extended_id=message.is_extended_id,
-                        is_remote_frame=message.is_remote_frame,
-                        is_error_frame=message.is_error_frame,
-                        channel=self._label(label, message),
-                        dlc=message.dlc,
-                        data=message.data,
-                        is_rx=True,
-                        check=False,
-                    )
-                )
-                self.frames += 1
-            if quiet:
-                time.sleep(0.001)
+        while not self._stop.wait(0.001):
+            self._recorder.poll()
 
-    def close(self, linger_s: float = 0.3) -> None:
-        """Let the last frames arrive, then stop and close the file and the taps."""
+    def close(self, linger_s: float = 0.3) -> Path:
+        """Let the last frames arrive, then complete the trace; its path."""
         time.sleep(linger_s)
+        self._halt()
+        return self._recorder.close()
+
+    def abort(self) -> Path:
+        """Stop recording a rehearsal that did not finish; the partial file's path."""
+        self._halt()
+        return self._recorder.abort()
+
+    def _halt(self) -> None:
         self._stop.set()
         self._thread.join()
-        self._writer.stop()
-        for _, bus in self._buses:
-            bus.shutdown()
 
 
 def _program_argv(python: str, command: str, *args: str) -> list[str]:
@@ -353,8 +339,9 @@ def run_hil(
         }
         return summary
     finally:
-        if tap is not None:
-            tap.close(linger_s=0)
+        if tap is not None:  # a failed run: the trace stays partial, and the error to
+            with contextlib.suppress(OSError, can.CanError):  # report is what failed first
+                tap.abort()
         supervisor.stop_all()
 
 
@@ -377,13 +364,21 @@ def _start_servers(supervisor: _Supervisor, python: str) -> dict[str, str]:
     return channels
 
 
+def _report(program: _Program) -> dict:
+    assert program.report is not None
+    try:
+        return read_json(program.report, f"the report of {program.name}")
+    except InputError as error:
+        raise HilError(str(error)) from None
+
+
 def _merge(
     mission: Mission,
     ugv: _Program,
     plant: _Program,
     nodes: list[_Program],
 ) -> dict:
-    reports = {p.name: json.loads(p.report.read_text()) for p in [ugv, plant, *nodes] if p.report}
+    reports = {p.name: _report(p) for p in [ugv, plant, *nodes] if p.report}
     levels: dict[int, int] = {}
     for program in nodes:
         for node, entry in reports[program.name]["nodes"].items():
@@ -415,14 +410,3 @@ def _merge(
         "minima": minima,
         "reports": reports,
     }
-
-
-def signal_to_interrupt() -> None:
-    """Make SIGINT and SIGTERM end the launcher with ``KeyboardInterrupt`` (so it cleans
-    up), even where it was started with SIGINT ignored (a background job of a shell)."""
-
-    def interrupt(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    for number in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(number, interrupt)

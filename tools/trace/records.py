@@ -29,7 +29,8 @@ class Record:
 def decoded_records(
     path: str | Path, codec: Codec | None = None
 ) -> Iterator[Record | TraceProblem]:
-    """Every frame of the trace decoded with the DBC, or a problem with its line."""
+    """Every frame of the trace decoded with the DBC, or a problem with its line,
+    streamed: memory does not grow with the trace."""
     codec = codec or Codec()
     for item in read_trace(path):
         if isinstance(item, TraceProblem):
@@ -56,7 +57,8 @@ def decoded_records(
 
 
 def load(path: str | Path) -> tuple[list[Record], list[TraceProblem]]:
-    """All records and all problems of a trace."""
+    """All records of a trace in file order, and all its problems: an incomplete
+    trace has one starting "incomplete trace". The end-of-trace record is no record."""
     records, problems = [], []
     for item in decoded_records(path):
         (problems if isinstance(item, TraceProblem) else records).append(item)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import can
@@ -11,18 +12,16 @@ from wsan_nav.bus.trace import TraceProblem, read_trace
 
 
 def trace_messages(
-    path: str | Path, only: str | None = None
-) -> tuple[list[can.Message], list[TraceProblem]]:
-    """The trace's frames as python-can messages (optionally one channel's)."""
-    messages, problems = [], []
+    path: str | Path, problems: list[TraceProblem], only: str | None = None
+) -> Iterator[can.Message]:
+    """The trace's frames as python-can messages (optionally one channel's), read as
+    they are played; what is not a frame goes to ``problems``. The end-of-trace
+    record is not a frame: it is never played."""
     for item in read_trace(path):
         if isinstance(item, TraceProblem):
             problems.append(item)
-            continue
-        if only is not None and item.channel != only:
-            continue
-        messages.append(
-            can.Message(
+        elif only is None or item.channel == only:
+            yield can.Message(
                 timestamp=item.timestamp,
                 arbitration_id=item.can_id,
                 is_extended_id=item.extended,
@@ -31,8 +30,6 @@ def trace_messages(
                 data=None if item.remote else item.data,
                 dlc=len(item.data) if not item.remote else 0,
             )
-        )
-    return messages, problems
 
 
 def replay(
@@ -44,7 +41,8 @@ def replay(
 ) -> tuple[int, list[TraceProblem]]:
     """Send the trace's frames with their original spacing (``realtime``) or as fast
     as possible, through ``can.MessageSync`` as ``python -m can.player`` does."""
-    messages, problems = trace_messages(path, only)
+    problems: list[TraceProblem] = []
+    messages = trace_messages(path, problems, only)
     own = bus is None
     bus = bus or bus_config.open()
     sent = 0
