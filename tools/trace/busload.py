@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 
 _CRC15_POLY = 0x4599
@@ -57,18 +58,21 @@ def frame_bits(can_id: int, extended: bool, data: bytes, remote: bool = False) -
 def bus_load(
     frames: Iterable[tuple[float, int]], bitrate: int, window_s: float
 ) -> list[tuple[float, float]]:
-    """Load per window: (window start in s, busy fraction) from (timestamp, bits) pairs.
+    """Load of every window that holds frames: (window start in s, busy fraction),
+    in time order, from (timestamp, bits) pairs.
 
-    The fraction may exceed 1: the emulation does not hold frames back for bus time.
+    Windows without frames (load 0) are left out, so the result is never longer than
+    the trace, whatever the window and however far apart the timestamps. The
+    fraction may exceed 1: the emulation does not hold frames back for bus time.
     """
-    if bitrate <= 0 or window_s <= 0:
-        raise ValueError("bitrate and window must be positive")
+    if bitrate <= 0 or not 0 < window_s < math.inf:
+        raise ValueError("bitrate and window must be positive and finite")
     busy: dict[int, int] = {}
     for timestamp, bits in frames:
-        index = int(timestamp // window_s)
-        busy[index] = busy.get(index, 0) + bits
-    if not busy:
-        return []
-    first, last = min(busy), max(busy)
+        quotient = timestamp // window_s
+        if not math.isfinite(quotient):
+            raise ValueError(f"timestamp {timestamp} s is too far out for windows of {window_s} s")
+        window = int(quotient)
+        busy[window] = busy.get(window, 0) + bits
     capacity = bitrate * window_s
-    return [(i * window_s, busy.get(i, 0) / capacity) for i in range(first, last + 1)]
+    return [(index * window_s, busy[index] / capacity) for index in sorted(busy)]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections import Counter, defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from wsan_nav.bus.trace import SIMULATION
 from wsan_nav.dbc import UGV_ID
@@ -38,7 +38,6 @@ class TraceStats:
     alg1_messages_per_node: dict[str, float]
     duration_s: float
     bus_load: dict[str, dict[str, dict[str, float]]]
-    load_windows: dict[str, dict[str, list[tuple[float, float]]]] = field(repr=False)
 
 
 def trace_stats(
@@ -58,26 +57,12 @@ def trace_stats(
     level_frames = Counter(r.sender for r in records if r.name == "LEVEL")
     count = nodes if nodes is not None else len(by_node)
     alg1 = sum(level_frames.values())
-    loads: dict[str, dict[str, dict[str, float]]] = {}
-    windows: dict[str, dict[str, list[tuple[float, float]]]] = {}
-    for channel in sorted(channels):
-        bits = [
-            (r.timestamp, frame_bits(r.frame.can_id, r.frame.extended, r.frame.data))
-            for r in records
-            if r.channel == channel
-        ]
-        total_bits = sum(b for _, b in bits)
-        span = max(bits[-1][0] - bits[0][0], window_s) if bits else window_s
-        loads[channel], windows[channel] = {}, {}
-        for bitrate in bitrates:
-            series = bus_load(bits, bitrate, window_s)
-            windows[channel][str(bitrate)] = series
-            loads[channel][str(bitrate)] = {
-                "mean": total_bits / bitrate / span,
-                "peak": max((load for _, load in series), default=0.0),
-                "bits": float(total_bits),
-            }
-    duration = records[-1].timestamp - records[0].timestamp if records else 0.0
+    loads = {
+        channel: _channel_load([r for r in records if r.channel == channel], bitrates, window_s)
+        for channel in sorted(channels)
+    }
+    stamps = [record.timestamp for record in records]
+    duration = max(stamps) - min(stamps) if stamps else 0.0
     return TraceStats(
         frames=len(records),
         channels=dict(channels),
@@ -92,5 +77,24 @@ def trace_stats(
         },
         duration_s=duration,
         bus_load=loads,
-        load_windows=windows,
     )
+
+
+def _channel_load(
+    records: list[Record], bitrates: tuple[int, ...], window_s: float
+) -> dict[str, dict[str, float]]:
+    """Mean (from the total bits), peak (the busiest window) and bits, per bitrate."""
+    bits = [
+        (r.timestamp, frame_bits(r.frame.can_id, r.frame.extended, r.frame.data)) for r in records
+    ]
+    total = sum(b for _, b in bits)
+    stamps = [timestamp for timestamp, _ in bits]
+    span = max(max(stamps) - min(stamps), window_s) if stamps else window_s
+    return {
+        str(bitrate): {
+            "mean": total / bitrate / span,
+            "peak": max((load for _, load in bus_load(bits, bitrate, window_s)), default=0.0),
+            "bits": float(total),
+        }
+        for bitrate in bitrates
+    }
