@@ -3,16 +3,28 @@
 from __future__ import annotations
 
 import argparse
-import json
+import functools
+import math
+import os
+import signal
 import sys
+from collections import Counter
+from collections.abc import Callable
 from pathlib import Path
 
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.bus.trace import TraceProblem
+from wsan_nav.bus.trace import CHANNELS, END_RECORD, INTERNAL, TraceProblem
+from wsan_nav.dbc import SENDER_MASK, UGV_ID, load_database
+from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.trace.records import Record, decoded_records, load
 from wsan_nav.tools.trace.replay import replay
 from wsan_nav.tools.trace.stats import trace_stats
-from wsan_nav.tools.trace.verify import verify
+from wsan_nav.tools.trace.verify import FAIL, PASS, WARN, verify
+
+#: What a command killed by SIGPIPE exits with in a shell: 128 + the signal's number.
+CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
+#: Names a decoded record can have: every message of the DBC but the end record.
+MESSAGE_NAMES = tuple(m.name for m in load_database().messages if m.name != END_RECORD)
 
 
 def _bitrates(text: str) -> tuple[int, ...]:
@@ -22,7 +34,7 @@ def _bitrates(text: str) -> tuple[int, ...]:
             int(float(part[:-1]) * scale[part[-1]]) if part[-1] in scale else int(part)
             for part in (item.strip().lower() for item in text.split(","))
         )
-    except (ValueError, IndexError):
+    except (ValueError, IndexError, OverflowError):
         raise argparse.ArgumentTypeError(
             f"expected bitrates like 125k,500000,1M, got {text!r}"
         ) from None
@@ -31,14 +43,74 @@ def _bitrates(text: str) -> tuple[int, ...]:
     return rates
 
 
-def _positive(text: str) -> float:
+def _number(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _positive(text: str) -> float:
+    value = _number(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
     return value
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
+    return value
+
+
+def _sender(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a sender id, got {text!r}") from None
+    if not 0 <= value <= SENDER_MASK:
+        raise argparse.ArgumentTypeError(f"sender ids are 0..{SENDER_MASK}, got {text!r}")
+    return value
+
+
+def _message_name(text: str) -> str:
+    if text not in MESSAGE_NAMES:
+        raise argparse.ArgumentTypeError(
+            f"unknown message {text!r}; the DBC's are {', '.join(MESSAGE_NAMES)}"
+        )
+    return text
+
+
+def _quiet_on_closed_pipe(run: Callable[[argparse.Namespace], int]):
+    """End a printing command quietly when its reader closes the pipe (``| head``),
+    as standard tools do: no traceback, no error line, the SIGPIPE exit status.
+
+    Python ignores SIGPIPE, so the write raises ``BrokenPipeError``; the standard
+    streams then go to ``/dev/null``, so that nothing fails again at exit (Python's
+    documentation, "Note on SIGPIPE").
+    """
+
+    @functools.wraps(run)
+    def quiet(args: argparse.Namespace) -> int:
+        try:
+            status = run(args)
+            sys.stdout.flush()
+            return status
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            for stream in (sys.stdout, sys.stderr):
+                os.dup2(devnull, stream.fileno())
+            os.close(devnull)
+            return CLOSED_PIPE_STATUS
+
+    return quiet
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -47,25 +119,29 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
     decode = commands.add_parser("decode", help="one line per frame")
     decode.add_argument("file", type=Path)
-    decode.add_argument("--node", type=int, action="append", help="only frames sent by this id")
-    decode.add_argument("--message", action="append", help="only this message name")
-    decode.add_argument("--since", type=float, help="only frames at or after this time (s)")
-    decode.add_argument("--until", type=float, help="only frames at or before this time (s)")
-    decode.set_defaults(func=run_decode)
+    decode.add_argument("--node", type=_sender, action="append", help="only frames sent by this id")
+    decode.add_argument(
+        "--message", type=_message_name, action="append", help="only this message name"
+    )
+    decode.add_argument("--since", type=_number, help="only frames at or after this time (s)")
+    decode.add_argument("--until", type=_number, help="only frames at or before this time (s)")
+    decode.set_defaults(func=_quiet_on_closed_pipe(run_decode))
 
     stats = commands.add_parser("stats", help="frames by type, node and phase; bus load")
     stats.add_argument("file", type=Path)
-    stats.add_argument("--nodes", type=int, help="number of nodes (default: senders seen)")
+    stats.add_argument("--nodes", type=_count, help="number of nodes (default: senders seen)")
     stats.add_argument(
         "--bitrate",
         type=_bitrates,
         default=(125_000, 250_000, 500_000, 1_000_000),
         help="bitrates for the bus load, e.g. 125k,250k,500k,1M (all four)",
     )
-    stats.add_argument("--window", type=_positive, default=0.01, help="load window in s (0.01)")
+    stats.add_argument(
+        "--window", type=_positive, default=0.01, help="load window in s (0.01; at least a bit)"
+    )
     stats.add_argument("--per-node", action="store_true", help="list every node")
     stats.add_argument("--json", action="store_true", help="print one JSON object")
-    stats.set_defaults(func=run_stats)
+    stats.set_defaults(func=_quiet_on_closed_pipe(run_stats))
 
     check = commands.add_parser("verify", help="re-derive and check a run from trace + scenario")
     check.add_argument("file", type=Path)
@@ -78,7 +154,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     play.add_argument("--channel", help="python-can channel")
     play.add_argument("--fast", action="store_true", help="as fast as possible, not in real time")
     play.add_argument(
-        "--only", metavar="CHANNEL", help="only frames of this trace channel (net, ugv)"
+        "--only",
+        metavar="CHANNEL",
+        choices=CHANNELS,
+        help=f"only frames of this trace channel ({', '.join(CHANNELS)})",
     )
     play.set_defaults(func=run_replay)
 
@@ -87,41 +166,72 @@ def _report(problem: TraceProblem) -> None:
     print(f"line {problem.line}: {problem.message}", file=sys.stderr)
 
 
+def _no_match(filters: list[str]) -> None:
+    print(f"no frame matches {' '.join(filters)}", file=sys.stderr)
+
+
 def format_record(record: Record) -> str:
     """One human-readable line for a frame."""
     signals = " ".join(f"{name}={value}" for name, value in record.signals.items())
-    sender = "UGV" if record.sender == 32766 and record.channel != "ugv" else str(record.sender)
+    sender = "UGV" if record.sender == UGV_ID and record.channel != INTERNAL else str(record.sender)
     return f"{record.timestamp:12.6f} {record.channel:<4} {sender:>6} {record.name:<12} {signals}"
 
 
+def _decode_filters(args: argparse.Namespace) -> tuple[list[str], Callable[[Record], bool]]:
+    """The filters as given on the command line, and the test they make."""
+    if args.since is not None and args.until is not None and args.since > args.until:
+        raise ValueError(f"--since {args.since} is after --until {args.until}: no time is both")
+    nodes, names = set(args.node or ()), set(args.message or ())
+    given = [f"--node {n}" for n in args.node or ()] + [
+        f"--message {m}" for m in args.message or ()
+    ]
+    given += [
+        f"--{name} {getattr(args, name)}"
+        for name in ("since", "until")
+        if getattr(args, name) is not None
+    ]
+
+    def wanted(record: Record) -> bool:
+        return (
+            (not nodes or record.sender in nodes)
+            and (not names or record.name in names)
+            and (args.since is None or record.timestamp >= args.since)
+            and (args.until is None or record.timestamp <= args.until)
+        )
+
+    return given, wanted
+
+
 def run_decode(args: argparse.Namespace) -> int:
-    problems = 0
+    given, wanted = _decode_filters(args)
+    problems = shown = 0
     for item in decoded_records(args.file):
         if isinstance(item, TraceProblem):
             problems += 1
             _report(item)
-            continue
-        if args.node and item.sender not in args.node:
-            continue
-        if args.message and item.name not in args.message:
-            continue
-        if args.since is not None and item.timestamp < args.since:
-            continue
-        if args.until is not None and item.timestamp > args.until:
-            continue
-        print(format_record(item))
-    return 1 if problems else 0
+        elif wanted(item):
+            shown += 1
+            print(format_record(item))
+    if given and not shown:
+        _no_match(given)
+    return 1 if problems or (given and not shown) else 0
 
 
 def run_stats(args: argparse.Namespace) -> int:
+    bit_s = 1 / max(args.bitrate)
+    if args.window < bit_s:
+        raise ValueError(
+            f"--window {args.window} s is shorter than one bit at {max(args.bitrate)} bit/s "
+            f"({bit_s:g} s)"
+        )
     records, problems = load(args.file)
     for problem in problems:
         _report(problem)
     stats = trace_stats(records, args.nodes, args.bitrate, args.window)
     if args.json:
-        data = {k: v for k, v in vars(stats).items() if k != "load_windows"}
+        data = dict(vars(stats))
         data["problems"] = [{"line": p.line, "message": p.message} for p in problems]
-        print(json.dumps(data))
+        print(dumps_json(data))
         return 1 if problems else 0
     print(
         f"frames           {stats.frames} over {stats.duration_s:.3f} s "
@@ -162,21 +272,14 @@ def run_stats(args: argparse.Namespace) -> int:
 
 
 def run_verify(args: argparse.Namespace) -> int:
-    try:
-        scenario = json.loads(args.scenario.read_text())
-    except FileNotFoundError:
-        raise OSError(f"{args.scenario}: no such file") from None
-    except json.JSONDecodeError as error:
-        raise ValueError(f"{args.scenario}: not JSON ({error})") from None
-    if not isinstance(scenario, dict):
-        raise ValueError(f"{args.scenario}: not a scenario")
+    scenario = read_json(args.scenario, "scenario")
     records, problems = load(args.file)
     checks = verify(records, problems, scenario)
     for check in checks:
-        print(f"{'PASS' if check.passed else 'FAIL'}  {check.name}: {check.detail}")
-    failed = sum(not c.passed for c in checks)
-    print(f"{len(checks) - failed} passed, {failed} failed")
-    return 1 if failed else 0
+        print(f"{check.status}  {check.name}: {check.detail}")
+    count = Counter(check.status for check in checks)
+    print(f"{count[PASS]} passed, {count[WARN]} warnings, {count[FAIL]} failed")
+    return 1 if count[FAIL] else 0
 
 
 def run_replay(args: argparse.Namespace) -> int:
@@ -185,4 +288,6 @@ def run_replay(args: argparse.Namespace) -> int:
     for problem in problems:
         _report(problem)
     print(f"replayed {sent} frames onto {config.interface} {config.channel}")
-    return 1 if problems else 0
+    if args.only is not None and not sent:
+        _no_match([f"--only {args.only}"])
+    return 1 if problems or not sent else 0
