@@ -11,7 +11,6 @@ import networkx as nx
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.bus.trace import TraceRecorder
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import NodeFault, attach
 from wsan_nav.tools.network import Network, build_network, default_node_config
@@ -123,7 +122,6 @@ def run_levels(
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
     graph that survived, when nodes fail; attackers' nodes are not part of it)."""
-    trace = TraceRecorder(trace_path) if trace_path else None
     deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
     node_config = node_config or default_node_config(
         deployment,
@@ -134,7 +132,7 @@ def run_levels(
         (faults or ChannelFaults()).extra_delay_ms,
     )
     network = build_network(
-        deployment, bus_config, runtime, seed, node_config, trace=trace, faults=faults
+        deployment, bus_config, runtime, seed, node_config, trace_path=trace_path, faults=faults
     )
     try:
         arm(network, list(attacks or []), sinkholes)
@@ -148,6 +146,7 @@ def run_levels(
             finished, reason, wall_s = more[0], more[1], wall_s + more[2]
         result = levels_result(network, finished, reason, wall_s, runtime, seed)
         result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
+        network.finish()
         return result
     finally:
         network.shutdown()

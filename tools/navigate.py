@@ -15,7 +15,7 @@ import numpy as np
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import drain
-from wsan_nav.bus.trace import INTERNAL, TraceRecorder
+from wsan_nav.bus.trace import INTERNAL
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.tools.faults import NodeFault, attach
 from wsan_nav.tools.levels import LevelsResult, arm, assign_levels, levels_result
@@ -205,7 +205,6 @@ def run_navigation(
     hardening of the nodes).
     """
     params = params or NavigationParams()
-    trace = TraceRecorder(trace_path) if trace_path else None
     field = deployment
     deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
     key = deployment_key(seed) if auth else None
@@ -218,7 +217,7 @@ def run_navigation(
         seed,
         node_config,
         with_ugv=True,
-        trace=trace,
+        trace_path=trace_path,
         faults=faults,
     )
     internal = []
@@ -254,6 +253,7 @@ def run_navigation(
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
         result.levels.faults = result.faults
+        network.finish()
         return result
     finally:
         network.shutdown()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
@@ -84,11 +85,17 @@ class Network:
             raise ValueError("node faults need the cooperative scheduler (--runtime sched)")
         return self.runtime
 
-    def shutdown(self) -> None:
-        """Stop the runtime, finish the trace and close every bus."""
-        self.runtime.stop()
+    def finish(self) -> None:
+        """The run completed: complete its trace (end record, then into place)."""
         if self.trace is not None:
             self.trace.close()
+
+    def shutdown(self) -> None:
+        """Stop the runtime and close every bus; a trace the run did not ``finish()``
+        (an error, an interruption) is left as its partial file."""
+        self.runtime.stop()
+        if self.trace is not None:
+            self.trace.abort()
         for bus in self.extra_buses:
             bus.shutdown()
         self.medium.shutdown()
@@ -140,18 +147,21 @@ def build_network(
     seed: int = 1,
     node_config: NodeConfig | None = None,
     with_ugv: bool = False,
-    trace: TraceRecorder | None = None,
+    trace_path: str | Path | None = None,
     faults: ChannelFaults | None = None,
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware.
 
-    With ``trace``, an unfiltered tap on the channel records every frame.
+    With ``trace_path``, an unfiltered tap on the channel records every frame there
+    (complete once ``Network.finish()`` is called).
     """
     runtime = make_runtime(runtime_kind, seed, faults=faults)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
     codec = Codec(cache_size=1 << 16)
-    if trace is not None:
+    trace = None
+    if trace_path is not None:
+        trace = TraceRecorder(trace_path)
         trace.tap(bus_config.open(), NETWORK)
         runtime.observers.append(trace.poll)
     targets = set(deployment.targets)
