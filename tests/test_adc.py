@@ -13,7 +13,7 @@ from tests.conftest import ListHal
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
-from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.adc import AdcSpec, ParamError
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
 from wsan_nav.ugv.plant.deployment import random_deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
@@ -64,10 +64,40 @@ def test_no_signal_beyond_the_actuation_range():
     assert math.isfinite(at_source[0])
 
 
-@pytest.mark.parametrize("bad", [{"a": 0}, {"m": 0.5}, {"ra": -1}])
+@pytest.mark.parametrize("bad", [{"a": 0}, {"m": 0.5}, {"ra": -1}, {"a": 1e200}, {"m": True}])
 def test_physics_parameters_are_checked(bad):
-    with pytest.raises(ValueError):
+    with pytest.raises(ParamError) as error:
         ActuatorPhysics(**{"a": 1.0, "m": 2.0, "ra": 10.0, **bad})
+    assert error.value.name == next(iter(bad))
+
+
+@pytest.mark.parametrize("transfer", ["log", "linear"])
+def test_an_infinite_field_saturates(transfer):
+    """A field too strong for a float (a large m close to a source) reads as the top
+    code: it once raised OverflowError inside the plant."""
+    spec = AdcSpec(transfer=transfer)
+    assert spec.to_code(math.inf) == spec.max_code
+    assert spec.to_code(1e300, noise=1e300) == spec.max_code
+    strong = ActuatorPhysics(a=1.0, m=200.0, ra=10.0).field(
+        np.array([[0.0, 0.0]]), np.array([[1e-3, 0.0]])
+    )
+    assert strong[0] == math.inf and spec.to_code(float(strong[0])) == spec.max_code
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"bits": 12.0},
+        {"bits": True},
+        {"full_scale": 1e-320},
+        {"dynamic_range_db": 4000.0},  # the floor underflows: Eq. 3 divides by it
+        {"noise_lsb": float("nan")},
+    ],
+)
+def test_adc_parameters_are_checked(bad):
+    with pytest.raises(ParamError) as error:
+        AdcSpec(**bad)
+    assert error.value.name == next(iter(bad))
 
 
 @pytest.mark.parametrize("count", [2, 65])

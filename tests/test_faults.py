@@ -332,3 +332,11 @@ def test_bad_fault_specs_are_one_line_errors(spec):
     )
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert len(result.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    "spec", ["crash:17@500ms", "remove:B@step40", "crash:random5%@step30", "reboot:12@0ms"]
+)
+def test_a_fault_reads_back_as_its_spec(spec):
+    """Errors about a fault quote it as it was given."""
+    assert str(parse_fault(spec)) == spec

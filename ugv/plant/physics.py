@@ -36,7 +36,8 @@ class ActuatorPhysics:
         if len(sources) == 0:
             return np.zeros(len(points))
         distance = np.linalg.norm(points[:, None, :] - sources[None, :, :], axis=2)
-        strength = self.a * np.maximum(distance, self.min_distance) ** -self.m
+        with np.errstate(over="ignore"):  # too strong for a float: infinity, which saturates
+            strength = self.a * np.maximum(distance, self.min_distance) ** -self.m
         strength[distance > self.ra] = 0.0
         return strength.sum(axis=1)
 
