@@ -15,6 +15,7 @@ from wsan_nav.tools.cli.options import (
     check_run_outputs,
     deployment_from_args,
     deployment_options_given,
+    options_given,
     refuse_ignored,
     seed_from_args,
 )
@@ -35,6 +36,8 @@ _RUN_OPTIONS = {
     "channel": "--channel",
     "radio_channel": "--radio-channel",
     "ugv_channel": "--ugv-channel",
+    "check": "--check",
+    "json": "--json",
 }
 
 
@@ -104,10 +107,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=run)
 
 
-def _given(args: argparse.Namespace, options: dict[str, str]) -> list[str]:
-    return [option for dest, option in options.items() if getattr(args, dest) is not None]
-
-
 def _channels(args: argparse.Namespace) -> dict[str, str] | None:
     given = {"--channel": args.channel, "--radio-channel": args.radio_channel}
     given["--ugv-channel"] = args.ugv_channel
@@ -143,8 +142,7 @@ def _check_workdir(workdir: Path | None, trace: Path | None) -> None:
 def _check_outputs(args: argparse.Namespace) -> None:
     """Every output, before anything is read or started."""
     if args.mission_out is not None:
-        refuse_ignored(_given(args, {"check": "--check", "json": "--json"}), "with --mission-out")
-        refuse_ignored(_given(args, _RUN_OPTIONS), "with --mission-out, which only writes")
+        refuse_ignored(options_given(args, _RUN_OPTIONS), "with --mission-out, which only writes")
     scenario = None if args.trace is None else args.trace.with_suffix(".json")
     check_run_outputs(
         {

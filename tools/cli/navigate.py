@@ -16,6 +16,7 @@ from wsan_nav.tools.cli.options import (
     deployment_from_args,
     fault_kwargs,
     naming,
+    options_given,
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
@@ -111,20 +112,19 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _given(args: argparse.Namespace, options: dict[str, str]) -> dict:
-    values = {
-        field: getattr(args, option[2:].replace("-", "_")) for field, option in options.items()
-    }
+def _dest(option: str) -> str:
+    return option[2:].replace("-", "_")
+
+
+def _values_given(args: argparse.Namespace, options: dict[str, str]) -> dict:
+    """Field -> value of the ``options`` (field -> option) given on the command line."""
+    values = {field: getattr(args, _dest(option)) for field, option in options.items()}
     return {field: value for field, value in values.items() if value is not None}
 
 
 def ugv_options_given(args: argparse.Namespace) -> list[str]:
     """The UGV options given on the command line."""
-    return [
-        option
-        for option in UGV_OPTIONS.values()
-        if getattr(args, option[2:].replace("-", "_")) is not None
-    ]
+    return options_given(args, {_dest(option): option for option in UGV_OPTIONS.values()})
 
 
 def params_from_args(
@@ -133,8 +133,8 @@ def params_from_args(
     """The UGV parameters the options describe, checked as a mission file's are
     (``NavigationParams`` and ``check_against`` the field); errors name the option."""
     with naming(ADC_OPTIONS):
-        adc = AdcSpec(**_given(args, ADC_OPTIONS))
-    kwargs = _given(args, PARAM_OPTIONS)
+        adc = AdcSpec(**_values_given(args, ADC_OPTIONS))
+    kwargs = _values_given(args, PARAM_OPTIONS)
     if args.beacon is not None:
         kwargs["single_beacon"] = args.beacon == "single"
     with naming(PARAM_OPTIONS):

@@ -230,8 +230,9 @@ def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[Node
 
 
 def check_faults_fit(args: argparse.Namespace, deployment: Deployment, navigation: bool) -> None:
-    """Refuse --fail and --attack specs that could never apply to this field (and,
-    without ``navigation``, faults on the triplet or at a UGV step)."""
+    """Refuse faults that could never apply: any fault or attack without the
+    cooperative scheduler, --fail and --attack on nodes not in this field, and
+    (without ``navigation``) faults on the triplet or at a UGV step."""
     faults_from_args(args)  # the channel faults' own checks
     wanted = {
         "--loss": args.loss,
@@ -259,7 +260,8 @@ def _prefixed(option: str) -> Iterator[None]:
         raise ValueError(f"{option} {error}") from None
 
 
-def _given(args: argparse.Namespace, options: Mapping[str, str]) -> list[str]:
+def options_given(args: argparse.Namespace, options: Mapping[str, str]) -> list[str]:
+    """Of ``options`` (destination -> option), those given: their default is None."""
     return [option for dest, option in options.items() if getattr(args, dest, None) is not None]
 
 
@@ -275,7 +277,7 @@ _SHAPE_OPTIONS = {
 
 def deployment_options_given(args: argparse.Namespace) -> list[str]:
     """The deployment options given on the command line (--deployment: not random)."""
-    given = _given(args, {**_SHAPE_OPTIONS, "seed": "--seed"})
+    given = options_given(args, {**_SHAPE_OPTIONS, "seed": "--seed"})
     return given + (["--deployment"] if args.deployment != "random" else [])
 
 
@@ -309,15 +311,19 @@ def deployment_from_args(args: argparse.Namespace) -> Deployment:
                 nodes, width, height, args.rc, args.density, targets, seed, bool(args.resample)
             )
         if args.deployment == "lattice":
-            refuse_ignored(_given(args, {"density": "--density"}), "on the lattice: give --rc")
-            refuse_ignored(_given(args, {"resample": "--resample"}), "on the lattice")
+            refuse_ignored(
+                options_given(args, {"density": "--density"}), "on the lattice: give --rc"
+            )
+            refuse_ignored(options_given(args, {"resample": "--resample"}), "on the lattice")
             if args.rc is not None:
                 refuse_ignored(
-                    _given(args, {"nodes": "--nodes"}),
+                    options_given(args, {"nodes": "--nodes"}),
                     "on a lattice of edge --rc: --area and --rc fix the number of nodes",
                 )
             return lattice_deployment(nodes, width, height, args.rc, targets, seed)
-    refuse_ignored(_given(args, _SHAPE_OPTIONS), f"with the deployment file {args.deployment}")
+    refuse_ignored(
+        options_given(args, _SHAPE_OPTIONS), f"with the deployment file {args.deployment}"
+    )
     if not Path(args.deployment).is_file():
         raise DeploymentError(f"--deployment: {args.deployment}: no such file")
     return load_deployment(args.deployment)
