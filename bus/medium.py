@@ -7,7 +7,7 @@ filters, and each node's filter entry for the UGV, follow the UGV as it moves.
 
 from __future__ import annotations
 
-from collections.abc import Collection, Iterator, Mapping
+from collections.abc import Collection, Iterable, Iterator, Mapping
 
 import can
 
@@ -25,8 +25,8 @@ def sender_filters(senders: Collection[int]) -> list[dict]:
     return [{"can_id": sender, "can_mask": SENDER_MASK, "extended": True} for sender in ids]
 
 
-def drain(bus: can.BusABC) -> Iterator[can.Message]:
-    """Yield every queued frame that passes the bus's filters, without blocking.
+def drain(bus: can.BusABC) -> Iterable[can.Message]:
+    """Every queued frame that passes the bus's filters, taken without blocking.
 
     ``BusABC.recv(timeout=0)`` gives up after the first frame its filters reject,
     leaving matching frames queued (python-can PR #1686); this reads on until the
@@ -37,10 +37,11 @@ def drain(bus: can.BusABC) -> Iterator[can.Message]:
     """
     pending = getattr(bus, "pending", None)
     if pending is not None:
-        for message, already_filtered in pending():
-            if already_filtered or bus._matches_filters(message):
-                yield message
-        return
+        return pending()
+    return _read_on(bus)
+
+
+def _read_on(bus: can.BusABC) -> Iterator[can.Message]:
     if type(bus)._recv_internal is can.BusABC._recv_internal:
         while (message := bus.recv(timeout=0)) is not None:
             yield message

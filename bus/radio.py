@@ -193,18 +193,20 @@ class RadioBus(VirtualBus):
         # python-can checks again at recv, as it does for every frame on ``virtual``
         return message, generation == self._generation and not self._software_filtered
 
-    def pending(self) -> list[tuple[Message, bool]]:
-        """Take every queued frame at once, without blocking: (frame, already filtered).
+    def pending(self) -> list[Message]:
+        """Take every queued frame that passes the bus's filters, without blocking.
 
-        A fast path for ``bus.medium.drain``; same result as ``_recv_internal(0)``
-        until the queue is empty.
+        The fast path of ``bus.medium.drain``: what ``_recv_internal(0)`` and python-can's
+        filters let through, until the queue is empty, in one call.
         """
         self._check_if_open()
-        taken, get = [], self.queue.get_nowait
+        taken, get, empty = [], self.queue.get_nowait, self.queue.empty
         generation, trusted = self._generation, not self._software_filtered
-        while not self.queue.empty():
+        matches = self._matches_filters
+        while not empty():
             message, stamped = get()
-            taken.append((message, trusted and stamped == generation))
+            if (trusted and stamped == generation) or matches(message):
+                taken.append(message)
         return taken
 
     def send(self, msg: Message, timeout: float | None = None) -> None:

@@ -2,7 +2,8 @@
 
 ``CooperativeScheduler``: one thread, an emulated millisecond clock, delivery delays
 and the order of the ready devices drawn from a seeded RNG, so the asynchrony of a
-radio network happens and happens the same way every time.
+radio network happens and happens the same way every time, on ``radio`` and
+``virtual`` alike (byte-identical traces in every mode).
 
 ``ThreadedRuntime``: one thread per device on the wall clock, like the paper's
 Java testbed.
@@ -106,6 +107,7 @@ class ScheduledHal(BusHal):
         rng: random.Random,
         delay_ms: tuple[int, int],
         group: str = "network",
+        frames: dict[int, Frame] | None = None,
         link: LinkFaults | None = None,
     ) -> None:
         super().__init__(bus, clock)
@@ -113,6 +115,7 @@ class ScheduledHal(BusHal):
         self.link = link
         self.powered = True
         self.frames_missed = 0  # arrived while the device was off
+        self._frames = {} if frames is None else frames
         self._rng = rng
         self._delay_ms = delay_ms
         self._pending: list[tuple[int, int, Frame]] = []
@@ -123,7 +126,7 @@ class ScheduledHal(BusHal):
         now = self._clock()
         low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
         draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals, link = self._arrivals, self.link
+        arrivals, frames, link = self._arrivals, self._frames, self.link
         for message in drain(self.bus):
             if not self.powered:
                 self.frames_missed += 1
@@ -132,7 +135,16 @@ class ScheduledHal(BusHal):
                 self.non_data_frames += 1
                 continue
             arrivals += 1
-            frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+            # each receiver of a send has its own copy of one message: convert it once
+            # and share the firmware frame, an immutable value
+            frame = frames.get(message.arbitration_id)
+            if (
+                frame is None
+                or frame.data != message.data
+                or frame.extended != message.is_extended_id
+            ):
+                frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+                frames[message.arbitration_id] = frame
             due = now + low + int(draw() * span)
             if link is None:
                 push(pending, (due, arrivals, frame))
@@ -228,8 +240,10 @@ class _Entry:
 class CooperativeScheduler:
     """Single-threaded, seeded, discrete-event runtime on an emulated ms clock.
 
-    Devices sleep until their next frame is due or their next timer fires; a bus is
-    read only after a device on its channel group has sent something.
+    Devices sleep until their next frame is due or their next timer fires. A bus is
+    read after it raised RX (``radio``) or, without that signal, after a device on its
+    channel group sent; only frames taken in for a powered device wake it, so the
+    events, and the trace, do not depend on which of the two happened.
     """
 
     def __init__(
@@ -247,6 +261,7 @@ class CooperativeScheduler:
         self._dirty: set[str] = set()
         self._polled: list[tuple[int, ScheduledHal]] = []  # buses without an RX signal
         self._signalled: dict[int, None] = {}  # entries whose buses raised RX
+        self._frames: dict[int, Frame] = {}  # by id: the last frame converted this step
         self.observers: list[Callable[[], None]] = []
 
     def clock(self) -> int:
@@ -259,7 +274,7 @@ class CooperativeScheduler:
         link = None
         if self.faults is not None and group == "network":
             link = LinkFaults(self.faults, random.Random(f"{self.seed}:faults:{name}"))
-        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, link)
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link)
 
     def add(self, device: Device, *hals: ScheduledHal) -> int:
         """Register a device and the HAL(s) it was built with.
@@ -418,6 +433,7 @@ class CooperativeScheduler:
         if not self._dirty:
             return
         dirty, self._dirty = self._dirty, set()
+        self._frames.clear()
         signalled = list(self._signalled)
         self._signalled.clear()
         arrived = set()

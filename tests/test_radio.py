@@ -12,6 +12,8 @@ import pytest
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.radio import RadioBus
+from wsan_nav.bus.runtime import CooperativeScheduler
+from wsan_nav.firmware.hal import Frame
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.levels import run_levels
 from wsan_nav.ugv.plant.deployment import random_deployment
@@ -93,6 +95,43 @@ def test_widened_filters_do_not_bring_back_frames_rejected_at_send():
     finally:
         sender.shutdown()
         receiver.shutdown()
+
+
+class _Burst:
+    """A device that sends ``payloads`` under one id at setup, and one that keeps all it hears."""
+
+    def __init__(self, hal, payloads=()):
+        self.hal, self.payloads, self.heard = hal, payloads, []
+
+    def setup(self):
+        for data in self.payloads:
+            self.hal.send(Frame(0x120005, data))
+
+    def loop(self):
+        while (frame := self.hal.recv()) is not None:
+            self.heard.append(frame)
+
+    def wake_at(self):
+        return None
+
+
+def test_each_receiver_hears_each_frames_own_data(config):
+    scheduler = CooperativeScheduler(seed=3)
+    buses = [config.open() for _ in range(3)]
+    payloads = [b"\x01", b"\x02\x00", b"\x01"]
+    try:
+        sender, *receivers = (
+            _Burst(scheduler.hal(bus, name), payloads if name == 0 else ())
+            for name, bus in enumerate(buses)
+        )
+        for device in (sender, *receivers):
+            scheduler.add(device, device.hal)
+        assert scheduler.run(None, 1000).reason == "quiescent"
+        for receiver in receivers:
+            assert sorted(frame.data for frame in receiver.heard) == sorted(payloads)
+    finally:
+        for bus in buses:
+            bus.shutdown()
 
 
 #: Every mode of a mission, with the seeds it is compared on: the paper's protocol, the
