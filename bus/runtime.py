@@ -438,8 +438,9 @@ class CooperativeScheduler:
         self._signalled.clear()
         arrived = set()
         for index in signalled:
-            if any([hal.collect() for hal in self._entries[index].hals]):  # read them all
-                arrived.add(index)
+            for hal in self._entries[index].hals:
+                if hal.collect():
+                    arrived.add(index)
         for index, hal in self._polled:
             if hal.group in dirty and hal.collect():
                 arrived.add(index)
