@@ -129,11 +129,12 @@ class TraceRecorder:
             if self._finished is None:
                 end = _CODEC.encode(END_RECORD, SIM_SENDER, Frames=self.frames)
                 self._write(SIMULATION, _message(end.can_id, end.data), self._last)
-                self._stop()
+                self._writer.stop()
                 _sync(self.partial)
                 os.replace(self.partial, self.path)
                 _sync(self.path.parent)
                 self._finished = self.path
+                self._shut_taps()
             return self._finished
 
     def abort(self) -> Path:
@@ -142,8 +143,9 @@ class TraceRecorder:
         path. The trace's path keeps its previous file, or none."""
         with self._lock:
             if self._finished is None:
-                self._stop()
+                self._writer.stop()
                 self._finished = self.partial
+                self._shut_taps()
             return self._finished
 
     def _write(self, label: str, message: can.Message, timestamp: float) -> None:
@@ -167,11 +169,20 @@ class TraceRecorder:
         )
         self._writer.on_message_received(record)  # received frames stay untouched
 
-    def _stop(self) -> None:
-        self._writer.stop()
-        for _, bus in self._taps:
-            bus.shutdown()
-        self._taps = []
+    def _shut_taps(self) -> None:
+        """Shut every tap; the first that fails is raised once all were tried (a bus
+        whose server died: python-can-remote's ``shutdown`` raises, and the bus is
+        then marked shut, so that it is not tried again, noisily, at exit)."""
+        taps, self._taps = self._taps, []
+        failure = None
+        for _, bus in taps:
+            try:
+                bus.shutdown()
+            except Exception as error:
+                can.BusABC.shutdown(bus)
+                failure = failure or error
+        if failure is not None:
+            raise failure
 
 
 def _message(can_id: int, data: bytes) -> can.Message:

@@ -17,6 +17,7 @@ import signal
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -27,7 +28,7 @@ from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import NETWORK, TraceFrame, TraceProblem, TraceRecorder, read_trace
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.cli import main
-from wsan_nav.tools.hil.launcher import _Tap
+from wsan_nav.tools.hil.launcher import HilError, _Tap
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import load
@@ -358,6 +359,41 @@ def test_the_rehearsal_tap_writes_its_trace_the_same_way(tmp_path):
         else:
             assert written.name == f"aborted.{os.getpid()}.partial.log"
             assert not path.exists() and _problems(written) == [NO_END]
+
+
+class _Opening:
+    """A bus configuration that keeps the buses it opens (to break one under a tap)."""
+
+    def __init__(self) -> None:
+        self.config, self.buses = resolve_bus_config("virtual"), []
+
+    def open(self) -> can.BusABC:
+        self.buses.append(self.config.open())
+        return self.buses[-1]
+
+
+def test_a_rehearsal_tap_whose_bus_dies_leaves_a_partial_and_says_so(tmp_path, monkeypatch):
+    thread_errors = []
+    monkeypatch.setattr(threading, "excepthook", thread_errors.append)
+    network, internal = _Opening(), _Opening()
+    path = tmp_path / "hil.log"
+    tap = _Tap(path, network, internal)
+    sender = network.config.open()
+    try:
+        frame = CODEC.encode("LEVEL", 4, Level=2)
+        sender.send(can.Message(arbitration_id=frame.can_id, data=frame.data))
+        deadline = time.monotonic() + 30
+        while tap.frames < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        sender.shutdown()
+    network.buses[0].shutdown()  # as when its bus server dies: the next read raises
+    with pytest.raises(HilError, match="the trace stopped recording") as raised:
+        tap.close(linger_s=0.1)
+    partial = tmp_path / f"hil.{os.getpid()}.partial.log"
+    assert str(partial) in str(raised.value) and not path.exists()
+    assert _problems(partial) == [NO_END] and len(_frames(partial)) == 1
+    assert thread_errors == []
 
 
 # --- CAN FD is not classic CAN -----------------------------------------------------------

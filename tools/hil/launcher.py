@@ -177,13 +177,15 @@ class _Tap:
     """The launcher's own listener on the network and UGV channels: the merged trace,
     written as every trace is (``TraceRecorder``: a partial file renamed into place
     with its end record by ``close()``, kept partial by ``abort()``), from a thread
-    that stamps frames on arrival with the time since the tap opened."""
+    that stamps frames on arrival with the time since the tap opened. If a bus fails
+    under the thread (its server died), the thread stops and ``close()`` says so."""
 
     def __init__(self, path: Path, network: BusConfig, internal: BusConfig) -> None:
         opened = time.monotonic()
         self._recorder = TraceRecorder(path, clock=lambda: time.monotonic() - opened)
         self._recorder.tap(network.open(), NETWORK)
         self._recorder.tap(internal.open(), INTERNAL)
+        self._failure: Exception | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -194,13 +196,23 @@ class _Tap:
         return self._recorder.frames
 
     def _run(self) -> None:
-        while not self._stop.wait(0.001):
-            self._recorder.poll()
+        try:
+            while not self._stop.wait(0.001):
+                self._recorder.poll()
+        except Exception as error:  # any bus error ends the recording; close() reports it
+            self._failure = error
 
     def close(self, linger_s: float = 0.3) -> Path:
-        """Let the last frames arrive, then complete the trace; its path."""
+        """Let the last frames arrive, then complete the trace; its path. A recording
+        that stopped early is not complete: ``HilError`` names the partial file."""
         time.sleep(linger_s)
         self._halt()
+        if self._failure is not None:
+            partial = self._recorder.abort()
+            raise HilError(
+                f"the trace stopped recording ({type(self._failure).__name__}: "
+                f"{self._failure}); what it recorded is in {partial}"
+            )
         return self._recorder.close()
 
     def abort(self) -> Path:
