@@ -60,8 +60,9 @@ def _check_writable(option: str, path: Path) -> None:
 
 
 def partial_path(path: Path) -> Path:
-    """Where a file is written before it is complete: next to it, marked partial."""
-    return path.with_name(f"{path.name}.{os.getpid()}{PARTIAL_SUFFIX}")
+    """Where a file is written before it is complete: next to it, marked partial, with
+    its suffix kept (``run.json`` -> ``run.<pid>.partial.json``), as traces are."""
+    return path.with_name(f"{path.stem}.{os.getpid()}{PARTIAL_SUFFIX}{path.suffix}")
 
 
 @contextlib.contextmanager

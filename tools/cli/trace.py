@@ -146,7 +146,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     check = commands.add_parser("verify", help="re-derive and check a run from trace + scenario")
     check.add_argument("file", type=Path)
     check.add_argument("--scenario", type=Path, required=True, help="the --scenario-out file")
-    check.set_defaults(func=run_verify)
+    check.set_defaults(func=_quiet_on_closed_pipe(run_verify))
 
     play = commands.add_parser("replay", help="play a trace onto a python-can bus")
     play.add_argument("file", type=Path)
