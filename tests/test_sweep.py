@@ -1,20 +1,112 @@
-"""Sweeps end to end: CSV, summary, PNG; resume; executors; the baseline."""
+"""Sweeps end to end: CSV, summary, PNG; resume; executors; the baseline; and the
+hostile cases: stopped mid-run, two at once, the wrong folder, bad values, other code."""
 
 from __future__ import annotations
 
 import csv
+import ctypes
+import os
+import re
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
 import wsan_nav.tools.sweep as sweep
+from tests.conftest import wsan
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.files import read_json
+from wsan_nav.tools.provenance import commit
+
+CLI = [sys.executable, "-m", "wsan_nav.tools.cli"]
+# fig4 at every density, 100 trials each: minutes of work, to be stopped after a few rows
+LONG_FIG4 = ["sweep", "fig4", "--trials", "100", "--workers", "2", "--no-progress"]
+INTERRUPTED = re.compile(
+    r"^wsan sweep: interrupted; (\d+) of 1000 trials saved, rerun the same command to resume$"
+)
+TINY = {  # the smallest sweep of each experiment: one trial
+    "fig4": ["--densities", "8"],
+    "fig5": ["--densities", "8", "--listeners", "8", "--no-baseline"],
+    "faults": ["--losses", "0", "--fails", "0", "--attacks", "none", "--modes", "paper"],
+}
 
 
 def _rows(path):
     with path.open(newline="") as handle:
         return list(csv.DictReader(handle))
+
+
+def _but_wall(rows):
+    return {row["key"]: {k: v for k, v in row.items() if k != "wall_s"} for row in rows}
+
+
+def _tiny(experiment, out, *extra):
+    return ["sweep", experiment, "--trials", "1", "--out", str(out), "--no-progress"] + [
+        *TINY[experiment],
+        *extra,
+    ]
+
+
+def _status(args, capsys) -> tuple[int, str]:
+    """``wsan ARGS`` in this process: its exit status and its stderr."""
+    capsys.readouterr()  # what came before
+    try:
+        status = main(args)
+    except SystemExit as exit:  # argparse
+        status = exit.code
+    return status, capsys.readouterr().err
+
+
+def _one_line_error(status, stderr) -> str:
+    assert status == 2 and "Traceback" not in stderr, stderr
+    assert len(stderr.strip().splitlines()) == 1, stderr
+    return stderr.strip()
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted(folder.iterdir())}
+
+
+def _started(process, out, rows=1, timeout=120.0) -> set[int]:
+    """Wait for ``rows`` rows in ``out``'s results.csv; the pids of the process's workers."""
+    results, deadline = out / "results.csv", time.monotonic() + timeout
+    while time.monotonic() < deadline and process.poll() is None:
+        if results.exists() and len(results.read_bytes().splitlines()) > rows:
+            return _children(process.pid)
+        time.sleep(0.05)
+    process.kill()
+    raise AssertionError(f"no row within {timeout:.0f} s: {process.communicate()[1]}")
+
+
+def _children(pid: int) -> set[int]:
+    found = set()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                found.add(int(entry.name))
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def _survivors(pids, within_s=5.0) -> list[int]:
+    deadline = time.monotonic() + within_s
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return [pid for pid in pids if _alive(pid)]
 
 
 @pytest.mark.parametrize("experiment", ["fig4", "fig5"])
@@ -55,28 +147,287 @@ def test_tiny_sweep_end_to_end(tmp_path, experiment, capsys):
         assert "| beacon |" in capsys.readouterr().out
 
 
-def test_resume_skips_finished_trials(tmp_path, monkeypatch):
+def test_resume_reruns_only_the_trial_of_a_torn_last_line(tmp_path, monkeypatch):
     trials = sweep.plan("fig4", (8.0, 10.0), trials=2)
     sweep.run_sweep(trials, tmp_path, progress=False)
     path = tmp_path / "results.csv"
-    lines = path.read_text().splitlines()
-    path.write_text("\n".join(lines[:-1]) + "\n" + lines[-1][:20])  # an interrupted last write
+    before = _rows(path)
+    text = path.read_text()
+    path.write_text(text[: text.rstrip().rfind(",")])  # torn in the last row's last value
     ran = []
     real = sweep.run_trial
     monkeypatch.setattr(sweep, "run_trial", lambda trial: ran.append(trial.key) or real(trial))
     rows = sweep.run_sweep(trials, tmp_path, progress=False)
-    assert ran == [trials[-1].key]
-    assert sorted(r["key"] for r in rows) == sorted(t.key for t in trials)
+    assert ran == [before[-1]["key"]]
+    assert _but_wall(rows) == _but_wall(_rows(path)) == _but_wall(before)
     ran.clear()
     sweep.run_sweep(trials, tmp_path, progress=False)
     assert ran == []
 
 
-def test_trials_are_reproducible_from_their_seed():
-    trial = sweep.plan("fig5", (6.0,), trials=1, listeners=(8,), baseline=False)[0]
-    first, again = sweep.run_trial(trial), sweep.run_trial(trial)
-    first.pop("wall_s"), again.pop("wall_s")
-    assert first == again
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize(
+    "number, status", [(signal.SIGINT, 130), (signal.SIGTERM, 130), (signal.SIGKILL, -9)]
+)
+def test_a_stopped_parallel_sweep_leaves_no_worker_and_a_whole_csv(tmp_path, number, status):
+    """SIGINT goes to the whole process group, as Ctrl-C in a terminal sends it."""
+    out = tmp_path / "fig4"
+    process = subprocess.Popen(
+        [*CLI, *LONG_FIG4, "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        workers = _started(process, out)
+        if number == signal.SIGINT:
+            os.killpg(process.pid, number)
+        else:
+            process.send_signal(number)
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert len(workers) == 2
+    assert _survivors(workers) == []
+    assert process.returncode == status, stderr
+    rows = _rows(out / "results.csv")
+    if number != signal.SIGKILL:
+        saved = INTERRUPTED.match(stderr.strip())
+        assert saved and int(saved[1]) == len(rows), stderr
+        assert (out / "results.csv").read_bytes().endswith(b"\n")
+        assert all(None not in row.values() and None not in row for row in rows)
+    run = read_json(out / "manifest.json")["runs"][-1]
+    if number == signal.SIGKILL:
+        assert run["status"] == "started" and run["finished"] is None
+    else:
+        assert run["status"] == "interrupted" and run["rows_added"] == len(rows)
+    # a rerun resumes: the rows kept, none twice, the plan completed
+    assert main([*_tiny("fig4", out), "--densities", "6", "--trials", "3"]) == 0
+    again = _rows(out / "results.csv")
+    keys = [row["key"] for row in again]
+    assert len(set(keys)) == len(keys)
+    assert {trial.key for trial in sweep.plan("fig4", (6.0,), trials=3)} <= set(keys)
+    assert _but_wall(rows).items() <= _but_wall(again).items()
+
+
+def test_a_second_sweep_into_the_same_folder_is_refused(tmp_path, capsys):
+    out = tmp_path / "fig4"
+    first = subprocess.Popen(
+        [*CLI, *LONG_FIG4, "--out", str(out)], stderr=subprocess.PIPE, text=True
+    )
+    try:
+        _started(first, out)
+        status, stderr = _status(_tiny("fig4", out), capsys)
+        rows = _rows(out / "results.csv")
+    finally:
+        first.terminate()
+        first.communicate(timeout=60)
+    message = _one_line_error(status, stderr)
+    assert f"--out {out}: another sweep (pid {first.pid}) is writing there" in message
+    assert len({row["key"] for row in rows}) == len(rows)
+
+
+def test_a_folder_of_another_experiment_or_version_is_refused(tmp_path, capsys):
+    out = tmp_path / "fig4"
+    assert main(_tiny("fig4", out)) == 0
+    before = _files(out)
+    message = _one_line_error(*_status(_tiny("fig5", out), capsys))
+    assert message == f"wsan sweep: error: --out {out}: holds a fig4 sweep, not fig5"
+    (out / "manifest.json").unlink()  # the CSV's columns tell the experiment too
+    assert "holds a fig4 sweep, not fig5" in _one_line_error(*_status(_tiny("fig5", out), capsys))
+    # a results.csv of an older version (no commit column) is not resumed either
+    rows = _rows(out / "results.csv")
+    with (out / "results.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, [name for name in rows[0] if name != "commit"])
+        writer.writeheader()
+        writer.writerows([{k: v for k, v in row.items() if k != "commit"} for row in rows])
+    message = _one_line_error(*_status(_tiny("fig4", out), capsys))
+    assert "not those of a fig4 sweep of this version (missing: commit" in message
+    assert set(_files(out)) == set(before) - {"manifest.json"}
+
+
+@pytest.mark.parametrize(
+    "experiment, args, message",
+    [
+        ("fig4", ["--trials", "0"], "trials must be at least 1"),
+        ("fig4", ["--densities", "a,b"], "--densities: expected numbers"),
+        ("fig4", ["--densities", "-1"], "densities must be finite and > 0, got -1.0"),
+        ("fig4", ["--densities", "0,8"], "densities must be finite and > 0, got 0.0"),
+        ("fig4", ["--densities", "nan"], "densities must be finite and > 0, got nan"),
+        ("fig5", ["--densities", "8,inf"], "densities must be finite and > 0, got inf"),
+        ("fig4", ["--seed", "-1"], "the first seed must be >= 0"),
+        ("fig4", ["--workers", "0"], "--workers must be at least 1"),
+        ("fig5", ["--listeners", "2,8"], "listener counts must be integers 3..64"),
+        ("fig5", ["--listeners", "65"], "listener counts must be integers 3..64"),
+        ("faults", ["--losses", "1.5"], "losses must be in [0, 1], got 1.5"),
+        ("faults", ["--losses", "nan"], "losses must be in [0, 1], got nan"),
+        ("faults", ["--fails", "-0.1"], "fails must be in [0, 1], got -0.1"),
+        ("faults", ["--densities", "inf"], "densities must be finite and > 0"),
+        ("faults", ["--attacks", "sinkhole,worm"], "unknown attacks 'worm'"),
+        ("faults", ["--modes", "paper,"], "unknown modes '': choose from paper,hardened,secure"),
+        ("fig4", ["--dask", "no address"], "--dask: expected 'local' or an address"),
+        ("fig4", ["--dask", "tcp://h:8786", "--workers", "2"], "--workers: a Dask cluster"),
+    ],
+)
+def test_bad_values_are_refused_before_anything_is_made(
+    tmp_path, capsys, experiment, args, message
+):
+    out = tmp_path / "new" / "out"
+    status, stderr = _status(
+        ["sweep", experiment, "--trials", "1", "--no-progress", "--out", str(out), *args], capsys
+    )
+    assert message in _one_line_error(status, stderr)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT", "1s")
+    out = tmp_path / "out"
+    status, stderr = _status(_tiny("fig4", out, "--dask", "tcp://127.0.0.1:1"), capsys)
+    _one_line_error(status, stderr)
+    assert not out.exists()
+
+
+def test_faults_sweep_runs_at_every_density_given(tmp_path):
+    trials = sweep.plan_faults((0.0,), (0.0,), ("none",), ("paper",), 1, 0, (8.0, 10.0, 8.0))
+    assert [trial.density for trial in trials] == [8.0, 10.0]
+    rows = sweep.run_sweep(trials, tmp_path, progress=False)
+    by_density = {float(row["density"]): row for row in rows}
+    assert sorted(by_density) == [8.0, 10.0]
+    # two fields of one seed: another r_c, another run
+    assert by_density[8.0]["frames"] != by_density[10.0]["frames"]
+    summary = sweep.summarize(rows)
+    assert [row["density"] for row in summary] == [8.0, 10.0]
+
+
+def test_manifest_rows_and_summary_trace_the_code(tmp_path, capsys):
+    out = tmp_path / "fig4"
+    args = _tiny("fig4", out)
+    assert main(args) == 0
+    manifest = read_json(out / "manifest.json")
+    assert manifest["experiment"] == "fig4" and len(manifest["runs"]) == 1
+    run = manifest["runs"][0]
+    assert run["status"] == "finished" and run["rows_added"] == 1 and run["rows_before"] == 0
+    assert run["provenance"]["commit"] == commit() and run["started"] <= run["finished"]
+    command = run["provenance"]["command"]
+    assert command[:3] == ["wsan", "sweep", "fig4"] and "--densities" in command
+    rows = _rows(out / "results.csv")
+    assert [row["commit"] for row in rows] == [sweep.code_id()]
+    summary = (out / "summary.md").read_text()
+    assert sweep.code_id() in summary and " ".join(command) in summary
+    # rows of other code are not mixed in silently
+    rows[0]["commit"] = "0" * 40
+    with (out / "results.csv").open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    more = _tiny("fig4", out, "--trials", "2")  # seeds 0 and 1
+    message = _one_line_error(*_status(more, capsys))
+    assert f"--out {out}: rows of other code (1 by {'0' * 40}" in message
+    assert "use a fresh folder" in message and "--allow-other-code" in message
+    assert main([*more, "--allow-other-code"]) == 0
+    assert [row["commit"] for row in _rows(out / "results.csv")] == ["0" * 40, sweep.code_id()]
+    assert len(read_json(out / "manifest.json")["runs"]) == 2
+    assert f"`{'0' * 40}` (1)" in (out / "summary.md").read_text()
+
+
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (lambda text: text + "garbage\n", "results.csv line 3: 1 values, not 15"),
+        (lambda text: text + text.splitlines(True)[1], "csv line 3: the trial of line 2 again"),
+        (lambda text: text.replace(",fig4,", ",fig5,"), "results.csv line 2: not a fig4 row"),
+        (lambda text: "\n" + text, "results.csv: its columns are not those of a fig4 sweep"),
+        (lambda text: text + "x" * 200_000 + "\n", "results.csv: not CSV (field larger than"),
+    ],
+)
+def test_a_damaged_results_csv_is_refused_and_left_alone(tmp_path, capsys, damage, message):
+    out = tmp_path / "fig4"
+    assert main(_tiny("fig4", out)) == 0
+    path = out / "results.csv"
+    path.write_text(damage(path.read_text()))
+    before = _files(out)
+    assert message in _one_line_error(*_status(_tiny("fig4", out), capsys))
+    assert _files(out) == before
+
+
+@pytest.mark.parametrize("content", ["", "key,experi"])
+def test_an_empty_or_torn_header_starts_afresh(tmp_path, content):
+    (tmp_path / "results.csv").write_text(content)
+    rows = sweep.run_sweep(sweep.plan("fig4", (8.0,), trials=1), tmp_path, progress=False)
+    assert len(rows) == 1 and _rows(tmp_path / "results.csv") == rows
+
+
+@pytest.mark.parametrize(
+    "document, message",
+    [("{", "not JSON"), ('{"experiment": NaN}', "not JSON"), ("[]", "not a sweep manifest")],
+)
+def test_a_bad_manifest_is_a_one_line_error(tmp_path, capsys, document, message):
+    (tmp_path / "manifest.json").write_text(document)
+    assert message in _one_line_error(*_status(_tiny("fig4", tmp_path), capsys))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json"]
+
+
+def test_out_naming_a_file_or_under_one_is_refused(tmp_path, capsys):
+    mine = tmp_path / "results"
+    mine.write_text("mine")
+    message = _one_line_error(*_status(_tiny("fig4", mine), capsys))
+    assert message == f"wsan sweep: error: --out {mine}: is a file, not a folder"
+    message = _one_line_error(*_status(_tiny("fig4", mine / "fig4"), capsys))
+    assert (
+        message == f"wsan sweep: error: --out {mine}/fig4: cannot make the folder (Not a directory)"
+    )
+    assert [p.name for p in tmp_path.iterdir()] == ["results"] and mine.read_text() == "mine"
+
+
+def _as_a_user() -> None:
+    """Root may write anywhere: without these two capabilities, its child may not."""
+    if os.geteuid() == 0:
+        libc = ctypes.CDLL(None, use_errno=True)
+        for capability in (1, 2):  # CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH
+            libc.prctl(24, capability)  # PR_CAPBSET_DROP: gone after exec
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux capabilities")
+def test_a_read_only_out_is_a_one_line_error(tmp_path):
+    out = tmp_path / "fig4"
+    assert main(_tiny("fig4", out)) == 0
+    before = _files(out)
+    try:
+        for path in out.iterdir():
+            path.chmod(0o444)
+        for folder in (tmp_path, out):
+            folder.chmod(0o555)
+        result = wsan(*_tiny("fig4", out, "--seed", "1"), preexec_fn=_as_a_user)
+        assert result.returncode == 2 and "Traceback" not in result.stderr
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert f"--out {out}: cannot write there (Permission denied)" in result.stderr
+    finally:
+        for folder in (tmp_path, out):
+            folder.chmod(0o755)
+    after = _files(out)
+    del before["sweep.lock"], after["sweep.lock"]  # (the pid of the last one to lock it)
+    assert after == before
+
+
+@pytest.mark.parametrize("experiment", ["fig4", "fig5", "faults"])
+def test_two_runs_of_the_same_trials_give_the_same_rows(tmp_path, experiment):
+    """Here serially, then in a pool's worker processes: every column but wall_s."""
+    args = {
+        "fig4": ["--densities", "6,12", "--trials", "2"],
+        "fig5": ["--densities", "6,10", "--listeners", "4", "--trials", "1"],
+        # crashes, loss and a sinkhole against the hardened protocol
+        "faults": ["--losses", "0.1", "--fails", "0.05", "--attacks", "sinkhole"]
+        + ["--modes", "hardened", "--trials", "1"],
+    }[experiment]
+    here = ["sweep", experiment, *args, "--no-progress"]
+    assert main([*here, "--out", str(tmp_path / "here")]) == 0
+    pool = wsan(*here, "--workers", "2", "--out", str(tmp_path / "pool"))
+    assert pool.returncode == 0, pool.stderr
+    assert _but_wall(_rows(tmp_path / "here" / "results.csv")) == _but_wall(
+        _rows(tmp_path / "pool" / "results.csv")
+    )
 
 
 def test_a_dask_executor_runs_a_sweep(tmp_path):
@@ -87,37 +438,6 @@ def test_a_dask_executor_runs_a_sweep(tmp_path):
     ) as client:
         rows = sweep.run_sweep(trials, tmp_path, executor=client.get_executor(), progress=False)
     assert sorted(r["key"] for r in rows) == sorted(t.key for t in trials)
-
-
-@pytest.mark.parametrize(
-    "args",
-    [
-        ["--trials", "0"],
-        ["--densities", "a,b"],
-        ["--workers", "0"],
-        ["--densities", "-1"],
-        ["--dask", "tcp://127.0.0.1:1", "--trials", "1", "--densities", "5"],
-    ],
-)
-def test_bad_sweep_input(tmp_path, args):
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "wsan_nav.tools.cli",
-            "sweep",
-            "fig4",
-            "--no-progress",
-            "--out",
-            str(tmp_path),
-            *args,
-        ],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
 
 
 def test_faults_sweep_end_to_end(tmp_path, capsys):

@@ -1,23 +1,34 @@
-"""``wsan sweep``: the paper's experiments (Fig. 4, Fig. 5) as resumable sweeps."""
+"""``wsan sweep``: the paper's experiments (Fig. 4, Fig. 5, faults) as resumable sweeps."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import re
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import Executor
 from pathlib import Path
 
 from wsan_nav.tools.sweep import (
+    ATTACKS,
     DEFAULT_DENSITIES,
+    DEFAULT_FAULT_DENSITY,
     DEFAULT_LISTENERS,
     MODES,
+    RESULTS,
+    SweepError,
+    check_folder,
     plan,
     plan_faults,
+    read_results,
     run_sweep,
     summarize,
     write_outputs,
 )
+
+DASK_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
 
 
 def _floats(text: str) -> tuple[float, ...]:
@@ -34,21 +45,34 @@ def _ints(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected integers like 4,8,16, got {text!r}") from None
 
 
+def _words(text: str) -> tuple[str, ...]:
+    return tuple(text.split(","))
+
+
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("sweep", help="the paper's experiments, resumable and parallel")
     experiments = parser.add_subparsers(dest="experiment", required=True, parser_class=type(parser))
-    for name, text in (
-        ("fig4", "Algorithm 1 messages per node vs density"),
-        ("fig5", "R and p_i vs density per listener count, with the baseline"),
-        ("faults", "loss x failed nodes x attack x protocol mode, 400 nodes at density 10"),
+    for name, text, densities in (
+        ("fig4", "Algorithm 1 messages per node vs density", DEFAULT_DENSITIES),
+        ("fig5", "R and p_i vs density per listener count, with the baseline", DEFAULT_DENSITIES),
+        (
+            "faults",
+            "loss x failed nodes x attack x protocol mode, 400 nodes at each density",
+            (DEFAULT_FAULT_DENSITY,),
+        ),
     ):
         sub = experiments.add_parser(name, help=text)
         sub.add_argument(
-            "--densities", type=_floats, default=DEFAULT_DENSITIES, help="densities (6,8,...,24)"
+            "--densities",
+            type=_floats,
+            default=densities,
+            help=f"densities ({','.join(f'{d:g}' for d in densities)})",
         )
         sub.add_argument("--trials", type=int, help="trials per point (100; faults: 10)")
         sub.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
-        sub.add_argument("--workers", type=int, default=1, help="worker processes (1)")
+        sub.add_argument(
+            "--workers", type=int, help="worker processes (1), or --dask local's workers (2)"
+        )
         sub.add_argument(
             "--dask",
             metavar="ADDRESS",
@@ -59,6 +83,11 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             type=Path,
             default=Path(f"sweeps/{name}"),
             help=f"output folder (sweeps/{name}); a rerun resumes there",
+        )
+        sub.add_argument(
+            "--allow-other-code",
+            action="store_true",
+            help="resume a folder holding rows of another commit (each row keeps its commit)",
         )
         sub.add_argument("--no-progress", action="store_true", help="no progress bar")
         if name == "faults":
@@ -71,18 +100,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                 default=(0.0, 0.05),
                 help="shares of nodes failing at step 20, with B (0,0.05)",
             )
-            sub.add_argument(
-                "--attacks",
-                type=lambda t: tuple(t.split(",")),
-                default=("none", "sinkhole"),
-                help="none,sinkhole",
-            )
-            sub.add_argument(
-                "--modes",
-                type=lambda t: tuple(t.split(",")),
-                default=MODES,
-                help="paper,hardened,secure",
-            )
+            sub.add_argument("--attacks", type=_words, default=ATTACKS, help="none,sinkhole")
+            sub.add_argument("--modes", type=_words, default=MODES, help="paper,hardened,secure")
         if name == "fig5":
             sub.add_argument(
                 "--listeners",
@@ -96,59 +115,35 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         sub.set_defaults(func=run)
 
 
-@contextlib.contextmanager
-def _dask_executor(address: str):
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ValueError(
-            "--dask needs the 'distributed' package: pip install 'wsan-nav[dask]'"
-        ) from None
-    cluster = (
-        LocalCluster(processes=True, n_workers=2, threads_per_worker=1)
-        if address == "local"
-        else None
-    )
-    client = Client(cluster or address)
-    try:
-        yield client.get_executor()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
-
-
 def run(args: argparse.Namespace) -> int:
-    if args.workers < 1:
-        raise ValueError("--workers must be at least 1")
-    if args.experiment == "faults":
-        trials = plan_faults(
-            args.losses,
-            args.fails,
-            args.attacks,
-            args.modes,
-            10 if args.trials is None else args.trials,
-            args.seed,
-        )
-    else:
-        trials = plan(
-            args.experiment,
-            args.densities,
-            100 if args.trials is None else args.trials,
-            getattr(args, "listeners", DEFAULT_LISTENERS),
-            not getattr(args, "no_baseline", False),
-            args.seed,
-        )
+    trials = _plan(args)  # every value checked: nothing is made for a refused command
+    _check_executor(args)
     started = time.perf_counter()
-    progress = not args.no_progress
-    if args.dask:
-        with _dask_executor(args.dask) as executor:
-            rows = run_sweep(trials, args.out, executor=executor, progress=progress)
-    else:
-        rows = run_sweep(trials, args.out, args.workers, progress=progress)
+    try:
+        check_folder(args.out, args.experiment, args.allow_other_code)
+        with _executor(args) as executor:
+            rows = run_sweep(
+                trials,
+                args.out,
+                args.workers or 1,
+                executor,
+                not args.no_progress,
+                _command(args),
+                args.allow_other_code,
+            )
+    except SweepError as error:
+        raise ValueError(f"--out {error}") from None
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (main makes both one)
+        keys = {trial.key for trial in trials}
+        saved = sum(row["key"] in keys for row in read_results(args.out / RESULTS, args.experiment))
+        print(
+            f"wsan sweep: interrupted; {saved} of {len(trials)} trials saved, "
+            "rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
     elapsed = time.perf_counter() - started
-    summary = summarize(rows)
-    write_outputs(summary, args.out, args.experiment, elapsed)
+    write_outputs(summarize(rows), args.out, args.experiment, elapsed, rows)
     print(
         f"{len(rows)} trials in {args.out} ({elapsed:.1f} s this run): "
         f"results.csv, summary.csv, summary.md, {args.experiment}.png",
@@ -156,3 +151,78 @@ def run(args: argparse.Namespace) -> int:
     )
     print((args.out / "summary.md").read_text())
     return 0
+
+
+def _plan(args: argparse.Namespace) -> list:
+    if args.experiment == "faults":
+        return plan_faults(
+            args.losses,
+            args.fails,
+            args.attacks,
+            args.modes,
+            10 if args.trials is None else args.trials,
+            args.seed,
+            args.densities,
+        )
+    return plan(
+        args.experiment,
+        args.densities,
+        100 if args.trials is None else args.trials,
+        getattr(args, "listeners", DEFAULT_LISTENERS),
+        not getattr(args, "no_baseline", False),
+        args.seed,
+    )
+
+
+def _check_executor(args: argparse.Namespace) -> None:
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.dask is None or args.dask == "local":
+        return
+    if not DASK_ADDRESS.match(args.dask):
+        raise ValueError(
+            f"--dask: expected 'local' or an address like tcp://HOST:8786, got {args.dask!r}"
+        )
+    if args.workers is not None:
+        raise ValueError(
+            "--workers: a Dask cluster has its own workers (--workers sizes --dask local)"
+        )
+
+
+def _command(args: argparse.Namespace) -> list[str]:
+    """The command with every option spelled out, defaults included: what the manifest
+    records, and what reruns (resumes) exactly this sweep."""
+    words = ["wsan", "sweep", args.experiment]
+    for name, value in vars(args).items():
+        if name in ("command", "experiment", "func") or value is None or value is False:
+            continue
+        words.append("--" + name.replace("_", "-"))
+        if value is not True:
+            words.append(",".join(map(str, value)) if isinstance(value, tuple) else str(value))
+    return words
+
+
+@contextlib.contextmanager
+def _executor(args: argparse.Namespace) -> Iterator[Executor | None]:
+    """None (run_sweep's own pool), or a Dask cluster's executor, closed at the end."""
+    if args.dask is None:
+        yield None
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ValueError(
+            "--dask needs the 'distributed' package: pip install 'wsan-nav[dask]'"
+        ) from None
+    cluster = (
+        LocalCluster(processes=True, n_workers=args.workers or 2, threads_per_worker=1)
+        if args.dask == "local"
+        else None
+    )
+    client = Client(cluster or args.dask)
+    try:
+        yield client.get_executor()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
