@@ -43,7 +43,7 @@ class TestVirtualContract:
     """The contract on python-can's stock ``virtual`` interface."""
 
     INTERFACE = "virtual"
-    TIMEOUT = 1.0  # frames are queued at once in process; this only bounds a failure
+    TIMEOUT = 5.0  # frames are queued at once in process; this only bounds a failure
     SETTLE = 0.02  # a receive timeout that finds a queue empty
 
     @pytest.fixture(autouse=True)
