@@ -271,8 +271,6 @@ def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path):
     assert [pid for pid in family if _alive(pid)] == []
     if trace:
         assert not (tmp_path / "hil.log").exists()  # only the recorder's partial file
-        if "Traceback" in stderr:
-            pytest.xfail("the merged trace's recorder (_Tap) prints its thread's traceback")
     assert "Traceback" not in stderr
 
 
@@ -293,7 +291,8 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
     launcher.send_signal(number)
     _, stderr = launcher.communicate(timeout=60)
     if number != signal.SIGKILL:
-        assert launcher.returncode == 130 and stderr.strip().endswith("wsan hil: interrupted")
+        assert launcher.returncode == 128 + number
+        assert stderr.strip().endswith("wsan hil: interrupted")
         assert "Traceback" not in stderr
     time.sleep(2.0)  # SIGKILL: the programs get SIGTERM from the kernel (parent death)
     assert len(family) >= 5 and [pid for pid in family if _alive(pid)] == []

@@ -430,7 +430,7 @@ def test_a_stopped_run_leaves_its_output_as_it_was(number, tmp_path):
     assert out.read_text() == "previous"
     assert [p.name for p in tmp_path.iterdir()] == ["X.json"]
     if number != signal.SIGKILL:
-        assert run.returncode == 130 and stderr.strip() == "wsan navigate: interrupted"
+        assert run.returncode == 128 + number and stderr.strip() == "wsan navigate: interrupted"
 
 
 def test_two_runs_at_once_in_one_folder(tmp_path):

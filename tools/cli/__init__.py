@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import signal
 import sys
-import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 
 import can
 
 from wsan_nav.tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
+from wsan_nav.tools.cli.stop import exit_status, stop_on_signals
 from wsan_nav.ugv.plant.deployment import DeploymentError
 
 SUBCOMMANDS = (levels, navigate, trace, bench, sweep, hil, node, plant, ugv)
@@ -33,38 +31,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _interrupt(*_: object) -> None:
-    raise KeyboardInterrupt
-
-
-@contextlib.contextmanager
-def _signals_interrupt() -> Iterator[None]:
-    """SIGTERM (and SIGINT, even where a shell started the job with it ignored) raise
-    ``KeyboardInterrupt``, so that a stopped run takes the one clean path: files
-    written atomically are left as they were, recorders leave a partial file. The
-    previous handlers are back afterwards (``main`` may run inside a test)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    numbers = (signal.SIGINT, signal.SIGTERM)
-    previous = {number: signal.signal(number, _interrupt) for number in numbers}
-    try:
-        yield
-    finally:
-        for number, handler in previous.items():
-            signal.signal(number, handler)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``wsan`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _signals_interrupt():
+        with stop_on_signals():
             return args.func(args)
     except (DeploymentError, ValueError, OSError, can.CanError) as error:
         print(f"wsan {args.command}: error: {error}".replace("\n", " "), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:
         print(f"wsan {args.command}: interrupted", file=sys.stderr)
-        return 130
+        return exit_status(interrupt)
