@@ -120,6 +120,7 @@ class NavigationResult:
     ugv_sent: dict[str, int] = field(default_factory=dict, repr=False)  # the controller's
     adc_frames: int = 0  # ADC_SAMPLE frames the listener ADC published
     end_ms: int = 0  # the emulated (or wall) clock when the run ended
+    never_applied: list[str] = field(default_factory=list)  # planned faults: after the end
 
     def summary(self) -> dict:
         """The JSON object of ``--json``."""
@@ -128,7 +129,7 @@ class NavigationResult:
             "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
             "frequency_conflicts "
             "actuators_on_at_end hijacked "
-            "zero_readings saturated_readings start end target wall_s mission_ms"
+            "zero_readings saturated_readings start end target wall_s mission_ms never_applied"
         ).split()
         data = {key: getattr(self, key) for key in keys}
         data["levels_match_bfs"] = self.levels.levels_match_bfs
@@ -253,6 +254,7 @@ def run_navigation(
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
         result.levels.faults = result.faults
+        result.never_applied = [str(fault) for fault in injector.pending]
         network.finish()
         return result
     finally:

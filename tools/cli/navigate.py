@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from wsan_nav.tools.cli.options import (
@@ -170,7 +171,13 @@ def run(args: argparse.Namespace) -> int:
 
         plot_navigation(deployment, result, args.plot)
     print(dumps_json(result.summary()) if args.json else format_summary(result))
-    return 0 if result.reached else 1
+    if result.never_applied:
+        print(
+            f"wsan navigate: planned faults never applied, the mission ended first "
+            f"(step {result.steps}, {result.end_ms} ms): {', '.join(result.never_applied)}",
+            file=sys.stderr,
+        )
+    return 0 if result.reached and not result.never_applied else 1
 
 
 def _outcome_detail(result: NavigationResult) -> str:
