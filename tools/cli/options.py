@@ -149,9 +149,9 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("runtime and bus")
     group.add_argument("--runtime", choices=RUNTIMES, default="sched", help="sched or threads")
     group.add_argument(
-        "--interface", help="python-can interface (default: python-can config, else virtual)"
+        "--interface", help="python-can interface (default: python-can config, else radio)"
     )
-    group.add_argument("--channel", help="python-can channel (default: a private virtual one)")
+    group.add_argument("--channel", help="python-can channel (default: one private to the run)")
     group.add_argument(
         "--trace",
         type=Path,
