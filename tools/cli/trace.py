@@ -150,7 +150,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
     play = commands.add_parser("replay", help="play a trace onto a python-can bus")
     play.add_argument("file", type=Path)
-    play.add_argument("--interface", help="python-can interface (default: python-can config, else radio)")
+    play.add_argument(
+        "--interface", help="python-can interface (default: python-can config, else radio)"
+    )
     play.add_argument("--channel", help="python-can channel")
     play.add_argument("--fast", action="store_true", help="as fast as possible, not in real time")
     play.add_argument(
