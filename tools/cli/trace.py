@@ -19,7 +19,7 @@ from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.trace.records import Record, decoded_records, load
 from wsan_nav.tools.trace.replay import replay
 from wsan_nav.tools.trace.stats import trace_stats
-from wsan_nav.tools.trace.verify import FAIL, PASS, WARN, verify
+from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
 
 #: What a command killed by SIGPIPE exits with in a shell: 128 + the signal's number.
 CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
@@ -280,7 +280,10 @@ def run_verify(args: argparse.Namespace) -> int:
     for check in checks:
         print(f"{check.status}  {check.name}: {check.detail}")
     count = Counter(check.status for check in checks)
-    print(f"{count[PASS]} passed, {count[WARN]} warnings, {count[FAIL]} failed")
+    print(
+        f"{count[PASS]} passed, {count[SKIP]} skipped, {count[WARN]} warnings, "
+        f"{count[FAIL]} failed"
+    )
     return 1 if count[FAIL] else 0
 
 

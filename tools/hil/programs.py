@@ -114,6 +114,7 @@ def run_nodes(
                 "nodes": {
                     str(node): {
                         "level": image.level,
+                        "advertised": image.advertised,
                         "broadcasts": image.broadcasts,
                         "sent_by_type": dict(image.sent_by_type),
                         "received": image.frames_received,

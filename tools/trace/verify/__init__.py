@@ -6,7 +6,8 @@ UGV's pose from the recorded path replayed against the ``MOVE_CMD`` frames, the
 outcome from the UGV's own frames. A check ``FAIL``s when the trace and the scenario
 disagree (a tampered, cut or mixed-up file) or the protocol broke a promise it makes in
 the run's mode; it ``WARN``s for true facts the run itself reported (a Lemma 1
-violation; levels a lossy channel left unlike BFS).
+violation; levels a lossy channel left unlike BFS); it ``SKIP``s what means nothing in
+the run's mode (the delivery window on the wall clock), saying why.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check
 from wsan_nav.tools.trace.verify.events import Event, events
 from wsan_nav.tools.trace.verify.model import Scenario, ScenarioError, load_scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults, fault_events
 
-__all__ = ["FAIL", "PASS", "WARN", "Check", "ScenarioError", "verify"]
+__all__ = ["FAIL", "PASS", "SKIP", "WARN", "Check", "ScenarioError", "verify"]
 
 
 def verify(records: list[Record], problems: list[TraceProblem], document: object) -> list[Check]:

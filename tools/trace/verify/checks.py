@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-PASS, FAIL, WARN = "PASS", "FAIL", "WARN"
+PASS, FAIL, WARN, SKIP = "PASS", "FAIL", "WARN", "SKIP"
 
 
 @dataclass(frozen=True)
@@ -14,7 +14,8 @@ class Check:
     ``PASS``: it holds. ``FAIL``: the trace and the scenario disagree, or the protocol
     broke a promise it makes in this mode. ``WARN``: a true but unwelcome fact that the
     run itself reported (a Lemma 1 violation, levels a lossy channel left unlike BFS);
-    it does not fail verification.
+    it does not fail verification. ``SKIP``: the property means nothing in this run's mode
+    (or the scenario lacks what it needs), and why.
     """
 
     name: str
@@ -23,7 +24,7 @@ class Check:
 
     @property
     def passed(self) -> bool:
-        """Not a failure (a warning passes)."""
+        """Not a failure (a warning or a skip passes)."""
         return self.status != FAIL
 
 

@@ -11,7 +11,7 @@ from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, Check, check, listing
 from wsan_nav.tools.trace.verify.model import Scenario
 
 _WRONG_LENGTH = re.compile(r"^wrong_length: (\w+) has ")
@@ -86,7 +86,7 @@ def accounted(records: list[Record], scenario: Scenario) -> Check:
     A frame deleted, duplicated or moved to another sender breaks this."""
     expected = expected_frames(scenario)
     if expected is None:
-        return Check("frames accounted for", WARN, "not checked: the scenario lists no frames")
+        return Check("frames accounted for", SKIP, "the scenario lists no frames per device")
     devices = [r for r in records if r.channel != SIMULATION]
     found = Counter((r.sender, r.name) for r in devices if r.name != "ADC_SAMPLE")
     adc = sum(1 for r in devices if r.name == "ADC_SAMPLE")

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections import defaultdict
 
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
@@ -61,7 +61,7 @@ def _heard_in(times, now: float, window: tuple[float, float] | None) -> bool:
 def falling(advertised: Advertised, scenario: Scenario, faults: Faults) -> Check:
     """The paper's nodes advertise only when their level falls (per firmware image)."""
     if scenario.mode.hardened:
-        return Check("levels only fall", PASS, "not the rule in hardened mode (soft state)")
+        return Check("levels only fall", SKIP, "not the rule in hardened mode (soft state)")
     bad = []
     for node in range(scenario.field_nodes):
         reboots = faults.images_of(node)
@@ -80,8 +80,10 @@ def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, 
     """On a perfect channel every neighbour hears each level within the delivery
     window: by then it must have advertised at most that level + 1."""
     window = delivery_window(scenario)
-    if not scenario.mode.strict or window is None:
-        return Check("levels heard in time", PASS, "not checked: no perfect channel in this mode")
+    if window is None:
+        return Check("levels heard in time", SKIP, "on the wall clock a delivery has no bound")
+    if not scenario.mode.strict:
+        return Check("levels heard in time", SKIP, "frames may be lost or late in this mode")
     geometry, bad = scenario.geometry, []
     for event in events:
         if event.name != "LEVEL" or not event.accepted:
@@ -125,7 +127,7 @@ def last_advertised(advertised: Advertised, scenario: Scenario) -> Check:
     """The last level each node advertised is the one the scenario records."""
     rows = [row for row in scenario.nodes if "advertised" in row]
     if not rows:
-        return Check("last advertised levels", WARN, "not checked: the scenario lacks them")
+        return Check("last advertised levels", SKIP, "the scenario does not give them")
     bad = [
         f"node {row['id']}: scenario {row['advertised']}, trace {advertised.last(row['id'])}"
         for row in rows
