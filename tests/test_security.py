@@ -3,6 +3,8 @@ authenticated mode (truncated MAC + freshness) stops both, in every run."""
 
 from __future__ import annotations
 
+import json
+
 import pytest
 
 from tests.conftest import ListHal
@@ -122,3 +124,21 @@ def test_a_hijacked_mission_prints_hijacked_and_exits_non_zero(capsys):
     assert "outcome           hijacked (B = node 100, an attacker, not a target)" in out
     assert "reached" not in out.split("outcome", 1)[1].splitlines()[0]
     assert main([*args, "--attack", "sinkhole@200,150", "--auth"]) == 0
+
+
+def test_an_attacked_run_saves_plots_and_verifies(tmp_path, capsys):
+    from wsan_nav.tools.cli import main
+
+    files = {name: tmp_path / name for name in ("run.log", "run.json", "run.png")}
+    args = ["navigate", "--nodes", "100", "--area", "400x300", "--seed", "0", "--resample"]
+    status = main(
+        [*args, "--attack", "sinkhole@200,150", "--trace", str(files["run.log"])]
+        + ["--scenario-out", str(files["run.json"]), "--plot", str(files["run.png"])]
+    )
+    assert status == 1 and "hijacked" in capsys.readouterr().out
+    assert files["run.png"].read_bytes()[:4] == b"\x89PNG"
+    attackers = json.loads(files["run.json"].read_text())["attackers"]
+    assert [row["kind"] for row in attackers] == ["sinkhole"] and attackers[0]["id"] == 100
+    verify = ["trace", "verify", str(files["run.log"]), "--scenario", str(files["run.json"])]
+    assert main(verify) == 0
+    assert "WARN  levels equal BFS" in capsys.readouterr().out
