@@ -289,6 +289,27 @@ def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys, mon
     assert not out.exists()
 
 
+def test_keys_name_everything_that_defines_a_trial():
+    """A resume skips a trial by its key: two different trials must never share one."""
+    fig4 = sweep.plan("fig4", (6.0, 6.0000001), trials=1)
+    assert len({trial.key for trial in fig4}) == 2
+    # at density 12, fig5's field and start come from the sparsest density planned
+    sparse, dense = (
+        {t.key for t in sweep.plan("fig5", densities, trials=1) if t.density == 12.0}
+        for densities in ((6.0, 12.0), (8.0, 12.0))
+    )
+    assert sparse.isdisjoint(dense)
+
+
+def test_rows_of_a_worker_running_other_code_are_refused(tmp_path, monkeypatch):
+    real = sweep.run_trial
+    monkeypatch.setattr(sweep, "run_trial", lambda trial: {**real(trial), "commit": "elsewhere"})
+    with pytest.raises(sweep.SweepError, match="a worker runs other code [(]elsewhere; this is"):
+        sweep.run_sweep(sweep.plan("fig4", (8.0,), trials=1), tmp_path, progress=False)
+    assert _rows(tmp_path / "results.csv") == []
+    assert read_json(tmp_path / "manifest.json")["runs"][0]["status"].startswith("failed: ")
+
+
 def test_faults_sweep_runs_at_every_density_given(tmp_path):
     trials = sweep.plan_faults((0.0,), (0.0,), ("none",), ("paper",), 1, 0, (8.0, 10.0, 8.0))
     assert [trial.density for trial in trials] == [8.0, 10.0]
@@ -457,6 +478,10 @@ def test_faults_sweep_end_to_end(tmp_path, capsys):
                 "paper,secure",
                 "--trials",
                 "1",
+                "--seed",
+                "4",  # (seed 0's secure runs take twice as long)
+                "--workers",
+                "2",
                 "--out",
                 str(out),
                 "--no-progress",

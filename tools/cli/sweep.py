@@ -28,7 +28,7 @@ from wsan_nav.tools.sweep import (
     write_outputs,
 )
 
-DASK_ADDRESS = re.compile(r"^(?:(?P<scheme>[a-z]+)://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
+DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
 
 
 def _floats(text: str) -> tuple[float, ...]:
