@@ -211,6 +211,30 @@ def test_a_stopped_parallel_sweep_leaves_no_worker_and_a_whole_csv(tmp_path, num
     assert _but_wall(rows).items() <= _but_wall(again).items()
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_ctrl_c_on_a_local_dask_sweep_leaves_no_worker_and_no_traceback(tmp_path):
+    pytest.importorskip("distributed")
+    out = tmp_path / "fig4"
+    args = [word for word in LONG_FIG4 if word not in ("--workers", "2")]
+    process = subprocess.Popen(
+        [*CLI, *args, "--dask", "local", "--out", str(out)],
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        family = _started(process, out, timeout=180)
+        family |= {pid for child in family for pid in _children(child)}  # nannies' workers
+        os.killpg(process.pid, signal.SIGINT)
+        _, stderr = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert process.returncode == 130 and "Traceback" not in stderr, stderr
+    assert INTERRUPTED.match(stderr.strip().splitlines()[-1]), stderr
+    assert _survivors(family, within_s=10) == []
+
+
 def test_a_second_sweep_into_the_same_folder_is_refused(tmp_path, capsys):
     out = tmp_path / "fig4"
     first = subprocess.Popen(

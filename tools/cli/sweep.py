@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import re
+import signal
 import sys
 import time
 from collections.abc import Iterator
@@ -214,11 +215,12 @@ def _executor(args: argparse.Namespace) -> Iterator[Executor | None]:
         raise ValueError(
             "--dask needs the 'distributed' package: pip install 'wsan-nav[dask]'"
         ) from None
-    cluster = (
-        LocalCluster(processes=True, n_workers=args.workers or 2, threads_per_worker=1)
-        if args.dask == "local"
-        else None
-    )
+    cluster = None
+    if args.dask == "local":
+        with _sigint_ignored():
+            cluster = LocalCluster(
+                processes=True, n_workers=args.workers or 2, threads_per_worker=1
+            )
     client = Client(cluster or args.dask)
     try:
         yield client.get_executor()
@@ -226,3 +228,14 @@ def _executor(args: argparse.Namespace) -> Iterator[Executor | None]:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Processes started meanwhile ignore SIGINT (Python keeps an inherited SIG_IGN): at
+    Ctrl-C, the terminal signals every process of the sweep, and only the sweep acts."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
