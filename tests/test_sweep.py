@@ -167,7 +167,7 @@ def test_resume_reruns_only_the_trial_of_a_torn_last_line(tmp_path, monkeypatch)
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize(
-    "number, status", [(signal.SIGINT, 130), (signal.SIGTERM, 130), (signal.SIGKILL, -9)]
+    "number, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143), (signal.SIGKILL, -9)]
 )
 def test_a_stopped_parallel_sweep_leaves_no_worker_and_a_whole_csv(tmp_path, number, status):
     """SIGINT goes to the whole process group, as Ctrl-C in a terminal sends it."""

@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from concurrent.futures import Executor
 from pathlib import Path
 
+from wsan_nav.tools.cli.stop import exit_status
 from wsan_nav.tools.sweep import (
     ATTACKS,
     DEFAULT_DENSITIES,
@@ -134,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
             )
     except SweepError as error:
         raise ValueError(f"--out {error}") from None
-    except KeyboardInterrupt:  # Ctrl-C or SIGTERM (main makes both one)
+    except KeyboardInterrupt as interrupt:  # Ctrl-C or SIGTERM: stop_on_signals in main
         keys = {trial.key for trial in trials}
         saved = sum(row["key"] in keys for row in read_results(args.out / RESULTS, args.experiment))
         print(
@@ -142,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             "rerun the same command to resume",
             file=sys.stderr,
         )
-        return 130
+        return exit_status(interrupt)
     elapsed = time.perf_counter() - started
     write_outputs(summarize(rows), args.out, args.experiment, elapsed, rows)
     print(
