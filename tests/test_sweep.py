@@ -305,10 +305,11 @@ def test_bad_values_are_refused_before_anything_is_made(
     assert list(tmp_path.iterdir()) == []
 
 
-def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys, monkeypatch):
-    monkeypatch.setenv("DASK_DISTRIBUTED__COMM__TIMEOUTS__CONNECT", "1s")
+def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys):
+    dask = pytest.importorskip("dask")
     out = tmp_path / "out"
-    status, stderr = _status(_tiny("fig4", out, "--dask", "tcp://127.0.0.1:1"), capsys)
+    with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
+        status, stderr = _status(_tiny("fig4", out, "--dask", "tcp://127.0.0.1:1"), capsys)
     _one_line_error(status, stderr)
     assert not out.exists()
 
