@@ -13,7 +13,9 @@ from hypothesis import strategies as st
 from tests.conftest import geometric_graph
 from wsan_nav.ugv.adc import ParamError
 from wsan_nav.ugv.plant.deployment import (
+    Deployment,
     DeploymentError,
+    lattice_deployment,
     load_deployment,
     random_deployment,
     rc_for_density,
@@ -101,3 +103,21 @@ def test_bad_parameters_raise_a_param_error_naming_the_parameter(kwargs):
     with pytest.raises(ParamError) as error:
         random_deployment(**kwargs)
     assert error.value.name == next(iter(kwargs))
+
+
+@pytest.mark.parametrize("seed", (1, 2, 4))
+def test_the_lattice_graph_has_every_edge_brute_force_finds(seed):
+    # float error makes the lattice's edges a hair longer than r_c: a grid of exactly
+    # r_c cells missed some of them (and the run then called wrong levels right)
+    deployment = lattice_deployment(seed=seed)
+    reference = geometric_graph(deployment.positions, deployment.rc)
+    assert set(map(frozenset, deployment.graph.edges())) == set(
+        map(frozenset, reference.edges())
+    )
+
+
+def test_a_pair_a_hair_beyond_a_cell_boundary_is_linked():
+    rc = 37.22580645161291
+    positions = np.array([[558.3629032258064, 0.0], [595.5887096774194, 0.0]])
+    deployment = Deployment(positions, rc, (0,), 700, 10)
+    assert list(deployment.graph.edges()) == [(0, 1)]

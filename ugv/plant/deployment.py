@@ -65,11 +65,16 @@ def density_of(nodes: int, width: float, height: float, rc: float) -> float:
 
 
 def unit_disk_edges(positions: np.ndarray, rc: float) -> list[tuple[int, int]]:
-    """Every pair of nodes at distance <= r_c, found through a grid of r_c cells."""
+    """Every pair of nodes at distance <= r_c (with a relative tolerance of 1e-9, as
+    float error makes a lattice's edges a hair longer than r_c), found through a grid
+    whose cells are as wide as that tolerance allows: then every pair within reach lies
+    in neighbouring cells (with cells of exactly r_c, a pair a hair beyond r_c could lie
+    two cells apart and be missed)."""
+    reach = rc * (1 + 1e-9)
     cells: dict[tuple[int, int], list[int]] = {}
     for index, (x, y) in enumerate(positions):
-        cells.setdefault((int(x // rc), int(y // rc)), []).append(index)
-    limit = rc * rc * (1 + 1e-9)
+        cells.setdefault((int(x // reach), int(y // reach)), []).append(index)
+    limit = rc * rc * (1 + 1e-9) ** 2
     edges = []
     for (cx, cy), members in cells.items():
         near = [
