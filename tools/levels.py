@@ -160,6 +160,7 @@ def levels_result(
     deployment = network.deployment
     field_nodes = range(network.field_nodes)
     reference = bfs_levels(deployment, network.surviving_graph())
+    field_graph = deployment.graph.subgraph(field_nodes)
     firmware = [network.nodes[i] for i in field_nodes]
     levels = [None if fw.level == INFINITE_LEVEL else fw.level for fw in firmware]
     alive = [i for i in field_nodes if i not in network.down]
@@ -174,7 +175,7 @@ def levels_result(
     legit = firmware[0].config
     return LevelsResult(
         nodes=network.field_nodes,
-        edges=deployment.graph.subgraph(field_nodes).number_of_edges(),
+        edges=field_graph.number_of_edges(),
         rc=deployment.rc,
         density=density_of(network.field_nodes, deployment.width, deployment.height, deployment.rc),
         targets=list(deployment.targets),
@@ -183,7 +184,7 @@ def levels_result(
         finished=finished,
         end_reason=reason,
         max_level=max(finite) if finite else None,
-        unreachable=len(deployment.unreachable()),
+        unreachable=network.field_nodes - len(bfs_levels(deployment, field_graph)),
         broadcasts=sum(broadcasts),
         messages_per_node={
             "mean": sum(broadcasts) / network.field_nodes,
