@@ -18,7 +18,7 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(capsys):
     assert [row["nodes"] for row in report["rows"] if row["bench"] == "alg1-scaling"] == [120, 60]
     assert all(row["ok"] for row in report["rows"])
     targets = report["targets"]
-    assert len(targets) == 6
+    assert len(targets) == 7 and targets[-1]["value"] == 1.0  # every run was correct
     for target in targets:  # numbers, and MET exactly when the number meets the goal
         assert isinstance(target["value"], float) and isinstance(target["goal"], float)
         wanted = (

@@ -182,6 +182,10 @@ def run_bench(
         say(f"   navigation, {navigate_nodes} nodes")
         big = bench.add(**_navigation_row(f"navigate-{navigate_nodes}", navigate_nodes, seed))
     bench.targets = _targets(best, nav, floor, scaling, big)
+    correct = sum(row["ok"] for row in bench.rows) / len(bench.rows)
+    bench.targets.append(
+        Target("every run correct (levels equal BFS, target reached)", correct, 1.0, "", False)
+    )
     return bench
 
 
