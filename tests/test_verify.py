@@ -63,6 +63,15 @@ MODES = {
     "spoof": {"attacks": [A("spoof:5")]},
     "spoof, hardened": {"attacks": [A("spoof:5")], "hardened": True},
     "spoof, auth": {"attacks": [A("spoof:5")], "auth": True},
+    "hardened, 20 % crash while levels settle": {
+        "hardened": True,
+        "node_faults": [F("crash:random20%@20ms")],
+    },
+    "hardened, jitter, reordering, duplicates, crashes": {
+        "hardened": True,
+        "faults": ChannelFaults(jitter_ms=50, reorder=0.3, duplicate=0.3),
+        "node_faults": [F("crash:random20%@step5")],
+    },
     "threads runtime": {"runtime": "threads", "nodes": 40},
     "levels only": {"levels_only": True},
     "levels only, hardened, 20 % loss": {
@@ -277,3 +286,140 @@ def test_a_moved_node_and_a_swapped_triplet_are_caught(paper):
     first = swapped["navigation"]["triplets"][0]
     first["A"], first["C"] = first["C"], first["A"]
     assert "scenario triplets equal the trace's" in {c.name for c in failures(trace, swapped)}
+
+
+def test_a_lattice_run_verifies_and_its_levels_are_networkx_bfs(tmp_path):
+    import networkx as nx
+
+    from tests.conftest import geometric_graph
+    from wsan_nav.ugv.plant.deployment import lattice_deployment
+
+    deployment = lattice_deployment(seed=1)
+    trace = tmp_path / "lattice.log"
+    result = run_navigation(deployment, resolve_bus_config(), "sched", 1, trace_path=trace)
+    scenario = json.loads(json.dumps(navigation_scenario(deployment, result)))
+    assert failures(trace, scenario) == []
+    graph = geometric_graph(deployment.positions, deployment.rc)
+    reference = nx.multi_source_dijkstra_path_length(graph, set(deployment.targets))
+    assert result.levels.levels == [reference.get(n) for n in range(deployment.n)]
+
+
+def test_a_spoofer_under_the_targets_own_id_is_no_failure_of_the_target(tmp_path):
+    deployment = random_deployment(100, 400, 300, density=10, seed=1, resample=True)
+    (target,) = deployment.targets
+    trace = tmp_path / "spoof.log"
+    attack = [A(f"spoof:{target}")]
+    result = run_navigation(
+        deployment, resolve_bus_config(), "sched", 1, attacks=attack, trace_path=trace
+    )
+    assert failures(trace, json.loads(json.dumps(navigation_scenario(deployment, result)))) == []
+
+
+def _failed_names(trace, scenario) -> set[str]:
+    return {c.name for c in failures(trace, scenario)}
+
+
+def _edited(scenario: dict, edit) -> dict:
+    copy = json.loads(json.dumps(scenario))
+    edit(copy)
+    return copy
+
+
+def _without_reply(tmp_path, trace, scenario) -> tuple[Path, dict]:
+    """A LEVEL_REPLY deleted, and the scenario's counts lowered to match."""
+    lines = _lines(trace)
+    index = next(i for i, line in enumerate(lines) if _type_name(line) == "LEVEL_REPLY")
+    sender = _frame(lines[index])[0] & SENDER_MASK
+    del lines[index]
+    lowered = json.loads(json.dumps(scenario))
+    lowered["nodes"][sender]["sent"]["LEVEL_REPLY"] -= 1
+    by_type = lowered["navigation"]["summary"]["frames_by_type"]
+    by_type["LEVEL_REPLY"] -= 1
+    lowered["navigation"]["summary"]["frames"] -= 1
+    return _write(tmp_path, lines, "no-reply.log"), lowered
+
+
+@pytest.mark.parametrize(
+    "claim",
+    [
+        lambda s: s["faults"]["channel"].update(loss=0.01),
+        lambda s: s["faults"]["pending"].append(
+            {"kind": "crash", "target": "3", "at_ms": 9, "at_step": None, "share": 0.0}
+        ),
+        lambda s: s["mode"].update(hardened=True),
+        lambda s: s["mode"].update(delay_ms=None),
+    ],
+    ids=["claims loss", "claims a planned fault", "claims hardened", "claims the wall clock"],
+)
+def test_a_scenario_cannot_switch_checks_off_to_hide_a_deleted_reply(tmp_path, paper, claim):
+    trace, scenario = _without_reply(tmp_path, *paper)
+    assert failures(trace, scenario)
+    assert failures(trace, _edited(scenario, claim))
+
+
+def test_a_scenario_of_another_format_or_without_frame_counts_is_refused(paper):
+    trace, scenario = paper
+    assert _failed_names(trace, _edited(scenario, lambda s: s["format"].update(version=99)))
+    no_counts = _edited(scenario, lambda s: [node.pop("sent") for node in s["nodes"]])
+    assert "scenario" in _failed_names(trace, no_counts)
+
+
+def test_a_node_called_a_target_must_have_advertised_level_zero(paper):
+    trace, scenario = paper
+    node = next(n for n in scenario["nodes"] if not n["target"])["id"]
+    fake = _edited(scenario, lambda s: s["nodes"][node].update(target=True))
+    assert "targets at level 0" in _failed_names(trace, fake)
+
+
+def test_swapped_moves_are_caught_by_the_listeners_readings(tmp_path, paper):
+    """Two moves' directions exchanged, and the scenario's path redrawn to match."""
+    import math
+
+    trace, scenario = paper
+    lines = _lines(trace)
+    moves = [i for i, line in enumerate(lines) if _type_name(line) == "MOVE_CMD"]
+    first, second = next(
+        (a, b)
+        for a, b in zip(moves, moves[1:], strict=False)
+        if _frame(lines[a])[1][1] != _frame(lines[b])[1][1]
+    )
+    data_a, data_b = _frame(lines[first])[1], _frame(lines[second])[1]
+    lines[first] = _with(lines[first], data=data_a[:1] + data_b[1:2] + data_a[2:])
+    lines[second] = _with(lines[second], data=data_b[:1] + data_a[1:2] + data_b[2:])
+    redrawn = json.loads(json.dumps(scenario))
+    path, step = [redrawn["navigation"]["path"][0]], redrawn["navigation"]["params"]["step"]
+    for index in moves:
+        direction, directions = _frame(lines[index])[1][1:3]
+        angle = 2 * math.pi * (direction - 1) / directions
+        x, y = path[-1]
+        path.append([x + step * math.cos(angle), y + step * math.sin(angle)])
+    redrawn["navigation"]["path"] = path
+    failed = _failed_names(_write(tmp_path, lines), redrawn)
+    assert "steered by the listeners" in failed and "path follows MOVE_CMD" not in failed
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda s: s["navigation"]["summary"].update(hijacked=True),
+        lambda s: s["navigation"]["summary"].update(never_applied=["crash:B@step9"]),
+        lambda s: s["navigation"]["summary"].update(straight=1.0),
+        lambda s: s["navigation"]["minima"][0].update(lemma1=False),
+        lambda s: s["navigation"]["triplets"][0].update(b_level=99),
+        lambda s: s["levels"].update(unreachable=7),
+        lambda s: s["nodes"][0].update(broadcasts=99),
+    ],
+    ids=["hijacked", "never applied", "straight", "minimum", "b_level", "unreachable", "node"],
+)
+def test_summary_claims_the_trace_determines_are_checked(paper, edit):
+    trace, scenario = paper
+    assert failures(trace, _edited(scenario, edit))
+
+
+def test_a_bad_mac_under_a_nodes_id_is_tampering(tmp_path):
+    trace, scenario = record_run(tmp_path, 3, auth=True)
+    lines = _lines(trace)
+    index = next(i for i, line in enumerate(lines) if _type_name(line) == "LEVEL_AUTH")
+    data = _frame(lines[index])[1]
+    lines[index] = _with(lines[index], data=data[:-1] + bytes([data[-1] ^ 1]))
+    assert "frames of the mode" in _failed_names(_write(tmp_path, lines), scenario)

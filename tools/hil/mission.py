@@ -6,6 +6,8 @@ key, ``mission``; every program of a rehearsal reads the same file.
 
 from __future__ import annotations
 
+import math
+from collections import Counter
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -173,7 +175,7 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
             "beacon": "single" if params.single_beacon else "triplet",
             "controller": controller_limits(controller),
         },
-        "summary": {key: summary[key] for key in SCENARIO_SUMMARY},
+        "summary": _rehearsal_summary(mission, summary, by_node),
         "path": summary["path"],
         "minima": summary["minima"],
         "triplets": summary["triplets"],
@@ -181,6 +183,32 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
         "adc_frames": reports["plant"]["adc_sets"] * (params.listeners + 1),
     }
     return document
+
+
+def _rehearsal_summary(mission: Mission, summary: dict, by_node: dict[int, dict]) -> dict:
+    """The navigation summary of a rehearsal, as ``wsan navigate`` reports its own."""
+    reports, params = summary["reports"], mission.params
+    frames: Counter[str] = Counter()
+    for entry in by_node.values():
+        frames.update(entry["sent_by_type"])
+    frames.update(reports["ugv"]["frames_sent"])
+    frames["ADC_SAMPLE"] += reports["plant"]["adc_sets"] * (params.listeners + 1)
+    path, positions = summary["path"], mission.deployment.positions
+    target = summary["target"]
+    ends = (
+        [positions[target]] if target is not None else positions[list(mission.deployment.targets)]
+    )
+    return {
+        **{key: summary[key] for key in SCENARIO_SUMMARY},
+        "hijacked": False,
+        "start": list(path[0]),
+        "end": list(path[-1]),
+        "straight": min(math.dist(path[0], point) for point in ends),
+        "frames": sum(frames.values()),
+        "frames_by_type": dict(sorted(frames.items())),
+        "levels_match_bfs": summary["levels_match_bfs"],
+        "never_applied": [],
+    }
 
 
 def compare_in_process(mission: Mission, summary: dict) -> dict[str, str]:

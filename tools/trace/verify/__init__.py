@@ -18,7 +18,7 @@ from wsan_nav.bus.trace import TraceProblem
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record
-from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome
+from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome, steering
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check
 from wsan_nav.tools.trace.verify.events import Event, events
 from wsan_nav.tools.trace.verify.model import Scenario, ScenarioError, load_scenario
@@ -50,6 +50,7 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
         integrity.channels(records),
         integrity.time_order(records, scenario),
         integrity.accounted(records, scenario),
+        integrity.of_the_mode(network, advertised, scenario, node_faults),
         faults.recorded(node_faults, scenario),
         faults.silent_when_down(network, node_faults, scenario),
     ]
@@ -63,16 +64,19 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
 
 def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, scenario):
     stage = next((e.line for e in network if e.name == "UGV_REQUEST"), math.inf)
-    derived, as_claimed = levels.stage_levels(advertised, scenario, stage)
-    claimed = [row.get("level", derived[i]) for i, row in enumerate(scenario.nodes)]
+    down = node_faults.down_at(stage)
+    _, as_claimed = levels.stage_levels(advertised, scenario, stage, down)
+    claimed = [row["level"] for row in scenario.nodes]
     finished = bool(scenario.document.get("levels", {}).get("finished", True))
     return [
+        levels.targets_at_zero(advertised, scenario, node_faults),
         levels.justified(network, scenario),
         levels.falling(advertised, scenario, node_faults),
         levels.responsive(network, advertised, scenario, node_faults),
         as_claimed,
         levels.last_advertised(advertised, scenario),
-        levels.against_bfs(claimed, scenario, node_faults.down_at(stage), finished),
+        levels.against_bfs(claimed, scenario, down, finished),
+        levels.summary_as_traced(advertised, scenario, stage, node_faults),
     ]
 
 
@@ -95,7 +99,9 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         navigation.path_follows_moves(nav),
         *navigation.rule_checks(nav),
         navigation.triplets_as_reported(nav),
+        steering.steering(nav),
         navigation.lemma1(nav),
         navigation.metrics(nav),
+        navigation.summary_as_traced(nav),
         outcome.outcome(nav),
     ]

@@ -116,7 +116,8 @@ class _Classifier:
             return not 0 <= signals["Dest"] < self.field_nodes
         if plain != "LEVEL":
             return False
-        if sender in self.spoofed and signals["Level"] == 0 and sender not in self.targets:
-            return True
         repeat = (sender, bytes(record.frame.data)) in self._seen_levels
+        if sender in self.spoofed and signals["Level"] == 0:
+            # a target's own level 0 comes once, at power-on (soft state: can't tell)
+            return sender not in self.targets or (self.strict_levels and repeat)
         return sender in self.replayed and self.strict_levels and repeat

@@ -11,8 +11,10 @@ from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, Check, check, listing
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, Check, check, listing
+from wsan_nav.tools.trace.verify.events import AUTHENTICATED, PLAIN, Event
 from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.timeline import Advertised
 
 _WRONG_LENGTH = re.compile(r"^wrong_length: (\w+) has ")
 _TOLERANCE_MS = 0.5  # timestamps are written with microseconds; clocks tick in ms
@@ -85,8 +87,6 @@ def accounted(records: list[Record], scenario: Scenario) -> Check:
 
     A frame deleted, duplicated or moved to another sender breaks this."""
     expected = expected_frames(scenario)
-    if expected is None:
-        return Check("frames accounted for", SKIP, "the scenario lists no frames per device")
     devices = [r for r in records if r.channel != SIMULATION]
     found = Counter((r.sender, r.name) for r in devices if r.name != "ADC_SAMPLE")
     adc = sum(1 for r in devices if r.name == "ADC_SAMPLE")
@@ -109,10 +109,8 @@ def _who(sender: int) -> str:
     return "UGV" if sender == UGV_ID else f"sender {sender}"
 
 
-def expected_frames(scenario: Scenario) -> Counter | None:
-    """(sender, message) -> frames, from the scenario's own counts (None if it has none)."""
-    if not all("sent" in node for node in scenario.nodes):
-        return None
+def expected_frames(scenario: Scenario) -> Counter:
+    """(sender, message) -> frames, from the scenario's own counts."""
     expected: Counter = Counter()
     for node in scenario.nodes:
         for name, count in node["sent"].items():
@@ -128,3 +126,36 @@ def expected_frames(scenario: Scenario) -> Counter | None:
             expected[(CONTROLLER_ID if name in INTERNAL_NAMES else UGV_ID, name)] += int(count)
         expected[(ADC_ID, "ADC_SAMPLE")] = int(navigation.get("adc_frames", 0))
     return +expected
+
+
+def of_the_mode(events: list[Event], advertised: Advertised, scenario: Scenario, faults) -> Check:
+    """Every device speaks as its mode makes it: authenticated frames only, and all of
+    them good, in ``--auth`` runs (plain ones never); re-floods only hardened; and a
+    hardened field re-advertises its levels (soft state), which the paper's never does.
+    Frames under ids an attacker claims are the attacker's."""
+    mode, impersonated = scenario.mode, scenario.impersonated()
+    bad = []
+    for event in events:
+        own = event.sender == UGV_ID or (
+            event.sender < scenario.field_nodes and event.sender not in impersonated
+        )
+        if not own:
+            continue
+        name, where = event.record.name, f"line {event.line}: {event.record.name}"
+        if name in AUTHENTICATED and not mode.auth:
+            bad.append(f"{where} from {event.sender} in a run without --auth")
+        elif name in PLAIN and mode.auth:
+            bad.append(f"{where} from {event.sender}, unauthenticated in an --auth run")
+        elif name in AUTHENTICATED and not event.accepted:
+            bad.append(f"{where} from {event.sender}: bad MAC or stale, and no attacker's")
+        elif name == "REFLOOD" and not mode.hardened:
+            bad.append(f"{where} from {event.sender} in the paper's protocol")
+    if mode.hardened:
+        silent = [
+            node
+            for node in range(scenario.field_nodes)
+            if node not in faults.touched and len(advertised.sequence(node)) == 1
+        ]
+        if silent:
+            bad.append(f"hardened, but nodes {silent[:5]} advertised their level only once")
+    return check("frames of the mode", bad, "every device speaks as its mode makes it")

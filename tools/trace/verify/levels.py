@@ -82,8 +82,10 @@ def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, 
     window = delivery_window(scenario)
     if window is None:
         return Check("levels heard in time", SKIP, "on the wall clock a delivery has no bound")
-    if not scenario.mode.strict:
-        return Check("levels heard in time", SKIP, "frames may be lost or late in this mode")
+    if not scenario.mode.timed:
+        return Check("levels heard in time", SKIP, "frames may be lost in this mode")
+    if scenario.mode.hardened:
+        return Check("levels heard in time", SKIP, "soft state rate-limits advertisements")
     geometry, bad = scenario.geometry, []
     for event in events:
         if event.name != "LEVEL" or not event.accepted:
@@ -103,14 +105,15 @@ def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, 
 
 
 def stage_levels(
-    advertised: Advertised, scenario: Scenario, stage_line: float
+    advertised: Advertised, scenario: Scenario, stage_line: float, down: set[int]
 ) -> tuple[list[int | None], Check]:
     """The levels the trace shows at the end of Algorithm 1 (before the UGV's first
-    request), and whether they are those the scenario gives each node."""
+    request), and whether they are those the scenario gives each node (a node down by
+    then is not asked: it may have died before it could advertise its last change)."""
     derived = [advertised.at(node, stage_line) for node in range(scenario.field_nodes)]
     bad = []
     for node, row in enumerate(scenario.nodes):
-        if "level" not in row:
+        if node in down:
             continue
         claimed = row["level"]
         # soft state: a node may lose its level without saying so
@@ -125,9 +128,7 @@ def stage_levels(
 
 def last_advertised(advertised: Advertised, scenario: Scenario) -> Check:
     """The last level each node advertised is the one the scenario records."""
-    rows = [row for row in scenario.nodes if "advertised" in row]
-    if not rows:
-        return Check("last advertised levels", SKIP, "the scenario does not give them")
+    rows = scenario.nodes
     bad = [
         f"node {row['id']}: scenario {row['advertised']}, trace {advertised.last(row['id'])}"
         for row in rows
@@ -182,3 +183,49 @@ def no_promise(scenario: Scenario, finished: bool) -> str | None:
     if not mode.hardened and mode.node_faults:
         return "the paper's protocol with failed nodes"
     return None
+
+
+def targets_at_zero(advertised: Advertised, scenario: Scenario, faults: Faults) -> Check:
+    """A target advertises level 0 (at power-on), and never another level; a node the
+    scenario calls a target without that is not one."""
+    bad = []
+    for target in sorted(scenario.geometry.targets):
+        levels = [level for _, level in advertised.sequence(target)]
+        if any(level != 0 for level in levels):
+            bad.append(f"target {target} advertised {sorted(set(levels) - {0})}")
+        elif not levels and target not in faults.touched:
+            bad.append(f"target {target} never advertised level 0")
+    return check("targets at level 0", bad, f"{len(scenario.geometry.targets)} targets")
+
+
+def summary_as_traced(
+    advertised: Advertised, scenario: Scenario, stage_line: float, faults: Faults
+) -> Check:
+    """The levels summary and each node's counts, as the trace and geometry give them."""
+    geometry, claim = scenario.geometry, scenario.document.get("levels", {})
+    field = range(scenario.field_nodes)
+    levels = [row["level"] for row in scenario.nodes]
+    reached = geometry.bfs(geometry.targets, gone=set(range(len(field), geometry.devices)))
+    derived = {
+        "nodes": len(field),
+        "targets": sorted(geometry.targets),
+        "max_level": max((level for level in levels if level is not None), default=None),
+        "unreachable": len(field) - len(reached),
+    }
+    if not scenario.mode.hardened:  # soft state keeps advertising as the UGV starts
+        derived["broadcasts"] = sum(
+            1 for node in field for line, _ in advertised.sequence(node) if line < stage_line
+        )
+    wrong = [
+        f"{key}: trace {value}, reported {claim.get(key)}"
+        for key, value in derived.items()
+        if key in claim and claim[key] != value
+    ]
+    for row in scenario.nodes:
+        node, sent = row["id"], row["sent"]
+        if row["broadcasts"] != sent.get("LEVEL", 0) + sent.get("LEVEL_AUTH", 0):
+            wrong.append(f"node {node}: {row['broadcasts']} broadcasts, {sent} sent")
+        if not (scenario.mode.hardened or node in faults.touched):
+            if row["final_level"] != advertised.last(node):
+                wrong.append(f"node {node}: final level {row['final_level']}, trace says otherwise")
+    return check("levels summary as the trace gives it", wrong, "counts, targets, levels")

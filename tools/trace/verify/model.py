@@ -14,8 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wsan_nav.dbc import load_database
+from wsan_nav.tools.scenario import FORMAT
 
 ATTACK_KINDS = ("sinkhole", "replay", "babble", "spoof")
+#: what a scenario says of every node (see ``tools/scenario.py``)
+NODE_KEYS = ("level", "final_level", "advertised", "broadcasts", "sent")
 #: SIM_EVENT's Event codes, from the DBC's value table: 0 -> "crash", ...
 EVENTS = {
     int(code): str(name).lower()
@@ -113,14 +116,19 @@ class Mode:
     delay_ms: tuple[int, int] | None  # the scheduler's delivery delays; None: wall clock
     lossy: bool  # frames may be lost (loss or bursts)
     late_ms: int  # the most a delivery may be late beyond delay_ms (jitter, reorder, dup)
-    node_faults: bool
-    rehearsal: bool
+    node_faults: bool  # faults were applied (planned ones that never happened are not)
 
     @property
-    def strict(self) -> bool:
-        """The paper's protocol on a perfect channel, on the emulated clock: where every
-        frame is heard within a known delay and nothing but the protocol changes a level."""
-        return not (self.hardened or self.lossy or self.node_faults) and self.delay_ms is not None
+    def lossless(self) -> bool:
+        """Every frame reaches every device in range (late, perhaps): whoever must answer
+        does, so a missing answer is a missing frame."""
+        return not self.lossy
+
+    @property
+    def timed(self) -> bool:
+        """Lossless, on the scheduler's clock: every frame is heard within the delivery
+        window, so every wait for answers (reply windows, B's query) hears them all."""
+        return self.lossless and self.delay_ms is not None
 
 
 @dataclass
@@ -163,11 +171,19 @@ def load_scenario(document: object) -> Scenario:
     """Check and type a scenario document (``ScenarioError`` saying what is wrong)."""
     if not isinstance(document, dict):
         raise ScenarioError("not a scenario (not a JSON object)")
+    if document.get("format") != FORMAT:
+        raise ScenarioError(
+            f"not a scenario of format {FORMAT['version']} ({document.get('format')!r}); "
+            "write it again with --scenario-out"
+        )
     try:
         nodes = sorted(document["nodes"], key=lambda node: _int(node["id"], "node id"))
         ids = [_int(node["id"], "node id") for node in nodes]
         if ids != list(range(len(nodes))) or not nodes:
             raise ScenarioError("node ids must be 0..n-1")
+        missing = [key for key in NODE_KEYS if any(key not in node for node in nodes)]
+        if missing:
+            raise ScenarioError(f"nodes lack {', '.join(missing)}")
         rc = float(document["rc"])
         if not (math.isfinite(rc) and rc > 0):
             raise ScenarioError(f"r_c must be a positive number, got {rc}")
@@ -248,12 +264,31 @@ def _mode(document: dict, faults: dict) -> Mode:
     unknown = [event for event in applied if event.get("kind") not in EVENTS.values()]
     if unknown:
         raise ScenarioError(f"unknown fault kind in {unknown[0]}")
+    if (mode.get("runtime") == "sched") != bool(delay):
+        raise ScenarioError("the scheduler's runs (and only they) give their delivery delays")
     return Mode(
-        hardened=bool(mode.get("hardened", False)),
-        auth=bool(mode.get("auth", False)),
+        hardened=_bool(mode, "hardened"),
+        auth=_bool(mode, "auth"),
         delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
-        lossy=bool(channel.get("loss", 0) or channel.get("burst_enter", 0)),
+        lossy=_lost(faults, channel),
         late_ms=late,
-        node_faults=bool(applied or faults.get("pending")),
-        rehearsal=bool(mode.get("rehearsal", False)),
+        node_faults=bool(applied),
     )
+
+
+def _lost(faults: dict, channel: dict) -> bool:
+    """Whether any delivery was lost: a lossy channel that lost nothing (a short run) is
+    as good as a perfect one, and losses without a lossy channel are a contradiction."""
+    lost = faults.get("deliveries_lost", 0)
+    if not isinstance(lost, int) or isinstance(lost, bool) or lost < 0:
+        raise ScenarioError(f"faults.deliveries_lost must be a count, got {lost!r}")
+    if lost and not (channel.get("loss", 0) or channel.get("burst_enter", 0)):
+        raise ScenarioError(f"{lost} deliveries lost on a channel that loses none")
+    return lost > 0
+
+
+def _bool(mode: dict, key: str) -> bool:
+    value = mode.get(key)
+    if not isinstance(value, bool):
+        raise ScenarioError(f"mode.{key} must be true or false, got {value!r}")
+    return value

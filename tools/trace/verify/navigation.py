@@ -5,9 +5,12 @@ the protocol, and the mission's outcome derived from the UGV's own frames."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL, load_database
+from wsan_nav.firmware.attacks import MALFORMED
+from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
@@ -17,14 +20,14 @@ from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
 _TOLERANCE = 1e-6
 
 
-def _choices(message: str, signal: str) -> dict[str, int]:
+def choices(message: str, signal: str) -> dict[str, int]:
     """A signal's value table from the DBC, name -> code."""
     table = load_database().get_message_by_name(message).get_signal_by_name(signal).choices
     return {str(name): int(code) for code, name in table.items()}
 
 
-F1, F3 = _choices("NB_ACTUATE", "Frequency")["F1"], _choices("NB_ACTUATE", "Frequency")["F3"]
-RECOVERY = _choices("UGV_OFF", "Reason")["RECOVERY"]
+F1, F3 = choices("NB_ACTUATE", "Frequency")["F1"], choices("NB_ACTUATE", "Frequency")["F3"]
+RECOVERY = choices("UGV_OFF", "Reason")["RECOVERY"]
 
 
 class Pose:
@@ -42,6 +45,10 @@ class Pose:
     def at(self, line: int) -> tuple[float, float] | None:
         index = self._moves.get(line, 0)
         return self.path[index] if index < len(self.path) else None
+
+    def moves_at(self, line: int) -> int:
+        """Moves made before trace line ``line``."""
+        return self._moves.get(line, 0)
 
 
 @dataclass
@@ -146,12 +153,12 @@ def rebuild(nav: Navigation) -> None:
         if event is None or not event.accepted:
             continue
         if event.name == "UGV_REQUEST":
-            if phase is not None and phase.b is None and nav.scenario.mode.strict:
+            if phase is not None and phase.b is None and nav.scenario.mode.lossless:
                 _everyone_replied(nav, phase)
             phase = _on_request(nav, phase, event)
         elif phase is not None and (not event.hostile or event.name in _HEEDED_FROM_ATTACKERS):
             _on_frame(nav, phase, event)
-    if phase is not None and phase.b is None and nav.scenario.mode.strict:
+    if phase is not None and phase.b is None and nav.scenario.mode.lossless:
         _everyone_replied(nav, phase)
 
 
@@ -162,6 +169,10 @@ def _on_request(nav: Navigation, phase: Phase | None, event: Event) -> Phase:
             nav.fault("requests", f"line {event.line}: the first phase is {number}, not 0")
     elif number not in (phase.number, (phase.number + 1) % 256):
         nav.fault("requests", f"line {event.line}: phase {phase.number} -> {number}")
+    elif number != phase.number and not _ended(nav, phase):
+        nav.fault(
+            "requests", f"line {event.line}: phase {number} before phase {phase.number} ended"
+        )
     if phase is None or number != phase.number:
         phase = Phase(number)
         nav.phases.append(phase)
@@ -211,23 +222,33 @@ def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
         if reply.signals["IsTarget"]:
             nav.fault("b", f"{where}: a target (the mission should have ended)")
         lowest = min(e.signals["Level"] for e in known.values())
-        if nav.scenario.mode.strict and reply.signals["Level"] != lowest:
+        if nav.scenario.mode.timed and reply.signals["Level"] != lowest:
             nav.fault("b", f"{where}: level {reply.signals['Level']}, lowest {lowest}")
     if phase.b is not None and phase.b != b:
         nav.fault("b", f"{where}: B was {phase.b}")
-    if phase.b is None and nav.scenario.mode.strict:
+    if phase.b is None and nav.scenario.mode.lossless:
         _everyone_replied(nav, phase)
     phase.b = b
     phase.nb_on.append(event)
 
 
+def _ended(nav: Navigation, phase: Phase) -> bool:
+    """A phase ends with the UGV's UGV_OFF, or (hardened) when B stayed silent through
+    every retry: the only way the UGV moves on without switching a triplet off."""
+    if phase.offs:
+        return True
+    retries = int(nav.params.get("controller", {}).get("retries", 3))
+    return nav.scenario.mode.hardened and len(phase.nb_on) >= retries
+
+
 def _everyone_replied(nav: Navigation, phase: Phase) -> None:
-    """Perfect channel: every live node within r_c of the UGV answered the request."""
+    """Lossless channel: every node within r_c of the UGV answered the request (but
+    those a fault ever touched: they may have failed in the window)."""
     request = phase.requests[-1]
     point = nav.pose.at(request.line)
     if point is None:
         return
-    down = nav.faults.down_at(request.line)
+    down = nav.faults.touched
     shy = _required(nav, point, down) - set(phase.replies)
     for node in sorted(shy):
         nav.fault("replies", f"line {request.line}: node {node} in range did not answer")
@@ -312,24 +333,31 @@ def _check_triplet(nav: Navigation, rnd: Round, a: int | None, c: int | None, wh
     b_level = rnd.queries[-1].signals["Level"] if rnd.queries else None
     levels = {node: e.signals["Level"] for node, e in rnd.nb_replies.items()}
     lower = {n: level for n, level in levels.items() if b_level is not None and level < b_level}
+    for role, node in (("A", a), ("C", c)):
+        if node is not None and node not in levels:
+            nav.fault("triplet", f"{where}: {role} {node} did not reply")
+    if a is not None and a == c:
+        nav.fault("triplet", f"{where}: A and C are both {a}")
+    if nav.scenario.mode.hardened:
+        return  # B's own level may move unadvertised (soft state) after its query
     if c is not None and c not in lower:
         nav.fault("triplet", f"{where}: C {c} did not reply a level below B's {b_level}")
-    if a is not None and (a not in levels or a == c):
-        nav.fault("triplet", f"{where}: A {a} did not reply")
-    if not nav.scenario.mode.strict:
+    if nav.scenario.mode.lossless:
+        _everyone_answered_b(nav, rnd, where)
+    if not nav.scenario.mode.timed:
         return
-    _everyone_answered_b(nav, rnd, where)
-    if lower and (c is None or lower[c] != min(lower.values())):
+    if lower and (c is None or lower.get(c) != min(lower.values())):
         nav.fault("triplet", f"{where}: C {c} is not a lowest lower neighbour")
     others = {node: level for node, level in levels.items() if node != c}
-    if (a is None) != (not others) or (a is not None and others[a] != min(others.values())):
+    if (a is None) != (not others) or (a is not None and others.get(a) != min(others.values())):
         nav.fault("triplet", f"{where}: A {a} is not a lowest other neighbour")
 
 
 def _everyone_answered_b(nav: Navigation, rnd: Round, where: str) -> None:
-    """Perfect channel: every live neighbour of B with a level answered its query."""
+    """Lossless channel, the paper's nodes: every neighbour of B with a level answered
+    its query (but those a fault ever touched)."""
     query = rnd.queries[-1]
-    down = nav.faults.down_at(query.line)
+    down = nav.faults.touched
     field_nodes = nav.scenario.field_nodes
     expected = {
         node
@@ -492,3 +520,127 @@ def metrics(nav: Navigation) -> Check:
     ratio = derived["R"]
     detail = f"d {distance:.3f}, d* {shortest:.3f}, R {ratio if ratio is None else round(ratio, 6)}"
     return check("d, d* and R as reported", wrong, detail)
+
+
+def summary_as_traced(nav: Navigation) -> Check:
+    """Every figure of the summary, the minima and the triplets that the trace and the
+    geometry determine, recomputed and compared (the rest are settings)."""
+    summary, path, geometry = nav.summary, nav.pose.path, nav.scenario.geometry
+    # the run counts its own devices' frames, not the attackers' (accounted elsewhere)
+    own = Counter(r.name for r in nav.records if r.channel != "sim")
+    for attacker in nav.scenario.attackers:
+        for by_name in attacker.sent.values():
+            own.subtract({name: n for name, n in by_name.items() if name != MALFORMED})
+    own = +own
+    target = summary.get("target")
+    ends = (
+        [geometry.positions[target]]
+        if target is not None
+        else [geometry.positions[t] for t in geometry.targets]
+    )
+    derived = {
+        "hijacked": summary.get("outcome") == "hijacked",
+        "start": list(path[0]),
+        "end": list(path[-1]),
+        "straight": min(math.dist(path[0], point) for point in ends),
+        "frames": sum(own.values()),
+        "frames_by_type": dict(sorted(own.items())),
+        "levels_match_bfs": nav.scenario.document.get("levels", {}).get("levels_match_bfs"),
+        "never_applied": [str(NodeFault(**fault)) for fault in nav.scenario.faults_pending],
+    }
+    wrong = [
+        f"{key}: trace {value}, reported {summary.get(key)}"
+        for key, value in derived.items()
+        if not _same(value, summary.get(key))
+    ]
+    minima_rows = [
+        _minimum_row(nav, index, phase, point) for index, phase, point in _indexed_minima(nav)
+    ]
+    if not _same(minima_rows, nav.scenario.navigation.get("minima")):
+        wrong.append("minima: not the trace's (step, place, distances, Lemma 1, reason)")
+    rows = [_triplet_row(nav, index, phase) for index, phase in enumerate(nav.phases)]
+    rows = [row for row in rows if row is not None]
+    fields = ("phase", "A", "B", "C", "b_level", "steps")
+    if [{k: r[k] for k in fields} for r in rows] != [
+        {k: t.get(k) for k in fields} for t in nav.triplets
+    ]:
+        wrong.append("triplets: phase numbers, B's level or steps not the trace's")
+    ends_ok = [
+        _end_ok(row["end"], t.get("end")) for row, t in zip(rows, nav.triplets, strict=False)
+    ]
+    if not all(ends_ok):
+        wrong.append("triplets: how a phase ended is not the trace's")
+    return check("summary as the trace gives it", wrong, f"{len(derived) + 2} figures and lists")
+
+
+def _same(one, other) -> bool:
+    """Equal, numbers within rounding."""
+    if isinstance(one, float) or isinstance(other, float):
+        return (
+            isinstance(one, int | float)
+            and isinstance(other, int | float)
+            and not isinstance(one, bool)
+            and math.isclose(one, other, rel_tol=1e-9, abs_tol=1e-9)
+        )
+    if isinstance(one, dict) and isinstance(other, dict):
+        return one.keys() == other.keys() and all(_same(one[k], other[k]) for k in one)
+    if isinstance(one, list | tuple) and isinstance(other, list | tuple):
+        return len(one) == len(other) and all(_same(a, b) for a, b in zip(one, other, strict=True))
+    return one == other and type(one) is type(other)
+
+
+def _indexed_minima(nav: Navigation):
+    for index, phase in enumerate(nav.phases):
+        if phase.offs and phase.offs[0].signals["Reason"] != RECOVERY:
+            yield index, phase, nav.pose.at(phase.offs[0].line)
+
+
+def _minimum_row(nav: Navigation, index: int, phase: Phase, point) -> dict:
+    """A minimum as the run reports it."""
+    geometry = nav.scenario.geometry
+    a, b, c = phase.triplet
+    distances = {
+        role: math.dist(geometry.positions[node], point)
+        for role, node in (("A", a), ("B", b), ("C", c))
+        if node is not None
+    }
+    return {
+        "phase": index,
+        "step": nav.pose.moves_at(phase.offs[0].line),
+        "x": point[0],
+        "y": point[1],
+        "reason": _REASON_NAMES[phase.offs[0].signals["Reason"]],
+        "distances": distances,
+        "lemma1": all(d <= geometry.rc * (1 + 1e-9) for d in distances.values()),
+    }
+
+
+def _triplet_row(nav: Navigation, index: int, phase: Phase) -> dict | None:
+    """A phase as the run's triplets list reports it (None: no triplet formed)."""
+    if phase.triplet is None:
+        return None
+    a, b, c = phase.triplet
+    reply = phase.replies.get(b)
+    end = ""
+    if phase.offs:
+        reason = phase.offs[0].signals["Reason"]
+        end = "recovery" if reason == RECOVERY else _REASON_NAMES[reason]
+    return {
+        "phase": index,
+        "A": a,
+        "B": b,
+        "C": c,
+        "b_level": None if reply is None else reply.signals["Level"],
+        "steps": phase.moves,
+        "end": end,
+    }
+
+
+def _end_ok(traced: str, reported: str | None) -> bool:
+    """A recovery's kind (jammed, lost, silent) is not on the wire: only that it was."""
+    if traced == "recovery":
+        return reported == "" or str(reported).startswith("recovery:")
+    return traced == reported
+
+
+_REASON_NAMES = {code: name.lower() for name, code in choices("UGV_OFF", "Reason").items()}
