@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from tests.conftest import wsan
+from tests.conftest import alive, children, wsan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
@@ -179,25 +179,6 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     assert "0 failed" in result.stdout
 
 
-def _children(pid: int) -> set[int]:
-    found = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                found.add(int(entry.name))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -213,14 +194,14 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
     try:
         victim, deadline = None, time.monotonic() + 120
         while victim is None and time.monotonic() < deadline:
-            for child in _children(launcher.pid):
+            for child in children(launcher.pid):
                 cmdline = Path(f"/proc/{child}/cmdline").read_bytes().split(b"\0")
                 if b"node" in cmdline and b"--hold" in cmdline:
                     victim = child
             time.sleep(0.2)
         assert victim is not None, "no node program started"
         time.sleep(1.0)  # mid-run: the programs are up
-        family = _children(launcher.pid)
+        family = children(launcher.pid)
         os.kill(victim, signal.SIGKILL)
         _, stderr = launcher.communicate(timeout=60)
     finally:
@@ -231,7 +212,7 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
     assert stderr.strip().splitlines()[-1].startswith("wsan hil: error: nodes ")
     assert "Traceback" not in stderr
     time.sleep(0.5)
-    assert [pid for pid in family if _alive(pid)] == []
+    assert [pid for pid in family if alive(pid)] == []
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -249,13 +230,13 @@ def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path):
     try:
         server, deadline = None, time.monotonic() + 120
         while server is None and time.monotonic() < deadline:
-            commands = {c: Path(f"/proc/{c}/cmdline").read_bytes() for c in _children(launcher.pid)}
+            commands = {c: Path(f"/proc/{c}/cmdline").read_bytes() for c in children(launcher.pid)}
             if any(b"--hold" in command for command in commands.values()):  # nodes are up
                 server = next(c for c, command in commands.items() if b"wsan-network" in command)
             time.sleep(0.2)
         assert server is not None, "no node program started"
         time.sleep(1.0)
-        family = _children(launcher.pid)
+        family = children(launcher.pid)
         os.kill(server, signal.SIGKILL)
         _, stderr = launcher.communicate(timeout=60)
     finally:
@@ -268,7 +249,7 @@ def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path):
         f"before the mission ended; see {tmp_path / 'work'}"
     ]
     time.sleep(0.5)
-    assert [pid for pid in family if _alive(pid)] == []
+    assert [pid for pid in family if alive(pid)] == []
     if trace:
         assert not (tmp_path / "hil.log").exists()  # only the recorder's partial file
     assert "Traceback" not in stderr
@@ -285,9 +266,9 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
         text=True,
     )
     deadline = time.monotonic() + 120
-    while len(_children(launcher.pid)) < 5 and time.monotonic() < deadline:  # servers + nodes
+    while len(children(launcher.pid)) < 5 and time.monotonic() < deadline:  # servers + nodes
         time.sleep(0.2)
-    family = _children(launcher.pid)
+    family = children(launcher.pid)
     launcher.send_signal(number)
     _, stderr = launcher.communicate(timeout=60)
     if number != signal.SIGKILL:
@@ -295,7 +276,7 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
         assert stderr.strip().endswith("wsan hil: interrupted")
         assert "Traceback" not in stderr
     time.sleep(2.0)  # SIGKILL: the programs get SIGTERM from the kernel (parent death)
-    assert len(family) >= 5 and [pid for pid in family if _alive(pid)] == []
+    assert len(family) >= 5 and [pid for pid in family if alive(pid)] == []
 
 
 @pytest.mark.parametrize(

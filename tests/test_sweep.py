@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 import wsan_nav.tools.sweep as sweep
-from tests.conftest import wsan
+from tests.conftest import alive, children, wsan
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.files import read_json
 from wsan_nav.tools.provenance import commit
@@ -75,38 +75,19 @@ def _started(process, out, rows=1, timeout=120.0) -> set[int]:
     results, deadline = out / "results.csv", time.monotonic() + timeout
     while time.monotonic() < deadline and process.poll() is None:
         if results.exists() and len(results.read_bytes().splitlines()) > rows:
-            return _children(process.pid)
+            return children(process.pid)
         time.sleep(0.05)
     process.kill()
     raise AssertionError(f"no row within {timeout:.0f} s: {process.communicate()[1]}")
 
 
-def _children(pid: int) -> set[int]:
-    found = set()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[1]) == pid:
-                found.add(int(entry.name))
-    return found
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return False
-    return state != "Z"
 
 
 def _survivors(pids, within_s=5.0) -> list[int]:
     deadline = time.monotonic() + within_s
-    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+    while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    return [pid for pid in pids if _alive(pid)]
+    return [pid for pid in pids if alive(pid)]
 
 
 @pytest.mark.parametrize("experiment", ["fig4", "fig5"])
@@ -224,7 +205,7 @@ def test_ctrl_c_on_a_local_dask_sweep_leaves_no_worker_and_no_traceback(tmp_path
     )
     try:
         family = _started(process, out, timeout=180)
-        family |= {pid for child in family for pid in _children(child)}  # nannies' workers
+        family |= {pid for child in family for pid in children(child)}  # nannies' workers
         os.killpg(process.pid, signal.SIGINT)
         _, stderr = process.communicate(timeout=120)
     finally:

@@ -6,6 +6,7 @@ made it (and a rerun with other code is noticed, not silently mixed in).
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import subprocess
 import sys
@@ -27,8 +28,9 @@ def version() -> str:
 
 @lru_cache(maxsize=1)
 def commit() -> str | None:
-    """The git commit of the source tree the code runs from, "+dirty" if it has
-    uncommitted changes; None when it does not run from a checkout (a wheel)."""
+    """The git commit of the source tree the code runs from, with "+dirty-<hash of the
+    uncommitted changes>" if there are any (two different dirty trees differ); None when
+    it does not run from a checkout (a wheel)."""
     source = Path(__file__).resolve().parent
     try:
         head = subprocess.run(
@@ -39,15 +41,14 @@ def commit() -> str | None:
         )
         if head.returncode != 0:
             return None
-        dirty = subprocess.run(
-            ["git", "-C", str(source), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
+        diff = subprocess.run(
+            ["git", "-C", str(source), "diff", "HEAD"], capture_output=True, timeout=30
         )
     except (OSError, subprocess.SubprocessError):
         return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    changes = diff.stdout
+    dirty = f"+dirty-{hashlib.sha256(changes).hexdigest()[:12]}" if changes else ""
+    return head.stdout.strip() + dirty
 
 
 def provenance(argv: list[str] | None = None) -> dict:

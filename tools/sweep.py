@@ -40,9 +40,9 @@ from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.files import InputError, atomic_output, read_json, write_json, write_text
-from wsan_nav.tools.hil.launcher import _die_with_parent
 from wsan_nav.tools.levels import bfs_levels, run_levels
 from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
+from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.tools.provenance import commit, provenance, version
 from wsan_nav.tools.security import Attack
 from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
@@ -669,7 +669,7 @@ def _start_worker(parent: int) -> None:
     signal), and leaves Ctrl-C to it: the parent stops the pool and says so in one line."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the handler the parent may have set
-    _die_with_parent()
+    die_with_parent()
     if os.getppid() != parent:  # the parent died before we asked to follow it
         os._exit(1)
 

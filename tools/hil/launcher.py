@@ -11,7 +11,6 @@ launcher itself dies: Linux's parent-death signal) and raises ``HilError``.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import math
 import queue
 import signal
@@ -33,6 +32,7 @@ from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.hil.mission import Mission, load_mission
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.navigate import phase_minima, triplet_rows
+from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.ugv.controller.controller import PhaseRecord
 
 CHANNELS = ("network", "radio", "ugv")
@@ -54,11 +54,6 @@ class _Program:
     expected_exit: bool = False
     ok_statuses: tuple[int, ...] = (0,)
     lines: list[str] = field(default_factory=list)
-
-
-def _die_with_parent() -> None:  # runs in the child between fork and exec
-    if sys.platform.startswith("linux"):
-        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
 def _free_port() -> int:
@@ -104,7 +99,7 @@ class _Supervisor:
             stdin=subprocess.PIPE,
             stdout=out if stdout_to_log else subprocess.PIPE,
             stderr=out,
-            preexec_fn=_die_with_parent,
+            preexec_fn=die_with_parent,
         )
         out.close()
         self.programs.append(program)
