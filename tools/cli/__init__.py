@@ -9,7 +9,7 @@ from collections.abc import Sequence
 import can
 
 from wsan_nav.tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
-from wsan_nav.tools.cli.stop import exit_status, stop_on_signals
+from wsan_nav.tools.processes import exit_status, stop_on_signals
 from wsan_nav.ugv.plant.deployment import DeploymentError
 
 SUBCOMMANDS = (levels, navigate, trace, bench, sweep, hil, node, plant, ugv)
@@ -24,11 +24,20 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``wsan`` and all its subcommands."""
-    parser = _Parser(prog="wsan", description=__doc__)
+    parser = _Parser(
+        prog="wsan",
+        description="Distributed UGV navigation over CAN: emulate, trace, verify, rehearse.",
+    )
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for module in SUBCOMMANDS:
         module.add_subparser(subparsers)
     return parser
+
+
+def _one_line(error: Exception, limit: int = 400) -> str:
+    """The error on one line, a huge echoed input cut short."""
+    text = str(error).replace("\n", " ")
+    return text if len(text) <= limit else text[:limit] + f"... ({len(text):,} characters)"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -39,7 +48,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         with stop_on_signals():
             return args.func(args)
     except (DeploymentError, ValueError, OSError, can.CanError) as error:
-        print(f"wsan {args.command}: error: {error}".replace("\n", " "), file=sys.stderr)
+        print(f"wsan {args.command}: error: {_one_line(error)}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print(f"wsan {args.command}: error: out of memory", file=sys.stderr)
         return 2
     except KeyboardInterrupt as interrupt:
         print(f"wsan {args.command}: interrupted", file=sys.stderr)

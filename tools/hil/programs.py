@@ -34,6 +34,7 @@ from wsan_nav.tools.files import write_json
 from wsan_nav.tools.hil.mission import Mission
 from wsan_nav.tools.navigate import controller_config
 from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.processes import Stopped
 from wsan_nav.ugv.controller.controller import UgvController
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
@@ -56,15 +57,24 @@ class _Clock:
 
 @contextlib.contextmanager
 def _stopped_by_signals(stop: threading.Event | None) -> Iterator[threading.Event]:
-    """``stop``, or an event that SIGTERM and SIGINT set (the program then ends its
-    loop and writes its report: how ``wsan hil`` releases it); the previous
+    """``stop``, or an event that SIGTERM and SIGINT set once the program runs its loop
+    (it then ends the loop and writes its report: how ``wsan hil`` releases it). Before
+    that (``looping`` not yet set), while it opens its buses, which may block on a
+    server that never answers, a signal stops it at once (``Stopped``). The previous
     handlers are back afterwards."""
     if stop is not None or threading.current_thread() is not threading.main_thread():
         yield stop or threading.Event()
         return
     stop = threading.Event()
+    stop.looping = False
+
+    def request(number: int, _frame: object) -> None:
+        stop.set()
+        if not stop.looping:
+            raise Stopped(number)
+
     numbers = (signal.SIGTERM, signal.SIGINT)
-    previous = {number: signal.signal(number, lambda *_: stop.set()) for number in numbers}
+    previous = {number: signal.signal(number, request) for number in numbers}
     try:
         yield stop
     finally:
@@ -106,6 +116,7 @@ def run_nodes(
             }
             for image in firmware.values():
                 image.setup()
+            stop.looping = True
             _superloop(segment, firmware, clock, stop, lambda: status("settled"))
             document = {
                 "program": "nodes",
@@ -218,6 +229,7 @@ def run_plant(
             drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
             adc.setup()
             status("ready")
+            stop.looping = True
             while not stop.is_set():
                 busy = link.pump()
                 drive.loop()
@@ -259,6 +271,7 @@ def run_ugv(
             controller = UgvController(net_hal, internal_hal, Codec(), config)
             status("ready")
             controller.setup()
+            stop.looping = True
             while not controller.finished and not stop.is_set():
                 controller.loop()
                 if net_hal.idle() and internal_hal.idle():
