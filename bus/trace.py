@@ -235,6 +235,8 @@ def read_trace(path: str | Path) -> Iterator[TraceFrame | TraceProblem]:
         raise IsADirectoryError(f"{path}: is a directory, not a trace")
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such file")
+    if not path.is_file():  # a FIFO would block, a device never end
+        raise OSError(f"{path}: not a regular file")
     return _read(path)
 
 

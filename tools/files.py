@@ -10,9 +10,11 @@ error, not a traceback.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import json
 import os
 import tempfile
+from collections import Counter
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
@@ -59,6 +61,37 @@ def _check_writable(option: str, path: Path) -> None:
         raise OutputError(f"{option}: {path}: cannot write there ({error.strerror})") from None
 
 
+class FolderBusy(OutputError):
+    """A folder another run is writing in."""
+
+
+@contextlib.contextmanager
+def holding(folder: Path, lock_name: str, what: str) -> Iterator[None]:
+    """Hold the lock file ``folder/lock_name`` (with this pid in it) for as long as the
+    block runs: a second ``what`` into the same folder is refused (``FolderBusy``)
+    instead of mixing its files with this one's. The lock goes with the process, however
+    it ends (``flock``)."""
+    path = folder / lock_name
+    try:
+        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        raise OutputError(f"{folder}: cannot write there ({error.strerror})") from None
+    try:
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(descriptor, 32, 0).decode(errors="replace").strip()
+            raise FolderBusy(
+                f"{folder}: another {what}{f' (pid {holder})' if holder else ''} is writing "
+                "there; wait for it to end, or use another folder"
+            ) from None
+        os.ftruncate(descriptor, 0)
+        os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        os.close(descriptor)
+
+
 def partial_path(path: Path) -> Path:
     """Where a file is written before it is complete: next to it, marked partial, with
     its suffix kept (``run.json`` -> ``run.<pid>.partial.json``), as traces are."""
@@ -99,22 +132,39 @@ def write_json(path: str | Path, document: Any) -> None:
     write_text(path, dumps_json(document, indent=1) + "\n")
 
 
+def check_regular_file(path: Path, what: str = "file") -> None:
+    """``InputError`` unless ``path`` is a regular file (following links)."""
+    if not path.exists():
+        raise InputError(f"{what} {path}: no such file")
+    if not path.is_file():
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise InputError(f"{what} {path}: {kind}")
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict:
+    document = dict(pairs)
+    if len(document) != len(pairs):
+        twice = next(key for key, count in Counter(key for key, _ in pairs).items() if count > 1)
+        raise ValueError(f"key {twice!r} given twice")
+    return document
+
+
 def _no_constant(name: str) -> None:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
 def read_json(path: str | Path, what: str = "file") -> Any:
-    """A JSON document, or ``InputError`` naming the file: missing, unreadable, not
-    strict JSON (``NaN``, ``Infinity``), or nested too deeply to be a real one."""
+    """A JSON document, or ``InputError`` naming the file: missing, not a regular file
+    (a folder, a FIFO that would block, a device), unreadable, not strict JSON (``NaN``,
+    ``Infinity``, a key twice), or nested too deeply to be a real one."""
     path = Path(path)
+    check_regular_file(path, what)
     try:
         text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise InputError(f"{what} {path}: no such file") from None
     except (OSError, UnicodeDecodeError) as error:
         raise InputError(f"{what} {path}: cannot be read ({error})") from None
     try:
-        return json.loads(text, parse_constant=_no_constant)
+        return json.loads(text, parse_constant=_no_constant, object_pairs_hook=_unique_keys)
     except RecursionError:
         raise InputError(f"{what} {path}: nested too deeply to be a {what}") from None
     except ValueError as error:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import fcntl
 import io
 import math
 import os
@@ -39,13 +38,21 @@ from tqdm import tqdm
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.tools.faults import NodeFault
-from wsan_nav.tools.files import InputError, atomic_output, read_json, write_json, write_text
+from wsan_nav.tools.files import (
+    InputError,
+    OutputError,
+    atomic_output,
+    holding,
+    read_json,
+    write_json,
+    write_text,
+)
 from wsan_nav.tools.levels import bfs_levels, run_levels
 from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.tools.provenance import commit, provenance, version
 from wsan_nav.tools.security import Attack
-from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
+from wsan_nav.ugv.plant.deployment import MAX_SEED, Deployment, random_deployment, resolve_rc
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
 DEFAULT_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)
@@ -53,6 +60,8 @@ DEFAULT_LISTENERS = (4, 8, 16, 32)
 BASELINE_LISTENERS = 8
 DEFAULT_FAULT_DENSITY = 10.0
 MODES = ("paper", "hardened", "secure")
+MAX_RUNS = 1_000_000  # trials a sweep plans at once
+MAX_WORKERS = 256  # worker processes a sweep starts at most
 ATTACKS = ("none", "sinkhole")
 
 RESULTS, MANIFEST, LOCK = "results.csv", "manifest.json", "sweep.lock"
@@ -173,8 +182,10 @@ def plan(
     """Every trial of Fig. 4 or Fig. 5, in a fixed order; ValueError on any bad value."""
     if experiment not in ("fig4", "fig5"):
         raise ValueError(f"unknown experiment {experiment!r}: fig4 or fig5 (faults: plan_faults)")
-    densities = _numbers("densities", densities, lambda d: d > 0, "finite and > 0")
+    densities = _field_densities(densities)
     seeds = _seeds(trials, seed)
+    configurations = 1 if experiment == "fig4" else len(set(listeners)) + baseline
+    _fits(len(densities) * len(seeds) * configurations, trials)
     if experiment == "fig4":
         return [Trial("fig4", d, s) for d in densities for s in seeds]
     counts = sorted(set(listeners))
@@ -204,12 +215,13 @@ def plan_faults(
 ) -> list[Trial]:
     """The faults sweep: density x loss x failed nodes x attack x protocol mode x seeds;
     ValueError on any bad value."""
-    densities = _numbers("densities", densities, lambda d: d > 0, "finite and > 0")
+    densities = _field_densities(densities)
     losses = _numbers("losses", losses, lambda p: 0 <= p <= 1, "in [0, 1]")
     fails = _numbers("fails", fails, lambda p: 0 <= p <= 1, "in [0, 1]")
     attacks = _choices("attacks", attacks, ATTACKS)
     modes = _choices("modes", modes, MODES)
     seeds = _seeds(trials, seed)
+    _fits(len(densities) * len(losses) * len(fails) * len(attacks) * len(modes), trials)
     return [
         Trial("faults", density, s, 8, "triplet", 0.0, loss, fail, attack, mode)
         for density in densities
@@ -241,12 +253,29 @@ def _choices(name: str, values: Iterable[str], allowed: tuple[str, ...]) -> list
     return values
 
 
+def _field_densities(densities: Iterable[float]) -> list[float]:
+    """Densities the paper's field can have (checked as a run would check them)."""
+    densities = _numbers("densities", densities, lambda d: d > 0, "finite and > 0")
+    for density in densities:
+        try:
+            resolve_rc(NODES, WIDTH, HEIGHT, None, density)
+        except ValueError as error:
+            raise ValueError(f"densities: {error}") from None
+    return densities
+
+
 def _seeds(trials: int, seed: int) -> range:
     if trials < 1:
         raise ValueError(f"trials must be at least 1, got {trials}")
-    if seed < 0:
-        raise ValueError(f"the first seed must be >= 0, got {seed}")
+    if not 0 <= seed <= MAX_SEED - trials + 1:
+        raise ValueError(f"seeds {seed}..{seed + trials - 1} must lie in 0..{MAX_SEED}")
     return range(seed, seed + trials)
+
+
+def _fits(runs: int, trials: int) -> None:
+    """A plan small enough to hold in memory (and to finish)."""
+    if runs > MAX_RUNS:
+        raise ValueError(f"trials: {trials} per point make {runs:,} runs, over {MAX_RUNS:,}")
 
 
 def _listed(values: Iterable) -> str:
@@ -459,6 +488,13 @@ def check_folder(out_dir: Path, experiment: str, allow_other_code: bool = False)
     if not out_dir.is_dir():
         raise SweepError(f"{out_dir}: is a file, not a folder")
     manifest = _read_manifest(out_dir)
+    if manifest is None and not (out_dir / RESULTS).exists():
+        others = sorted(path.name for path in out_dir.iterdir() if path.name != LOCK)
+        if others:
+            raise SweepError(
+                f"{out_dir}: holds other files ({_listed(others[:3])}), not a sweep: "
+                "give an empty or a new folder"
+            )
     if manifest is not None and manifest["experiment"] != experiment:
         raise SweepError(f"{out_dir}: holds a {manifest['experiment']} sweep, not {experiment}")
     rows = read_results(out_dir / RESULTS, experiment)
@@ -510,8 +546,8 @@ def run_sweep(
     already written stays whole.
     """
     experiment = _experiment_of(trials)
-    if workers < 1:
-        raise ValueError(f"workers must be at least 1, got {workers}")
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ValueError(f"workers must be 1..{MAX_WORKERS}, got {workers}")
     check_folder(out_dir, experiment, allow_other_code)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -566,25 +602,12 @@ def _locked(out_dir: Path) -> Iterator[None]:
     """Hold the folder's lock file (with this pid in it) for the whole run: a second
     sweep into the same folder is refused instead of adding the same trials again.
     The lock goes with the process, however it ends."""
-    path = out_dir / LOCK
-    try:
-        descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-    except OSError as error:
-        raise SweepError(f"{out_dir}: cannot write there ({error.strerror})") from None
-    try:
+    with contextlib.ExitStack() as stack:
         try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.pread(descriptor, 32, 0).decode(errors="replace").strip()
-            raise SweepError(
-                f"{out_dir}: another sweep{f' (pid {holder})' if holder else ''} is writing "
-                "there; wait for it to end, or use another folder"
-            ) from None
-        os.ftruncate(descriptor, 0)
-        os.pwrite(descriptor, f"{os.getpid()}\n".encode(), 0)
+            stack.enter_context(holding(out_dir, LOCK, "sweep"))
+        except OutputError as error:  # busy, or not writable
+            raise SweepError(str(error)) from None
         yield
-    finally:
-        os.close(descriptor)
 
 
 def _repair(path: Path, experiment: str) -> None:
@@ -646,8 +669,8 @@ def _finished_rows(
     if executor is None and workers == 1:
         yield map(run_trial, todo)
         return
-    pool = executor or ProcessPoolExecutor(
-        workers, initializer=_start_worker, initargs=(os.getpid(),)
+    pool = executor or ProcessPoolExecutor(  # no more workers than trials
+        min(workers, len(todo)), initializer=_start_worker, initargs=(os.getpid(),)
     )
     futures = []
     try:

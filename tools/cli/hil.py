@@ -13,13 +13,14 @@ from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_o
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     check_run_outputs,
+    deployment_file,
     deployment_from_args,
     deployment_options_given,
     options_given,
     refuse_ignored,
     seed_from_args,
 )
-from wsan_nav.tools.files import OutputError, dumps_json, write_json
+from wsan_nav.tools.files import OutputError, dumps_json, holding, write_json
 from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
 from wsan_nav.tools.hil.mission import (
     Mission,
@@ -122,12 +123,24 @@ def _channels(args: argparse.Namespace) -> dict[str, str] | None:
     return dict(zip(("network", "radio", "ugv"), given.values(), strict=True))
 
 
+WORKDIR_LOCK = "hil.lock"  # held while a rehearsal runs; marks a folder as one's
+
+
 def _check_workdir(workdir: Path | None, trace: Path | None) -> None:
-    """--workdir: a folder that is there or can be made, and that holds no output."""
+    """--workdir: a folder that is there or can be made, that holds no output, and
+    that is empty or a rehearsal's own (its lock file says so): the programs write
+    their reports and logs there, and would replace anybody else's files."""
     if workdir is None:
         return
     if workdir.exists() and not workdir.is_dir():
         raise OutputError(f"--workdir: {workdir} is not a folder")
+    if trace is not None and workdir.resolve() in trace.resolve().parents:
+        raise OutputError(f"--trace {trace} is inside --workdir, where the programs write theirs")
+    if workdir.is_dir() and any(workdir.iterdir()) and not (workdir / WORKDIR_LOCK).exists():
+        raise OutputError(
+            f"--workdir: {workdir} holds other files; give an empty folder, a new one, "
+            "or one an earlier rehearsal used"
+        )
     if not workdir.exists() and not workdir.parent.is_dir():
         raise OutputError(f"--workdir: {workdir}: folder {workdir.parent} does not exist")
     try:  # the only reliable test: make a file there (and remove it)
@@ -135,8 +148,6 @@ def _check_workdir(workdir: Path | None, trace: Path | None) -> None:
             pass
     except OSError as error:
         raise OutputError(f"--workdir: {workdir}: cannot write there ({error.strerror})") from None
-    if trace is not None and workdir.resolve() in trace.resolve().parents:
-        raise OutputError(f"--trace {trace} is inside --workdir, where the programs write theirs")
 
 
 def _check_outputs(args: argparse.Namespace) -> None:
@@ -150,7 +161,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
             "--trace": args.trace,
             "--trace's scenario": scenario,
         },
-        {"--mission": args.mission},
+        {"--mission": args.mission, "--deployment": deployment_file(args)},
     )
     _check_workdir(args.workdir, args.trace)
 
@@ -176,18 +187,19 @@ def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="wsan-hil-") as scratch:
         workdir = args.workdir or Path(scratch)
         workdir.mkdir(exist_ok=True)
-        mission_path = write_mission(mission, workdir / "mission.json")
         try:
-            summary = run_hil(
-                mission_path,
-                workdir,
-                args.interface,
-                channels,
-                args.node_programs,
-                args.trace,
-                args.timeout,
-                log=lambda text: print(f"wsan hil: {text}", file=sys.stderr, flush=True),
-            )
+            with holding(workdir, WORKDIR_LOCK, "rehearsal"):
+                mission_path = write_mission(mission, workdir / "mission.json")
+                summary = run_hil(
+                    mission_path,
+                    workdir,
+                    args.interface,
+                    channels,
+                    args.node_programs,
+                    args.trace,
+                    args.timeout,
+                    log=lambda text: print(f"wsan hil: {text}", file=sys.stderr, flush=True),
+                )
         except HilError as error:
             print(f"wsan hil: error: {error}", file=sys.stderr)
             return 1

@@ -18,7 +18,7 @@ from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.trace import check_trace_path
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
-from wsan_nav.tools.files import check_outputs
+from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.network import RUNTIMES
 from wsan_nav.tools.security import check_attacks, parse_attack
 from wsan_nav.ugv.adc import ParamError
@@ -26,7 +26,6 @@ from wsan_nav.ugv.plant.deployment import (
     DEFAULT_AREA,
     DEFAULT_NODES,
     Deployment,
-    DeploymentError,
     check_seed,
     lattice_deployment,
     load_deployment,
@@ -324,8 +323,7 @@ def deployment_from_args(args: argparse.Namespace) -> Deployment:
     refuse_ignored(
         options_given(args, _SHAPE_OPTIONS), f"with the deployment file {args.deployment}"
     )
-    if not Path(args.deployment).is_file():
-        raise DeploymentError(f"--deployment: {args.deployment}: no such file")
+    check_regular_file(Path(args.deployment), "--deployment")
     return load_deployment(args.deployment)
 
 

@@ -12,12 +12,13 @@ from collections.abc import Iterator
 from concurrent.futures import Executor
 from pathlib import Path
 
-from wsan_nav.tools.cli.stop import exit_status
+from wsan_nav.tools.processes import exit_status
 from wsan_nav.tools.sweep import (
     ATTACKS,
     DEFAULT_DENSITIES,
     DEFAULT_FAULT_DENSITY,
     DEFAULT_LISTENERS,
+    MAX_WORKERS,
     MODES,
     RESULTS,
     SweepError,
@@ -177,8 +178,8 @@ def _plan(args: argparse.Namespace) -> list:
 
 
 def _check_executor(args: argparse.Namespace) -> None:
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers must be at least 1, got {args.workers}")
+    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
+        raise ValueError(f"--workers must be 1..{MAX_WORKERS}, got {args.workers}")
     if args.dask is None or args.dask == "local":
         return
     if not DASK_ADDRESS.match(args.dask):
