@@ -69,11 +69,15 @@ class NavigationParams:
             raise ParamError("single_beacon", f"must be true or false, got {self.single_beacon!r}")
 
     def check_against(self, deployment: Deployment) -> None:
-        """What only the field can tell: the paper's r_a >= 2 r_c, and a start inside
-        the field (``ParamError`` naming ``ra`` or ``start``)."""
+        """What only the field can tell: the paper's r_a >= 2 r_c, a step and a listener
+        circle within r_c (a longer step leaves the triplet's range between two readings),
+        and a start inside the field (``ParamError`` naming the parameter)."""
         rc, width, height = deployment.rc, deployment.width, deployment.height
         if self.ra is not None and self.ra < 2 * rc:
             raise ParamError("ra", f"must be at least 2 r_c = {2 * rc:.6g}, got {self.ra:g}")
+        for name, value in (("rho", self.rho), ("step", self.step)):
+            if value is not None and value > rc:
+                raise ParamError(name, f"must be at most r_c = {rc:.6g}, got {value:g}")
         if self.start is not None:
             x, y = self.start
             if not (0 <= x <= width and 0 <= y <= height):

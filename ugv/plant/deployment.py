@@ -23,6 +23,7 @@ DEFAULT_DENSITY = 10.0
 MAX_NODES = MAX_NODE_ID + 1  # node ids fit the frame id's sender bits
 MAX_HOPS = UNASSIGNED_LEVEL - 1  # the highest level a LEVEL frame can carry
 MAX_SEED = 2**32 - 1  # the firmware's PRNG (XorShift32) takes 32-bit seeds
+MAX_EDGES = 2_000_000  # a unit-disk graph larger than this would not fit in memory
 
 
 class DeploymentError(ValueError):
@@ -47,6 +48,13 @@ def check_geometry(nodes: int, width: float, height: float, rc: float) -> None:
     density = density_of(nodes, width, height, rc)
     if not density <= HUGE:
         raise ParamError("rc", f"{rc:g} gives the density {density:.3g}, beyond {HUGE:.3g}")
+    edges = nodes * min(density, nodes - 1) / 2  # each node hears about sigma others
+    if edges > MAX_EDGES:
+        raise ParamError(
+            "rc",
+            f"{rc:g} makes every node hear about {min(density, nodes - 1):.0f} others: "
+            f"{edges:.3g} links, more than the {MAX_EDGES:,} the graph may hold",
+        )
 
 
 def check_seed(seed: object) -> int:
@@ -188,7 +196,7 @@ def random_deployment(
     until every node can reach a target."""
     _check_field(nodes, width, height)
     check_seed(seed)
-    rc = _resolve_rc(nodes, width, height, rc, density)
+    rc = resolve_rc(nodes, width, height, rc, density)
     rng = np.random.default_rng(seed)
     for _ in range(max_attempts):
         positions = rng.uniform((0.0, 0.0), (width, height), size=(nodes, 2))
@@ -329,9 +337,10 @@ def _check_field(nodes: int, width: float, height: float) -> None:
     check_magnitude("height", height)
 
 
-def _resolve_rc(
+def resolve_rc(
     nodes: int, width: float, height: float, rc: float | None, density: float | None
 ) -> float:
+    """r_c as given, or from the density; checked with the field (``ParamError``)."""
     if rc is not None and density is not None:
         raise DeploymentError("give r_c or the density, not both")
     if rc is None:

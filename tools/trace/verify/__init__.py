@@ -35,7 +35,7 @@ def verify(records: list[Record], problems: list[TraceProblem], document: object
         return [Check("scenario", FAIL, str(error))]
     try:
         return _checks(records, problems, scenario)
-    except (KeyError, TypeError, ValueError, IndexError) as error:
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
         detail = f"incomplete or inconsistent scenario ({type(error).__name__}: {error})"
         return [Check("scenario", FAIL, detail)]
 

@@ -171,6 +171,7 @@ def load_scenario(document: object) -> Scenario:
     """Check and type a scenario document (``ScenarioError`` saying what is wrong)."""
     if not isinstance(document, dict):
         raise ScenarioError("not a scenario (not a JSON object)")
+    _check_shape(document)
     if document.get("format") != FORMAT:
         raise ScenarioError(
             f"not a scenario of format {FORMAT['version']} ({document.get('format')!r}); "
@@ -217,6 +218,24 @@ def load_scenario(document: object) -> Scenario:
         raise
     except (KeyError, TypeError, ValueError, AttributeError) as error:
         raise ScenarioError(f"not a scenario ({type(error).__name__}: {error})") from None
+
+
+#: what each section of a scenario must be, if present
+_SECTIONS = {"levels": dict, "faults": dict, "mode": dict, "attackers": list, "navigation": dict}
+_NAVIGATION = {"params": dict, "summary": dict, "path": list, "minima": list, "triplets": list}
+
+
+def _check_shape(document: dict) -> None:
+    """Sections of the types the checks read, so a hand-edited one is an error here."""
+    for sections, where in ((_SECTIONS, document), (_NAVIGATION, document.get("navigation"))):
+        if not isinstance(where, dict):
+            continue
+        for key, kind in sections.items():
+            if key in where and not isinstance(where[key], kind):
+                raise ScenarioError(f"{key} must be {'an object' if kind is dict else 'a list'}")
+    end = document.get("end_ms")
+    if end is not None and (isinstance(end, bool) or not isinstance(end, int) or end < 0):
+        raise ScenarioError(f"end_ms must be a whole number of ms, got {end!r}")
 
 
 def _int(value: object, what: str) -> int:
