@@ -478,7 +478,21 @@ def test_stats_mean_and_peak_from_the_frames(tmp_path, capsys):
         for sender, data in ((5, b"\x03\x00"), (6, b"\x04\x00"), (7, b"\x05\x00"))
     ]
     assert load["peak"] == pytest.approx((bits[0] + bits[1]) / (125_000 * 0.01))
-    assert load["mean"] == pytest.approx(sum(bits) / 125_000 / 5.0)
+    # over the windows from the first that holds a frame to the last: 0.00 .. 5.01 s
+    assert load["mean"] == pytest.approx(sum(bits) / 125_000 / 5.01)
+    assert load["mean"] <= load["peak"]
+
+
+def test_the_mean_load_never_exceeds_the_peak(tmp_path, capsys):
+    # frames packed into one window near its end: over the first-to-last timestamps the
+    # "mean" was above the busiest window
+    path = tmp_path / "packed.log"
+    stamps = [0.0099, 0.0100, 0.0101]
+    path.write_text("".join(f"({t:.6f}) net 00120005#0300\n" for t in stamps))
+    status, out, _ = _cli(capsys, "trace", "stats", path, "--json", "--window", "0.01")
+    assert status == 1  # no end record
+    for at_bitrate in json.loads(out)["bus_load"]["net"].values():
+        assert at_bitrate["mean"] <= at_bitrate["peak"] + 1e-12
 
 
 def _jumped(finished: Path, tmp_path: Path) -> Path:

@@ -32,6 +32,9 @@ def trace_messages(
             )
 
 
+MAX_GAP_S = 5.0  # the longest pause a real-time replay keeps
+
+
 def replay(
     path: str | Path,
     bus_config: BusConfig,
@@ -40,14 +43,17 @@ def replay(
     bus: can.BusABC | None = None,
 ) -> tuple[int, list[TraceProblem]]:
     """Send the trace's frames with their original spacing (``realtime``) or as fast
-    as possible, through ``can.MessageSync`` as ``python -m can.player`` does."""
+    as possible, through ``can.MessageSync`` as ``python -m can.player`` does; a pause
+    longer than ``MAX_GAP_S`` in the trace is played as ``MAX_GAP_S`` (python-can's
+    ``skip``), so a stray timestamp cannot stall the replay for ever."""
     problems: list[TraceProblem] = []
     messages = trace_messages(path, problems, only)
     own = bus is None
     bus = bus or bus_config.open()
     sent = 0
     try:
-        for message in can.MessageSync(messages, timestamps=realtime, gap=0.0):
+        synced = can.MessageSync(messages, timestamps=realtime, gap=0.0, skip=MAX_GAP_S)
+        for message in synced:
             bus.send(message)
             sent += 1
     finally:

@@ -83,13 +83,15 @@ def trace_stats(
 def _channel_load(
     records: list[Record], bitrates: tuple[int, ...], window_s: float
 ) -> dict[str, dict[str, float]]:
-    """Mean (from the total bits), peak (the busiest window) and bits, per bitrate."""
+    """Mean, peak (the busiest window) and bits, per bitrate. The mean is over the same
+    windows as the peak, from the first that holds a frame to the last (so it never
+    exceeds the peak)."""
     bits = [
         (r.timestamp, frame_bits(r.frame.can_id, r.frame.extended, r.frame.data)) for r in records
     ]
     total = sum(b for _, b in bits)
-    stamps = [timestamp for timestamp, _ in bits]
-    span = max(max(stamps) - min(stamps), window_s) if stamps else window_s
+    windows = [timestamp // window_s for timestamp, _ in bits]
+    span = (max(windows) - min(windows) + 1) * window_s if windows else window_s
     return {
         str(bitrate): {
             "mean": total / bitrate / span,
