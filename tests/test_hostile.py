@@ -127,6 +127,14 @@ def test_every_bad_number_is_one_line_naming_the_option(command, option, value, 
         (["hil", "--channel", "a", "--radio-channel", "a", "--ugv-channel", "b"], ["--channel"]),
         (["hil", "--channel", "a", "--radio-channel", "b", "--ugv-channel", "b"], ["--radio"]),
         (["hil", "--channel", "b", "--radio-channel", "a", "--ugv-channel", "b"], ["--ugv"]),
+        # bench: refused before the first benchmark, not after minutes of them
+        (["bench", "--sizes", "100,40000"], ["--sizes", "32766"]),
+        (["bench", "--sizes", "1"], ["--sizes"]),
+        (["bench", "--navigate-nodes", "1"], ["--navigate-nodes"]),
+        (["bench", "--navigate-nodes", "40000"], ["--navigate-nodes", "32766"]),
+        (["bench", "--navigate-nodes", "-5"], ["--navigate-nodes"]),
+        (["trace", "stats", "none.log", "--bitrate", "20M"], ["--bitrate", "8,000,000"]),
+        (["trace", "stats", "none.log", "--bitrate", "125k,0"], ["--bitrate"]),
     ],
 )
 def test_nonsense_is_refused_before_anything_starts(argv, names, capsys):
@@ -473,3 +481,120 @@ def test_a_wsan_subprocess_error_is_one_line(tmp_path):
     assert result.returncode == 2 and "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines() == [result.stderr.strip()]
     assert "--step" in result.stderr
+
+
+# -- found by a second hostile pass ------------------------------------------------------
+
+
+def test_a_rehearsal_never_writes_over_its_deployment_file(tmp_path, capsys):
+    field = tmp_path / "run.json"
+    assert main(["levels", "--nodes", "30", "--resample", "--scenario-out", str(field)]) == 0
+    capsys.readouterr()
+    before = field.read_bytes()
+    for outputs in (["--trace", str(tmp_path / "run.log")], ["--mission-out", str(field)]):
+        status, out, err = run_main(["hil", "--deployment", str(field), *outputs], capsys)
+        assert_refused(status, out, err, "--deployment")
+    assert field.read_bytes() == before
+
+
+def test_a_rehearsals_workdir_must_be_its_own(tmp_path, capsys):
+    workdir = tmp_path / "wd"
+    workdir.mkdir()
+    (workdir / "precious.txt").write_text("mine")
+    status, out, err = run_main(["hil", "--nodes", "30", "--workdir", str(workdir)], capsys)
+    assert_refused(status, out, err, "--workdir", "holds other files")
+    assert (workdir / "precious.txt").read_text() == "mine"
+
+
+def test_two_rehearsals_cannot_share_a_workdir(tmp_path, capsys):
+    from wsan_nav.tools.cli.hil import WORKDIR_LOCK
+    from wsan_nav.tools.files import holding
+
+    workdir = tmp_path / "wd"
+    workdir.mkdir()
+    with holding(workdir, WORKDIR_LOCK, "rehearsal"):  # as a running rehearsal does
+        status, out, err = run_main(["hil", "--nodes", "30", "--workdir", str(workdir)], capsys)
+    assert status == 2 and "another rehearsal" in err and "Traceback" not in err
+
+
+def test_a_program_on_a_silent_server_stops_at_sigterm(tmp_path):
+    import socket
+
+    mission = _mission(tmp_path)
+    with socket.socket() as server:  # accepts connections, never answers
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        program = subprocess.Popen(
+            [sys.executable, "-m", "wsan_nav.tools.cli", "node", "--mission", str(mission)]
+            + ["--nodes", "0-5", "--interface", "remote", "--channel", f"127.0.0.1:{port}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            connection, _ = server.accept()  # it is opening its bus
+            time.sleep(0.5)
+            program.send_signal(signal.SIGTERM)
+            _, err = program.communicate(timeout=30)
+            connection.close()
+        finally:
+            if program.poll() is None:
+                program.kill()
+    assert program.returncode == 128 + signal.SIGTERM and "Traceback" not in err
+
+
+def test_a_sweep_never_writes_into_a_folder_of_other_files(tmp_path, capsys):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "summary.md").write_text("my notes")
+    status, stdout, err = run_main(
+        ["sweep", "fig4", "--trials", "1", "--densities", "10", "--out", str(out)], capsys
+    )
+    assert status == 2 and "holds other files" in err
+    assert sorted(p.name for p in out.iterdir()) == ["summary.md"]
+
+
+def test_a_field_too_dense_to_hold_is_refused_not_built(capsys):
+    argv = ["levels", "--nodes", "5000", "--area", "100x100", "--rc", "1000"]
+    status, out, err = run_main(argv, capsys)
+    assert_refused(status, out, err, "--rc", "links")
+
+
+def test_a_fifo_is_no_input_file(tmp_path, capsys):
+    fifo = tmp_path / "field.json"
+    os.mkfifo(fifo)
+    status, out, err = run_main(["levels", "--deployment", str(fifo)], capsys)
+    assert_refused(status, out, err, "not a regular file")
+    trace = tmp_path / "run.log"
+    os.mkfifo(trace)
+    status, out, err = run_main(["trace", "stats", str(trace)], capsys)
+    assert_refused(status, out, err, "not a regular file")
+
+
+def test_a_key_given_twice_is_refused(tmp_path, capsys):
+    field = _field(tmp_path, None)
+    field.write_text('{"rc": 5, "rc": 6, "width": 9, "height": 9, "nodes": []}')
+    status, out, err = run_main(["levels", "--deployment", str(field)], capsys)
+    assert_refused(status, out, err, "'rc' given twice")
+
+
+@pytest.mark.parametrize("option", ["--step", "--rho"])
+def test_a_step_or_listener_circle_beyond_r_c_is_refused(option, capsys):
+    argv = ["navigate", "--nodes", "40", "--area", "120x120", option, "100"]
+    status, out, err = run_main(argv, capsys)
+    assert_refused(status, out, err, option, "at most r_c")
+
+
+def test_a_hand_edited_scenario_is_a_failed_check_not_a_traceback(tmp_path, capsys):
+    trace, scenario = tmp_path / "run.log", tmp_path / "run.json"
+    argv = ["navigate", "--nodes", "40", "--resample", "--trace", str(trace)]
+    assert main([*argv, "--scenario-out", str(scenario)]) == 0
+    document = json.loads(scenario.read_text())
+    document["levels"] = "x"
+    scenario.write_text(json.dumps(document))
+    capsys.readouterr()
+    assert main(["trace", "verify", str(trace), "--scenario", str(scenario)]) == 1
+    captured = capsys.readouterr()
+    assert "FAIL  scenario: levels must be an object" in captured.out
+    assert "Traceback" not in captured.err

@@ -7,6 +7,7 @@ import sys
 
 from wsan_nav.tools.bench import SCALING_SIZES, BenchResult, run_bench
 from wsan_nav.tools.files import dumps_json
+from wsan_nav.ugv.plant.deployment import MAX_NODES
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -14,9 +15,20 @@ def _sizes(text: str) -> tuple[int, ...]:
         sizes = tuple(int(part) for part in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected sizes like 100,400, got {text!r}") from None
-    if not sizes or min(sizes) < 2:
-        raise argparse.ArgumentTypeError("sizes must be at least 2 nodes")
+    if not sizes or min(sizes) < 2 or max(sizes) > MAX_NODES:
+        raise argparse.ArgumentTypeError(f"sizes must be 2..{MAX_NODES} nodes")
     return sizes
+
+
+def _navigate_nodes(text: str) -> int:
+    """Checked before the first benchmark runs, not after minutes of them."""
+    try:
+        nodes = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a node count, got {text!r}") from None
+    if nodes != 0 and not 2 <= nodes <= MAX_NODES:
+        raise argparse.ArgumentTypeError(f"must be 0 (skip) or 2..{MAX_NODES} nodes")
+    return nodes
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -30,7 +42,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--repeat", type=int, default=3, help="best of N for the short runs (3)")
     parser.add_argument(
         "--navigate-nodes",
-        type=int,
+        type=_navigate_nodes,
         default=6_400,
         help="nodes of the large navigation (6400; 0 skips it)",
     )

@@ -27,6 +27,10 @@ CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
 MESSAGE_NAMES = tuple(m.name for m in load_database().messages if m.name != END_RECORD)
 
 
+#: CAN FD's fastest data phase; a classic CAN bus runs at most 1 Mbit/s.
+MAX_BITRATE = 8_000_000
+
+
 def _bitrates(text: str) -> tuple[int, ...]:
     scale = {"k": 1_000, "m": 1_000_000}
     try:
@@ -38,8 +42,8 @@ def _bitrates(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(
             f"expected bitrates like 125k,500000,1M, got {text!r}"
         ) from None
-    if not rates or min(rates) <= 0:
-        raise argparse.ArgumentTypeError("bitrates must be positive")
+    if not rates or min(rates) <= 0 or max(rates) > MAX_BITRATE:
+        raise argparse.ArgumentTypeError(f"bitrates must be 1..{MAX_BITRATE:,} bit/s")
     return rates
 
 
