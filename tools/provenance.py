@@ -29,26 +29,42 @@ def version() -> str:
 @lru_cache(maxsize=1)
 def commit() -> str | None:
     """The git commit of the source tree the code runs from, with "+dirty-<hash of the
-    uncommitted changes>" if there are any (two different dirty trees differ); None when
-    it does not run from a checkout (a wheel)."""
-    source = Path(__file__).resolve().parent
+    uncommitted changes>" if there are any (two different dirty trees differ); for a
+    wheel, the commit it was built from; None when neither is known."""
+    return _build_commit() or _checkout_commit(Path(__file__).resolve().parent.parent)
+
+
+def _build_commit() -> str | None:
+    try:
+        from wsan_nav import BUILD_COMMIT  # written by setup.py into a wheel only
+    except ImportError:
+        return None
+    return BUILD_COMMIT
+
+
+def _checkout_commit(root: Path) -> str | None:
+    """The commit of the checkout whose top level is ``root``, and only that one (an
+    installed copy inside some other repository, a venv in a checkout, has none)."""
     try:
         head = subprocess.run(
-            ["git", "-C", str(source), "rev-parse", "HEAD"],
+            ["git", "-C", str(root), "rev-parse", "--show-toplevel", "HEAD"],
             capture_output=True,
             text=True,
             timeout=10,
         )
         if head.returncode != 0:
             return None
+        toplevel, sha = head.stdout.splitlines()
+        if Path(toplevel).resolve() != root:
+            return None
         diff = subprocess.run(
-            ["git", "-C", str(source), "diff", "HEAD"], capture_output=True, timeout=30
+            ["git", "-C", str(root), "diff", "HEAD"], capture_output=True, timeout=30
         )
     except (OSError, subprocess.SubprocessError):
         return None
     changes = diff.stdout
     dirty = f"+dirty-{hashlib.sha256(changes).hexdigest()[:12]}" if changes else ""
-    return head.stdout.strip() + dirty
+    return sha + dirty
 
 
 def provenance(argv: list[str] | None = None) -> dict:
