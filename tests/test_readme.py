@@ -43,7 +43,7 @@ NOT_RUN_EXACTLY = {"wsan bench": "every benchmark, several minutes"}
 #: command -> the exit statuses the README's text gives it (else 0)
 STATUS = {
     "wsan navigate --attack sinkhole@400,300": {1},  # hijacked
-    "wsan bench --json --sizes 100,400,1600 --navigate-nodes 0": {0, 1},  # 1: a MISS, load
+    "wsan bench --json --sizes 100,400 --repeat 1 --navigate-nodes 0": {0, 1},  # 1: a MISS, load
 }
 
 

@@ -292,6 +292,9 @@ def test_bad_values_are_refused_before_anything_is_made(
 
 def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys):
     dask = pytest.importorskip("dask")
+    # distributed's defaults first: a key set() creates is deleted again on exit, and
+    # with it everything distributed put there when the sweep imported it
+    pytest.importorskip("distributed")
     out = tmp_path / "out"
     with dask.config.set({"distributed.comm.timeouts.connect": "1s"}):
         status, stderr = _status(_tiny("fig4", out, "--dask", "tcp://127.0.0.1:1"), capsys)
