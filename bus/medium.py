@@ -71,7 +71,7 @@ class RadioMedium:
             for node in sorted(self._neighbours):
                 self.buses[node] = config.open(can_filters=sender_filters(self._neighbours[node]))
             self.ugv_bus = config.open(can_filters=sender_filters(())) if with_ugv else None
-        except Exception:
+        except BaseException:  # a signal (KeyboardInterrupt) too: no bus left open
             self.shutdown()
             raise
 

@@ -44,3 +44,44 @@ def test_a_finished_run_leaves_a_complete_trace_and_no_partial(tmp_path):
     records, problems = load(trace)
     assert result.reached and problems == [] and len(records) == result.frames
     assert not partial_trace_path(trace).exists()
+
+
+class _Opened:
+    """A bus config that records every bus it opens and is interrupted at the n-th."""
+
+    def __init__(self, interrupt_at: int) -> None:
+        self.config, self.buses, self.interrupt_at = resolve_bus_config("radio"), [], interrupt_at
+
+    def open(self, **overrides):
+        if len(self.buses) + 1 == self.interrupt_at:
+            raise KeyboardInterrupt  # Ctrl-C or SIGTERM (Stopped) while the field is built
+        self.buses.append(self.config.open(**overrides))
+        return self.buses[-1]
+
+
+@pytest.mark.parametrize("interrupt_at", [1, 30, 61, 62])  # first node ... the trace's tap
+def test_a_run_interrupted_while_its_buses_open_closes_every_one(tmp_path, interrupt_at):
+    # python-can warns "RadioBus was not properly shut down" for each one left open
+    opened = _Opened(interrupt_at)
+    with pytest.raises(KeyboardInterrupt):
+        run_navigation(_deployment(), opened, "sched", 2, trace_path=tmp_path / "run.log")
+    assert len(opened.buses) == interrupt_at - 1
+    assert all(bus._is_shutdown for bus in opened.buses)
+
+
+def test_a_run_interrupted_while_its_firmware_is_flashed_closes_every_bus(monkeypatch):
+    from wsan_nav.tools import network as network_module
+
+    opened, flashed = _Opened(0), []
+    real_firmware = network_module.NodeFirmware
+
+    def firmware(*args, **kwargs):
+        if len(flashed) == 20:
+            raise KeyboardInterrupt
+        flashed.append(1)
+        return real_firmware(*args, **kwargs)
+
+    monkeypatch.setattr(network_module, "NodeFirmware", firmware)
+    with pytest.raises(KeyboardInterrupt):
+        run_navigation(_deployment(), opened, "sched", 2)
+    assert len(opened.buses) == 61 and all(bus._is_shutdown for bus in opened.buses)

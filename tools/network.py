@@ -158,17 +158,19 @@ def build_network(
     runtime = make_runtime(runtime_kind, seed, faults=faults)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
-    codec = Codec(cache_size=1 << 16)
-    trace = None
-    if trace_path is not None:
-        trace = TraceRecorder(trace_path)
-        trace.tap(bus_config.open(), NETWORK)
-        runtime.observers.append(trace.poll)
-    targets = set(deployment.targets)
-    nodes, hals, entries = {}, {}, {}
-    for node_id, bus in medium.buses.items():
-        hal = runtime.hal(bus, node_id)
-        firmware = NodeFirmware(node_id, node_id in targets, hal, codec, node_config)
-        entries[node_id] = runtime.add(firmware, hal)
-        nodes[node_id], hals[node_id] = firmware, hal
-    return Network(deployment, medium, runtime, nodes, hals, codec, trace, entries=entries)
+    network = Network(deployment, medium, runtime, {}, {}, Codec(cache_size=1 << 16), None)
+    try:
+        if trace_path is not None:
+            network.trace = TraceRecorder(trace_path)
+            network.trace.tap(bus_config.open(), NETWORK)
+            runtime.observers.append(network.trace.poll)
+        targets = set(deployment.targets)
+        for node_id, bus in medium.buses.items():
+            hal = runtime.hal(bus, node_id)
+            firmware = NodeFirmware(node_id, node_id in targets, hal, network.codec, node_config)
+            network.entries[node_id] = runtime.add(firmware, hal)
+            network.nodes[node_id], network.hals[node_id] = firmware, hal
+    except BaseException:  # a signal while flashing 10,000 nodes: close what is open
+        network.shutdown()
+        raise
+    return network
