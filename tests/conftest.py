@@ -39,6 +39,19 @@ def bus_config() -> BusConfig:
     return resolve_bus_config("virtual")
 
 
+def run_main(argv: list[str], capsys) -> tuple[int, str, str]:
+    """``wsan`` in this process (``main(argv)``): exit status, stdout, stderr. Much
+    quicker than a child process where only the command line's handling is tested."""
+    from wsan_nav.tools.cli import main
+
+    try:
+        status = main([str(arg) for arg in argv])
+    except SystemExit as stop:  # argparse
+        status = stop.code
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
 def wsan(*args: str, **options) -> subprocess.CompletedProcess:
     """Run the ``wsan`` command line in a child process (text output captured)."""
     options.setdefault("timeout", 300)

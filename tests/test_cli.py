@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from tests.conftest import wsan
+from tests.conftest import run_main, wsan
 from wsan_nav.tools.cli import main
 
 
@@ -85,20 +85,18 @@ def test_lattice_and_threads_from_the_cli(capsys):
         ["nonsense"],
     ],
 )
-def test_bad_input_is_one_line_nonzero_no_traceback(args):
-    result = _wsan(*args)
-    assert result.returncode != 0
-    assert "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
-    assert "error" in result.stderr
+def test_bad_input_is_one_line_nonzero_no_traceback(args, capsys):
+    status, _, err = run_main(args, capsys)
+    assert status != 0
+    assert len(err.strip().splitlines()) == 1, err
+    assert "error" in err
 
 
-def test_garbage_deployment_file(tmp_path):
+def test_garbage_deployment_file(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
-    result = _wsan("levels", "--deployment", str(bad))
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+    status, _, err = run_main(["levels", "--deployment", bad], capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1
 
 
 def test_navigate_json_plot_and_scenario(tmp_path, capsys):
@@ -176,8 +174,7 @@ def test_navigate_text_summary_and_unreachable_start(tmp_path, capsys):
         ["--ra", "1"],
     ],
 )
-def test_navigate_bad_input_is_one_line(args):
-    result = _wsan("navigate", "--nodes", "30", *args)
-    assert result.returncode == 2, result.stderr
-    assert "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+def test_navigate_bad_input_is_one_line(args, capsys):
+    status, _, err = run_main(["navigate", "--nodes", "30", *args], capsys)
+    assert status == 2, err
+    assert len(err.strip().splitlines()) == 1, err

@@ -9,7 +9,7 @@ import sys
 import can
 import pytest
 
-from tests.conftest import ListHal, geometric_graph, wsan
+from tests.conftest import ListHal, geometric_graph, run_main, wsan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.firmware.frames import Codec
@@ -324,14 +324,9 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
 @pytest.mark.parametrize(
     "spec", ["crash:17", "explode:3@5ms", "crash:random0%@5ms", "crash:Q@step3"]
 )
-def test_bad_fault_specs_are_one_line_errors(spec):
-    result = subprocess.run(
-        [sys.executable, "-m", "wsan_nav.tools.cli", "levels", "--nodes", "20", "--fail", spec],
-        capture_output=True,
-        text=True,
-    )
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1
+def test_bad_fault_specs_are_one_line_errors(spec, capsys):
+    status, _, err = run_main(["levels", "--nodes", "20", "--fail", spec], capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
 
 
 @pytest.mark.parametrize(

@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from tests.conftest import alive, children, wsan
+from tests.conftest import alive, children, run_main, wsan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
@@ -290,8 +290,9 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
         (["ugv", "--mission", "m.json", "--radio-channel", "a", "--ugv-channel", "b"], "inside"),
     ],
 )
-def test_bad_rehearsal_options_are_one_line_errors(argv, message, tmp_path):
+def test_bad_rehearsal_options_are_one_line_errors(argv, message, tmp_path, monkeypatch, capsys):
     _mission(tmp_path, nodes=20)
-    result = wsan(*argv, cwd=tmp_path)
-    assert result.returncode != 0
-    assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    monkeypatch.chdir(tmp_path)
+    status, _, err = run_main(argv, capsys)
+    assert status != 0
+    assert message in err and len(err.strip().splitlines()) == 1

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import wsan
+from tests.conftest import run_main, wsan
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.hil.mission import make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams
@@ -68,16 +68,6 @@ def _cases(command: str, table: dict[str, list[str]]) -> list:
         for option, values in table.items()
         for value in values
     ]
-
-
-def run_main(argv: list[str], capsys) -> tuple[int, str, str]:
-    """``main(argv)`` in this process: exit status, stdout, stderr."""
-    try:
-        status = main(argv)
-    except SystemExit as stop:  # argparse
-        status = stop.code
-    captured = capsys.readouterr()
-    return status, captured.out, captured.err
 
 
 def assert_refused(status: int, out: str, err: str, *names: str) -> None:

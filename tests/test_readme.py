@@ -39,11 +39,16 @@ NOT_RUN = {
     "wsan sweep fig5 --workers 2": "5,000 missions, about 25 minutes",
 }
 #: command -> why it is not run (whole commands)
-NOT_RUN_EXACTLY = {"wsan bench": "every benchmark, several minutes"}
+NOT_RUN_EXACTLY = {
+    "wsan bench": "every benchmark, several minutes",
+    "wsan bench --json --sizes 100,400 --repeat 1 --navigate-nodes 0": (
+        "half a minute of stock virtual at 400 nodes; tests/test_bench.py runs the same "
+        "benchmarks with --json and checks the report"
+    ),
+}
 #: command -> the exit statuses the README's text gives it (else 0)
 STATUS = {
     "wsan navigate --attack sinkhole@400,300": {1},  # hijacked
-    "wsan bench --json --sizes 100,400 --repeat 1 --navigate-nodes 0": {0, 1},  # 1: a MISS, load
 }
 
 
