@@ -272,6 +272,12 @@ def _seeds(trials: int, seed: int) -> range:
     return range(seed, seed + trials)
 
 
+def check_workers(workers: int, name: str = "workers") -> None:
+    """ValueError unless ``workers`` is a worker count a sweep may start."""
+    if not 1 <= workers <= MAX_WORKERS:
+        raise ValueError(f"{name} must be 1..{MAX_WORKERS}, got {workers}")
+
+
 def _fits(runs: int, trials: int) -> None:
     """A plan small enough to hold in memory (and to finish)."""
     if runs > MAX_RUNS:
@@ -546,8 +552,7 @@ def run_sweep(
     already written stays whole.
     """
     experiment = _experiment_of(trials)
-    if not 1 <= workers <= MAX_WORKERS:
-        raise ValueError(f"workers must be 1..{MAX_WORKERS}, got {workers}")
+    check_workers(workers)
     check_folder(out_dir, experiment, allow_other_code)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)

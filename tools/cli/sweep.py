@@ -18,11 +18,11 @@ from wsan_nav.tools.sweep import (
     DEFAULT_DENSITIES,
     DEFAULT_FAULT_DENSITY,
     DEFAULT_LISTENERS,
-    MAX_WORKERS,
     MODES,
     RESULTS,
     SweepError,
     check_folder,
+    check_workers,
     plan,
     plan_faults,
     read_results,
@@ -178,8 +178,8 @@ def _plan(args: argparse.Namespace) -> list:
 
 
 def _check_executor(args: argparse.Namespace) -> None:
-    if args.workers is not None and not 1 <= args.workers <= MAX_WORKERS:
-        raise ValueError(f"--workers must be 1..{MAX_WORKERS}, got {args.workers}")
+    if args.workers is not None:
+        check_workers(args.workers, "--workers")
     if args.dask is None or args.dask == "local":
         return
     if not DASK_ADDRESS.match(args.dask):
