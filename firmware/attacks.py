@@ -18,7 +18,6 @@ from collections import Counter
 from wsan_nav.dbc import SENDER_MASK, UGV_ID
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame, Hal
-from wsan_nav.firmware.secoc import Authenticator
 
 FAKE_MAC = 0x2A
 MALFORMED = "malformed"  # what ``sent`` calls a frame that decodes as no message
@@ -66,16 +65,14 @@ class Sinkhole(_Attacker):
             phase = decoded.signals.get("Phase", 0)
             if decoded.name == "UGV_REQUEST":
                 self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=0, IsTarget=1)
-                self._send(
-                    "LEVEL_REPLY_AUTH", Dest=UGV_ID, Phase=phase, Level=0, IsTarget=1, Mac=FAKE_MAC
-                )
+                self._send("LEVEL_REPLY_AUTH", Phase=phase, Level=0, IsTarget=1, Mac=FAKE_MAC)
             elif decoded.name == "NB_QUERY":
                 self._send("NB_REPLY", Dest=decoded.sender, Phase=phase, Level=0)
                 self._send("NB_REPLY_AUTH", Dest=decoded.sender, Phase=phase, Level=0, Mac=FAKE_MAC)
         if self.hal.millis() >= self._next:
             self._next = self.hal.millis() + self.period_ms
             self._send("LEVEL", Level=0)
-            fresh = Authenticator.freshness(self.hal.millis())
+            fresh = self.hal.millis() & 0xFFFF  # a freshness value that looks right
             self._send("LEVEL_AUTH", Level=0, Fresh=fresh, Mac=FAKE_MAC)
 
     def wake_at(self) -> int | None:

@@ -21,6 +21,11 @@ class DropReason(str, Enum):
     UNKNOWN_ID = "unknown_id"
     WRONG_LENGTH = "wrong_length"
     OUT_OF_RANGE = "out_of_range"
+    UNAUTHENTICATED = "unauthenticated"  # a plain radio frame in authenticated mode
+    BAD_MAC = "bad_mac"
+    STALE = "stale"  # freshness older than the acceptance window
+    FUTURE = "future"  # freshness further ahead than clocks may be apart
+    REPLAYED = "replayed"  # a freshness value this sender already used
 
 
 class FrameError(ValueError):
@@ -73,6 +78,10 @@ class Codec:
             raise ValueError(f"sender id {sender} does not fit in the id's sender bits")
         return self._by_name[name].message.frame_id | sender
 
+    def wire_name(self, name: str) -> str:
+        """The name message ``name`` goes out under: itself (a secured link differs)."""
+        return name
+
     def encode(self, name: str, sender: int, **signals: int) -> Frame:
         """Build a frame; raises ``cantools`` ``EncodeError`` on out-of-range values."""
         layout = self._by_name[name]
@@ -111,7 +120,3 @@ class Codec:
                     f"{layout.message.name}.{signal} = {value} outside [{low}, {high}]",
                 )
         return Decoded(layout.message.name, frame.can_id & SENDER_MASK, signals)
-
-    def message_names(self) -> list[str]:
-        """Names of every message in the database."""
-        return list(self._by_name)

@@ -11,17 +11,17 @@ from collections import Counter
 from dataclasses import dataclass
 
 from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import choices, may_send, secured_forms
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
-from wsan_nav.firmware.secoc import Authenticator
+from wsan_nav.firmware.secoc import link
 
 INFINITE_LEVEL = UNASSIGNED_LEVEL
-F1, F2, F3 = 0, 1, 2  # actuation frequencies of A, B and C
-ALGORITHM_1 = frozenset({"LEVEL", "LEVEL_AUTH"})
+_FREQUENCY = choices("NB_ACTUATE", "Frequency")
+F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]  # of A, B and C
+ALGORITHM_1 = frozenset({"LEVEL", secured_forms()["LEVEL"].name})  # as on the wire
 IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
-_FROM_UGV = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF"})
-_FROM_ANYONE = "REFLOOD"  # sent by the UGV and forwarded by nodes
 
 
 @dataclass(frozen=True)
@@ -72,7 +72,7 @@ class NodeFirmware:
         self.node_id = node_id
         self.is_target = is_target
         self.hal = hal
-        self.codec = codec
+        self.codec = link(codec, config.auth_key, node_id, hal.millis)
         self.config = config
         self._settle_ms = config.settle_ms
         self._hardened = config.hardened
@@ -89,13 +89,13 @@ class NodeFirmware:
         self.actuating: int | None = None
         self._last_change_ms = 0
         self._rng = XorShift32(mix_seed(config.seed, node_id))
-        self._auth = Authenticator(config.auth_key) if config.auth_key else None
         # state while acting as B: phase, reply deadline, replies (neighbour -> level)
         self._b_phase: int | None = None
         self._b_deadline = 0
         self._b_replies: dict[int, int] = {}
         self._b_rounds = 0
         self._act_phase: int | None = None  # the phase the actuator was switched on for
+        self._act_by: int | None = None  # ... and the B that switched it on
         self._served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
         # hardened mode: neighbour table (level, heard at), refresh and rate limits
         self._table: dict[int, tuple[int, int]] = {}
@@ -137,10 +137,8 @@ class NodeFirmware:
             handler = self._handlers.get(name)
             if handler is None:
                 outcome = "not_for_nodes"
-            elif (sender == UGV_ID) != (name in _FROM_UGV) and name != _FROM_ANYONE:
-                outcome = "bad_sender"  # UGV frames from the UGV's id, node frames from nodes'
-            elif sender > UGV_ID:
-                outcome = "bad_sender"  # UGV frames from the UGV's id, node frames from nodes'
+            elif not may_send(name, sender):
+                outcome = "bad_sender"  # the DBC's transmitters: UGV frames from the UGV
             elif hardened and (outcome := self._screen(sender)):
                 pass
             else:
@@ -185,9 +183,7 @@ class NodeFirmware:
         return sum(n for name, n in self.sent_by_type.items() if name not in ALGORITHM_1)
 
     # -- Algorithm 1 -------------------------------------------------------------------
-    def _on_level(self, sender: int, signals: dict[str, int], verified: bool = False) -> str | None:
-        if self._auth is not None and not verified:
-            return "unauthenticated"
+    def _on_level(self, sender: int, signals: dict[str, int]) -> str | None:
         received = signals["Level"]
         if self._hardened:
             self._table[sender] = (received, self.hal.millis())
@@ -202,25 +198,9 @@ class NodeFirmware:
         self._broadcast_level()
 
     def _broadcast_level(self) -> None:
-        if self._auth is None:
-            self._send("LEVEL", Level=self.level)
-        else:
-            fresh = Authenticator.freshness(self.hal.millis())
-            mac = self._auth.mac("LEVEL_AUTH", self.node_id, (self.level, fresh), 32)
-            self._send("LEVEL_AUTH", Level=self.level, Fresh=fresh, Mac=mac)
+        self._send("LEVEL", Level=self.level)
         self.broadcasts += 1
         self.advertised = self.level
-
-    def _on_level_auth(self, sender: int, signals: dict[str, int]) -> str | None:
-        if self._auth is None:
-            return IGNORED  # not in authenticated mode: nothing to check it with
-        level, fresh = signals["Level"], signals["Fresh"]
-        if not self._auth.verify("LEVEL_AUTH", sender, (level, fresh), signals["Mac"], 32):
-            return "bad_mac"
-        late = self._auth.fresh(sender, fresh, level, self.hal.millis())
-        if late is not None:
-            return late
-        return self._on_level(sender, {"Level": level}, verified=True)
 
     # -- hardened mode: soft-state levels, rate limits ---------------------------------
     def _screen(self, sender: int) -> str | None:
@@ -301,30 +281,15 @@ class NodeFirmware:
 
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
-        if sender != UGV_ID:
-            return "not_from_ugv"
         if self._hardened and self.actuating is not None and signals["Phase"] != self._act_phase:
             self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
         phase, target = signals["Phase"], int(self.is_target)
-        if self._auth is None:
-            self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
-        else:
-            mac = self._auth.mac("LEVEL_REPLY_AUTH", self.node_id, (phase, self.level, target), 23)
-            self._send(
-                "LEVEL_REPLY_AUTH",
-                Dest=UGV_ID,
-                Phase=phase,
-                Level=self.level,
-                IsTarget=target,
-                Mac=mac,
-            )
+        self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
         return None
 
     def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:
             return IGNORED
-        if sender != UGV_ID:
-            return "not_from_ugv"
         if self.level == INFINITE_LEVEL:
             return "no_level"
         if self._hardened and signals["Phase"] == self._b_phase:
@@ -334,7 +299,7 @@ class NodeFirmware:
             return None
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
             self._send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
-            self._act_phase = signals["Phase"]
+            self._act_phase, self._act_by = signals["Phase"], self.node_id
             self._actuate(F2)
             return None
         self._b_phase = signals["Phase"]
@@ -347,33 +312,14 @@ class NodeFirmware:
     def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
         if self.level == INFINITE_LEVEL:
             return IGNORED  # a node without a level cannot help B
-        phase = signals["Phase"]
-        if self._auth is None:
-            self._send("NB_REPLY", Dest=sender, Phase=phase, Level=self.level)
-        else:
-            mac = self._auth.mac("NB_REPLY_AUTH", self.node_id, (sender, phase, self.level), 24)
-            self._send("NB_REPLY_AUTH", Dest=sender, Phase=phase, Level=self.level, Mac=mac)
+        self._send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
         return None
 
-    def _on_nb_reply(
-        self, sender: int, signals: dict[str, int], verified: bool = False
-    ) -> str | None:
+    def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id or signals["Phase"] != self._b_phase:
             return IGNORED
-        if self._auth is not None and not verified:
-            return "unauthenticated"
         self._b_replies[sender] = signals["Level"]
         return None
-
-    def _on_nb_reply_auth(self, sender: int, signals: dict[str, int]) -> str | None:
-        if self._auth is None:
-            return IGNORED
-        values = (signals["Dest"], signals["Phase"], signals["Level"])
-        if signals["Dest"] == self.node_id and not self._auth.verify(
-            "NB_REPLY_AUTH", sender, values, signals["Mac"], 24
-        ):
-            return "bad_mac"
-        return self._on_nb_reply(sender, signals, verified=True)
 
     def _finish_as_b(self) -> None:
         """Lines 23-25: choose C (lower level) and A (another neighbour), switch on.
@@ -406,7 +352,7 @@ class NodeFirmware:
             if node_c != NONE_ID:
                 self._send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
         self._send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
-        self._act_phase = phase
+        self._act_phase, self._act_by = phase, self.node_id
         self._actuate(F2)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
@@ -417,14 +363,16 @@ class NodeFirmware:
     def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:
             return IGNORED
-        self._act_phase = signals["Phase"]
+        self._act_phase, self._act_by = signals["Phase"], sender
         self._actuate(signals["Frequency"])
         return None
 
     def _on_off(self, sender: int, signals: dict[str, int]) -> str | None:
-        if sender != UGV_ID:
-            return "not_from_ugv"
-        if self.node_id not in (signals["NodeA"], signals["NodeB"], signals["NodeC"]):
+        """The triplet of B for the phase is off: B, and whoever B switched on for it
+        (the authenticated UGV_OFF names B only), or a node it names."""
+        switched_on_by_b = (self._act_phase, self._act_by) == (signals["Phase"], signals["NodeB"])
+        named = self.node_id in (signals["NodeA"], signals["NodeB"], signals["NodeC"])
+        if not (named or switched_on_by_b):
             return IGNORED
         self._actuate(None)
         return None
@@ -444,7 +392,11 @@ class NodeFirmware:
     def _send(self, name: str, **signals: int) -> None:
         self.hal.send(self.codec.encode(name, self.node_id, **signals))
         self.frames_sent += 1
-        self.sent_by_type[name] += 1
+        self.sent_by_type[self.codec.wire_name(name)] += 1
+
+    def _unreadable(self, sender: int, signals: dict[str, int]) -> str | None:
+        """A secured frame without the key (paper mode): nothing to check it with."""
+        return IGNORED
 
     _handlers = {
         "LEVEL": _on_level,
@@ -456,8 +408,6 @@ class NodeFirmware:
         "UGV_OFF": _on_off,
         "LEVEL_REPLY": _on_ugv_only,
         "NB_IDS": _on_ugv_only,
-        "LEVEL_AUTH": _on_level_auth,
-        "NB_REPLY_AUTH": _on_nb_reply_auth,
-        "LEVEL_REPLY_AUTH": _on_ugv_only,
         "REFLOOD": _on_reflood,
+        **dict.fromkeys((form.name for form in secured_forms().values()), _unreadable),
     }

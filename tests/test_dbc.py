@@ -29,7 +29,7 @@ NETWORK = {
     "REFLOOD",
 }
 INTERNAL = {"MOVE_CMD", "ADC_SAMPLE"}
-AUTH = {"LEVEL_AUTH", "LEVEL_REPLY_AUTH", "NB_REPLY_AUTH"}
+AUTH = {f"{name}_AUTH" for name in NETWORK}  # every radio frame has a secured form
 SIMULATION = {"SIM_EVENT", "SIM_RANGE", "SIM_ACTUATOR", "SIM_TRACE_END"}
 
 

@@ -9,30 +9,11 @@ import pytest
 
 from tests.conftest import ListHal
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.firmware.secoc import Authenticator
 from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.levels import bfs_levels, run_levels
 from wsan_nav.tools.navigate import run_navigation
-from wsan_nav.tools.security import deployment_key, parse_attack
+from wsan_nav.tools.security import parse_attack
 from wsan_nav.ugv.plant.deployment import random_deployment
-
-
-def test_macs_and_freshness():
-    auth = Authenticator(deployment_key(1))
-    mac = auth.mac("LEVEL_AUTH", 7, (3, 100), 32)
-    assert auth.verify("LEVEL_AUTH", 7, (3, 100), mac, 32)
-    assert not auth.verify("LEVEL_AUTH", 8, (3, 100), mac, 32)  # another sender's key
-    assert not auth.verify("LEVEL_AUTH", 7, (2, 100), mac, 32)
-    outsider = Authenticator(deployment_key(2))
-    assert not auth.verify(
-        "LEVEL_AUTH", 7, (3, 100), outsider.mac("LEVEL_AUTH", 7, (3, 100), 32), 32
-    )
-    now = 8_000
-    fresh = Authenticator.freshness(now)
-    assert auth.fresh(7, fresh, 3, now) is None
-    assert auth.fresh(7, fresh, 3, now + 5) == "stale"  # the same frame again
-    assert auth.fresh(7, Authenticator.freshness(now - 1_000), 2, now) == "stale"  # too old
-    assert auth.fresh(7, Authenticator.freshness(now + 500), 2, now) == "future"
 
 
 @pytest.mark.parametrize("seed", range(3))

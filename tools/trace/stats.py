@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from wsan_nav.bus.trace import SIMULATION
 from wsan_nav.dbc import UGV_ID
+from wsan_nav.dbc.protocol import meaning
 from wsan_nav.tools.trace.busload import bus_load, frame_bits
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 
@@ -18,7 +19,7 @@ def phase_of_each(records: list[Record]) -> list[str]:
     request, then the phase number of the latest ``UGV_REQUEST``."""
     current, phases = LEVELS_STAGE, []
     for record in records:
-        if record.name == "UGV_REQUEST" and record.sender == UGV_ID:
+        if meaning(record.name) == "UGV_REQUEST" and record.sender == UGV_ID:
             current = str(record.signals["Phase"])
         phases.append(current)
     return phases
@@ -54,7 +55,7 @@ def trace_stats(
     by_phase: dict[str, Counter[str]] = defaultdict(Counter)
     for record, phase in zip(records, phase_of_each(records), strict=True):
         by_phase[phase][record.name] += 1
-    level_frames = Counter(r.sender for r in records if r.name == "LEVEL")
+    level_frames = Counter(r.sender for r in records if meaning(r.name) == "LEVEL")
     count = nodes if nodes is not None else len(by_node)
     alg1 = sum(level_frames.values())
     loads = {

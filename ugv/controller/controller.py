@@ -12,13 +12,16 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import choices, plain_of
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame, Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
-from wsan_nav.firmware.secoc import Authenticator
+from wsan_nav.firmware.secoc import link
 from wsan_nav.ugv.adc import AdcSpec
 
-F1, F2, F3 = 0, 1, 2
+_FREQUENCY = choices("NB_ACTUATE", "Frequency")
+F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
+_SECURED = frozenset(plain_of())  # secured forms: unreadable without the key
 
 
 class State(Enum):
@@ -69,10 +72,10 @@ class ControllerConfig:
     repeats: int = 2  # send UGV_OFF this many times
     resettle_ms: int = 2000  # wait this long when levels stop decreasing (re-convergence)
     reflood_wait_ms: int = 600  # after asking for a re-flood, wait at least this long
-    auth_key: bytes | None = None  # authenticated mode: accept only LEVEL_REPLY_AUTH
+    auth_key: bytes | None = None  # authenticated mode: the network's SecOC master key
 
 
-OFF_REASONS = {"minimum": 0, "oscillation": 1, "step_limit": 2, "recovery": 3}
+OFF_REASONS = {name.lower(): code for name, code in choices("UGV_OFF", "Reason").items()}
 
 
 @dataclass
@@ -94,6 +97,7 @@ class UgvController:
 
     def __init__(self, net: Hal, internal: Hal, codec: Codec, config: ControllerConfig) -> None:
         self.net, self.internal, self.codec, self.config = net, internal, codec, config
+        self.radio = link(codec, config.auth_key, UGV_ID, net.millis)  # the network's codec
         self.state = State.REQUEST
         self.outcome: Outcome | None = None
         self.phases: list[PhaseRecord] = []
@@ -107,7 +111,6 @@ class UgvController:
         self.zero_readings = 0
         self.saturated_readings = 0
         self._rng = XorShift32(mix_seed(config.seed, UGV_ID))
-        self._auth = Authenticator(config.auth_key) if config.auth_key else None
         self._phase = 0
         self._deadline = 0
         self._tries = 0
@@ -118,7 +121,6 @@ class UgvController:
         self._recovered = 0
         self._epoch = 0  # REFLOOD requests sent
         self._vanished = 0
-        self.recoveries: Counter[str] = Counter()
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
         self._samples: dict[int, tuple[int, int, int]] = {}
@@ -159,30 +161,28 @@ class UgvController:
         return None
 
     # -- frames ------------------------------------------------------------------------
-    def _decode(self, frame: Frame):
+    def _decode(self, frame: Frame, codec: Codec):
         try:
-            return self.codec.decode(frame)
+            return codec.decode(frame)
         except FrameError as error:
             self.dropped[error.reason.value] += 1
             return None
 
     def _on_network_frame(self, frame: Frame) -> None:
         self.frames_received += 1
-        decoded = self._decode(frame)
+        decoded = self._decode(frame, self.radio)
         if decoded is None:
             return
         signals = decoded.signals
         phase = self._phase % 256
-        replies = ("LEVEL_REPLY", "LEVEL_REPLY_AUTH")
-        if decoded.name in replies and self._auth is not None:
-            why = self._authenticate(decoded.name, decoded.sender, signals)
-            if why is not None:
-                self.dropped[why] += 1
-                return
-        elif decoded.name == "LEVEL_REPLY_AUTH":  # not in authenticated mode: cannot check
+        if decoded.name in _SECURED:  # not in authenticated mode: nothing to check it with
             self.frames_ignored += 1
             return
-        if decoded.name in replies and self.state is State.REQUEST and signals["Phase"] == phase:
+        if (
+            decoded.name == "LEVEL_REPLY"
+            and self.state is State.REQUEST
+            and signals["Phase"] == phase
+        ):
             self._replies[decoded.sender] = (signals["Level"], bool(signals["IsTarget"]))
         elif (
             decoded.name == "NB_IDS"
@@ -196,18 +196,9 @@ class UgvController:
             return
         self.frames_handled += 1
 
-    def _authenticate(self, name: str, sender: int, signals: dict[str, int]) -> str | None:
-        """Authenticated mode: only a reply with a good MAC may carry a level."""
-        if name == "LEVEL_REPLY":
-            return "unauthenticated"
-        values = (signals["Phase"], signals["Level"], signals["IsTarget"])
-        if not self._auth.verify("LEVEL_REPLY_AUTH", sender, values, signals["Mac"], 23):
-            return "bad_mac"
-        return None
-
     def _on_internal_frame(self, frame: Frame) -> None:
         self.frames_received += 1
-        decoded = self._decode(frame)
+        decoded = self._decode(frame, self.codec)
         if decoded is None:
             return
         if decoded.name != "ADC_SAMPLE" or decoded.sender != ADC_ID:
@@ -319,7 +310,6 @@ class UgvController:
         if not self.config.hardened or self._recovered >= self.config.recoveries:
             return False
         self._recovered += 1
-        self.recoveries[why] += 1
         self._request_reflood()
         self.state = State.BACKOFF
         self._deadline = self.net.millis() + self.config.resettle_ms
@@ -330,7 +320,6 @@ class UgvController:
         if not self.config.hardened or self._recovered >= self.config.recoveries:
             return False
         self._recovered += 1
-        self.recoveries[why] += 1
         if why != "b_silent":  # B never formed a triplet: no phase record to close
             self.phases[-1].end = f"recovery:{why}"
             self._send_off("recovery")
@@ -425,8 +414,8 @@ class UgvController:
         self.state = State.DONE
 
     def _send_net(self, name: str, **signals: int) -> None:
-        self.net.send(self.codec.encode(name, UGV_ID, **signals))
-        self.frames_sent[name] += 1
+        self.net.send(self.radio.encode(name, UGV_ID, **signals))
+        self.frames_sent[self.radio.wire_name(name)] += 1
 
     def _send_internal(self, name: str, **signals: int) -> None:
         self.internal.send(self.codec.encode(name, CONTROLLER_ID, **signals))

@@ -8,11 +8,12 @@ from collections import Counter
 
 from wsan_nav.bus.trace import INTERNAL, NETWORK, SIMULATION, TraceProblem
 from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
+from wsan_nav.dbc.protocol import plain_of, secured_forms
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, Check, check, listing
-from wsan_nav.tools.trace.verify.events import AUTHENTICATED, PLAIN, Event
+from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised
 
@@ -142,13 +143,13 @@ def of_the_mode(events: list[Event], advertised: Advertised, scenario: Scenario,
         if not own:
             continue
         name, where = event.record.name, f"line {event.line}: {event.record.name}"
-        if name in AUTHENTICATED and not mode.auth:
+        if name in plain_of() and not mode.auth:
             bad.append(f"{where} from {event.sender} in a run without --auth")
-        elif name in PLAIN and mode.auth:
+        elif name in secured_forms() and mode.auth:
             bad.append(f"{where} from {event.sender}, unauthenticated in an --auth run")
-        elif name in AUTHENTICATED and not event.accepted:
+        elif name in plain_of() and not event.accepted:
             bad.append(f"{where} from {event.sender}: bad MAC or stale, and no attacker's")
-        elif name == "REFLOOD" and not mode.hardened:
+        elif event.name == "REFLOOD" and not mode.hardened:
             bad.append(f"{where} from {event.sender} in the paper's protocol")
     if mode.hardened:
         silent = [

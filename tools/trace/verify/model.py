@@ -13,20 +13,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wsan_nav.dbc import load_database
+from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.scenario import FORMAT
 
 ATTACK_KINDS = ("sinkhole", "replay", "babble", "spoof")
 #: what a scenario says of every node (see ``tools/scenario.py``)
 NODE_KEYS = ("level", "final_level", "advertised", "broadcasts", "sent")
 #: SIM_EVENT's Event codes, from the DBC's value table: 0 -> "crash", ...
-EVENTS = {
-    int(code): str(name).lower()
-    for code, name in load_database()
-    .get_message_by_name("SIM_EVENT")
-    .get_signal_by_name("Event")
-    .choices.items()
-}
+EVENTS = {code: name.lower() for name, code in choices("SIM_EVENT", "Event").items()}
 
 
 class ScenarioError(ValueError):

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
-from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL, load_database
+from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.trace.records import Record
@@ -18,12 +19,6 @@ from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
 
 _TOLERANCE = 1e-6
-
-
-def choices(message: str, signal: str) -> dict[str, int]:
-    """A signal's value table from the DBC, name -> code."""
-    table = load_database().get_message_by_name(message).get_signal_by_name(signal).choices
-    return {str(name): int(code) for code, name in table.items()}
 
 
 F1, F3 = choices("NB_ACTUATE", "Frequency")["F1"], choices("NB_ACTUATE", "Frequency")["F3"]
@@ -371,16 +366,27 @@ def _everyone_answered_b(nav: Navigation, rnd: Round, where: str) -> None:
 
 
 def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
-    signals = event.signals
     where = f"line {event.line}: UGV_OFF"
-    if signals["Phase"] != phase.number:
-        nav.fault("ends", f"{where}: phase {signals['Phase']} in phase {phase.number}")
+    if event.signals["Phase"] != phase.number:
+        nav.fault("ends", f"{where}: phase {event.signals['Phase']} in phase {phase.number}")
     announced = [r.announced for r in phase.rounds if r.announced is not None]
+    if event.record.name != event.name:  # the secured form names B only
+        event = _with_announced_triplet(event, announced)
+    signals = event.signals
     if (signals["NodeA"], signals["NodeB"], signals["NodeC"]) not in announced:
         nav.fault("ends", f"{where}: not a triplet B announced in the phase ({announced})")
     if phase.offs and phase.offs[0].signals != signals:
         nav.fault("ends", f"{where}: differs from the phase's first UGV_OFF")
     phase.offs.append(event)
+
+
+def _with_announced_triplet(event: Event, announced: list[tuple[int, int, int]]) -> Event:
+    """A secured UGV_OFF with the A and C that its B announced last in the phase (it
+    ends the triplet of B: B and the nodes B switched on)."""
+    for a, b, c in reversed(announced):
+        if b == event.signals["NodeB"]:
+            return replace(event, signals={**event.signals, "NodeA": a, "NodeC": c})
+    return event
 
 
 def _on_move(nav: Navigation, phase: Phase | None, record: Record) -> None:

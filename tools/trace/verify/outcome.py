@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from wsan_nav.dbc import UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import meaning
 from wsan_nav.tools.trace.verify.checks import Check, check
 from wsan_nav.tools.trace.verify.navigation import RECOVERY, Navigation, Phase
 
@@ -15,8 +16,9 @@ _UGV_NETWORK = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF", "REFLOOD"})
 def last_ugv_frame(nav: Navigation) -> str | None:
     """The name of the last frame the controller sent (None: it sent nothing)."""
     for record in reversed(nav.records):
-        if record.name == "MOVE_CMD" or (record.name in _UGV_NETWORK and record.sender == UGV_ID):
-            return record.name
+        name = meaning(record.name)
+        if name == "MOVE_CMD" or (name in _UGV_NETWORK and record.sender == UGV_ID):
+            return name
     return None
 
 

@@ -12,9 +12,10 @@ from __future__ import annotations
 
 from collections import defaultdict
 
+from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import SKIP, Check, check
-from wsan_nav.tools.trace.verify.navigation import Navigation, Phase, choices
+from wsan_nav.tools.trace.verify.navigation import Navigation, Phase
 from wsan_nav.ugv.adc import AdcSpec
 
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
