@@ -237,5 +237,6 @@ def attacker_rows(network: Network) -> list[dict]:
         for (sender, name), count in sorted(device.sent.items()):
             sent.setdefault(str(sender), {})[name] = count
         row["sent"] = sent
+        row["frames"] = [[ms, frame.can_id, frame.data.hex()] for ms, frame in device.log]
         rows.append(row)
     return rows

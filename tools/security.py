@@ -1,25 +1,43 @@
-"""Attacks of a mission (a sinkhole, a replayer) and the authenticated mode's keys."""
+"""Attacks of a mission and the authenticated mode's keys.
+
+An attack is a sinkhole (a node of its own, ``sinkhole@X,Y``) or a radio next to a
+victim node (``KIND:NODE``, one entry of ``NEXT_TO_VICTIM`` each: a new attack is its
+firmware in ``firmware/attacks.py`` and one entry here)."""
 
 from __future__ import annotations
 
 import hashlib
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from wsan_nav.bus.medium import sender_filters
-from wsan_nav.firmware.attacks import Babbler, Replayer, Sinkhole, Spoofer
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.attacks import (
+    Babbler,
+    ForgeActuate,
+    ForgeIds,
+    ForgeNbOn,
+    ForgeOff,
+    ForgeReflood,
+    Replayer,
+    Sinkhole,
+    Spoofer,
+)
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.hal import Hal
 from wsan_nav.tools.network import Network
 from wsan_nav.ugv.plant.deployment import MAX_NODES, Deployment
 
-_SPEC = re.compile(r"^(sinkhole)@(-?\d+(\.\d+)?),(-?\d+(\.\d+)?)$|^(replay|babble|spoof):(\d+)$")
+_SPEC = re.compile(r"^(?P<kind>[a-z-]+)(@(?P<x>[^,]+),(?P<y>.+)|:(?P<node>\d+))$")
 
 
 @dataclass(frozen=True)
 class Attack:
-    """A sinkhole at (x, y), or a replayer, babbler or spoofer next to node ``victim``."""
+    """A sinkhole at (x, y), or an attacker's radio next to node ``victim``."""
 
     kind: str
     x: float = 0.0
@@ -27,19 +45,73 @@ class Attack:
     victim: int = -1
 
 
+def _claimed_neighbour(attack: Attack, network: Network) -> int:
+    """The id a forger claims to reach the victim: one of its neighbours'."""
+    heard = sorted(network.medium.neighbours(attack.victim) - {UGV_ID})
+    return heard[0] if heard else attack.victim
+
+
+@dataclass(frozen=True)
+class AttackKind:
+    """How an attack next to a victim is made: its firmware, what its radio hears (the
+    victim only, or all the victim hears), and a line of help."""
+
+    make: Callable[[Attack, Hal, Codec, Network], object]
+    help: str
+    hears_victim_only: bool = False
+
+
+#: attacks made as a radio next to a victim node: ``KIND:NODE``
+NEXT_TO_VICTIM: dict[str, AttackKind] = {
+    "replay": AttackKind(
+        lambda a, hal, codec, net: Replayer(hal, codec), "replays its levels later", True
+    ),
+    "babble": AttackKind(
+        lambda a, hal, codec, net: Babbler(a.victim, hal, codec), "floods under its id"
+    ),
+    "spoof": AttackKind(
+        lambda a, hal, codec, net: Spoofer(hal, codec), "sends level 0 under its neighbours' ids"
+    ),
+    "forge-actuate": AttackKind(
+        lambda a, hal, codec, net: ForgeActuate(a.victim, hal, codec, _claimed_neighbour(a, net)),
+        "switches its actuator on (NB_ACTUATE)",
+    ),
+    "forge-off": AttackKind(
+        lambda a, hal, codec, net: ForgeOff(a.victim, hal, codec),
+        "ends the phases of the triplets it hears early (UGV_OFF)",
+    ),
+    "forge-nb-on": AttackKind(
+        lambda a, hal, codec, net: ForgeNbOn(a.victim, hal, codec),
+        "makes it act as B (UGV_NB_ON)",
+    ),
+    "forge-ids": AttackKind(
+        lambda a, hal, codec, net: ForgeIds(a.victim, hal, codec),
+        "reports the UGV an empty triplet for the B it hears (NB_IDS)",
+    ),
+    "forge-reflood": AttackKind(
+        lambda a, hal, codec, net: ForgeReflood(a.victim, hal, codec),
+        "asks the field to re-flood, again and again (REFLOOD)",
+    ),
+}
+KINDS = ("sinkhole", *NEXT_TO_VICTIM)
+SPECS = ", ".join(["sinkhole@X,Y", *(f"{kind}:NODE" for kind in NEXT_TO_VICTIM)])
+
+
 def parse_attack(text: str) -> Attack:
-    """``sinkhole@X,Y``, ``replay:NODE``, ``babble:NODE`` or ``spoof:NODE``."""
+    """``sinkhole@X,Y`` (a fake target at X,Y) or ``KIND:NODE`` (a radio next to NODE)."""
     match = _SPEC.match(text.strip())
-    if match is None:
-        raise ValueError(
-            f"bad attack {text!r}: expected sinkhole@X,Y, replay:NODE, babble:NODE or spoof:NODE"
-        )
-    if match[1]:
-        x, y = float(match[2]), float(match[4])
-        if not (math.isfinite(x) and math.isfinite(y)):
-            raise ValueError(f"bad attack {text!r}: the sinkhole's X,Y must be finite numbers")
-        return Attack("sinkhole", x, y)
-    return Attack(match[6], victim=int(match[7]))
+    kind = match["kind"] if match else None
+    if match is None or (kind == "sinkhole") != (match["x"] is not None) or kind not in KINDS:
+        raise ValueError(f"bad attack {text!r}: expected one of {SPECS}")
+    if kind != "sinkhole":
+        return Attack(kind, victim=int(match["node"]))
+    try:
+        x, y = float(match["x"]), float(match["y"])
+    except ValueError:
+        x = y = math.nan
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ValueError(f"bad attack {text!r}: the sinkhole's X,Y must be finite numbers")
+    return Attack("sinkhole", x, y)
 
 
 def check_attacks(attacks: list[Attack], nodes: int) -> None:
@@ -80,7 +152,8 @@ def with_sinkholes(deployment: Deployment, attacks: list[Attack]) -> tuple[Deplo
 
 
 def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> list:
-    """Flash the attackers' firmware; a replayer gets its own radio next to its victim."""
+    """Flash the attackers' firmware: a sinkhole in its own node, any other attack on
+    its own radio next to its victim."""
     devices: list = []
     if not attacks:
         return devices
@@ -95,17 +168,14 @@ def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> li
             raise ValueError(f"{attack.kind} attack on node {attack.victim}: no such node")
         # a radio next to the victim: it hears what the victim hears, and is heard by
         # the victim's neighbours when it sends with the victim's id
-        heard = sorted(network.medium.neighbours(attack.victim) | {attack.victim})
-        bus = network.medium.config.open(can_filters=sender_filters(heard))
+        kind = NEXT_TO_VICTIM[attack.kind]
+        heard = {attack.victim}
+        if not kind.hears_victim_only:
+            heard |= network.medium.neighbours(attack.victim)
+        bus = network.medium.config.open(can_filters=sender_filters(sorted(heard)))
         network.extra_buses.append(bus)
         hal = runtime.hal(bus, f"{attack.kind}-{attack.victim}")
-        if attack.kind == "replay":
-            device = Replayer(hal, network.codec)
-            bus.set_filters(sender_filters({attack.victim}))
-        elif attack.kind == "babble":
-            device = Babbler(attack.victim, hal, network.codec)
-        else:
-            device = Spoofer(hal, network.codec)
+        device = kind.make(attack, hal, network.codec, network)
         runtime.add(device, hal)
         devices.append(device)
     return devices

@@ -51,7 +51,7 @@ from wsan_nav.tools.levels import bfs_levels, run_levels
 from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.tools.provenance import commit, provenance, version
-from wsan_nav.tools.security import Attack
+from wsan_nav.tools.security import KINDS, Attack
 from wsan_nav.ugv.plant.deployment import MAX_SEED, Deployment, random_deployment, resolve_rc
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
@@ -62,7 +62,7 @@ DEFAULT_FAULT_DENSITY = 10.0
 MODES = ("paper", "hardened", "secure")
 MAX_RUNS = 1_000_000  # trials a sweep plans at once
 MAX_WORKERS = 256  # worker processes a sweep starts at most
-ATTACKS = ("none", "sinkhole")
+ATTACKS = ("none", *KINDS)  # sinkhole at the centre; any other next to the first B
 
 RESULTS, MANIFEST, LOCK = "results.csv", "manifest.json", "sweep.lock"
 
@@ -105,6 +105,8 @@ FIELDS = {
         "lemma1_violations",
         "recoveries",
         "reachable",
+        "frequency_conflicts",
+        "actuators_on_at_end",
         "wall_s",
         "commit",
     ],
@@ -148,7 +150,7 @@ class Trial:
     base_density: float = 0.0  # fig5: the sparsest density, fixing topology and start
     loss: float = 0.0  # faults: loss per delivery
     fail: float = 0.0  # faults: share of nodes crashing mid-mission (with the current B)
-    attack: str = "none"  # faults: "none" or "sinkhole"
+    attack: str = "none"  # faults: "none" or an attack kind (tools/security.py)
     mode: str = "paper"  # faults: "paper", "hardened" or "secure" (hardened + auth)
 
     @property
@@ -368,7 +370,7 @@ def _run_fault_trial(trial: Trial) -> dict:
             NodeFault("crash", "B", at_step=20),
             NodeFault("crash", "random", at_step=20, share=trial.fail),
         ]
-    attacks = [Attack("sinkhole", WIDTH / 2, HEIGHT / 2)] if trial.attack == "sinkhole" else []
+    attacks = _trial_attacks(trial.attack, deployment)
     result = run_navigation(
         deployment,
         resolve_bus_config("radio"),
@@ -401,8 +403,31 @@ def _run_fault_trial(trial: Trial) -> dict:
         "lemma1_violations": result.lemma1_violations,
         "recoveries": sum(1 for t in result.triplets if t["end"].startswith("recovery")),
         "reachable": _still_reachable(deployment, result),
+        "frequency_conflicts": result.frequency_conflicts,
+        "actuators_on_at_end": result.actuators_on_at_end,
         "wall_s": result.wall_s,
     }
+
+
+def _trial_attacks(kind: str, deployment: Deployment) -> list[Attack]:
+    """A sinkhole at the field's centre; any other attack next to the node the UGV
+    would take for its first B (the lowest level within r_c of its start)."""
+    if kind == "none":
+        return []
+    if kind == "sinkhole":
+        return [Attack("sinkhole", WIDTH / 2, HEIGHT / 2)]
+    return [Attack(kind, victim=first_b(deployment))]
+
+
+def first_b(deployment: Deployment) -> int:
+    """The node of lowest BFS level within r_c of the default start (lowest id on ties)."""
+    levels = bfs_levels(deployment)
+    start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
+    near = np.flatnonzero(
+        np.linalg.norm(deployment.positions - np.array(start), axis=1) <= deployment.rc
+    )
+    reachable = [int(n) for n in near if levels.get(int(n)) is not None]
+    return min(reachable or [int(n) for n in near], key=lambda n: (levels.get(n, 1 << 30), n))
 
 
 def _still_reachable(deployment: Deployment, result) -> bool:
@@ -814,6 +839,7 @@ def _summarize_faults(rows: list[dict]) -> list[dict]:
                 "extra_frames": statistics.mean(extra) if extra else None,
                 "levels_ms": statistics.mean(float(r["levels_ms"]) for r in group),
                 "levels_bfs": sum(r["levels_match_bfs"] == "True" for r in group) / len(group),
+                "conflicts_mean": statistics.mean(int(r["frequency_conflicts"]) for r in group),
             }
         )
     return summary

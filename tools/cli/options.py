@@ -20,7 +20,7 @@ from wsan_nav.bus.trace import check_trace_path
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.network import RUNTIMES
-from wsan_nav.tools.security import check_attacks, parse_attack
+from wsan_nav.tools.security import SPECS, check_attacks, parse_attack
 from wsan_nav.ugv.adc import ParamError
 from wsan_nav.ugv.plant.deployment import (
     DEFAULT_AREA,
@@ -194,10 +194,10 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
         type=_argument_type(parse_attack),
         default=[],
         metavar="SPEC",
-        help="sinkhole@X,Y (a fake target), replay:NODE, babble:NODE or spoof:NODE (repeatable)",
+        help=f"one of {SPECS} (repeatable)",
     )
     group.add_argument(
-        "--auth", action="store_true", help="authenticated levels (SecOC-style MAC, freshness)"
+        "--auth", action="store_true", help="authenticate every radio frame (SecOC: MAC, freshness)"
     )
 
 

@@ -103,7 +103,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
                 default=(0.0, 0.05),
                 help="shares of nodes failing at step 20, with B (0,0.05)",
             )
-            sub.add_argument("--attacks", type=_words, default=ATTACKS, help="none,sinkhole")
+            sub.add_argument("--attacks", type=_words, default=ATTACKS, help=",".join(ATTACKS))
             sub.add_argument("--modes", type=_words, default=MODES, help="paper,hardened,secure")
         if name == "fig5":
             sub.add_argument(

@@ -11,7 +11,7 @@ authenticated mode plain frames are refused, as the firmware refuses them.
 
 from __future__ import annotations
 
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 
 from wsan_nav.bus.trace import SIMULATION
@@ -66,14 +66,9 @@ class _Classifier:
         self._replays = ReplayWindow()
         self._issued: dict[tuple[str, int], deque[int]] = {}  # (request, sender) -> values
         self.field_nodes = scenario.field_nodes
-        self.targets = scenario.geometry.targets
-        self.babble_victims = {a.victim for a in scenario.attackers if a.kind == "babble"}
-        self.spoofed = {
-            sender for a in scenario.attackers if a.kind == "spoof" for sender in a.sent
-        }
-        self.replayed = {a.victim for a in scenario.attackers if a.kind == "replay"}
-        self.strict_levels = not scenario.mode.hardened  # a paper node never repeats a level
-        self._seen_levels: set[tuple[int, bytes]] = set()
+        self._attackers_frames: Counter[tuple[int, int, bytes]] = Counter()
+        for attacker in scenario.attackers:
+            self._attackers_frames.update(attacker.frames)
 
     def __call__(self, record: Record) -> Event:
         name, signals = record.name, record.signals
@@ -88,9 +83,7 @@ class _Classifier:
             plain = name
             accepted = not (self.keys is not None and name in self.forms)
         hostile = record.sender >= self.field_nodes and record.sender != UGV_ID
-        hostile = hostile or self._impersonation(record, plain, signals)
-        if plain == "LEVEL":
-            self._seen_levels.add((record.sender, bytes(record.frame.data)))
+        hostile = self._an_attackers(record) or hostile
         return Event(record, plain, signals, accepted, hostile)
 
     def _authentic(self, record: Record, form: SecuredForm) -> bool:
@@ -113,15 +106,11 @@ class _Classifier:
         self._issued.setdefault((form.plain, sender), deque(maxlen=CHALLENGES)).append(freshness)
         return True
 
-    def _impersonation(self, record: Record, plain: str, signals: dict[str, int]) -> bool:
-        """Frames under a field node's id that the node itself never sends."""
-        sender = record.sender
-        if plain == "NB_ACTUATE" and sender in self.babble_victims:
-            return not 0 <= signals["Dest"] < self.field_nodes
-        if plain != "LEVEL":
-            return False
-        repeat = (sender, bytes(record.frame.data)) in self._seen_levels
-        if sender in self.spoofed and signals["Level"] == 0:
-            # a target's own level 0 comes once, at power-on (soft state: can't tell)
-            return sender not in self.targets or (self.strict_levels and repeat)
-        return sender in self.replayed and self.strict_levels and repeat
+    def _an_attackers(self, record: Record) -> bool:
+        """True for a frame an attacker says it sent (at that time, that id, those
+        bytes): under whatever id it claims, it is not that device's."""
+        key = (round(record.timestamp * 1000), record.frame.can_id, bytes(record.frame.data))
+        left = self._attackers_frames.get(key, 0)
+        if left:
+            self._attackers_frames[key] = left - 1
+        return bool(left)

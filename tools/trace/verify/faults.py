@@ -48,7 +48,6 @@ def _step(entry: dict) -> int:
 def silent_when_down(events: list[Event], faults: Faults, scenario: Scenario) -> Check:
     """A crashed or removed node sends nothing until it reboots (frames under its id
     from an attacker that claims it are not its own)."""
-    impersonated = scenario.impersonated()
     down: set[int] = set()
     pending = list(faults.events)
     bad = []
@@ -56,6 +55,6 @@ def silent_when_down(events: list[Event], faults: Faults, scenario: Scenario) ->
         while pending and pending[0].line < event.line:
             fault = pending.pop(0)
             (down.discard if fault.kind == "reboot" else down.add)(fault.node)
-        if event.sender in down and event.sender not in impersonated:
+        if event.sender in down and not event.hostile:
             bad.append(f"line {event.line}: {event.name} from node {event.sender}, which is down")
     return check("failed nodes silent", bad, f"{len(faults.touched)} nodes failed")

@@ -133,14 +133,11 @@ def of_the_mode(events: list[Event], advertised: Advertised, scenario: Scenario,
     """Every device speaks as its mode makes it: authenticated frames only, and all of
     them good, in ``--auth`` runs (plain ones never); re-floods only hardened; and a
     hardened field re-advertises its levels (soft state), which the paper's never does.
-    Frames under ids an attacker claims are the attacker's."""
-    mode, impersonated = scenario.mode, scenario.impersonated()
+    An attacker's frames, under whatever id, are not the devices'."""
+    mode = scenario.mode
     bad = []
     for event in events:
-        own = event.sender == UGV_ID or (
-            event.sender < scenario.field_nodes and event.sender not in impersonated
-        )
-        if not own:
+        if event.hostile:
             continue
         name, where = event.record.name, f"line {event.line}: {event.record.name}"
         if name in plain_of() and not mode.auth:

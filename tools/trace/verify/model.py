@@ -8,15 +8,15 @@ never read from the run.
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.scenario import FORMAT
+from wsan_nav.tools.security import KINDS
 
-ATTACK_KINDS = ("sinkhole", "replay", "babble", "spoof")
 #: what a scenario says of every node (see ``tools/scenario.py``)
 NODE_KEYS = ("level", "final_level", "advertised", "broadcasts", "sent")
 #: SIM_EVENT's Event codes, from the DBC's value table: 0 -> "crash", ...
@@ -93,12 +93,14 @@ def _adjacency(positions: np.ndarray, rc: float) -> list[frozenset[int]]:
 @dataclass(frozen=True)
 class Attacker:
     """One attacker of the run: its kind, its node (sinkhole) or victim, what it sent
-    (claimed sender -> message name -> frames)."""
+    (claimed sender -> message name -> frames) and every frame it sent, as
+    (send time in ms, frame id, data) -> how many."""
 
     kind: str
     node: int | None
     victim: int | None
     sent: dict[int, dict[str, int]]
+    frames: dict[tuple[int, int, bytes], int]
 
 
 @dataclass(frozen=True)
@@ -149,16 +151,6 @@ class Scenario:
         if self.mode.auth:
             return frozenset()
         return frozenset(a.node for a in self.attackers if a.kind == "sinkhole")
-
-    def impersonated(self) -> frozenset[int]:
-        """Field ids some attacker sends under (a replay, babble or spoof victim; every id
-        a spoofer used)."""
-        return frozenset(
-            sender
-            for attacker in self.attackers
-            for sender in attacker.sent
-            if sender < self.field_nodes
-        )
 
 
 def load_scenario(document: object) -> Scenario:
@@ -247,7 +239,7 @@ def _where(document: dict, node: int) -> list[float]:
 
 def _attacker(row: dict, field_nodes: int) -> Attacker:
     kind = row["kind"]
-    if kind not in ATTACK_KINDS:
+    if kind not in KINDS:
         raise ScenarioError(f"unknown attack kind {kind!r}")
     node = row.get("id")
     victim = row.get("victim")
@@ -261,7 +253,28 @@ def _attacker(row: dict, field_nodes: int) -> Attacker:
         int(sender): {str(name): _int(count, "frame count") for name, count in by_name.items()}
         for sender, by_name in row.get("sent", {}).items()
     }
-    return Attacker(kind, node, victim, sent)
+    return Attacker(kind, node, victim, sent, _frames(row.get("frames"), sent))
+
+
+def _frames(rows: object, sent: dict[int, dict[str, int]]) -> dict[tuple[int, int, bytes], int]:
+    """An attacker's frames, checked against its counts (so none can be left out)."""
+    if not isinstance(rows, list):
+        raise ScenarioError(
+            "an attacker lacks its 'frames' (a scenario made before they were kept)"
+        )
+    frames: Counter[tuple[int, int, bytes]] = Counter()
+    for row in rows:
+        if not (isinstance(row, list) and len(row) == 3 and isinstance(row[2], str)):
+            raise ScenarioError(f"an attacker's frame must be [ms, id, hex data], got {row!r:.60}")
+        try:
+            data = bytes.fromhex(row[2])
+        except ValueError:
+            raise ScenarioError(f"an attacker's frame has bad data {row[2]!r:.40}") from None
+        frames[(_int(row[0], "frame time"), _int(row[1], "frame id"), data)] += 1
+    total = sum(count for by_name in sent.values() for count in by_name.values())
+    if sum(frames.values()) != total:
+        raise ScenarioError(f"an attacker lists {sum(frames.values())} frames but counts {total}")
+    return dict(frames)
 
 
 def _mode(document: dict, faults: dict) -> Mode:

@@ -116,6 +116,7 @@ class Navigation:
     triplets: list[dict]
     phases: list[Phase] = field(default_factory=list)
     problems: dict[str, list[str]] = field(default_factory=dict)
+    obeyed: list[Event] = field(default_factory=list)  # forged commands the field took
 
     def fault(self, rule: str, text: str) -> None:
         self.problems.setdefault(rule, []).append(text)
@@ -132,8 +133,11 @@ RULES = (
 )
 
 
-#: what an attacker sends that the UGV or B may act on (a sinkhole's answers)
-_HEEDED_FROM_ATTACKERS = frozenset({"LEVEL_REPLY", "NB_REPLY"})
+#: what an attacker sends that the UGV or B may act on (a sinkhole's answers, a forged
+#: NB_IDS under B's id)
+_HEEDED_FROM_ATTACKERS = frozenset({"LEVEL_REPLY", "NB_REPLY", "NB_IDS"})
+#: commands that make a node act outside the UGV's phases when forged and obeyed
+_COMMANDS = frozenset({"UGV_NB_ON", "NB_ACTUATE", "UGV_OFF", "REFLOOD"})
 
 
 def rebuild(nav: Navigation) -> None:
@@ -147,6 +151,8 @@ def rebuild(nav: Navigation) -> None:
         event = by_line.get(record.line)
         if event is None or not event.accepted:
             continue
+        if event.hostile and event.name in _COMMANDS:
+            nav.obeyed.append(event)
         if event.name == "UGV_REQUEST":
             if phase is not None and phase.b is None and nav.scenario.mode.lossless:
                 _everyone_replied(nav, phase)
@@ -310,7 +316,11 @@ def _on_ids(nav: Navigation, phase: Phase, event: Event) -> None:
         nav.fault("triplet", f"{where}: B not within r_c of the UGV")
     a, c = _id(signals["NodeA"]), _id(signals["NodeC"])
     current = phase.round
-    first = current.ids[0].signals if current.ids else signals
+    if event.hostile:  # forged under B's id: the UGV may take it, B did not send it
+        current.ids.append(event)
+        return
+    own = [e for e in current.ids if not e.hostile]
+    first = own[0].signals if own else signals
     if (a, c) != (_id(first["NodeA"]), _id(first["NodeC"])):
         nav.fault("triplet", f"{where}: another triplet than the round's first")
     current.ids.append(event)
@@ -416,8 +426,19 @@ _HANDLERS = {
 
 
 def rule_checks(nav: Navigation) -> list[Check]:
-    """One check per rule of the rebuilt phases."""
-    return [check(text, nav.problems.get(rule, []), "holds") for rule, text in RULES]
+    """One check per rule of the rebuilt phases. Where the field obeyed forged commands
+    (a run without --auth), a broken rule may be the forgery's doing, not a device's:
+    it is a warning that names both, never a pass."""
+    checks = [check(text, nav.problems.get(rule, []), "holds") for rule, text in RULES]
+    if not nav.obeyed:
+        return checks
+    forged = Counter(event.name for event in nav.obeyed)
+    first = ", ".join(f"{n} {name}" for name, n in sorted(forged.items()))
+    cause = f"the field obeyed forged commands ({first}; first at line {nav.obeyed[0].line})"
+    return [
+        Check(c.name, WARN, f"{cause}, so not checked: {c.detail}") if c.status == FAIL else c
+        for c in checks
+    ]
 
 
 def path_follows_moves(nav: Navigation) -> Check:

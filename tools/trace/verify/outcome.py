@@ -14,8 +14,12 @@ _UGV_NETWORK = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF", "REFLOOD"})
 
 
 def last_ugv_frame(nav: Navigation) -> str | None:
-    """The name of the last frame the controller sent (None: it sent nothing)."""
+    """The name of the last frame the controller sent (None: it sent nothing); frames
+    an attacker sent under the UGV's id are not its."""
+    forged = {event.line for event in nav.events if event.hostile}
     for record in reversed(nav.records):
+        if record.line in forged:
+            continue
         name = meaning(record.name)
         if name == "MOVE_CMD" or (name in _UGV_NETWORK and record.sender == UGV_ID):
             return name
