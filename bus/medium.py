@@ -80,11 +80,6 @@ class RadioMedium:
         heard = self._neighbours[node]
         return heard | {UGV_ID} if node in self._ugv_in_range else heard
 
-    @property
-    def ugv_in_range(self) -> frozenset[int]:
-        """The nodes currently within r_c of the UGV."""
-        return self._ugv_in_range
-
     def set_ugv_in_range(self, nodes: Collection[int]) -> None:
         """Move the UGV's radio range: re-filter the UGV and every node that changed."""
         if self.ugv_bus is None:

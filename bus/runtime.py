@@ -360,10 +360,6 @@ class CooperativeScheduler:
                 observer()
         return RunOutcome(True, self.now, "done")
 
-    def in_flight(self) -> bool:
-        """True while any frame is still waiting to be delivered."""
-        return any(entry.next_due() is not None for entry in self._entries)
-
     def flush(self) -> None:
         """Take every frame sent so far off the buses now, e.g. before range changes,
         so that a frame is heard with the filters in force when it was sent, on any
@@ -509,10 +505,6 @@ class ThreadedRuntime:
 
     def flush(self) -> None:
         """Frames are taken off the buses by the device threads themselves."""
-
-    def in_flight(self) -> bool:
-        """True while any device has frames buffered but not yet handled."""
-        return any(not hal.idle() for _, hals in self._entries for hal in hals)
 
     def stop(self) -> None:
         """Stop and join every device thread."""

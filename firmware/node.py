@@ -14,7 +14,7 @@ from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from wsan_nav.dbc.protocol import choices, may_send, secured_forms
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
-from wsan_nav.firmware.prng import XorShift32, mix_seed
+from wsan_nav.firmware.prng import JITTER, XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
 
 INFINITE_LEVEL = UNASSIGNED_LEVEL
@@ -88,7 +88,8 @@ class NodeFirmware:
         self.dropped: Counter[str] = Counter()
         self.actuating: int | None = None
         self._last_change_ms = 0
-        self._rng = XorShift32(mix_seed(config.seed, node_id))
+        self._ties = XorShift32(mix_seed(config.seed, node_id))
+        self._jitter_rng = XorShift32(mix_seed(config.seed, node_id, JITTER))
         # state while acting as B: phase, reply deadline, replies (neighbour -> level)
         self._b_phase: int | None = None
         self._b_deadline = 0
@@ -217,7 +218,7 @@ class NodeFirmware:
         return None
 
     def _jitter(self) -> int:
-        return self.config.refresh_ms + self._rng.below(max(1, self.config.refresh_ms // 4))
+        return self.config.refresh_ms + self._jitter_rng.below(max(1, self.config.refresh_ms // 4))
 
     def _recompute(self, heard_since: int | None = None) -> None:
         """Level = 1 + the lowest level of a neighbour heard recently (0 for targets).
@@ -358,7 +359,7 @@ class NodeFirmware:
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""
         best = min(levels[node] for node in candidates)
-        return self._rng.pick([node for node in candidates if levels[node] == best])
+        return self._ties.pick([node for node in candidates if levels[node] == best])
 
     def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:

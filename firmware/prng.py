@@ -1,8 +1,15 @@
-"""A 32-bit xorshift PRNG: the firmware's reproducible tie-breaker (ports to C as is)."""
+"""A 32-bit xorshift PRNG: the firmware's reproducible draws (ports to C as is).
+
+Each purpose has its own stream (``TIES``, ``JITTER``), so that one feature's draws
+never shift another's: the soft-state refresh jitter of hardened mode leaves the
+tie-breaks of Algorithm 2 as the paper's mode draws them.
+"""
 
 from __future__ import annotations
 
 _MASK = 0xFFFFFFFF
+TIES = 0  # choosing B, A and C among equal levels
+JITTER = 1  # hardened mode: when to refresh a level
 
 
 class XorShift32:
@@ -31,10 +38,12 @@ class XorShift32:
         return items[self.below(len(items))]
 
 
-def mix_seed(seed: int, device_id: int) -> int:
-    """A per-device seed derived from the mission seed (FNV-1a over both)."""
+def mix_seed(seed: int, device_id: int, purpose: int = TIES) -> int:
+    """A per-device, per-purpose seed derived from the mission seed (FNV-1a over them;
+    the tie-break stream's is that of seed and device alone, as before streams)."""
     h = 0x811C9DC5
-    for value in (seed & _MASK, device_id & _MASK):
+    values = (seed & _MASK, device_id & _MASK) + ((purpose,) if purpose != TIES else ())
+    for value in values:
         for shift in (0, 8, 16, 24):
             h ^= (value >> shift) & 0xFF
             h = (h * 0x01000193) & _MASK

@@ -16,7 +16,7 @@ from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 from wsan_nav.tools.faults import parse_fault
-from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.levels import bfs_levels, run_levels
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.ugv.controller.controller import ControllerConfig, UgvController
 from wsan_nav.ugv.plant.deployment import random_deployment
@@ -178,20 +178,21 @@ def test_paper_nodes_ignore_a_reflood():
 
 def test_a_jammed_ugv_asks_for_a_reflood_and_gets_going_sooner(monkeypatch):
     # C dies; in the next phase B finds no lower neighbour: the paper's "jammed" UGV
-    deployment = random_deployment(100, 400, 300, density=10, seed=3, resample=True)
+    # (seed 12: found by trying seeds; with separate jitter streams seed 3 no longer jams)
+    deployment = random_deployment(100, 400, 300, density=10, seed=12, resample=True)
 
     def mission():
         return run_navigation(
             deployment,
             resolve_bus_config(),
             "sched",
-            3,
+            12,
             hardened=True,
             node_faults=[parse_fault("crash:C@step10")],
         )
 
     asked = mission()
-    assert asked.reached
+    assert asked.reached and "recovery:jammed" in [t["end"] for t in asked.triplets]
     assert asked.frames_by_type["REFLOOD"] >= deployment.n // 2  # it went across the field
     monkeypatch.setattr(UgvController, "_request_reflood", lambda self: None)
     waited = mission()
@@ -335,3 +336,22 @@ def test_bad_fault_specs_are_one_line_errors(spec, capsys):
 def test_a_fault_reads_back_as_its_spec(spec):
     """Errors about a fault quote it as it was given."""
     assert str(parse_fault(spec)) == spec
+
+
+def test_a_removed_node_never_comes_back_a_crashed_one_may():
+    deployment = random_deployment(100, 400, 300, density=10, seed=5, resample=True)
+    node = next(n for n in range(deployment.n) if n not in deployment.targets)
+    outcomes = {}
+    for kind in ("crash", "remove"):
+        faults = [parse_fault(f"{kind}:{node}@300ms"), parse_fault(f"reboot:{node}@900ms")]
+        result = run_levels(
+            deployment, resolve_bus_config(), "sched", 5, node_faults=faults, hardened=True
+        )
+        outcomes[kind] = (
+            [(e["kind"], e["node"]) for e in result.faults["applied"]],
+            [f["kind"] for f in result.faults["pending"]],
+            result.levels[node],
+        )
+    assert outcomes["crash"][:2] == ([("crash", node), ("reboot", node)], [])
+    assert outcomes["crash"][2] == bfs_levels(deployment)[node]  # it relearned its level
+    assert outcomes["remove"][:2] == ([("remove", node)], ["reboot"])  # never applied

@@ -2,7 +2,9 @@
 
 A fault names a node id, a role of the current triplet (``A``, ``B``, ``C``), or a
 seeded random share of the running nodes. The injector runs as an observer of the
-cooperative scheduler; every fault it applies is recorded (scenario and trace).
+cooperative scheduler; every fault it applies is recorded (scenario and trace). A new
+kind of fault is one function and one entry of ``FAULT_KINDS`` (and its code in the
+DBC's ``SimEvent`` table).
 """
 
 from __future__ import annotations
@@ -13,12 +15,43 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 from wsan_nav.bus.trace import TraceRecorder
+from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.network import Network
 
-KINDS = ("crash", "reboot", "remove")
-_EVENT_CODES = {"crash": 0, "reboot": 1, "remove": 2}
+
+def _crash(network: Network, node: int) -> bool:
+    """Power lost: the node stops, and may be rebooted later."""
+    network.crash(node)
+    return True
+
+
+def _reboot(network: Network, node: int) -> bool:
+    """Power back with empty RAM (a running node is power-cycled); a removed node is
+    gone for good: nothing to reboot (the fault is reported as never applied)."""
+    if node in network.removed:
+        return False
+    if node not in network.down:
+        network.crash(node)
+    network.reboot(node)
+    return True
+
+
+def _remove(network: Network, node: int) -> bool:
+    """Taken out of the field: it stops like a crash, and never comes back."""
+    network.crash(node)
+    network.removed.add(node)
+    return True
+
+
+#: fault kind -> how it is applied to a node (False: it cannot be, now or ever)
+FAULT_KINDS: dict[str, Callable[[Network, int], bool]] = {
+    "crash": _crash,
+    "reboot": _reboot,
+    "remove": _remove,
+}
+_EVENT_CODES = {name.lower(): code for name, code in choices("SIM_EVENT", "Event").items()}
 _SPEC = re.compile(
-    r"^(?P<kind>crash|reboot|remove):(?P<target>\d+|[ABC]|random(?P<share>\d+(\.\d+)?)%)"
+    rf"^(?P<kind>{'|'.join(FAULT_KINDS)}):(?P<target>\d+|[ABC]|random(?P<share>\d+(\.\d+)?)%)"
     r"@(?:(?P<ms>\d+)ms|step(?P<step>\d+))$"
 )
 
@@ -47,7 +80,7 @@ def parse_fault(text: str) -> NodeFault:
     if match is None:
         raise ValueError(
             f"bad fault {text!r}: expected KIND:TARGET@WHEN, e.g. crash:17@500ms, "
-            "remove:B@step40, crash:random5%@step30 (KIND crash|reboot|remove)"
+            f"remove:B@step40, crash:random5%@step30 (KIND {'|'.join(FAULT_KINDS)})"
         )
     share = float(match["share"]) / 100 if match["share"] else 0.0
     target = "random" if match["share"] else match["target"]
@@ -81,6 +114,7 @@ class FaultInjector:
     ) -> None:
         self.network = network
         self.pending = list(faults)
+        self.refused: list[NodeFault] = []  # came due, but could not apply (a removed node)
         self.applied: list[dict] = []
         self.steps: Callable[[], int] = lambda: 0
         self.triplet: Callable[[], dict[str, int | None]] = dict
@@ -109,9 +143,15 @@ class FaultInjector:
             or (f.at_step is not None and step >= f.at_step)
         ]
         for fault in due:
-            self.pending.remove(fault)
+            refused = False
             for node in self._resolve(fault):
-                self._apply(fault.kind, node, now, step)
+                if FAULT_KINDS[fault.kind](self.network, node):
+                    self._record(fault.kind, node, now, step)
+                else:
+                    refused = True
+            self.pending.remove(fault)
+            if refused:
+                self.refused.append(fault)
 
     def _resolve(self, fault: NodeFault) -> list[int]:
         network = self.network
@@ -131,14 +171,8 @@ class FaultInjector:
             raise ValueError(f"fault on node {node}: no such node")
         return [node]
 
-    def _apply(self, kind: str, node: int, now: int, step: int) -> None:
+    def _record(self, kind: str, node: int, now: int, step: int) -> None:
         network = self.network
-        if kind == "reboot":
-            if node not in network.down:
-                network.crash(node)
-            network.reboot(node)
-        else:
-            network.crash(node)
         self.applied.append({"kind": kind, "node": node, "at_ms": now, "at_step": step})
         if self._trace is not None:
             frame = network.codec.encode(
@@ -146,12 +180,16 @@ class FaultInjector:
             )
             self._trace.event(frame.can_id, frame.data, now / 1000.0)
 
+    def never_applied(self) -> list[NodeFault]:
+        """Planned faults that did not happen: not yet due, or refused when due."""
+        return [*self.refused, *self.pending]
+
     def to_json(self) -> dict:
         """What was planned and what happened, for the scenario file."""
         hals = self.network.hals.values()
         links = [hal.link for hal in hals if getattr(hal, "link", None) is not None]
         return {
-            "pending": [asdict(f) for f in self.pending],
+            "pending": [asdict(f) for f in self.never_applied()],
             "applied": self.applied,
             "deliveries_lost": sum(link.lost for link in links),
             "deliveries_duplicated": sum(link.duplicated for link in links),

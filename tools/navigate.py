@@ -258,7 +258,7 @@ def run_navigation(
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
         result.levels.faults = result.faults
-        result.never_applied = [str(fault) for fault in injector.pending]
+        result.never_applied = [str(fault) for fault in injector.never_applied()]
         network.finish()
         return result
     finally:

@@ -32,6 +32,7 @@ class Network:
     extra_hals: list[BusHal] = field(default_factory=list)  # the UGV's, once attached
     entries: dict[int, int] = field(default_factory=dict)  # node id -> runtime entry
     down: set[int] = field(default_factory=set)  # crashed or removed nodes
+    removed: set[int] = field(default_factory=set)  # ... of which removed: never back
     hostile: set[int] = field(default_factory=set)  # attackers' nodes, not of the network
     extra_buses: list = field(default_factory=list)  # attackers' own radios
     last_fault_ms: int = 0  # when the last node fault planned at a time is due
