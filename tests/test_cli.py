@@ -178,3 +178,24 @@ def test_navigate_bad_input_is_one_line(args, capsys):
     status, _, err = run_main(["navigate", "--nodes", "30", *args], capsys)
     assert status == 2, err
     assert len(err.strip().splitlines()) == 1, err
+
+
+def test_a_subcommand_that_cannot_be_imported_leaves_the_others_working(monkeypatch, capsys):
+    import importlib
+    import sys as _sys
+
+    from wsan_nav.tools import cli
+
+    real = importlib.import_module
+
+    def broken(name, *args, **kwargs):
+        if name == "wsan_nav.tools.cli.sweep":
+            raise ImportError("No module named 'dask' (a broken optional piece)")
+        return real(name, *args, **kwargs)
+
+    monkeypatch.setattr(importlib, "import_module", broken)
+    monkeypatch.delitem(_sys.modules, "wsan_nav.tools.cli.sweep", raising=False)
+    assert cli.main(["sweep", "fig4", "--trials", "1"]) == 2
+    assert "wsan sweep: error: unavailable: No module named 'dask'" in capsys.readouterr().err
+    assert cli.main(["levels", "--nodes", "30", "--area", "200x150", "--seed", "1"]) in (0, 1)
+    assert "levels" in capsys.readouterr().out

@@ -1,18 +1,22 @@
-"""The ``wsan`` command line: one subcommand per module, like cantools' CLI."""
+"""The ``wsan`` command line: one subcommand per module, like cantools' CLI.
+
+Each module is imported on its own (``importlib``): one that cannot be imported (a
+broken optional piece) leaves the others working, and its command says why.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
 import can
 
-from wsan_nav.tools.cli import bench, hil, levels, navigate, node, plant, sweep, trace, ugv
 from wsan_nav.tools.processes import exit_status, stop_on_signals
 from wsan_nav.ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = (levels, navigate, trace, bench, sweep, hil, node, plant, ugv)
+SUBCOMMANDS = ("levels", "navigate", "trace", "bench", "sweep", "hil", "node", "plant", "ugv")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,9 +33,27 @@ def build_parser() -> argparse.ArgumentParser:
         description="Distributed UGV navigation over CAN: emulate, trace, verify, rehearse.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in SUBCOMMANDS:
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(f"wsan_nav.tools.cli.{name}")
+        except ImportError as error:
+            _unavailable(subparsers, name, error)
+            continue
         module.add_subparser(subparsers)
     return parser
+
+
+def _unavailable(subparsers: argparse._SubParsersAction, name: str, error: ImportError) -> None:
+    """A command whose module cannot be imported: it says why, and exits 2."""
+    reason = f"unavailable: {_one_line(error)}"
+    sub = subparsers.add_parser(name, help=reason, add_help=False)
+    sub.add_argument("rest", nargs=argparse.REMAINDER)
+
+    def explain(args: argparse.Namespace) -> int:
+        print(f"wsan {name}: error: {reason}", file=sys.stderr)
+        return 2
+
+    sub.set_defaults(func=explain)
 
 
 def _one_line(error: Exception, limit: int = 400) -> str:
