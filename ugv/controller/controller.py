@@ -110,7 +110,7 @@ class UgvController:
         self.dropped: Counter[str] = Counter()
         self.zero_readings = 0
         self.saturated_readings = 0
-        self._rng = XorShift32(mix_seed(config.seed, UGV_ID))
+        self._ties = XorShift32(mix_seed(config.seed, UGV_ID))
         self._phase = 0
         self._deadline = 0
         self._tries = 0
@@ -253,7 +253,7 @@ class UgvController:
                 self._start_phase()
             return
         lowest = min(level for level, _ in known.values())
-        self._b = self._rng.pick(sorted(n for n, (level, _) in known.items() if level == lowest))
+        self._b = self._ties.pick(sorted(n for n, (level, _) in known.items() if level == lowest))
         if known[self._b][1]:
             self.final_b = self._b
             self._finish(Outcome.REACHED)
