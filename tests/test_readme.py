@@ -49,6 +49,7 @@ NOT_RUN_EXACTLY = {
 #: command -> the exit statuses the README's text gives it (else 0)
 STATUS = {
     "wsan navigate --attack sinkhole@400,300": {1},  # hijacked
+    "wsan navigate --attack forge-ids:350": {1},  # jammed
 }
 
 
