@@ -24,6 +24,7 @@ from typing import Protocol
 import can
 
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
+from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.firmware.hal import Frame
 
@@ -60,14 +61,7 @@ class BusHal:
         return self._clock()
 
     def send(self, frame: Frame) -> None:
-        message = can.Message(
-            timestamp=self._clock() / 1000.0,
-            arbitration_id=frame.can_id,
-            is_extended_id=frame.extended,
-            data=frame.data,
-            check=False,
-        )
-        self.bus.send(message)
+        self.bus.send(to_message(frame, self._clock() / 1000.0))
         self.frames_sent += 1
         if self.on_send is not None:
             self.on_send()
@@ -91,9 +85,7 @@ class BusHal:
             if message.is_error_frame or message.is_remote_frame:
                 self.non_data_frames += 1
                 continue
-            frames.append(
-                Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
-            )
+            frames.append(to_frame(message))
         return frames
 
 
@@ -143,7 +135,7 @@ class ScheduledHal(BusHal):
                 or frame.data != message.data
                 or frame.extended != message.is_extended_id
             ):
-                frame = Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
+                frame = to_frame(message)
                 frames[message.arbitration_id] = frame
             due = now + low + int(draw() * span)
             if link is None:
@@ -199,9 +191,7 @@ class ThreadedHal(BusHal):
         if message.is_error_frame or message.is_remote_frame:
             self.non_data_frames += 1
         else:
-            self._inbox.append(
-                Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
-            )
+            self._inbox.append(to_frame(message))
 
     def idle(self) -> bool:
         """True when nothing is buffered for the firmware."""

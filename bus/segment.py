@@ -26,6 +26,7 @@ from collections.abc import Callable, Collection, Iterable, Mapping
 import can
 
 from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.firmware.frames import Codec
@@ -61,16 +62,6 @@ def cover_filters(senders: Collection[int], limit: int = KERNEL_FILTER_LIMIT) ->
 def type_filter(frame_id: int) -> dict:
     """A filter that passes one message type from any sender."""
     return {"can_id": frame_id, "can_mask": TYPE_MASK, "extended": True}
-
-
-def _message(frame: Frame) -> can.Message:
-    return can.Message(
-        arbitration_id=frame.can_id, is_extended_id=frame.extended, data=frame.data, check=False
-    )
-
-
-def _frame(message: can.Message) -> Frame:
-    return Frame(message.arbitration_id, bytes(message.data), message.is_extended_id)
 
 
 class SegmentHal:
@@ -172,11 +163,11 @@ class FieldSegment:
         if not hearers:
             self.counters["out_of_range"] += 1  # passed a grouped filter, heard by nobody
             return
-        self._deliver(_frame(message), hearers)
+        self._deliver(to_frame(message), hearers)
 
     def transmit(self, node: int, frame: Frame) -> None:
         """A local node sends: to the bus, and to the local nodes in its range."""
-        self.bus.send(_message(frame))
+        self.bus.send(to_message(frame))
         self.counters["sent"] += 1
         self._deliver(frame, self._hearers.get(node, ()))
 
@@ -200,11 +191,11 @@ class FieldSegment:
             Frequency=frequency or 0,
             On=int(frequency is not None),
         )
-        self.bus.send(_message(frame))
+        self.bus.send(to_message(frame))
 
     def _on_range(self, message: can.Message) -> None:
         try:
-            decoded = self.codec.decode(_frame(message))
+            decoded = self.codec.decode(to_frame(message))
         except ValueError:
             self.counters["bad_simulation_frame"] += 1
             return
@@ -240,7 +231,7 @@ class UgvRadio:
         new = frozenset(nodes)
         for node in sorted(new ^ self.in_range):
             frame = self.codec.encode("SIM_RANGE", SIM_SENDER, Node=node, InRange=int(node in new))
-            self.network.send(_message(frame))
+            self.network.send(to_message(frame))
             self.counters["range_updates"] += 1
         self.in_range = new
 
@@ -265,7 +256,7 @@ class UgvRadio:
             self.counters["not_a_data_frame"] += 1
         elif can_id & TYPE_MASK == SIM_ACTUATOR_ID:
             try:
-                signals = self.codec.decode(_frame(message)).signals
+                signals = self.codec.decode(to_frame(message)).signals
             except ValueError:
                 self.counters["bad_simulation_frame"] += 1
                 return

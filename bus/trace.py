@@ -28,6 +28,7 @@ from typing import TextIO
 
 import can
 
+from wsan_nav.bus.frames import to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE, SIM_SENDER
 from wsan_nav.dbc import TYPE_MASK
@@ -186,7 +187,7 @@ class TraceRecorder:
 
 
 def _message(can_id: int, data: bytes) -> can.Message:
-    return can.Message(arbitration_id=can_id, is_extended_id=True, data=data, check=False)
+    return to_message(Frame(can_id, data))
 
 
 def _sync(path: Path) -> None:
