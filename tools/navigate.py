@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import time
 from collections import Counter
-from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -19,10 +18,11 @@ from wsan_nav.bus.trace import INTERNAL
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.tools.faults import NodeFault, attach
 from wsan_nav.tools.levels import LevelsResult, arm, assign_levels, levels_result
+from wsan_nav.tools.metrics import path_metrics, triplet_rows
 from wsan_nav.tools.network import Network, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, with_sinkholes
 from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check_magnitude
-from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, PhaseRecord, UgvController
+from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray, check_physics
 from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
@@ -337,10 +337,7 @@ def _result(
     deployment = network.deployment
     positions = deployment.positions
     path = plant.path
-    minima, violations = phase_minima(controller.phases, path, deployment)
-    waypoints = [start] + [(m["x"], m["y"]) for m in minima]
-    shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
-    distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
+    metrics = path_metrics(start, path, controller.phases, deployment)
     target = controller.final_b
     outcome = mission_outcome(controller, plant, network)
     if target is not None:
@@ -363,12 +360,12 @@ def _result(
         outcome=outcome,
         phases=len(controller.phases),
         steps=controller.steps,
-        distance=distance,
-        shortest=shortest,
-        R=distance / shortest if shortest > 0 else None,
+        distance=metrics.distance,
+        shortest=metrics.shortest,
+        R=metrics.R,
         straight=straight,
-        lemma1_violations=violations,
-        lemma1_checked=len(minima),
+        lemma1_violations=metrics.lemma1_violations,
+        lemma1_checked=len(metrics.minima),
         frames=sum(by_type.values()),
         deliveries=sum(h.frames_delivered for h in [*network.hals.values(), *network.extra_hals]),
         frames_by_type=dict(sorted(by_type.items())),
@@ -388,7 +385,7 @@ def _result(
         adc_frames=adc_frames,
         end_ms=network.runtime.clock(),
         path=path,
-        minima=minima,
+        minima=metrics.minima,
         triplets=triplets,
         params={
             "listeners": params.listeners,
@@ -432,51 +429,3 @@ def mission_outcome(controller: UgvController, plant: Plant, network: Network) -
         if not [node for node in plant.nodes_in_range() if node not in gone]:
             return NO_NODES
     return controller.outcome.value
-
-
-def phase_minima(
-    phases: Iterable[PhaseRecord], path: list[tuple[float, float]], deployment: Deployment
-) -> tuple[list[dict], int]:
-    """Every phase's local minimum with its distances to A, B and C (Lemma 1: all
-    within r_c), and how many minima break Lemma 1."""
-    positions, rc = deployment.positions, deployment.rc
-    minima, violations = [], 0
-    for record in phases:
-        if record.step_at_minimum is None:
-            continue
-        point = np.array(path[record.step_at_minimum])
-        distances = {
-            role: float(np.linalg.norm(positions[node] - point))
-            for role, node in (("A", record.a), ("B", record.b), ("C", record.c))
-            if node is not None
-        }
-        ok = all(d <= rc * (1 + 1e-9) for d in distances.values())
-        violations += not ok
-        minima.append(
-            {
-                "phase": record.phase,
-                "step": record.step_at_minimum,
-                "x": float(point[0]),
-                "y": float(point[1]),
-                "reason": record.end,
-                "distances": distances,
-                "lemma1": ok,
-            }
-        )
-    return minima, violations
-
-
-def triplet_rows(phases: Iterable[PhaseRecord]) -> list[dict]:
-    """The phases as the scenario file's ``triplets``."""
-    return [
-        {
-            "phase": r.phase,
-            "A": r.a,
-            "B": r.b,
-            "C": r.c,
-            "b_level": r.b_level,
-            "steps": r.steps,
-            "end": r.end,
-        }
-        for r in phases
-    ]

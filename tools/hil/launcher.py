@@ -31,7 +31,7 @@ from wsan_nav.dbc import UNASSIGNED_LEVEL
 from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.hil.mission import Mission, load_mission
 from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.navigate import phase_minima, triplet_rows
+from wsan_nav.tools.metrics import path_metrics, triplet_rows
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.ugv.controller.controller import PhaseRecord
 
@@ -395,25 +395,22 @@ def _merge(
     level_list = [None if levels[n] == UNASSIGNED_LEVEL else levels[n] for n in range(deployment.n)]
     phases = [PhaseRecord(**entry) for entry in reports["ugv"]["phases"]]
     path = [tuple(point) for point in reports["plant"]["path"]]
-    minima, violations = phase_minima(phases, path, deployment)
-    waypoints = [mission.start] + [(m["x"], m["y"]) for m in minima]
-    shortest = sum(math.dist(p, q) for p, q in zip(waypoints, waypoints[1:], strict=False))
-    distance = sum(math.dist(p, q) for p, q in zip(path, path[1:], strict=False))
+    metrics = path_metrics(mission.start, path, phases, deployment)
     return {
         "outcome": reports["ugv"]["outcome"],
         "reached": reports["ugv"]["outcome"] == "reached",
         "phases": len(phases),
         "steps": reports["ugv"]["steps"],
-        "distance": distance,
-        "shortest": shortest,
-        "R": distance / shortest if shortest > 0 else None,
+        "distance": metrics.distance,
+        "shortest": metrics.shortest,
+        "R": metrics.R,
         "target": reports["ugv"]["final_b"],
-        "lemma1_violations": violations,
+        "lemma1_violations": metrics.lemma1_violations,
         "levels_match_bfs": all(level_list[n] == reference.get(n) for n in range(deployment.n)),
         "node_programs": len(nodes),
         "levels": level_list,
         "triplets": triplet_rows(phases),
         "path": [list(point) for point in path],
-        "minima": minima,
+        "minima": metrics.minima,
         "reports": reports,
     }
