@@ -123,9 +123,13 @@ def test_every_readme_example_runs_as_shown(tmp_path):
             assert "Traceback" not in result.stderr, (command, result.stderr)
             ran.append(command)
     finally:
-        for process in background:
+        for process in background:  # a server: Ctrl-C, or (a loaded machine) SIGKILL
             os.killpg(process.pid, signal.SIGINT)
-            process.wait(timeout=30)
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(process.pid, signal.SIGKILL)
+                process.wait()
     assert len(ran) >= 25
     # what the text promises of some of them
     assert (tmp_path / "field.json").exists() and (tmp_path / "path.png").exists()
