@@ -51,6 +51,11 @@ def _claimed_neighbour(attack: Attack, network: Network) -> int:
     return heard[0] if heard else attack.victim
 
 
+def _of_victim(firmware: Callable[[int, Hal, Codec], object]):
+    """The maker of an attack whose firmware needs only its victim's id."""
+    return lambda attack, hal, codec, network: firmware(attack.victim, hal, codec)
+
+
 @dataclass(frozen=True)
 class AttackKind:
     """How an attack next to a victim is made: its firmware, what its radio hears (the
@@ -66,9 +71,7 @@ NEXT_TO_VICTIM: dict[str, AttackKind] = {
     "replay": AttackKind(
         lambda a, hal, codec, net: Replayer(hal, codec), "replays its levels later", True
     ),
-    "babble": AttackKind(
-        lambda a, hal, codec, net: Babbler(a.victim, hal, codec), "floods under its id"
-    ),
+    "babble": AttackKind(_of_victim(Babbler), "floods under its id"),
     "spoof": AttackKind(
         lambda a, hal, codec, net: Spoofer(hal, codec), "sends level 0 under its neighbours' ids"
     ),
@@ -77,19 +80,19 @@ NEXT_TO_VICTIM: dict[str, AttackKind] = {
         "switches its actuator on (NB_ACTUATE)",
     ),
     "forge-off": AttackKind(
-        lambda a, hal, codec, net: ForgeOff(a.victim, hal, codec),
+        _of_victim(ForgeOff),
         "ends the phases of the triplets it hears early (UGV_OFF)",
     ),
     "forge-nb-on": AttackKind(
-        lambda a, hal, codec, net: ForgeNbOn(a.victim, hal, codec),
+        _of_victim(ForgeNbOn),
         "makes it act as B (UGV_NB_ON)",
     ),
     "forge-ids": AttackKind(
-        lambda a, hal, codec, net: ForgeIds(a.victim, hal, codec),
+        _of_victim(ForgeIds),
         "reports the UGV an empty triplet for the B it hears (NB_IDS)",
     ),
     "forge-reflood": AttackKind(
-        lambda a, hal, codec, net: ForgeReflood(a.victim, hal, codec),
+        _of_victim(ForgeReflood),
         "asks the field to re-flood, again and again (REFLOOD)",
     ),
 }
