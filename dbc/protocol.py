@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cache, lru_cache
 
-from wsan_nav.dbc import MAX_NODE_ID, UGV_ID, load_database
+from wsan_nav.dbc import load_database
 
 FRESH, MAC = "Fresh", "Mac"  # the SecOC signals of a secured message
 
@@ -94,21 +94,9 @@ def plain_of() -> dict[str, str]:
 
 
 @cache
-def transmitters(name: str) -> frozenset[str]:
-    """The DBC nodes that may send message ``name`` (NODE, UGV, ADC, DRIVE)."""
-    return frozenset(load_database().get_message_by_name(name).senders)
-
-
-def sender_kind(sender: int) -> str | None:
-    """Which kind of device a network sender id belongs to (None: no device's id)."""
-    if sender == UGV_ID:
-        return "UGV"
-    return "NODE" if 0 <= sender <= MAX_NODE_ID else None
-
-
-def may_send(name: str, sender: int) -> bool:
-    """True if the DBC lets a device with id ``sender`` transmit ``name``."""
-    return sender_kind(sender) in transmitters(name)
+def sent_by(kind: str) -> frozenset[str]:
+    """The messages a device of ``kind`` (NODE, UGV, ...) may transmit."""
+    return frozenset(m.name for m in load_database().messages if kind in m.senders)
 
 
 @cache

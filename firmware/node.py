@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from wsan_nav.dbc.protocol import choices, may_send, secured_forms
+from wsan_nav.dbc import MAX_NODE_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import choices, secured_forms, sent_by
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.firmware.prng import JITTER, XorShift32, mix_seed
@@ -22,6 +22,7 @@ _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]  # of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL", secured_forms()["LEVEL"].name})  # as on the wire
 IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
+_FROM_UGV, _FROM_NODES = sent_by("UGV"), sent_by("NODE")  # the DBC's transmitters
 
 
 @dataclass(frozen=True)
@@ -138,7 +139,9 @@ class NodeFirmware:
             handler = self._handlers.get(name)
             if handler is None:
                 outcome = "not_for_nodes"
-            elif not may_send(name, sender):
+            elif name not in (
+                _FROM_UGV if sender == UGV_ID else _FROM_NODES if sender <= MAX_NODE_ID else ()
+            ):
                 outcome = "bad_sender"  # the DBC's transmitters: UGV frames from the UGV
             elif hardened and (outcome := self._screen(sender)):
                 pass
