@@ -1,4 +1,11 @@
-"""Two ways to run firmware images on python-can buses.
+"""Ways to run firmware images on python-can buses: the ``Runtime`` interface.
+
+A runtime owns the clock and drives each device's superloop: ``hal`` makes the HAL of
+a device's bus, ``add`` registers the device, ``run`` runs until a goal holds (or
+quiescence), ``power_off``/``power_on`` crash and restart a device, ``watch`` adds an
+observer that also has timed work (a fault injector). Features use these calls, never
+the runtime's type. The program-per-segment runtime of a rehearsal is
+``tools/hil/programs.py``'s superloop over ``bus/segment.py``.
 
 ``CooperativeScheduler``: one thread, an emulated millisecond clock, delivery delays
 and the order of the ready devices drawn from a seeded RNG, so the asynchrony of a
@@ -141,7 +148,7 @@ class ScheduledHal(BusHal):
             if link is None:
                 push(pending, (due, arrivals, frame))
             else:
-                for when in link.deliveries(due):
+                for when in link.deliveries(due, message.arbitration_id):
                     push(pending, (when, arrivals, frame))
         arrived = arrivals != self._arrivals
         self._arrivals = arrivals
@@ -197,6 +204,57 @@ class ThreadedHal(BusHal):
         """True when nothing is buffered for the firmware."""
         return not self._inbox
 
+    def discard(self) -> None:
+        """A device that is off: what reached its bus is lost."""
+        self._inbox.clear()
+        for _ in drain(self.bus):
+            pass
+
+
+class Runtime:
+    """The interface of every runtime (python-can's ``BusABC`` is the model: one
+    class per way of running, the same calls)."""
+
+    observers: list[Callable[[], None]]
+
+    def clock(self) -> int:
+        """The runtime's clock in ms (emulated or wall)."""
+        raise NotImplementedError
+
+    def hal(self, bus: can.BusABC, name: object, group: str = "network") -> BusHal:
+        """The HAL of a device on ``bus``; ``name`` identifies the receiver (seeds)."""
+        raise NotImplementedError
+
+    def add(self, device: Device, *hals: BusHal) -> int:
+        """Register a device and its HAL(s); its index."""
+        raise NotImplementedError
+
+    def replace(self, index: int, device: Device) -> None:
+        """Flash another firmware image into a registered device (before it starts)."""
+        raise NotImplementedError
+
+    def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
+        """Run until ``until()`` holds (None: until nothing is left to do)."""
+        raise NotImplementedError
+
+    def power_off(self, index: int) -> None:
+        """A device stops: no loop, no reception (a crash)."""
+        raise NotImplementedError
+
+    def power_on(self, index: int, device: Device | None = None) -> None:
+        """A device (re)starts, with a fresh firmware image if given (a reboot)."""
+        raise NotImplementedError
+
+    def watch(self, observer: Device) -> None:
+        """Call ``observer`` as the run goes on, and at its own ``wake_at`` times."""
+        raise NotImplementedError
+
+    def flush(self) -> None:
+        """Take every frame sent so far off the buses now (before range changes)."""
+
+    def stop(self) -> None:
+        """End the run's activity (threads); nothing to do for a cooperative runtime."""
+
 
 @dataclass
 class RunOutcome:
@@ -227,7 +285,7 @@ class _Entry:
         return min(times) if times else None
 
 
-class CooperativeScheduler:
+class CooperativeScheduler(Runtime):
     """Single-threaded, seeded, discrete-event runtime on an emulated ms clock.
 
     Devices sleep until their next frame is due or their next timer fires. A bus is
@@ -263,7 +321,7 @@ class CooperativeScheduler:
         rng = random.Random(f"{self.seed}:delay:{name}")
         link = None
         if self.faults is not None and group == "network":
-            link = LinkFaults(self.faults, random.Random(f"{self.seed}:faults:{name}"))
+            link = LinkFaults(self.faults, self.seed, name)
         return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link)
 
     def add(self, device: Device, *hals: ScheduledHal) -> int:
@@ -356,8 +414,10 @@ class CooperativeScheduler:
         interface."""
         self._collect()
 
-    def stop(self) -> None:
-        """Nothing runs between calls to ``run``: nothing to stop."""
+    def watch(self, observer: Device) -> None:
+        """A device (so that its timers move the clock) and an observer of every step."""
+        self.add(observer)
+        self.observers.append(observer)
 
     def _plan(self, index: int) -> None:
         entry = self._entries[index]
@@ -434,13 +494,26 @@ class CooperativeScheduler:
             self._plan(index)
 
 
-class ThreadedRuntime:
+class _Thread:
+    """A device of the threaded runtime: its image, HALs and power, under one lock."""
+
+    def __init__(self, device: Device, hals: tuple[ThreadedHal, ...]) -> None:
+        self.device, self.hals = device, hals
+        self.lock = threading.Lock()
+        self.alive = True
+        self.restart = False  # set up the (new) image before its next loop
+
+    def idle(self) -> bool:
+        return all(hal.idle() for hal in self.hals)
+
+
+class ThreadedRuntime(Runtime):
     """One thread per device on the wall clock."""
 
     def __init__(self, poll_s: float = 0.02) -> None:
         self._start = time.monotonic()
         self._poll_s = poll_s
-        self._entries: list[tuple[Device, tuple[ThreadedHal, ...]]] = []
+        self._entries: list[_Thread] = []
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._errors: list[BaseException] = []
@@ -456,8 +529,30 @@ class ThreadedRuntime:
 
     def add(self, device: Device, *hals: ThreadedHal) -> int:
         """Register a device and its HAL(s); its thread starts with the next ``run``."""
-        self._entries.append((device, hals))
+        self._entries.append(_Thread(device, hals))
         return len(self._entries) - 1
+
+    def replace(self, index: int, device: Device) -> None:
+        """Flash another firmware image into a registered device (before it starts)."""
+        self._entries[index].device = device
+
+    def power_off(self, index: int) -> None:
+        """The device's thread stops looping and its bus is drained unread."""
+        entry = self._entries[index]
+        with entry.lock:
+            entry.alive = False
+
+    def power_on(self, index: int, device: Device | None = None) -> None:
+        """The device loops again (a fresh image if given, set up in its own thread)."""
+        entry = self._entries[index]
+        with entry.lock:
+            if device is not None:
+                entry.device = device
+            entry.alive = entry.restart = True
+
+    def watch(self, observer: Device) -> None:
+        """Observers are called every 10 ms of the run: often enough for timed work."""
+        self.observers.append(observer)
 
     def run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         """Start threads for new devices; return when ``until()`` holds or at the limit.
@@ -466,9 +561,11 @@ class ThreadedRuntime:
         network); ``stop()`` ends them all.
         """
         for index in range(len(self._threads), len(self._entries)):
-            device, hals = self._entries[index]
             thread = threading.Thread(
-                target=self._superloop, args=(device, hals), daemon=True, name=f"device-{index}"
+                target=self._superloop,
+                args=(self._entries[index],),
+                daemon=True,
+                name=f"device-{index}",
             )
             self._threads.append(thread)
             thread.start()
@@ -484,17 +581,13 @@ class ThreadedRuntime:
                 return RunOutcome(True, self.clock(), "done")
             if until is None:
                 quiet = all(
-                    device.wake_at() is None and all(hal.idle() for hal in hals)
-                    for device, hals in self._entries
+                    entry.device.wake_at() is None and entry.idle() for entry in self._entries
                 )
                 quiet_since = (quiet_since or self.clock()) if quiet else None
                 if quiet_since is not None and self.clock() - quiet_since >= 100:
                     return RunOutcome(True, self.clock(), "quiescent")
             time.sleep(0.01)
         return RunOutcome(False, self.clock(), f"time limit of {time_limit_ms} ms reached")
-
-    def flush(self) -> None:
-        """Frames are taken off the buses by the device threads themselves."""
 
     def stop(self) -> None:
         """Stop and join every device thread."""
@@ -504,18 +597,26 @@ class ThreadedRuntime:
         for observer in self.observers:
             observer()
 
-    def _superloop(self, device: Device, hals: tuple[ThreadedHal, ...]) -> None:
+    def _superloop(self, entry: _Thread) -> None:
         # a device on several buses sleeps on the first and polls the others
-        poll_s = self._poll_s if len(hals) == 1 else min(self._poll_s, 0.002)
+        poll_s = self._poll_s if len(entry.hals) == 1 else min(self._poll_s, 0.002)
         try:
-            device.setup()
+            entry.device.setup()
             while not self._stop.is_set():
-                device.loop()
-                if all(hal.idle() for hal in hals):
-                    wake = device.wake_at()
+                with entry.lock:
+                    if entry.restart:
+                        entry.restart = False
+                        entry.device.setup()
+                    if entry.alive:
+                        entry.device.loop()
+                    else:
+                        for hal in entry.hals:
+                            hal.discard()
+                    wake = entry.device.wake_at() if entry.alive else None
+                if entry.idle():
                     timeout = poll_s
                     if wake is not None:
                         timeout = min(timeout, max(0.0, (wake - self.clock()) / 1000.0))
-                    hals[0].wait(timeout)
+                    entry.hals[0].wait(timeout)
         except BaseException as error:  # reported by run()
             self._errors.append(error)

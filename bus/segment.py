@@ -20,14 +20,17 @@ Firmware never sees a ``SIM_*`` frame: medium layers and the plant consume them.
 
 from __future__ import annotations
 
+import heapq
 from collections import Counter, deque
 from collections.abc import Callable, Collection, Iterable, Mapping
 
 import can
 
 from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
+from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeSlave
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
@@ -37,6 +40,7 @@ KERNEL_FILTER_LIMIT = 512
 _DB = load_database()
 SIM_RANGE_ID = _DB.get_message_by_name("SIM_RANGE").frame_id
 SIM_ACTUATOR_ID = _DB.get_message_by_name("SIM_ACTUATOR").frame_id
+SIM_EVENT_ID = _DB.get_message_by_name("SIM_EVENT").frame_id
 FIRST_SIMULATION_TYPE = _DB.get_message_by_name("SIM_EVENT").frame_id
 SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node filter ever passes it
 
@@ -65,22 +69,73 @@ def type_filter(frame_id: int) -> dict:
 
 
 class SegmentHal:
-    """The firmware HAL of one node of a ``FieldSegment``."""
+    """The firmware HAL of one node of a ``FieldSegment``.
 
-    def __init__(self, segment: FieldSegment, node: int, clock: Callable[[], int]) -> None:
-        self.segment, self.node, self._clock = segment, node, clock
+    With channel faults (``link``), what reaches the node waits in a delay line for
+    the time the faults give it (or never arrives); a node switched off (``power``)
+    hears nothing, and what was on its way is lost.
+    """
+
+    def __init__(
+        self,
+        segment: FieldSegment,
+        node: int,
+        clock: Callable[[], int],
+        link: LinkFaults | None = None,
+    ) -> None:
+        self.segment, self.node, self._clock, self.link = segment, node, clock, link
         self.inbox: deque[Frame] = deque()
         self.actuator: int | None = None
+        self.powered = True
         self.frames_delivered = 0
+        self.frames_missed = 0
+        self._pending: list[tuple[int, int, Frame]] = []
+        self._arrivals = 0
 
     def millis(self) -> int:
         return self._clock()
 
+    def arrive(self, frame: Frame) -> None:
+        """A frame reaches the node's radio."""
+        if not self.powered:
+            self.frames_missed += 1
+        elif self.link is None:
+            self.inbox.append(frame)
+        else:
+            for due in self.link.deliveries(self._clock(), frame.can_id):
+                self._arrivals += 1
+                heapq.heappush(self._pending, (due, self._arrivals, frame))
+
+    def next_due(self) -> int | None:
+        """When the next frame of the delay line is due, if any."""
+        return self._pending[0][0] if self._pending else None
+
+    def has_frames(self) -> bool:
+        """True if a frame can be read now."""
+        self._release()
+        return bool(self.inbox)
+
     def recv(self) -> Frame | None:
+        self._release()
         if self.inbox:
             self.frames_delivered += 1
             return self.inbox.popleft()
         return None
+
+    def _release(self) -> None:
+        pending, now = self._pending, self._clock()
+        while pending and pending[0][0] <= now:
+            self.inbox.append(heapq.heappop(pending)[2])
+
+    def power(self, on: bool) -> None:
+        """Switch the node's radio on or off; switching off loses what was on its way
+        and switches the actuator off (a crash)."""
+        self.powered = on
+        if not on:
+            self.frames_missed += len(self.inbox) + len(self._pending)
+            self.inbox.clear()
+            self._pending.clear()
+            self.actuator_off()
 
     def send(self, frame: Frame) -> None:
         self.segment.transmit(self.node, frame)
@@ -98,15 +153,24 @@ class SegmentHal:
 
 
 class FieldSegment:
-    """The medium layer of a program that runs the nodes ``local`` of a field."""
+    """The medium layer of a program that runs the nodes ``local`` of a field.
+
+    Its clock is the rehearsal's time base (``time``: a slave of the SYNC/FUP pairs on
+    the channel) unless ``clock`` is given; ``faults`` (seeded by ``seed``) are applied
+    per receiver, as the in-process medium applies them; ``on_event`` gets the
+    ``SIM_EVENT`` node faults the rehearsal's master sends (kind code, node, step).
+    """
 
     def __init__(
         self,
         config: BusConfig,
         neighbours: Mapping[int, Collection[int]],
         local: Iterable[int],
-        clock: Callable[[], int],
+        clock: Callable[[], int] | None = None,
         filter_limit: int = KERNEL_FILTER_LIMIT,
+        faults: ChannelFaults | None = None,
+        seed: int = 0,
+        on_event: Callable[[dict[str, int]], None] | None = None,
     ) -> None:
         self.local = sorted(set(local))
         if not self.local:
@@ -120,12 +184,20 @@ class FieldSegment:
             for sender in neighbours[node]:
                 self._hearers[sender] = (*self._hearers.get(sender, ()), node)
         external = {sender for sender in self._hearers if sender not in local_set}
+        medium_types = (SIM_RANGE_ID, SIM_EVENT_ID, SYNC_ID, FUP_ID)
         self.filters = [
-            *cover_filters(external | {UGV_ID}, filter_limit - 1),
-            type_filter(SIM_RANGE_ID),
+            *cover_filters(external | {UGV_ID}, filter_limit - len(medium_types)),
+            *(type_filter(frame_id) for frame_id in medium_types),
         ]
         self.codec = Codec()
-        self.hals = {node: SegmentHal(self, node, clock) for node in self.local}
+        self.time = TimeSlave()
+        self.on_event = on_event
+        clock = clock or self.time.millis
+        faulty = faults is not None and faults.active
+        self.hals = {
+            node: SegmentHal(self, node, clock, LinkFaults(faults, seed, node) if faulty else None)
+            for node in self.local
+        }
         self.in_range: set[int] = set()  # local nodes within the UGV's range
         self.ready: set[int] = set()  # local nodes frames reached since ``take_ready``
         self.counters: Counter[str] = Counter()
@@ -152,8 +224,14 @@ class FieldSegment:
             self.counters["not_a_data_frame"] += 1
             return
         can_id = message.arbitration_id
+        if self.time.consume(message):
+            self.counters["time_sync"] += 1
+            return
         if can_id & TYPE_MASK == SIM_RANGE_ID:
             self._on_range(message)
+            return
+        if can_id & TYPE_MASK == SIM_EVENT_ID:
+            self._on_event(message)
             return
         if can_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
             self.counters["simulation"] += 1
@@ -178,7 +256,7 @@ class FieldSegment:
 
     def _deliver(self, frame: Frame, hearers: Collection[int]) -> None:
         for node in hearers:
-            self.hals[node].inbox.append(frame)
+            self.hals[node].arrive(frame)
         self.ready.update(hearers)
         self.counters["delivered"] += len(hearers)
 
@@ -192,6 +270,16 @@ class FieldSegment:
             On=int(frequency is not None),
         )
         self.bus.send(to_message(frame))
+
+    def _on_event(self, message: can.Message) -> None:
+        try:
+            signals = self.codec.decode(to_frame(message)).signals
+        except ValueError:
+            self.counters["bad_simulation_frame"] += 1
+            return
+        self.counters["node_faults"] += 1
+        if self.on_event is not None and signals["Node"] in self.hals:
+            self.on_event(signals)
 
     def _on_range(self, message: can.Message) -> None:
         try:

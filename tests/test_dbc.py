@@ -30,7 +30,14 @@ NETWORK = {
 }
 INTERNAL = {"MOVE_CMD", "ADC_SAMPLE"}
 AUTH = {f"{name}_AUTH" for name in NETWORK}  # every radio frame has a secured form
-SIMULATION = {"SIM_EVENT", "SIM_RANGE", "SIM_ACTUATOR", "SIM_TRACE_END"}
+SIMULATION = {
+    "SIM_EVENT",
+    "SIM_RANGE",
+    "SIM_ACTUATOR",
+    "SIM_TRACE_END",
+    "SIM_TIME_SYNC",
+    "SIM_TIME_FUP",
+}
 
 
 def test_every_frame_of_the_system_is_defined():

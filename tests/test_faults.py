@@ -38,20 +38,38 @@ def _surviving_reference(deployment, down):
 
 
 def test_link_fault_statistics():
-    rng = random.Random(1)
-    link = LinkFaults(ChannelFaults(loss=0.2), rng)
-    delivered = sum(len(link.deliveries(10)) for _ in range(20_000))
+    link = LinkFaults(ChannelFaults(loss=0.2), 1, "n1")
+    delivered = sum(len(link.deliveries(10, 0x123)) for _ in range(20_000))
     assert 0.78 < delivered / 20_000 < 0.82 and link.lost == 20_000 - delivered
-    bursty = LinkFaults(ChannelFaults(burst_enter=0.02, burst_exit=0.2), random.Random(2))
-    outcomes = [bool(bursty.deliveries(10)) for _ in range(20_000)]
+    bursty = LinkFaults(ChannelFaults(burst_enter=0.02, burst_exit=0.2), 2, "n2")
+    outcomes = [bool(bursty.deliveries(10, 0x123)) for _ in range(20_000)]
     runs = [
         len(run) for run in "".join("x" if not ok else "." for ok in outcomes).split(".") if run
     ]
     assert max(runs) >= 15, "bad states lose frames in bursts"
-    odd = LinkFaults(ChannelFaults(duplicate=0.5, reorder=0.5, jitter_ms=5), random.Random(3))
-    times = [odd.deliveries(10) for _ in range(1000)]
+    odd = LinkFaults(ChannelFaults(duplicate=0.5, reorder=0.5, jitter_ms=5), 3, "n3")
+    times = [odd.deliveries(10, 0x123) for _ in range(1000)]
     assert odd.duplicated > 400 and odd.reordered > 400
     assert all(all(10 <= t <= 10 + 5 + 25 + 6 for t in ts) for ts in times)
+
+
+def test_the_same_frames_are_lost_however_senders_interleave():
+    """A rehearsal's receiver is offered the frames of its senders in another order
+    than the in-process run's: the k-th frame of each id must meet the same fate."""
+    ids = [0x100 + sender for sender in range(8)] * 50
+    one, other = (LinkFaults(ChannelFaults(loss=0.3), 7, 42) for _ in range(2))
+    fate_one = {}
+    for k, can_id in enumerate(ids):
+        fate_one.setdefault(can_id, []).append(bool(one.deliveries(k, can_id)))
+    fate_other = {}
+    for k, can_id in enumerate(sorted(ids)):
+        fate_other.setdefault(can_id, []).append(bool(other.deliveries(k, can_id)))
+    assert fate_one == fate_other and one.lost == other.lost > 0
+    elsewhere = LinkFaults(ChannelFaults(loss=0.3), 7, 43)
+    assert [bool(elsewhere.deliveries(0, 0x100)) for _ in range(50)] != fate_one[0x100]
+
+
+def test_a_loss_probability_above_one_is_refused():
     with pytest.raises(ValueError):
         ChannelFaults(loss=1.5)
 

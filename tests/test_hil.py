@@ -22,13 +22,8 @@ from wsan_nav.firmware.hal import Frame
 from wsan_nav.tools.cli import hil as hil_cli
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.hil.launcher import node_ranges, run_hil
-from wsan_nav.tools.hil.mission import (
-    compare_in_process,
-    load_mission,
-    make_mission,
-    rehearsal_scenario,
-    write_mission,
-)
+from wsan_nav.tools.hil.mission import compare_in_process, rehearsal_scenario
+from wsan_nav.tools.mission import load_mission, make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
 from wsan_nav.ugv.plant.deployment import random_deployment
 

@@ -17,7 +17,7 @@ import pytest
 
 from tests.conftest import run_main, wsan
 from wsan_nav.tools.cli import main
-from wsan_nav.tools.hil.mission import make_mission, write_mission
+from wsan_nav.tools.mission import make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
 

@@ -87,12 +87,8 @@ def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_th
 
 def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
     from wsan_nav.tools.hil.launcher import run_hil
-    from wsan_nav.tools.hil.mission import (
-        compare_in_process,
-        load_mission,
-        make_mission,
-        write_mission,
-    )
+    from wsan_nav.tools.hil.mission import compare_in_process
+    from wsan_nav.tools.mission import load_mission, make_mission, write_mission
     from wsan_nav.tools.navigate import NavigationParams
     from wsan_nav.ugv.plant.deployment import random_deployment
 

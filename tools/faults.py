@@ -1,31 +1,55 @@
 """Node faults of a mission: crash, reboot, removal, at a time or at a UGV step.
 
 A fault names a node id, a role of the current triplet (``A``, ``B``, ``C``), or a
-seeded random share of the running nodes. The injector runs as an observer of the
-cooperative scheduler; every fault it applies is recorded (scenario and trace). A new
-kind of fault is one function and one entry of ``FAULT_KINDS`` (and its code in the
-DBC's ``SimEvent`` table).
+seeded random share of the running nodes. The injector decides when a fault is due and
+which nodes it hits; the field it acts on applies it: in one process the ``Network``
+itself (the injector runs as a device and an observer of the runtime), in a rehearsal
+the master's view of the field, which publishes each fault as a ``SIM_EVENT`` frame
+that the node programs obey. Every fault applied is recorded (scenario and trace). A
+new kind of fault is one function and one entry of ``FAULT_KINDS`` (and its code in
+the DBC's ``SimEvent`` table).
 """
 
 from __future__ import annotations
 
 import random
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass
+from typing import Protocol
 
-from wsan_nav.bus.trace import TraceRecorder
 from wsan_nav.dbc.protocol import choices
+from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.network import Network
+from wsan_nav.ugv.plant.deployment import Deployment
 
 
-def _crash(network: Network, node: int) -> bool:
+class Field(Protocol):
+    """What faults act on: the nodes, which are down or removed, crash and reboot."""
+
+    deployment: Deployment
+    down: set[int]
+    removed: set[int]
+
+    @property
+    def nodes(self) -> Collection[int]: ...
+
+    def crash(self, node: int) -> None: ...
+
+    def reboot(self, node: int) -> None: ...
+
+
+#: (kind, node, ms, step) -> the fault made known: a SIM_EVENT in the trace or on the bus
+Publish = Callable[[str, int, int, int], None]
+
+
+def _crash(network: Field, node: int) -> bool:
     """Power lost: the node stops, and may be rebooted later."""
     network.crash(node)
     return True
 
 
-def _reboot(network: Network, node: int) -> bool:
+def _reboot(network: Field, node: int) -> bool:
     """Power back with empty RAM (a running node is power-cycled); a removed node is
     gone for good: nothing to reboot (the fault is reported as never applied)."""
     if node in network.removed:
@@ -36,7 +60,7 @@ def _reboot(network: Network, node: int) -> bool:
     return True
 
 
-def _remove(network: Network, node: int) -> bool:
+def _remove(network: Field, node: int) -> bool:
     """Taken out of the field: it stops like a crash, and never comes back."""
     network.crash(node)
     network.removed.add(node)
@@ -44,12 +68,13 @@ def _remove(network: Network, node: int) -> bool:
 
 
 #: fault kind -> how it is applied to a node (False: it cannot be, now or ever)
-FAULT_KINDS: dict[str, Callable[[Network, int], bool]] = {
+FAULT_KINDS: dict[str, Callable[[Field, int], bool]] = {
     "crash": _crash,
     "reboot": _reboot,
     "remove": _remove,
 }
-_EVENT_CODES = {name.lower(): code for name, code in choices("SIM_EVENT", "Event").items()}
+EVENT_CODES = {name.lower(): code for name, code in choices("SIM_EVENT", "Event").items()}
+EVENT_KINDS = {code: kind for kind, code in EVENT_CODES.items()}
 _SPEC = re.compile(
     rf"^(?P<kind>{'|'.join(FAULT_KINDS)}):(?P<target>\d+|[ABC]|random(?P<share>\d+(\.\d+)?)%)"
     r"@(?:(?P<ms>\d+)ms|step(?P<step>\d+))$"
@@ -103,23 +128,25 @@ def check_faults(faults: list[NodeFault], nodes: int, navigation: bool) -> None:
 
 
 class FaultInjector:
-    """Applies planned faults when their time or step comes."""
+    """Applies planned faults to ``field`` when their time (``clock``) or step comes."""
 
     def __init__(
         self,
-        network: Network,
+        field: Field,
         faults: list[NodeFault],
         seed: int,
-        trace: TraceRecorder | None = None,
+        clock: Callable[[], int],
+        publish: Publish | None = None,
     ) -> None:
-        self.network = network
+        self.field = field
         self.pending = list(faults)
         self.refused: list[NodeFault] = []  # came due, but could not apply (a removed node)
         self.applied: list[dict] = []
         self.steps: Callable[[], int] = lambda: 0
         self.triplet: Callable[[], dict[str, int | None]] = dict
+        self._clock = clock
         self._rng = random.Random(f"{seed}:node-faults")
-        self._trace = trace
+        self._publish = publish
 
     # a device of the scheduler (for faults at a time) and an observer (at a step)
     def setup(self) -> None:
@@ -135,7 +162,7 @@ class FaultInjector:
     def __call__(self) -> None:
         if not self.pending:
             return
-        now, step = self.network.runtime.clock(), self.steps()
+        now, step = self._clock(), self.steps()
         due = [
             f
             for f in self.pending
@@ -145,7 +172,7 @@ class FaultInjector:
         for fault in due:
             refused = False
             for node in self._resolve(fault):
-                if FAULT_KINDS[fault.kind](self.network, node):
+                if FAULT_KINDS[fault.kind](self.field, node):
                     self._record(fault.kind, node, now, step)
                 else:
                     refused = True
@@ -154,31 +181,25 @@ class FaultInjector:
                 self.refused.append(fault)
 
     def _resolve(self, fault: NodeFault) -> list[int]:
-        network = self.network
+        field = self.field
         if fault.target in ("A", "B", "C"):
             node = self.triplet().get(fault.target)
             return [] if node is None else [node]
         if fault.target == "random":
             running = sorted(
-                n
-                for n in network.nodes
-                if n not in network.down and n not in network.deployment.targets
+                n for n in field.nodes if n not in field.down and n not in field.deployment.targets
             )
-            count = max(1, round(fault.share * network.deployment.n))
+            count = max(1, round(fault.share * field.deployment.n))
             return self._rng.sample(running, min(count, len(running)))
         node = int(fault.target)
-        if node not in network.nodes:
+        if node not in field.nodes:
             raise ValueError(f"fault on node {node}: no such node")
         return [node]
 
     def _record(self, kind: str, node: int, now: int, step: int) -> None:
-        network = self.network
         self.applied.append({"kind": kind, "node": node, "at_ms": now, "at_step": step})
-        if self._trace is not None:
-            frame = network.codec.encode(
-                "SIM_EVENT", 0, Event=_EVENT_CODES[kind], Node=node, Step=min(step, 65535)
-            )
-            self._trace.event(frame.can_id, frame.data, now / 1000.0)
+        if self._publish is not None:
+            self._publish(kind, node, now, step)
 
     def never_applied(self) -> list[NodeFault]:
         """Planned faults that did not happen: not yet due, or refused when due."""
@@ -186,24 +207,37 @@ class FaultInjector:
 
     def to_json(self) -> dict:
         """What was planned and what happened, for the scenario file."""
-        hals = self.network.hals.values()
-        links = [hal.link for hal in hals if getattr(hal, "link", None) is not None]
-        return {
-            "pending": [asdict(f) for f in self.never_applied()],
-            "applied": self.applied,
-            "deliveries_lost": sum(link.lost for link in links),
-            "deliveries_duplicated": sum(link.duplicated for link in links),
-            "deliveries_reordered": sum(link.reordered for link in links),
-            "frames_missed_while_down": sum(getattr(hal, "frames_missed", 0) for hal in hals),
-        }
+        return {"pending": [asdict(f) for f in self.never_applied()], "applied": self.applied}
+
+
+def sim_event(codec: Codec, kind: str, node: int, step: int):
+    """The ``SIM_EVENT`` frame of a fault (its step saturates at the signal's 16 bits)."""
+    return codec.encode("SIM_EVENT", 0, Event=EVENT_CODES[kind], Node=node, Step=min(step, 65535))
+
+
+def delivery_counters(network: Network) -> dict:
+    """What the channel faults did to the deliveries of an in-process run."""
+    hals = network.hals.values()
+    links = [hal.link for hal in hals if getattr(hal, "link", None) is not None]
+    return {
+        "deliveries_lost": sum(link.lost for link in links),
+        "deliveries_duplicated": sum(link.duplicated for link in links),
+        "deliveries_reordered": sum(link.reordered for link in links),
+        "frames_missed_while_down": sum(getattr(hal, "frames_missed", 0) for hal in hals),
+    }
 
 
 def attach(network: Network, faults: list[NodeFault], seed: int) -> FaultInjector:
-    """Register an injector with the network's scheduler (time and step faults)."""
-    injector = FaultInjector(network, faults, seed, network.trace)
+    """Register an injector with the network's runtime (time and step faults)."""
+    trace = network.trace
+
+    def publish(kind: str, node: int, now: int, step: int) -> None:
+        frame = sim_event(network.codec, kind, node, step)
+        trace.event(frame.can_id, frame.data, now / 1000.0)
+
+    clock = network.runtime.clock
+    injector = FaultInjector(network, faults, seed, clock, publish if trace else None)
     network.last_fault_ms = max((f.at_ms for f in faults if f.at_ms is not None), default=0)
     if faults:
-        scheduler = network._scheduler()
-        scheduler.add(injector)
-        scheduler.observers.append(injector)
+        network.runtime.watch(injector)
     return injector

@@ -12,7 +12,7 @@ import networkx as nx
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
-from wsan_nav.tools.faults import NodeFault, attach
+from wsan_nav.tools.faults import NodeFault, attach, delivery_counters
 from wsan_nav.tools.network import Network, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
@@ -145,7 +145,11 @@ def run_levels(
             more = assign_levels(network)
             finished, reason, wall_s = more[0], more[1], wall_s + more[2]
         result = levels_result(network, finished, reason, wall_s, runtime, seed)
-        result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
+        result.faults = {
+            "channel": (faults or ChannelFaults()).to_json(),
+            **injector.to_json(),
+            **delivery_counters(network),
+        }
         network.finish()
         return result
     finally:

@@ -16,11 +16,12 @@ from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.trace import INTERNAL
 from wsan_nav.dbc import UGV_ID
-from wsan_nav.tools.faults import NodeFault, attach
+from wsan_nav.tools.faults import NodeFault, attach, delivery_counters
 from wsan_nav.tools.levels import LevelsResult, arm, assign_levels, levels_result
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
 from wsan_nav.tools.network import Network, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, with_sinkholes
+from wsan_nav.tools.timing import TIMING
 from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check_magnitude
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
@@ -174,19 +175,19 @@ def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[flo
 def controller_config(
     params: NavigationParams, runtime: str, seed: int, hardened: bool = False, late_ms: int = 0
 ) -> ControllerConfig:
-    """Controller timing for a runtime (on the wall clock every window is wider);
+    """Controller timing for a runtime (its ``TIMING``);
     ``late_ms``: how late the channel may deliver beyond that, which every wait for an
     answer allows for (a request and its reply: twice; B's query on top: three times)."""
-    reply, ids, settle = (30, 80, 25) if runtime == "sched" else (250, 1000, 150)
+    timing = TIMING[runtime]
     return ControllerConfig(
         listeners=params.listeners,
         adc=params.adc,
         single_beacon=params.single_beacon,
         seed=seed,
         hardened=hardened,
-        reply_window_ms=reply + 2 * late_ms,
-        ids_timeout_ms=ids + 3 * late_ms,
-        actuation_settle_ms=settle + late_ms,
+        reply_window_ms=timing.reply_window_ms + 2 * late_ms,
+        ids_timeout_ms=timing.ids_timeout_ms + 3 * late_ms,
+        actuation_settle_ms=timing.actuation_settle_ms + late_ms,
     )
 
 
@@ -256,7 +257,11 @@ def run_navigation(
         mission_ms = network.runtime.clock() - mission_start
         result = _result(network, levels, plant, controller, adc, params, start, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
-        result.faults = {"channel": (faults or ChannelFaults()).to_json(), **injector.to_json()}
+        result.faults = {
+            "channel": (faults or ChannelFaults()).to_json(),
+            **injector.to_json(),
+            **delivery_counters(network),
+        }
         result.levels.faults = result.faults
         result.never_applied = [str(fault) for fault in injector.never_applied()]
         network.finish()
@@ -312,7 +317,7 @@ def _attach_ugv(
     controller = UgvController(net_hal, controller_hal, codec, config)
     rng = np.random.default_rng([seed, 0xADC])
     adc_hal = rt.hal(adc_bus, "adc", "internal")
-    period = params.adc_period_ms if runtime == "sched" else max(params.adc_period_ms, 20)
+    period = max(params.adc_period_ms, TIMING[runtime].adc_period_floor_ms)
     adc = AdcFrontEnd(adc_hal, codec, plant, params.adc, period, rng)
     drive_hal = rt.hal(drive_bus, "drive", "internal")
     drive = Drive(drive_hal, codec, plant)

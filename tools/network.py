@@ -9,10 +9,11 @@ from pathlib import Path
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import RadioMedium
-from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, ThreadedRuntime
+from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, Runtime, ThreadedRuntime
 from wsan_nav.bus.trace import NETWORK, TraceRecorder
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
+from wsan_nav.tools.timing import TIMING
 from wsan_nav.ugv.plant.deployment import Deployment
 
 RUNTIMES = ("sched", "threads")
@@ -24,7 +25,7 @@ class Network:
 
     deployment: Deployment
     medium: RadioMedium
-    runtime: CooperativeScheduler | ThreadedRuntime
+    runtime: Runtime
     nodes: dict[int, NodeFirmware]
     hals: dict[int, BusHal]
     codec: Codec
@@ -64,7 +65,7 @@ class Network:
             return
         self.down.add(node)
         self.hals[node].actuator_off()
-        self._scheduler().power_off(self.entries[node])
+        self.runtime.power_off(self.entries[node])
 
     def reboot(self, node: int) -> None:
         """The node comes back with empty RAM: a fresh firmware image, set up again."""
@@ -73,18 +74,13 @@ class Network:
         fresh = NodeFirmware(node, old.is_target, self.hals[node], self.codec, old.config)
         self.nodes[node] = fresh
         self.down.discard(node)
-        self._scheduler().power_on(self.entries[node], fresh)
+        self.runtime.power_on(self.entries[node], fresh)
 
     def surviving_graph(self):
         """The unit-disk graph without the nodes that are down."""
         graph = self.deployment.graph.copy()
         graph.remove_nodes_from(self.down | self.hostile)
         return graph
-
-    def _scheduler(self) -> CooperativeScheduler:
-        if not isinstance(self.runtime, CooperativeScheduler):
-            raise ValueError("node faults need the cooperative scheduler (--runtime sched)")
-        return self.runtime
 
     def finish(self) -> None:
         """The run completed: complete its trace (end record, then into place)."""
@@ -108,7 +104,7 @@ class Network:
 
 def make_runtime(
     kind: str, seed: int, delay_ms: tuple[int, int] = (1, 10), faults: ChannelFaults | None = None
-):
+) -> Runtime:
     """The runtime named ``kind`` ("sched" or "threads")."""
     if kind == "sched":
         return CooperativeScheduler(seed, delay_ms, faults)
@@ -127,14 +123,14 @@ def default_node_config(
     auth_key: bytes | None = None,
     late_ms: int = 0,
 ) -> NodeConfig:
-    """Node tunables for a runtime (on the wall clock a hop takes longer) and mode;
+    """Node tunables for a runtime (its ``TIMING``) and mode;
     ``late_ms``: how late the channel may deliver beyond that (jitter, reordering), so
     that a hop and B's query (a frame there, its answer back) wait for it."""
-    hop_ms, query_window_ms = (10, 30) if runtime == "sched" else (40, 250)
+    timing = TIMING[runtime]
     return NodeConfig(
         d_estimate=deployment.d_estimate(),
-        hop_ms=hop_ms + late_ms,
-        query_window_ms=query_window_ms + 2 * late_ms,
+        hop_ms=timing.hop_ms + late_ms,
+        query_window_ms=timing.query_window_ms + 2 * late_ms,
         seed=seed,
         hardened=hardened,
         auth_key=auth_key,

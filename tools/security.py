@@ -44,6 +44,12 @@ class Attack:
     y: float = 0.0
     victim: int = -1
 
+    def __str__(self) -> str:
+        """The attack as ``parse_attack`` reads it (exactly: floats by ``repr``)."""
+        if self.kind == "sinkhole":
+            return f"sinkhole@{self.x!r},{self.y!r}"
+        return f"{self.kind}:{self.victim}"
+
 
 def _claimed_neighbour(attack: Attack, network: Network) -> int:
     """The id a forger claims to reach the victim: one of its neighbours'."""
@@ -160,7 +166,7 @@ def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> li
     devices: list = []
     if not attacks:
         return devices
-    runtime = network._scheduler()
+    runtime = network.runtime
     for node in sinkholes:
         attacker = Sinkhole(node, network.hals[node], network.codec)
         runtime.replace(network.entries[node], attacker)

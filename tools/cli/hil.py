@@ -22,14 +22,8 @@ from wsan_nav.tools.cli.options import (
 )
 from wsan_nav.tools.files import OutputError, dumps_json, holding, write_json
 from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
-from wsan_nav.tools.hil.mission import (
-    Mission,
-    compare_in_process,
-    load_mission,
-    make_mission,
-    rehearsal_scenario,
-    write_mission,
-)
+from wsan_nav.tools.hil.mission import compare_in_process, rehearsal_scenario
+from wsan_nav.tools.mission import Mission, load_mission, make_mission, write_mission
 
 _RUN_OPTIONS = {
     "trace": "--trace",

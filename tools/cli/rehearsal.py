@@ -7,7 +7,7 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
 from wsan_nav.tools.cli.options import check_run_outputs
-from wsan_nav.tools.hil.mission import Mission, load_mission
+from wsan_nav.tools.mission import Mission, load_mission
 
 
 def add_mission_option(parser: argparse.ArgumentParser) -> None:

@@ -29,9 +29,9 @@ from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_c
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder, check_trace_path
 from wsan_nav.dbc import UNASSIGNED_LEVEL
 from wsan_nav.tools.files import InputError, read_json
-from wsan_nav.tools.hil.mission import Mission, load_mission
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
+from wsan_nav.tools.mission import Mission, load_mission
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.ugv.controller.controller import PhaseRecord
 

@@ -1,133 +1,19 @@
-"""The mission file: a deployment, the seed and the UGV's parameters, as JSON.
-
-It is a scenario file (``wsan navigate --deployment`` reads it too) with one more
-key, ``mission``; every program of a rehearsal reads the same file.
-"""
+"""What a rehearsal reports: its scenario file, and its comparison with the same
+mission run in-process (``wsan hil --check``). The mission file itself is
+``tools/mission.py``'s."""
 
 from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import asdict, dataclass, fields, replace
-from pathlib import Path
+from dataclasses import asdict
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.node import ALGORITHM_1
-from wsan_nav.tools.files import InputError, read_json, write_json
-from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.navigate import (
-    NavigationParams,
-    controller_config,
-    controller_limits,
-    default_start,
-    run_navigation,
-)
+from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.navigate import controller_config, controller_limits
 from wsan_nav.tools.provenance import provenance
 from wsan_nav.tools.scenario import FORMAT
-from wsan_nav.ugv.adc import AdcSpec, ParamError
-from wsan_nav.ugv.plant.deployment import (
-    Deployment,
-    DeploymentError,
-    check_seed,
-    deployment_from_json,
-)
-
-
-@dataclass(frozen=True)
-class Mission:
-    """What every program of a rehearsal must agree on."""
-
-    deployment: Deployment
-    seed: int
-    params: NavigationParams
-
-    @property
-    def start(self) -> tuple[float, float]:
-        """The UGV's start (the mission file always has one)."""
-        assert self.params.start is not None
-        return self.params.start
-
-
-def make_mission(deployment: Deployment, seed: int, params: NavigationParams) -> Mission:
-    """A mission; without a given start, the one ``wsan navigate`` would choose."""
-    if params.start is None:
-        levels = bfs_levels(deployment)
-        start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
-        params = replace(params, start=start)
-    return Mission(deployment, seed, params)
-
-
-def write_mission(mission: Mission, path: str | Path) -> Path:
-    """Write the mission file (atomically)."""
-    document = mission.deployment.to_json()
-    params = asdict(mission.params)
-    params["start"] = list(mission.start)
-    document["mission"] = {"seed": mission.seed, "params": params}
-    write_json(path, document)
-    return Path(path)
-
-
-def load_mission(path: str | Path) -> Mission:
-    """Read a mission file, checked exactly as the command line's options are (the
-    deployment's checks, ``NavigationParams`` and ``check_against``), so that a bad
-    value is refused before any program starts: ``DeploymentError`` naming the file
-    and the key (``m.json: mission.params.adc.bits must be ...``)."""
-    try:
-        document = read_json(path, "mission file")
-    except InputError as error:
-        raise DeploymentError(str(error)) from None
-    try:
-        deployment = deployment_from_json(document)
-        return Mission(deployment, *_mission_entry(document, deployment))
-    except (DeploymentError, ParamError) as error:
-        raise DeploymentError(f"{path}: {error}") from None
-
-
-def _mission_entry(document: dict, deployment: Deployment) -> tuple[int, NavigationParams]:
-    entry = _object(document.get("mission"), "mission")
-    try:
-        return check_seed(entry.get("seed")), _params(entry.get("params"), deployment)
-    except ParamError as error:
-        raise error.within("mission") from None
-
-
-def _params(document: object, deployment: Deployment) -> NavigationParams:
-    params = _keys_of(document, NavigationParams, "mission.params")
-    adc = _keys_of(params["adc"], AdcSpec, "mission.params.adc")
-    start = params["start"]
-    try:
-        try:
-            spec = AdcSpec(**adc)
-        except ParamError as error:
-            raise error.within("adc") from None
-        if start is None:
-            raise ParamError("start", "is missing (a mission file always has one)")
-        start = tuple(start) if isinstance(start, list) else start
-        navigation = NavigationParams(**{**params, "adc": spec, "start": start})
-        navigation.check_against(deployment)
-    except ParamError as error:
-        raise error.within("params") from None
-    return navigation
-
-
-def _object(value: object, key: str) -> dict:
-    if not isinstance(value, dict):
-        raise DeploymentError(f"not a mission file: '{key}' must be an object, got {value!r:.40}")
-    return value
-
-
-def _keys_of(value: object, kind: type, key: str) -> dict:
-    """``value``, an object with exactly the fields of the dataclass ``kind``."""
-    document = _object(value, key)
-    expected = {f.name for f in fields(kind)}
-    for problem, names in (
-        ("lacks", expected - set(document)),
-        ("has unknown", set(document) - expected),
-    ):
-        if names:
-            raise DeploymentError(f"'{key}' {problem} keys: {', '.join(sorted(names))}")
-    return document
-
 
 SCENARIO_SUMMARY = (
     "reached",
@@ -215,9 +101,7 @@ def compare_in_process(mission: Mission, summary: dict) -> dict[str, str]:
     """Run the same mission in one process (cooperative scheduler) and compare its
     levels, triplets and path with a rehearsal's ``summary``: what differs, by aspect
     (empty when they are equal)."""
-    reference = run_navigation(
-        mission.deployment, resolve_bus_config(), "sched", mission.seed, mission.params
-    )
+    reference = run_mission(mission, resolve_bus_config())
     aspects = {
         "levels": (summary["levels"], reference.levels.levels, "node"),
         "triplets": (summary["triplets"], reference.triplets, "phase"),

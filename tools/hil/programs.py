@@ -31,7 +31,7 @@ from wsan_nav.dbc import CONTROLLER_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeFirmware
 from wsan_nav.tools.files import write_json
-from wsan_nav.tools.hil.mission import Mission
+from wsan_nav.tools.mission import Mission
 from wsan_nav.tools.navigate import controller_config
 from wsan_nav.tools.network import default_node_config
 from wsan_nav.tools.processes import Stopped

@@ -1,0 +1,208 @@
+"""The one mission model: what a run is, whichever way it runs.
+
+A ``Mission`` is frozen and serialisable: the field, the seed, the UGV and its ADC,
+the protocol mode (hardening, authentication), channel and node faults and attacks.
+``wsan navigate`` builds one from its options, a rehearsal's mission file holds one
+(``write_mission``/``load_mission``), and ``run_mission`` runs one in-process; every
+program of a rehearsal reads the same file, so all of them agree on all of it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+
+from wsan_nav.bus.factory import BusConfig
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
+from wsan_nav.tools.files import InputError, read_json, write_json
+from wsan_nav.tools.levels import bfs_levels
+from wsan_nav.tools.navigate import (
+    NavigationParams,
+    NavigationResult,
+    default_start,
+    run_navigation,
+)
+from wsan_nav.tools.security import Attack, check_attacks, parse_attack
+from wsan_nav.ugv.adc import AdcSpec, ParamError
+from wsan_nav.ugv.plant.deployment import (
+    Deployment,
+    DeploymentError,
+    check_seed,
+    deployment_from_json,
+)
+
+
+@dataclass(frozen=True)
+class Mission:
+    """Everything every way of running a mission must agree on."""
+
+    deployment: Deployment
+    seed: int
+    params: NavigationParams
+    hardened: bool = False
+    auth: bool = False
+    channel: ChannelFaults = field(default_factory=ChannelFaults)
+    faults: tuple[NodeFault, ...] = ()
+    attacks: tuple[Attack, ...] = ()
+
+    @property
+    def start(self) -> tuple[float, float]:
+        """The UGV's start (a mission made by ``make_mission`` always has one)."""
+        assert self.params.start is not None
+        return self.params.start
+
+    @property
+    def paper_mode(self) -> bool:
+        """The paper's protocol on a perfect channel, nobody failing or attacking."""
+        return self == replace(
+            self, hardened=False, auth=False, channel=ChannelFaults(), faults=(), attacks=()
+        )
+
+
+def make_mission(deployment: Deployment, seed: int, params: NavigationParams, **mode) -> Mission:
+    """A mission (``mode``: the other fields of ``Mission``), checked against its field;
+    without a given start, the one ``wsan navigate`` would choose."""
+    mission = Mission(deployment, seed, params, **mode)
+    check_faults(list(mission.faults), deployment.n, navigation=True)
+    check_attacks(list(mission.attacks), deployment.n)
+    if params.start is None:
+        levels = bfs_levels(deployment)
+        start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
+        mission = replace(mission, params=replace(params, start=start))
+    return mission
+
+
+def run_mission(
+    mission: Mission,
+    bus_config: BusConfig,
+    runtime: str = "sched",
+    trace_path: str | Path | None = None,
+) -> NavigationResult:
+    """Run ``mission`` in one process on ``runtime`` over ``bus_config``."""
+    return run_navigation(
+        mission.deployment,
+        bus_config,
+        runtime,
+        mission.seed,
+        mission.params,
+        trace_path=trace_path,
+        faults=mission.channel,
+        node_faults=list(mission.faults),
+        hardened=mission.hardened,
+        attacks=list(mission.attacks),
+        auth=mission.auth,
+    )
+
+
+def write_mission(mission: Mission, path: str | Path) -> Path:
+    """Write the mission file (atomically): the deployment's JSON and ``mission``."""
+    document = mission.deployment.to_json()
+    params = asdict(mission.params)
+    params["start"] = list(mission.start)
+    document["mission"] = {
+        "seed": mission.seed,
+        "params": params,
+        "mode": {"hardened": mission.hardened, "auth": mission.auth},
+        "channel_faults": mission.channel.to_json(),
+        "node_faults": [str(fault) for fault in mission.faults],
+        "attacks": [str(attack) for attack in mission.attacks],
+    }
+    write_json(path, document)
+    return Path(path)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """Read a mission file, checked exactly as the command line's options are, so that
+    a bad value is refused before any program starts: ``DeploymentError`` naming the
+    file and the key (``m.json: mission.params.adc.bits must be ...``). A file of an
+    earlier version, without the mode, faults and attacks, is the paper's mode."""
+    try:
+        document = read_json(path, "mission file")
+    except InputError as error:
+        raise DeploymentError(str(error)) from None
+    try:
+        deployment = deployment_from_json(document)
+        return _mission(_object(document.get("mission"), "mission"), deployment)
+    except (DeploymentError, ParamError) as error:
+        raise DeploymentError(f"{path}: {error}") from None
+
+
+_OPTIONAL = {"mode", "channel_faults", "node_faults", "attacks"}
+
+
+def _mission(entry: dict, deployment: Deployment) -> Mission:
+    _keys(entry, {"seed", "params"}, _OPTIONAL, "mission")
+    try:
+        seed, params = check_seed(entry.get("seed")), _params(entry.get("params"), deployment)
+    except ParamError as error:
+        raise error.within("mission") from None
+    mode = _object(entry.get("mode", {"hardened": False, "auth": False}), "mission.mode")
+    _keys(mode, {"hardened", "auth"}, set(), "mission.mode")
+    for key, value in mode.items():
+        if not isinstance(value, bool):
+            raise DeploymentError(f"'mission.mode.{key}' must be true or false, got {value!r}")
+    channel = _object(entry.get("channel_faults", {}), "mission.channel_faults")
+    _keys(channel, set(), {f.name for f in fields(ChannelFaults)}, "mission.channel_faults")
+    try:
+        faults = ChannelFaults(**channel)
+    except (TypeError, ValueError) as error:
+        raise DeploymentError(f"'mission.channel_faults': {error}") from None
+    try:
+        return make_mission(
+            deployment,
+            seed,
+            params,
+            hardened=mode["hardened"],
+            auth=mode["auth"],
+            channel=faults,
+            faults=tuple(parse_fault(t) for t in _strings(entry, "node_faults")),
+            attacks=tuple(parse_attack(t) for t in _strings(entry, "attacks")),
+        )
+    except ValueError as error:
+        raise DeploymentError(f"'mission': {error}") from None
+
+
+def _strings(entry: dict, key: str) -> list[str]:
+    value = entry.get(key, [])
+    if not (isinstance(value, list) and all(isinstance(item, str) for item in value)):
+        raise DeploymentError(f"'mission.{key}' must be a list of strings, got {value!r:.40}")
+    return value
+
+
+def _params(document: object, deployment: Deployment) -> NavigationParams:
+    params = _object(document, "mission.params")
+    expected = {f.name for f in fields(NavigationParams)}
+    _keys(params, expected, set(), "mission.params")
+    adc = _object(params["adc"], "mission.params.adc")
+    _keys(adc, {f.name for f in fields(AdcSpec)}, set(), "mission.params.adc")
+    start = params["start"]
+    try:
+        try:
+            spec = AdcSpec(**adc)
+        except ParamError as error:
+            raise error.within("adc") from None
+        if start is None:
+            raise ParamError("start", "is missing (a mission file always has one)")
+        start = tuple(start) if isinstance(start, list) else start
+        navigation = NavigationParams(**{**params, "adc": spec, "start": start})
+        navigation.check_against(deployment)
+    except ParamError as error:
+        raise error.within("params") from None
+    return navigation
+
+
+def _object(value: object, key: str) -> dict:
+    if not isinstance(value, dict):
+        raise DeploymentError(f"not a mission file: '{key}' must be an object, got {value!r:.40}")
+    return value
+
+
+def _keys(document: dict, required: set[str], optional: set[str], key: str) -> None:
+    """``document`` has every key of ``required`` and no key outside both sets."""
+    for problem, names in (
+        ("lacks", required - set(document)),
+        ("has unknown", set(document) - required - optional),
+    ):
+        if names:
+            raise DeploymentError(f"'{key}' {problem} keys: {', '.join(sorted(names))}")
