@@ -30,6 +30,7 @@ from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
+from wsan_nav.bus.runtime import ThreadedHal
 from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeSlave
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.firmware.frames import Codec
@@ -358,3 +359,68 @@ class UgvRadio:
             self.counters["to_ugv"] += 1
         else:
             self.counters["out_of_range"] += 1
+
+
+class RadioHal(ThreadedHal):
+    """The HAL of a device with a radio of its own in a rehearsal (the UGV, an attacker
+    next to its victim): its clock is the rehearsal's time base (``time``, fed by the
+    SYNC/FUP frames this HAL takes off the bus before the firmware could see them), and
+    what it receives passes its receiver's channel faults (``link``)."""
+
+    def __init__(self, bus: can.BusABC, time: TimeSlave, link: LinkFaults | None = None) -> None:
+        super().__init__(bus, time.millis)
+        self.time, self.link = time, link
+        self._pending: list[tuple[int, int, Frame]] = []
+        self._arrivals = 0
+
+    def recv(self) -> Frame | None:
+        for message in drain(self.bus):
+            self._take(message)
+        self._release()
+        return super().recv()
+
+    def wait(self, timeout_s: float) -> None:
+        self._release()
+        if not self._inbox:
+            message = self.bus.recv(timeout=timeout_s)
+            if message is not None:
+                self._take(message)
+
+    def idle(self) -> bool:
+        self._release()
+        return not self._inbox
+
+    def discard(self) -> None:
+        """Forget everything received so far (the device's radio was off until now);
+        the time frames among it still set the time."""
+        for message in drain(self.bus):
+            self.time.consume(message)
+        self._inbox.clear()
+        self._pending.clear()
+
+    def wait_for_time(self, timeout_s: float) -> None:
+        """Listen (and hear nothing but the time) until the first SYNC/FUP pair."""
+        self.wait(timeout_s)
+        self.discard()
+
+    def _received(self) -> list[Frame]:
+        return []  # ``recv`` took everything already
+
+    def _take(self, message: can.Message) -> None:
+        if self.time.consume(message):
+            return
+        if message.is_error_frame or message.is_remote_frame:
+            self.non_data_frames += 1
+            return
+        frame = to_frame(message)
+        if self.link is None:
+            self._inbox.append(frame)
+            return
+        for due in self.link.deliveries(self.millis(), frame.can_id):
+            self._arrivals += 1
+            heapq.heappush(self._pending, (due, self._arrivals, frame))
+
+    def _release(self) -> None:
+        pending, now = self._pending, self.millis()
+        while pending and pending[0][0] <= now:
+            self._inbox.append(heapq.heappop(pending)[2])

@@ -71,13 +71,20 @@ class TraceRecorder:
     The runtime calls ``poll()`` after every step; frames are written in timestamp
     order (the emulation's clock), kept monotone. With ``clock``, frames are stamped
     with its reading when polled instead (for buses whose timestamps come from other
-    clocks, as in a rehearsal). ``SIM_*`` frames go on channel ``sim`` whichever bus
+    clocks, as in a rehearsal; ``observe`` sees each frame first, e.g. the time base's
+SYNC/FUP). ``SIM_*`` frames go on channel ``sim`` whichever bus
     carried them. The file is complete only after ``close()``; until then, and after
     ``abort()``, it is the partial file ``partial``.
     """
 
-    def __init__(self, path: str | Path, clock: Callable[[], float] | None = None) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        clock: Callable[[], float] | None = None,
+        observe: Callable[[can.Message], object] | None = None,
+    ) -> None:
         self.path = check_trace_path(path)
+        self._observe = observe
         self.partial = partial_trace_path(self.path)
         self._named = self.path.suffix.lower() == ".log"
         self._clock = clock
@@ -102,6 +109,8 @@ class TraceRecorder:
             batch = []
             for order, (label, bus) in enumerate(self._taps):
                 for arrival, message in enumerate(drain(bus)):
+                    if self._observe is not None:
+                        self._observe(message)
                     stamp = message.timestamp if self._clock is None else self._clock()
                     batch.append((stamp, order, arrival, label, message))
             batch.sort(key=lambda item: item[:3])

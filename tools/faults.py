@@ -145,6 +145,7 @@ class FaultInjector:
         self.steps: Callable[[], int] = lambda: 0
         self.triplet: Callable[[], dict[str, int | None]] = dict
         self._clock = clock
+        self.origin_ms = 0  # when the field powered on: faults at a time count from there
         self._rng = random.Random(f"{seed}:node-faults")
         self._publish = publish
 
@@ -156,7 +157,7 @@ class FaultInjector:
         self()
 
     def wake_at(self) -> int | None:
-        times = [f.at_ms for f in self.pending if f.at_ms is not None]
+        times = [self.origin_ms + f.at_ms for f in self.pending if f.at_ms is not None]
         return min(times) if times else None
 
     def __call__(self) -> None:
@@ -166,7 +167,7 @@ class FaultInjector:
         due = [
             f
             for f in self.pending
-            if (f.at_ms is not None and now >= f.at_ms)
+            if (f.at_ms is not None and now >= self.origin_ms + f.at_ms)
             or (f.at_step is not None and step >= f.at_step)
         ]
         for fault in due:

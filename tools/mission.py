@@ -14,17 +14,27 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.firmware.node import NodeConfig
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import InputError, read_json, write_json
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.navigate import (
     NavigationParams,
     NavigationResult,
+    controller_config,
     default_start,
     run_navigation,
 )
-from wsan_nav.tools.security import Attack, check_attacks, parse_attack
+from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.security import (
+    Attack,
+    check_attacks,
+    deployment_key,
+    parse_attack,
+    with_sinkholes,
+)
 from wsan_nav.ugv.adc import AdcSpec, ParamError
+from wsan_nav.ugv.controller.controller import ControllerConfig
 from wsan_nav.ugv.plant.deployment import (
     Deployment,
     DeploymentError,
@@ -206,3 +216,25 @@ def _keys(document: dict, required: set[str], optional: set[str], key: str) -> N
     ):
         if names:
             raise DeploymentError(f"'{key}' {problem} keys: {', '.join(sorted(names))}")
+
+
+def field_of(mission: Mission) -> tuple[Deployment, list[int]]:
+    """The field every device sees: the deployment plus a node per sinkhole (their ids)."""
+    return with_sinkholes(mission.deployment, list(mission.attacks))
+
+
+def node_config(mission: Mission, runtime: str) -> NodeConfig:
+    """The nodes' configuration of ``mission`` on ``runtime``'s clock, as the in-process
+    run derives it (``run_navigation``)."""
+    key = deployment_key(mission.seed) if mission.auth else None
+    late_ms = mission.channel.extra_delay_ms
+    deployment, _ = field_of(mission)
+    return default_node_config(deployment, runtime, mission.seed, mission.hardened, key, late_ms)
+
+
+def ugv_config(mission: Mission, runtime: str) -> ControllerConfig:
+    """The controller's configuration of ``mission`` on ``runtime``'s clock."""
+    config = controller_config(
+        mission.params, runtime, mission.seed, mission.hardened, mission.channel.extra_delay_ms
+    )
+    return replace(config, auth_key=deployment_key(mission.seed) if mission.auth else None)

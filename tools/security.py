@@ -9,7 +9,7 @@ from __future__ import annotations
 import hashlib
 import math
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -51,23 +51,27 @@ class Attack:
         return f"{self.kind}:{self.victim}"
 
 
-def _claimed_neighbour(attack: Attack, network: Network) -> int:
+Neighbours = Mapping[int, Collection[int]]
+
+
+def _claimed_neighbour(attack: Attack, neighbours: Neighbours) -> int:
     """The id a forger claims to reach the victim: one of its neighbours'."""
-    heard = sorted(network.medium.neighbours(attack.victim) - {UGV_ID})
+    heard = sorted(set(neighbours[attack.victim]) - {UGV_ID})
     return heard[0] if heard else attack.victim
 
 
 def _of_victim(firmware: Callable[[int, Hal, Codec], object]):
     """The maker of an attack whose firmware needs only its victim's id."""
-    return lambda attack, hal, codec, network: firmware(attack.victim, hal, codec)
+    return lambda attack, hal, codec, neighbours: firmware(attack.victim, hal, codec)
 
 
 @dataclass(frozen=True)
 class AttackKind:
-    """How an attack next to a victim is made: its firmware, what its radio hears (the
-    victim only, or all the victim hears), and a line of help."""
+    """How an attack next to a victim is made: its firmware (from the attack, its HAL,
+    a codec and the field's neighbour sets), what its radio hears (the victim only, or
+    all the victim hears), and a line of help."""
 
-    make: Callable[[Attack, Hal, Codec, Network], object]
+    make: Callable[[Attack, Hal, Codec, Neighbours], object]
     help: str
     hears_victim_only: bool = False
 
@@ -75,14 +79,14 @@ class AttackKind:
 #: attacks made as a radio next to a victim node: ``KIND:NODE``
 NEXT_TO_VICTIM: dict[str, AttackKind] = {
     "replay": AttackKind(
-        lambda a, hal, codec, net: Replayer(hal, codec), "replays its levels later", True
+        lambda a, hal, codec, nb: Replayer(hal, codec), "replays its levels later", True
     ),
     "babble": AttackKind(_of_victim(Babbler), "floods under its id"),
     "spoof": AttackKind(
-        lambda a, hal, codec, net: Spoofer(hal, codec), "sends level 0 under its neighbours' ids"
+        lambda a, hal, codec, nb: Spoofer(hal, codec), "sends level 0 under its neighbours' ids"
     ),
     "forge-actuate": AttackKind(
-        lambda a, hal, codec, net: ForgeActuate(a.victim, hal, codec, _claimed_neighbour(a, net)),
+        lambda a, hal, codec, nb: ForgeActuate(a.victim, hal, codec, _claimed_neighbour(a, nb)),
         "switches its actuator on (NB_ACTUATE)",
     ),
     "forge-off": AttackKind(
@@ -160,6 +164,21 @@ def with_sinkholes(deployment: Deployment, attacks: list[Attack]) -> tuple[Deplo
     return extended, list(range(deployment.n, extended.n))
 
 
+def heard_by_attacker(attack: Attack, neighbours: Neighbours) -> list[int]:
+    """The senders an attacker's radio next to its victim hears: the victim's, and
+    (unless it hears the victim only) its neighbours' (its filters are set once, when
+    it is installed, so the UGV, which comes later, is not among them)."""
+    heard = {attack.victim}
+    if not NEXT_TO_VICTIM[attack.kind].hears_victim_only:
+        heard |= set(neighbours[attack.victim])
+    return sorted(heard)
+
+
+def attacker_name(attack: Attack) -> str:
+    """The attacker's name as a receiver (it seeds its channel faults)."""
+    return f"{attack.kind}-{attack.victim}"
+
+
 def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> list:
     """Flash the attackers' firmware: a sinkhole in its own node, any other attack on
     its own radio next to its victim."""
@@ -178,13 +197,11 @@ def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> li
         # a radio next to the victim: it hears what the victim hears, and is heard by
         # the victim's neighbours when it sends with the victim's id
         kind = NEXT_TO_VICTIM[attack.kind]
-        heard = {attack.victim}
-        if not kind.hears_victim_only:
-            heard |= network.medium.neighbours(attack.victim)
-        bus = network.medium.config.open(can_filters=sender_filters(sorted(heard)))
+        heard = heard_by_attacker(attack, network.deployment.neighbours())
+        bus = network.medium.config.open(can_filters=sender_filters(heard))
         network.extra_buses.append(bus)
-        hal = runtime.hal(bus, f"{attack.kind}-{attack.victim}")
-        device = kind.make(attack, hal, network.codec, network)
+        hal = runtime.hal(bus, attacker_name(attack))
+        device = kind.make(attack, hal, network.codec, network.deployment.neighbours())
         runtime.add(device, hal)
         devices.append(device)
     return devices

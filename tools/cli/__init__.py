@@ -16,7 +16,19 @@ import can
 from wsan_nav.tools.processes import exit_status, stop_on_signals
 from wsan_nav.ugv.plant.deployment import DeploymentError
 
-SUBCOMMANDS = ("levels", "navigate", "trace", "bench", "sweep", "hil", "node", "plant", "ugv")
+SUBCOMMANDS = (
+    "levels",
+    "navigate",
+    "trace",
+    "bench",
+    "sweep",
+    "hil",
+    "master",
+    "node",
+    "attack",
+    "plant",
+    "ugv",
+)
 
 
 class _Parser(argparse.ArgumentParser):

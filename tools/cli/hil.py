@@ -12,17 +12,23 @@ from pathlib import Path
 from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
+    add_fault_options,
     check_run_outputs,
     deployment_file,
     deployment_from_args,
     deployment_options_given,
+    mode_from_args,
     options_given,
     refuse_ignored,
     seed_from_args,
 )
 from wsan_nav.tools.files import OutputError, dumps_json, holding, write_json
 from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
-from wsan_nav.tools.hil.mission import compare_in_process, rehearsal_scenario
+from wsan_nav.tools.hil.mission import (
+    compare_in_process,
+    expected_differences,
+    rehearsal_scenario,
+)
 from wsan_nav.tools.mission import Mission, load_mission, make_mission, write_mission
 
 _RUN_OPTIONS = {
@@ -64,6 +70,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_deployment_options(parser)
     add_ugv_options(parser)
+    add_fault_options(parser)
     group = parser.add_argument_group("rehearsal")
     group.add_argument("--mission", type=Path, metavar="FILE", help="run this mission file")
     group.add_argument(
@@ -117,6 +124,14 @@ def _channels(args: argparse.Namespace) -> dict[str, str] | None:
     return dict(zip(("network", "radio", "ugv"), given.values(), strict=True))
 
 
+def mode_options_given(args: argparse.Namespace) -> list[str]:
+    """The fault, hardening, authentication and attack options given (a mission file
+    holds its own)."""
+    defaults = {"loss": 0.0, "burst": None, "jitter": 0, "duplicate": 0.0, "reorder": 0.0}
+    defaults.update(fail=[], hardened=False, attack=[], auth=False)
+    return [f"--{dest}" for dest, value in defaults.items() if getattr(args, dest) != value]
+
+
 WORKDIR_LOCK = "hil.lock"  # held while a rehearsal runs; marks a folder as one's
 
 
@@ -165,8 +180,9 @@ def _mission(args: argparse.Namespace) -> Mission:
     if args.mission is None:
         deployment = deployment_from_args(args)
         params = params_from_args(args, deployment)
-        return make_mission(deployment, seed_from_args(args), params)
-    refuse_ignored(deployment_options_given(args) + ugv_options_given(args), "with --mission")
+        return make_mission(deployment, seed_from_args(args), params, **mode_from_args(args))
+    given = deployment_options_given(args) + ugv_options_given(args) + mode_options_given(args)
+    refuse_ignored(given, "with --mission")
     return load_mission(args.mission)
 
 
@@ -198,15 +214,19 @@ def run(args: argparse.Namespace) -> int:
             print(f"wsan hil: error: {error}", file=sys.stderr)
             return 1
     differences = compare_in_process(mission, summary) if args.check else {}
+    expected = expected_differences(mission)
     if args.check:
         summary["differences_from_in_process"] = differences
+        summary["expected_differences"] = {a: expected[a] for a in differences if a in expected}
     if args.trace is not None:
         write_json(args.trace.with_suffix(".json"), rehearsal_scenario(mission, summary))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
     print(dumps_json(shown) if args.json else _format(shown))
     for aspect, detail in differences.items():
-        print(f"wsan hil: {aspect} differ from the in-process run: {detail}", file=sys.stderr)
-    return 0 if summary["reached"] and not differences else 1
+        why = f" (expected: {expected[aspect]})" if aspect in expected else ""
+        print(f"wsan hil: {aspect} differ from the in-process run: {detail}{why}", file=sys.stderr)
+    unexpected = [aspect for aspect in differences if aspect not in expected]
+    return 0 if summary["reached"] and not unexpected else 1
 
 
 def _format(summary: dict) -> str:

@@ -15,13 +15,14 @@ from wsan_nav.tools.cli.options import (
     check_run_outputs,
     deployment_file,
     deployment_from_args,
-    fault_kwargs,
+    mode_from_args,
     naming,
     options_given,
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
-from wsan_nav.tools.navigate import NavigationParams, NavigationResult, run_navigation
+from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.navigate import NavigationParams, NavigationResult
 from wsan_nav.tools.scenario import navigation_scenario
 from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 from wsan_nav.ugv.plant.deployment import Deployment
@@ -155,15 +156,8 @@ def run(args: argparse.Namespace) -> int:
     bus_config = bus_config_from_args(args)
     if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
         raise ValueError(f"--ugv-channel {args.ugv_channel} is the network's channel too")
-    result = run_navigation(
-        deployment,
-        bus_config,
-        args.runtime,
-        seed_from_args(args),
-        params,
-        args.trace,
-        **fault_kwargs(args),
-    )
+    mission = Mission(deployment, seed_from_args(args), params, **mode_from_args(args))
+    result = run_mission(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))
     if args.plot:

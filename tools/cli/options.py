@@ -214,6 +214,19 @@ def fault_kwargs(args: argparse.Namespace) -> dict:
     }
 
 
+def mode_from_args(args: argparse.Namespace) -> dict:
+    """The fields of a ``Mission`` (beyond field, seed and UGV) that the fault,
+    hardening, authentication and attack options describe."""
+    channel, node_faults = faults_from_args(args)
+    return {
+        "hardened": args.hardened,
+        "auth": args.auth,
+        "channel": channel,
+        "faults": tuple(node_faults),
+        "attacks": tuple(args.attack),
+    }
+
+
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:
     """The channel faults and node faults the options describe."""
     enter, leave = args.burst if args.burst else (0.0, 0.5)

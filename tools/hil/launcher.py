@@ -26,6 +26,7 @@ from pathlib import Path
 import can
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
+from wsan_nav.bus.timesync import TimeSlave
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder, check_trace_path
 from wsan_nav.dbc import UNASSIGNED_LEVEL
 from wsan_nav.tools.files import InputError, read_json
@@ -172,12 +173,14 @@ class _Tap:
     """The launcher's own listener on the network and UGV channels: the merged trace,
     written as every trace is (``TraceRecorder``: a partial file renamed into place
     with its end record by ``close()``, kept partial by ``abort()``), from a thread
-    that stamps frames on arrival with the time since the tap opened. If a bus fails
+    that stamps frames on arrival with the rehearsal's time (the master's SYNC/FUP). If a bus fails
     under the thread (its server died), the thread stops and ``close()`` says so."""
 
     def __init__(self, path: Path, network: BusConfig, internal: BusConfig) -> None:
-        opened = time.monotonic()
-        self._recorder = TraceRecorder(path, clock=lambda: time.monotonic() - opened)
+        time_base = TimeSlave()  # stamps are the rehearsal's time, as its devices read it
+        self._recorder = TraceRecorder(
+            path, clock=lambda: time_base.millis() / 1000.0, observe=time_base.consume
+        )
         self._recorder.tap(network.open(), NETWORK)
         self._recorder.tap(internal.open(), INTERNAL)
         self._failure: Exception | None = None
@@ -224,6 +227,44 @@ def _program_argv(python: str, command: str, *args: str) -> list[str]:
     return [python, "-m", "wsan_nav.tools.cli", command, *args]
 
 
+class _Rehearsal:
+    """The programs of one rehearsal: how each is started, on which channels."""
+
+    def __init__(
+        self,
+        supervisor: _Supervisor,
+        mission_path: Path,
+        interface: str,
+        channels: dict[str, str],
+        python: str,
+    ) -> None:
+        self.supervisor, self.mission_path, self.python = supervisor, mission_path, python
+        self.bus_args = ["--interface", interface]
+        self.channel_args = {
+            "network": ["--channel", channels["network"]],
+            "radio": ["--radio-channel", channels["radio"]],
+            "ugv": ["--ugv-channel", channels["ugv"]],
+        }
+
+    def start(
+        self, name: str, command: str, channels: Sequence[str], *extra: str, **kwargs
+    ) -> _Program:
+        """Start ``wsan COMMAND`` on ``channels`` with its report in the workdir."""
+        report = self.supervisor.workdir / f"{name.replace(' ', '-')}.json"
+        args = ["--mission", str(self.mission_path), *self.bus_args]
+        for channel in channels:
+            args += self.channel_args[channel]
+        argv = _program_argv(self.python, command, *args, "--report", str(report), *extra)
+        return self.supervisor.start(_Program(name, argv, report, **kwargs))
+
+    def power_on(self, programs: Sequence[_Program]) -> None:
+        """Every held program gets its line: the field powers on."""
+        for program in programs:
+            assert program.process is not None and program.process.stdin is not None
+            program.process.stdin.write(b"go\n")
+            program.process.stdin.flush()
+
+
 def run_hil(
     mission_path: Path,
     workdir: Path,
@@ -235,7 +276,12 @@ def run_hil(
     log: Callable[[str], None] = lambda text: None,
     python: str = sys.executable,
 ) -> dict:
-    """Run the mission in ``mission_path`` as separate programs; the merged summary."""
+    """Run the mission in ``mission_path`` as separate programs; the merged summary.
+
+    Order: the master (the time base), then the node programs and the attackers (held
+    until all are listening, then powered on together), the plant once the levels
+    settled, and the UGV; when the UGV ends, the rest are told to stop.
+    """
     mission = load_mission(mission_path)
     if trace is not None:
         check_trace_path(trace)
@@ -247,102 +293,40 @@ def run_hil(
     workdir.mkdir(parents=True, exist_ok=True)
     supervisor, tap = _Supervisor(workdir, log), None
     try:
-        if channels is None:
-            if interface == "remote":
-                channels = _start_servers(supervisor, python)
-            elif interface == "socketcan":
-                channels = dict(SOCKETCAN_CHANNELS)
-            else:
-                raise ValueError(f"give the channels of interface {interface!r}")
+        channels = channels or _default_channels(supervisor, interface, python)
         configs = {name: resolve_bus_config(interface, channels[name]) for name in CHANNELS}
         if trace is not None:
             tap = _Tap(trace, configs["network"], configs["ugv"])
-        bus_args = ["--interface", interface]
-        nodes = [
-            supervisor.start(
-                _Program(
-                    f"nodes {lo}-{hi}",
-                    _program_argv(
-                        python,
-                        "node",
-                        "--mission",
-                        str(mission_path),
-                        "--nodes",
-                        f"{lo}-{hi}",
-                        *bus_args,
-                        "--channel",
-                        channels["network"],
-                        "--report",
-                        str(workdir / f"nodes-{lo}-{hi}.json"),
-                        "--hold",
-                    ),
-                    workdir / f"nodes-{lo}-{hi}.json",
-                )
+        rehearsal = _Rehearsal(supervisor, mission_path, interface, channels, python)
+        master = rehearsal.start("master", "master", CHANNELS, "--hold")
+        supervisor.wait_for([master], "ready", READY_TIMEOUT_S)
+        field = [
+            rehearsal.start(
+                f"nodes {lo}-{hi}", "node", ["network"], "--nodes", f"{lo}-{hi}", "--hold"
             )
             for lo, hi in ranges
         ]
-        supervisor.wait_for(nodes, "ready", READY_TIMEOUT_S)
-        for program in nodes:  # every socket is open: power the field on
-            assert program.process is not None and program.process.stdin is not None
-            program.process.stdin.write(b"go\n")
-            program.process.stdin.flush()
+        nodes = list(field)
+        if mission.attacks:
+            field.append(rehearsal.start("attackers", "attack", ["network"], "--hold"))
+        supervisor.wait_for(field, "ready", READY_TIMEOUT_S)
+        rehearsal.power_on([master, *field])
         supervisor.wait_for(nodes, "settled", timeout_s)
         log("levels settled")
-        channel_args = ["--radio-channel", channels["radio"], "--ugv-channel", channels["ugv"]]
-        plant = supervisor.start(
-            _Program(
-                "plant",
-                _program_argv(
-                    python,
-                    "plant",
-                    "--mission",
-                    str(mission_path),
-                    *bus_args,
-                    "--channel",
-                    channels["network"],
-                    *channel_args,
-                    "--report",
-                    str(workdir / "plant.json"),
-                ),
-                workdir / "plant.json",
-            )
-        )
+        plant = rehearsal.start("plant", "plant", CHANNELS)
         supervisor.wait_for([plant], "ready", READY_TIMEOUT_S)
-        ugv = supervisor.start(
-            _Program(
-                "ugv",
-                _program_argv(
-                    python,
-                    "ugv",
-                    "--mission",
-                    str(mission_path),
-                    *bus_args,
-                    *channel_args,
-                    "--report",
-                    str(workdir / "ugv.json"),
-                ),
-                workdir / "ugv.json",
-                ok_statuses=(0, 1),  # 1: the mission ended without reaching a target
-            )
-        )
-        ugv.expected_exit = True
-        assert ugv.process is not None
-        deadline = time.monotonic() + timeout_s
-        while ugv.process.poll() is None:
-            supervisor.check()
-            if time.monotonic() > deadline:
-                raise HilError(f"the mission did not end within {timeout_s:.0f} s")
-            time.sleep(0.05)
-        supervisor.check()
-        log(f"ugv finished; stopping the plant and {len(nodes)} node program(s)")
-        for program in [plant, *nodes]:
+        # status 1: the mission ended without reaching a target
+        ugv = rehearsal.start("ugv", "ugv", ["radio", "ugv"], ok_statuses=(0, 1))
+        _wait_for_end(supervisor, ugv, timeout_s)
+        log(f"ugv finished; stopping the plant and {len(field)} field program(s)")
+        for program in [plant, *field, master]:
             supervisor.release(program)
         if tap is not None:
             tap.close()
             tap = None
-        summary = _merge(mission, ugv, plant, nodes)
+        summary = _merge(mission, ugv, plant, nodes, [master, *field[len(nodes) :]])
         summary["exit_statuses"] = {
-            p.name: p.process.returncode for p in [*nodes, plant, ugv] if p.process
+            p.name: p.process.returncode for p in supervisor.programs if p.process and p.report
         }
         return summary
     finally:
@@ -350,6 +334,27 @@ def run_hil(
             with contextlib.suppress(OSError, can.CanError):  # report is what failed first
                 tap.abort()
         supervisor.stop_all()
+
+
+def _default_channels(supervisor: _Supervisor, interface: str, python: str) -> dict[str, str]:
+    if interface == "remote":
+        return _start_servers(supervisor, python)
+    if interface == "socketcan":
+        return dict(SOCKETCAN_CHANNELS)
+    raise ValueError(f"give the channels of interface {interface!r}")
+
+
+def _wait_for_end(supervisor: _Supervisor, ugv: _Program, timeout_s: float) -> None:
+    """Until the UGV's program exits; any other program's death is an error."""
+    ugv.expected_exit = True
+    assert ugv.process is not None
+    deadline = time.monotonic() + timeout_s
+    while ugv.process.poll() is None:
+        supervisor.check()
+        if time.monotonic() > deadline:
+            raise HilError(f"the mission did not end within {timeout_s:.0f} s")
+        time.sleep(0.05)
+    supervisor.check()
 
 
 def _start_servers(supervisor: _Supervisor, python: str) -> dict[str, str]:
@@ -384,18 +389,27 @@ def _merge(
     ugv: _Program,
     plant: _Program,
     nodes: list[_Program],
+    others: list[_Program],
 ) -> dict:
-    reports = {p.name: _report(p) for p in [ugv, plant, *nodes] if p.report}
-    levels: dict[int, int] = {}
+    reports = {p.name: _report(p) for p in [ugv, plant, *nodes, *others] if p.report}
+    rows: dict[int, dict] = {}
     for program in nodes:
         for node, entry in reports[program.name]["nodes"].items():
-            levels[int(node)] = entry["level"]
+            rows[int(node)] = entry
     deployment = mission.deployment
+
+    def level_list(key: str) -> list[int | None]:
+        return [
+            None if rows[n][key] in (None, UNASSIGNED_LEVEL) else rows[n][key]
+            for n in range(deployment.n)
+        ]
+
     reference = bfs_levels(deployment)
-    level_list = [None if levels[n] == UNASSIGNED_LEVEL else levels[n] for n in range(deployment.n)]
+    levels = level_list("level")
     phases = [PhaseRecord(**entry) for entry in reports["ugv"]["phases"]]
     path = [tuple(point) for point in reports["plant"]["path"]]
     metrics = path_metrics(mission.start, path, phases, deployment)
+    master = reports["master"]
     return {
         "outcome": reports["ugv"]["outcome"],
         "reached": reports["ugv"]["outcome"] == "reached",
@@ -406,9 +420,12 @@ def _merge(
         "R": metrics.R,
         "target": reports["ugv"]["final_b"],
         "lemma1_violations": metrics.lemma1_violations,
-        "levels_match_bfs": all(level_list[n] == reference.get(n) for n in range(deployment.n)),
+        "levels_match_bfs": all(levels[n] == reference.get(n) for n in range(deployment.n)),
         "node_programs": len(nodes),
-        "levels": level_list,
+        "faults_applied": master["applied"],
+        "faults_pending": master["pending"],
+        "levels": levels,
+        "final_levels": level_list("final_level"),
         "triplets": triplet_rows(phases),
         "path": [list(point) for point in path],
         "minima": metrics.minima,

@@ -10,10 +10,12 @@ from dataclasses import asdict
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.node import ALGORITHM_1
-from wsan_nav.tools.mission import Mission, run_mission
-from wsan_nav.tools.navigate import controller_config, controller_limits
+from wsan_nav.tools.faults import NodeFault
+from wsan_nav.tools.mission import Mission, run_mission, ugv_config
+from wsan_nav.tools.navigate import controller_limits
 from wsan_nav.tools.provenance import provenance
 from wsan_nav.tools.scenario import FORMAT
+from wsan_nav.tools.timing import WALL_CLOCK
 
 SCENARIO_SUMMARY = (
     "reached",
@@ -40,19 +42,25 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
         if report.get("program") == "nodes"
         for node, entry in report["nodes"].items()
     }
-    for node, level in zip(document["nodes"], summary["levels"], strict=True):
+    rows = zip(document["nodes"], summary["levels"], summary["final_levels"], strict=True)
+    for node, level, final in rows:
         entry = by_node[node["id"]]
-        node.update(level=level, final_level=level, sent=entry["sent_by_type"])
+        node.update(level=level, final_level=final, sent=entry["sent_by_type"])
         node["broadcasts"] = sum(entry["sent_by_type"].get(name, 0) for name in ALGORITHM_1)
-        if "advertised" in entry:
+        if entry.get("advertised") is not None:
             node["advertised"] = entry["advertised"]
-    document["mode"] = {"runtime": "rehearsal", "hardened": False, "auth": False}
+    document["mode"] = {"runtime": "rehearsal", "hardened": mission.hardened, "auth": mission.auth}
     document["mode"].update(delay_ms=None, rehearsal=True)
-    document["attackers"] = []
-    document["faults"] = {"applied": [], "pending": []}
+    document["attackers"] = reports.get("attackers", {}).get("attackers", [])
+    document["faults"] = {
+        "channel": mission.channel.to_json(),
+        "applied": summary["faults_applied"],
+        "pending": summary["faults_pending"],
+        **_link_counters(reports),
+    }
     document["levels"] = {"levels_match_bfs": summary["levels_match_bfs"], "finished": True}
     params = mission.params
-    controller = controller_config(params, "threads", mission.seed)
+    controller = ugv_config(mission, WALL_CLOCK)
     document["navigation"] = {
         "params": {
             **asdict(params),
@@ -93,19 +101,38 @@ def _rehearsal_summary(mission: Mission, summary: dict, by_node: dict[int, dict]
         "frames": sum(frames.values()),
         "frames_by_type": dict(sorted(frames.items())),
         "levels_match_bfs": summary["levels_match_bfs"],
-        "never_applied": [],
+        "never_applied": [_fault_text(entry) for entry in summary["faults_pending"]],
     }
 
 
+def _link_counters(reports: dict[str, dict]) -> dict[str, int]:
+    """What the channel faults did, summed over every program that has receivers."""
+    keys = ("deliveries_lost", "deliveries_duplicated", "deliveries_reordered")
+    keys += ("frames_missed_while_down",)
+    return {key: sum(report.get(key, 0) for report in reports.values()) for key in keys}
+
+
+def _fault_text(entry: dict) -> str:
+    return str(NodeFault(**entry))
+
+
 def compare_in_process(mission: Mission, summary: dict) -> dict[str, str]:
-    """Run the same mission in one process (cooperative scheduler) and compare its
-    levels, triplets and path with a rehearsal's ``summary``: what differs, by aspect
-    (empty when they are equal)."""
+    """Run the same mission in one process (cooperative scheduler, same mode, faults
+    and attacks) and compare it with a rehearsal's ``summary``: its levels at the end
+    of Algorithm 1, triplets, path, outcome and the node faults applied. What differs,
+    by aspect (empty when they are equal); ``expected_differences`` says which may."""
     reference = run_mission(mission, resolve_bus_config())
+    applied = [(f["kind"], f["node"]) for f in reference.faults.get("applied", [])]
     aspects = {
         "levels": (summary["levels"], reference.levels.levels, "node"),
         "triplets": (summary["triplets"], reference.triplets, "phase"),
         "path": (summary["path"], [list(point) for point in reference.path], "step"),
+        "outcome": ([summary["outcome"]], [reference.outcome], "outcome"),
+        "faults": (
+            [(f["kind"], f["node"]) for f in summary.get("faults_applied", [])],
+            applied,
+            "fault",
+        ),
     }
     differences = {}
     for aspect, (rehearsed, in_process, unit) in aspects.items():
@@ -113,6 +140,34 @@ def compare_in_process(mission: Mission, summary: dict) -> dict[str, str]:
         if detail is not None:
             differences[aspect] = detail
     return differences
+
+
+_EVERYTHING = ("levels", "triplets", "path", "outcome", "faults")
+
+
+def expected_differences(mission: Mission) -> dict[str, str]:
+    """Aspects in which a rehearsal of ``mission`` may differ from the in-process run,
+    and why: what depends on time, which the wall clock and the emulated clock
+    measure differently. Every other difference is a fault of the rehearsal."""
+    expected: dict[str, str] = {}
+
+    def may_differ(aspects: tuple[str, ...], reason: str) -> None:
+        for aspect in aspects:
+            expected.setdefault(aspect, reason)
+
+    if mission.params.adc.noise_lsb > 0:
+        may_differ(
+            ("triplets", "path", "outcome", "faults"),
+            "ADC noise is drawn per sample set, and the plant samples on the wall clock",
+        )
+    if mission.channel.burst_enter > 0:
+        may_differ(_EVERYTHING, "a loss burst follows the order in which frames reach a receiver")
+    if any(fault.at_ms is not None for fault in mission.faults):
+        may_differ(_EVERYTHING, "a fault at a time meets the mission at another point")
+    if mission.attacks:
+        kinds = ", ".join(sorted({attack.kind for attack in mission.attacks}))
+        may_differ(_EVERYTHING, f"attackers ({kinds}) act on their own timers")
+    return expected
 
 
 def first_difference(rehearsed: list, in_process: list, unit: str) -> str | None:

@@ -1,9 +1,14 @@
-"""The three programs of a rehearsal, each on its own python-can buses.
+"""The programs of a rehearsal, each on its own python-can buses: the
+program-per-segment runtime.
 
+- ``run_master``: the time master (SYNC/FUP) and the node-fault injector;
 - ``run_nodes``: the firmware of a range of nodes (a ``FieldSegment``);
+- ``run_attackers``: the mission's attackers, on radios of their own;
 - ``run_plant``: geometry, actuator physics, the listener ADC feed, the drive and the
   UGV's radio (``UgvRadio``);
 - ``run_ugv``: the UGV controller alone, the device under test.
+
+All of them read one mission file (``tools/mission.py``) and run its mode.
 
 Each runs on the wall clock until it is done (the UGV) or told to stop (SIGTERM or
 SIGINT), then writes a JSON report. Progress goes to ``status`` one word a line
@@ -17,29 +22,42 @@ import heapq
 import signal
 import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict
 from pathlib import Path
 
+import can
 import numpy as np
 
 from wsan_nav.bus.factory import BusConfig
-from wsan_nav.bus.medium import sender_filters
+from wsan_nav.bus.faults import LinkFaults
+from wsan_nav.bus.frames import to_frame, to_message
+from wsan_nav.bus.medium import drain, sender_filters
 from wsan_nav.bus.runtime import ThreadedHal
-from wsan_nav.bus.segment import FieldSegment, UgvRadio
-from wsan_nav.dbc import CONTROLLER_ID
+from wsan_nav.bus.segment import FieldSegment, RadioHal, UgvRadio, type_filter
+from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeMaster, TimeSlave
+from wsan_nav.dbc import CONTROLLER_ID, NONE_ID, TYPE_MASK, load_database
+from wsan_nav.dbc.protocol import plain_of, secured_forms
+from wsan_nav.firmware.attacks import Sinkhole
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeFirmware
+from wsan_nav.tools.faults import EVENT_KINDS, FaultInjector, sim_event
 from wsan_nav.tools.files import write_json
-from wsan_nav.tools.mission import Mission
-from wsan_nav.tools.navigate import controller_config
-from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.mission import Mission, field_of, node_config, ugv_config
 from wsan_nav.tools.processes import Stopped
+from wsan_nav.tools.security import NEXT_TO_VICTIM, attacker_name, heard_by_attacker
+from wsan_nav.tools.timing import TIMING, WALL_CLOCK
 from wsan_nav.ugv.controller.controller import UgvController
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
 
 Status = Callable[[str], None]
+_DB = load_database()
+MOVE_CMD_ID = _DB.get_message_by_name("MOVE_CMD").frame_id
+NB_IDS_IDS = tuple(
+    _DB.get_message_by_name(name).frame_id for name in ("NB_IDS", secured_forms()["NB_IDS"].name)
+)
 IDLE_S = 0.002  # longest nap of a superloop with nothing to do (the plant's and UGV's)
 IDLE_MS = 50  # longest nap of the nodes' superloop (stop requests are seen this often)
 SETTLE_CHECK_MS = 50  # how often the nodes' superloop asks whether all levels settled
@@ -87,6 +105,79 @@ def _write(report: Path | None, document: dict) -> None:
         write_json(report, document)
 
 
+class _Images:
+    """The node images of one program and what faults do to them, as ``Network`` does
+    in one process: a crash powers the node off (its actuator too), a reboot flashes a
+    fresh image with empty RAM, a removal is a crash the master never reverses."""
+
+    def __init__(self, segment: FieldSegment, targets: set[int], config, codec: Codec) -> None:
+        self.segment, self.targets, self.config, self.codec = segment, targets, config, codec
+        self.firmware = {node: self._image(node) for node in segment.local}
+        self.retired: dict[int, list[NodeFirmware]] = {}
+        self.down: set[int] = set()
+        self.changed: set[int] = set()  # nodes a fault hit since the superloop looked
+
+    def _image(self, node: int) -> NodeFirmware:
+        hal = self.segment.hals[node]
+        return NodeFirmware(node, node in self.targets, hal, self.codec, self.config)
+
+    def apply(self, signals: dict[str, int]) -> None:
+        """A ``SIM_EVENT`` from the master: the fault it names, on one of our nodes."""
+        kind, node = EVENT_KINDS.get(signals["Event"]), signals["Node"]
+        if kind is None:
+            return
+        hal = self.segment.hals[node]
+        if node not in self.down:
+            self.down.add(node)
+            hal.power(False)
+        if kind == "reboot":
+            self.retired.setdefault(node, []).append(self.firmware[node])
+            self.firmware[node] = self._image(node)
+            self.down.discard(node)
+            hal.power(True)
+            self.firmware[node].setup()
+        self.changed.add(node)
+
+    def images(self, node: int) -> list[NodeFirmware]:
+        return [*self.retired.get(node, ()), self.firmware[node]]
+
+    def row(self, node: int, settled_level: int | None) -> dict:
+        """The node's report: levels, and its frames over all its images."""
+        images = self.images(node)
+        sent: Counter[str] = Counter()
+        for image in images:
+            sent.update(image.sent_by_type)
+        advertised = [i.advertised for i in images if i.advertised is not None]
+        return {
+            "level": settled_level,
+            "final_level": self.firmware[node].level,
+            "advertised": advertised[-1] if advertised else None,
+            "broadcasts": sum(image.broadcasts for image in images),
+            "sent_by_type": dict(sent),
+            "received": sum(image.frames_received for image in images),
+            "dropped": dict(sum((Counter(image.dropped) for image in images), Counter())),
+            "down": node in self.down,
+        }
+
+
+def _link_counters(hals: Iterable) -> dict[str, int]:
+    """What the channel faults did to the deliveries of some HALs."""
+    links = [hal.link for hal in hals if hal.link is not None]
+    return {
+        "deliveries_lost": sum(link.lost for link in links),
+        "deliveries_duplicated": sum(link.duplicated for link in links),
+        "deliveries_reordered": sum(link.reordered for link in links),
+        "frames_missed_while_down": sum(getattr(hal, "frames_missed", 0) for hal in hals),
+    }
+
+
+def _wait_for_time(slave_synced: Callable[[], bool], pump: Callable[[], None], stop) -> None:
+    """Until the first SYNC/FUP pair arrived (every clock of a rehearsal is the
+    master's), or a stop request."""
+    while not slave_synced() and not stop.is_set():
+        pump()
+
+
 def run_nodes(
     mission: Mission,
     network: BusConfig,
@@ -96,43 +187,48 @@ def run_nodes(
     hold: Callable[[], None] | None = None,
     stop: threading.Event | None = None,
 ) -> dict:
-    """Run the firmware of ``nodes`` until stopped; their levels and counters.
+    """Run the firmware of ``nodes`` in the mission's mode until stopped; their levels
+    and counters. The program's clock is the master's time (it waits for it); channel
+    faults act on every delivery to a local node; node faults come from the master.
 
     ``hold`` (e.g. read a line of stdin) is called between "ready" (the socket is
     open) and power-on, so that every program is listening before the first flood.
     """
     with _stopped_by_signals(stop) as stop:
-        deployment, clock = mission.deployment, _Clock()
-        segment = FieldSegment(network, deployment.neighbours(), nodes, clock)
+        field, _ = field_of(mission)
+        images: _Images | None = None
+        segment = FieldSegment(
+            network,
+            field.neighbours(),
+            nodes,
+            faults=mission.channel,
+            seed=mission.seed,
+            on_event=lambda signals: images.apply(signals) if images else None,
+        )
         try:
+            _wait_for_time(lambda: segment.time.synced, lambda: segment.wait(0.05), stop)
             status("ready")
             if hold is not None:
                 hold()
-            config = default_node_config(deployment, "threads", mission.seed)
-            codec, targets = Codec(cache_size=1 << 16), set(deployment.targets)
-            firmware = {
-                node: NodeFirmware(node, node in targets, segment.hals[node], codec, config)
-                for node in segment.local
-            }
-            for image in firmware.values():
+            config = node_config(mission, WALL_CLOCK)
+            images = _Images(segment, set(field.targets), config, Codec(cache_size=1 << 16))
+            for image in images.firmware.values():
                 image.setup()
             stop.looping = True
-            _superloop(segment, firmware, clock, stop, lambda: status("settled"))
+            settled: dict[int, int] = {}
+
+            def on_settled() -> None:
+                settled.update({n: image.level for n, image in images.firmware.items()})
+                status("settled")
+
+            _superloop(segment, images, stop, on_settled)
             document = {
                 "program": "nodes",
                 "filters": len(segment.filters),
                 "segment": dict(segment.counters),
-                "nodes": {
-                    str(node): {
-                        "level": image.level,
-                        "advertised": image.advertised,
-                        "broadcasts": image.broadcasts,
-                        "sent_by_type": dict(image.sent_by_type),
-                        "received": image.frames_received,
-                        "dropped": dict(image.dropped),
-                    }
-                    for node, image in firmware.items()
-                },
+                "time_pairs": segment.time.pairs,
+                **_link_counters(segment.hals.values()),
+                "nodes": {str(n): images.row(n, settled.get(n)) for n in images.firmware},
             }
             _write(report, document)
             return document
@@ -142,8 +238,7 @@ def run_nodes(
 
 def _superloop(
     segment: FieldSegment,
-    firmware: dict[int, NodeFirmware],
-    clock: _Clock,
+    images: _Images,
     stop: threading.Event,
     on_settled: Callable[[], None],
 ) -> None:
@@ -151,40 +246,47 @@ def _superloop(
     a heap of wake-up times, so an idle node costs nothing); nap on the socket."""
     planned: dict[int, int] = {}  # node -> the wake-up time its heap entry stands for
     timers: list[tuple[int, int]] = []
+    clock, hals = segment.time.millis, segment.hals
 
     def plan(node: int) -> None:
-        due = firmware[node].wake_at()
+        if node in images.down:
+            planned.pop(node, None)
+            return
+        times = [t for t in (images.firmware[node].wake_at(), hals[node].next_due()) if t]
+        due = min(times) if times else None
         if due is not None and planned.get(node) != due:
             planned[node] = due
             heapq.heappush(timers, (due, node))
 
-    for node in firmware:
+    for node in images.firmware:
         plan(node)
     settled, settle_check = False, 0
     while not stop.is_set():
         segment.pump()
         now = clock()
-        ready = segment.take_ready()
+        ready = segment.take_ready() | images.changed
+        images.changed = set()
         while timers and timers[0][0] <= now:
             due, node = heapq.heappop(timers)
             if planned.get(node) == due:
                 del planned[node]
                 ready.add(node)
         for node in sorted(ready):
-            firmware[node].loop()
-            if segment.hals[node].inbox:  # more frames than one loop() takes
-                segment.ready.add(node)
+            if node not in images.down:
+                images.firmware[node].loop()
+                if hals[node].has_frames():  # more frames than one loop() takes
+                    segment.ready.add(node)
             plan(node)
         if not settled and now >= settle_check:
             settle_check = now + SETTLE_CHECK_MS
-            if all(image.settled for image in firmware.values()):
+            if all(image.settled for image in images.firmware.values()):
                 settled = True
                 on_settled()
         if segment.ready:
             continue
-        wake = min(timers[0][0] if timers else now + IDLE_MS, now + IDLE_MS)
-        if wake > clock():
-            segment.wait((wake - clock()) / 1000)
+        nap_ms = min(timers[0][0] if timers else now + IDLE_MS, now + IDLE_MS) - clock()
+        if nap_ms > 0:
+            segment.wait(nap_ms / 1000)
 
 
 def run_plant(
@@ -198,11 +300,11 @@ def run_plant(
 ) -> dict:
     """Run the world until stopped; the UGV's true path and the plant's counters."""
     with _stopped_by_signals(stop) as stop:
-        deployment, params, clock = mission.deployment, mission.params, _Clock()
+        (deployment, _), params, clock = field_of(mission), mission.params, _Clock()
         buses = []
         try:
             codec = Codec()
-            move = CONTROLLER_ID | codec.database.get_message_by_name("MOVE_CMD").frame_id
+            move = CONTROLLER_ID | MOVE_CMD_ID
             for config, filters in (
                 (network, None),  # the radio hears the whole field (and SIM_ACTUATOR)
                 (radio, None),
@@ -224,7 +326,7 @@ def run_plant(
                 link.set_range,
             )
             rng = np.random.default_rng([mission.seed, 0xADC])
-            period = max(params.adc_period_ms, 20)
+            period = max(params.adc_period_ms, TIMING[WALL_CLOCK].adc_period_floor_ms)
             adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
             drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
             adc.setup()
@@ -260,15 +362,24 @@ def run_ugv(
     status: Status = print,
     stop: threading.Event | None = None,
 ) -> dict:
-    """Run the UGV controller to the end of the mission (or until stopped)."""
+    """Run the UGV controller in the mission's mode to the end of the mission (or until
+    stopped), on the master's time, its receptions through the channel faults."""
     with _stopped_by_signals(stop) as stop:
-        clock, buses = _Clock(), []
+        buses = []
         try:
             for config in (radio, internal):
                 buses.append(config.open())
-            net_hal, internal_hal = ThreadedHal(buses[0], clock), ThreadedHal(buses[1], clock)
-            config = controller_config(mission.params, "threads", mission.seed)
-            controller = UgvController(net_hal, internal_hal, Codec(), config)
+            time_base = TimeSlave()
+            link = None
+            if mission.channel.active:
+                link = LinkFaults(mission.channel, mission.seed, "ugv")
+            net_hal = RadioHal(buses[0], time_base, link)
+            internal_hal = ThreadedHal(buses[1], time_base.millis)
+            # the UGV's radio was off until now: it hears nothing but the time
+            _wait_for_time(lambda: time_base.synced, lambda: net_hal.wait_for_time(0.05), stop)
+            controller = UgvController(
+                net_hal, internal_hal, Codec(), ugv_config(mission, WALL_CLOCK)
+            )
             status("ready")
             controller.setup()
             stop.looping = True
@@ -285,9 +396,218 @@ def run_ugv(
                 "frames_sent": dict(controller.frames_sent),
                 "frames_received": controller.frames_received,
                 "dropped": dict(controller.dropped),
+                **_link_counters([net_hal]),
             }
             _write(report, document)
             return document
         finally:
             for bus in buses:
                 bus.shutdown()
+
+
+class _MasterField:
+    """The master's view of the field for the fault injector: which nodes are down;
+    the node programs apply each fault when its ``SIM_EVENT`` arrives."""
+
+    def __init__(self, deployment, nodes: range) -> None:
+        self.deployment, self.nodes = deployment, nodes
+        self.down: set[int] = set()
+        self.removed: set[int] = set()
+
+    def crash(self, node: int) -> None:
+        self.down.add(node)
+
+    def reboot(self, node: int) -> None:
+        self.down.discard(node)
+
+
+class _Roles:
+    """The UGV's steps (its ``MOVE_CMD`` frames) and its current triplet (the last
+    ``NB_IDS`` it heard, plain or secured): what faults at a step and on a role need."""
+
+    def __init__(self) -> None:
+        self.codec = Codec()
+        self.steps = 0
+        self.triplet: dict[str, int | None] = {}
+        self._phase = -1
+
+    def heard_internal(self, message: can.Message) -> None:
+        if message.arbitration_id & TYPE_MASK == MOVE_CMD_ID:
+            self.steps += 1
+
+    def heard_radio(self, message: can.Message) -> None:
+        try:
+            decoded = self.codec.decode(to_frame(message))
+        except ValueError:
+            return
+        if plain_of().get(decoded.name, decoded.name) != "NB_IDS":
+            return
+        signals = decoded.signals
+        if signals["Phase"] >= self._phase:
+            self._phase = signals["Phase"]
+            named = {"A": signals["NodeA"], "B": decoded.sender, "C": signals["NodeC"]}
+            self.triplet = {role: None if n == NONE_ID else n for role, n in named.items()}
+
+
+def run_master(
+    mission: Mission,
+    network: BusConfig,
+    radio: BusConfig,
+    internal: BusConfig,
+    report: Path | None = None,
+    status: Status = print,
+    hold: Callable[[], None] | None = None,
+    stop: threading.Event | None = None,
+) -> dict:
+    """The rehearsal's time master (SYNC/FUP on the network and radio channels) and
+    its node-fault injector: faults at a time count from power-on (after ``hold``),
+    faults at a step from the UGV's ``MOVE_CMD`` frames; each applied fault is a
+    ``SIM_EVENT`` on the network channel, which the node programs obey."""
+    with _stopped_by_signals(stop) as stop:
+        buses = []
+        try:
+            listen = (
+                (network, sender_filters(())),  # it only sends there
+                (radio, [type_filter(frame_id) for frame_id in NB_IDS_IDS]),
+                (internal, [type_filter(MOVE_CMD_ID)]),
+            )
+            for config, filters in listen:
+                buses.append(config.open(can_filters=filters))
+            net_bus, radio_bus, internal_bus = buses
+            master = TimeMaster([net_bus, radio_bus])
+            codec, roles = Codec(), _Roles()
+            field, _ = field_of(mission)
+
+            def publish(kind: str, node: int, now: int, step: int) -> None:
+                net_bus.send(to_message(sim_event(codec, kind, node, step)))
+
+            injector = FaultInjector(
+                _MasterField(field, range(mission.deployment.n)),
+                list(mission.faults),
+                mission.seed,
+                master.millis,
+                publish,
+            )
+            injector.steps, injector.triplet = lambda: roles.steps, lambda: roles.triplet
+            powered = threading.Event()  # the time runs while the field waits for power
+            if hold is None:
+                powered.set()
+            else:
+                threading.Thread(target=lambda: (hold(), powered.set()), daemon=True).start()
+            status("ready")
+            stop.looping, on = True, False
+            while not stop.is_set():
+                master.poll()
+                for message in drain(internal_bus):
+                    roles.heard_internal(message)
+                for message in drain(radio_bus):
+                    roles.heard_radio(message)
+                if powered.is_set():
+                    if not on:
+                        on, injector.origin_ms = True, master.millis()
+                    injector()
+                time.sleep(IDLE_S / 2)
+            document = {
+                "program": "master",
+                "time_pairs": master.pairs_sent,
+                "steps": roles.steps,
+                **injector.to_json(),
+            }
+            _write(report, document)
+            return document
+        finally:
+            for bus in buses:
+                bus.shutdown()
+
+
+def run_attackers(
+    mission: Mission,
+    network: BusConfig,
+    report: Path | None = None,
+    status: Status = print,
+    hold: Callable[[], None] | None = None,
+    stop: threading.Event | None = None,
+) -> dict:
+    """The mission's attackers, as in one process: each sinkhole a node of its own (a
+    segment of their own), each other attacker a radio next to its victim that hears
+    what the victim hears; all on the master's time, through the channel faults."""
+    with _stopped_by_signals(stop) as stop:
+        field, sinkholes = field_of(mission)
+        neighbours, codec = field.neighbours(), Codec()
+        segment = None
+        if sinkholes:
+            segment = FieldSegment(
+                network, neighbours, sinkholes, faults=mission.channel, seed=mission.seed
+            )
+        radios, buses = [], []
+        try:
+            time_base = segment.time if segment else TimeSlave()
+            for attack in (a for a in mission.attacks if a.kind != "sinkhole"):
+                filters = [
+                    *sender_filters(heard_by_attacker(attack, neighbours)),
+                    type_filter(SYNC_ID),
+                    type_filter(FUP_ID),
+                ]
+                bus = network.open(can_filters=filters)
+                buses.append(bus)
+                link = None
+                if mission.channel.active:
+                    link = LinkFaults(mission.channel, mission.seed, attacker_name(attack))
+                hal = RadioHal(bus, time_base, link)
+                kind = NEXT_TO_VICTIM[attack.kind]
+                radios.append((attack, kind.make(attack, hal, codec, neighbours), hal))
+            sync_source = (
+                (lambda: segment.wait(0.05))
+                if segment
+                else (lambda: radios[0][2].wait_for_time(0.05))
+            )
+            _wait_for_time(lambda: time_base.synced, sync_source, stop)
+            status("ready")
+            if hold is not None:
+                hold()
+            devices = [
+                *((node, Sinkhole(node, segment.hals[node], codec)) for node in sinkholes),
+                *((attack, device) for attack, device, _ in radios),
+            ]
+            for _, device in devices:
+                device.setup()
+            stop.looping = True
+            while not stop.is_set():
+                if segment is not None:
+                    segment.pump()
+                for _, device in devices:
+                    device.loop()
+                time.sleep(IDLE_S)
+            hals = [hal for *_, hal in radios] + list(segment.hals.values() if segment else [])
+            document = {
+                "program": "attackers",
+                "attackers": _attacker_rows(mission, devices),
+                **_link_counters(hals),
+            }
+            _write(report, document)
+            return document
+        finally:
+            for bus in buses:
+                bus.shutdown()
+            if segment is not None:
+                segment.shutdown()
+
+
+def _attacker_rows(mission: Mission, devices: list) -> list[dict]:
+    """The scenario's rows of the attackers, in the order ``arm`` lists them."""
+    field, _ = field_of(mission)
+    rows = []
+    for where, device in devices:
+        row: dict = {"kind": "sinkhole"} if isinstance(where, int) else {"kind": where.kind}
+        if isinstance(where, int):
+            x, y = field.positions[where]
+            row.update(id=where, x=float(x), y=float(y))
+        else:
+            row["victim"] = where.victim
+        sent: dict[str, dict[str, int]] = {}
+        for (sender, name), count in sorted(device.sent.items()):
+            sent.setdefault(str(sender), {})[name] = count
+        row["sent"] = sent
+        row["frames"] = [[ms, frame.can_id, frame.data.hex()] for ms, frame in device.log]
+        rows.append(row)
+    return rows

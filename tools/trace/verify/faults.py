@@ -9,6 +9,17 @@ from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Faults
 
 _TOLERANCE_MS = 0.5
+WALL_CLOCK_TRIP_MS = 100.0  # a rehearsal: from the master's SIM_EVENT to the trace's tap
+TIME_SYNC_ERROR_MS = 10.0  # a rehearsal: how far the tap's clock may be behind the master's
+
+
+def _on_time(event_ms: float, at_ms: float, scenario: Scenario) -> bool:
+    """The trace has the fault when the scenario says; on the wall clock (a rehearsal)
+    the frame that announces it reaches the tap a little later, stamped by a clock
+    synchronised to the master's within a few ms (SYNC's own trip is not compensated)."""
+    if scenario.mode.delay_ms is None:
+        return at_ms - TIME_SYNC_ERROR_MS <= event_ms <= at_ms + WALL_CLOCK_TRIP_MS
+    return abs(event_ms - at_ms) <= _TOLERANCE_MS
 
 
 def recorded(faults: Faults, scenario: Scenario) -> Check:
@@ -28,7 +39,7 @@ def recorded(faults: Faults, scenario: Scenario) -> Check:
             entry["kind"],
             entry["node"],
             _step(entry),
-        ) or abs(event.ms - float(entry["at_ms"])) > _TOLERANCE_MS:
+        ) or not _on_time(event.ms, float(entry["at_ms"]), scenario):
             bad.append(f"line {event.line}: {event.kind} of {event.node}, scenario {entry}")
     if bad:
         return check("faults as recorded", bad, "")

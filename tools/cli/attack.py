@@ -1,0 +1,36 @@
+"""``wsan attack``: the attackers of a mission, one program on the shared bus."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from wsan_nav.tools.cli.rehearsal import (
+    add_bus_options,
+    add_mission_option,
+    bus,
+    mission_from_args,
+    status,
+)
+from wsan_nav.tools.hil.programs import run_attackers
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser("attack", help="run a mission's attackers on a shared bus")
+    add_mission_option(parser)
+    add_bus_options(parser, "channel")
+    parser.add_argument("--report", type=Path, help="write a JSON report (what they sent)")
+    parser.add_argument(
+        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = mission_from_args(args)
+    if not mission.attacks:
+        raise ValueError(f"--mission: {args.mission} has no attacks")
+    hold = sys.stdin.readline if args.hold else None
+    run_attackers(mission, bus(args, "channel"), args.report, status, hold)
+    return 0

@@ -1,0 +1,37 @@
+"""``wsan master``: a rehearsal's time master and node-fault injector."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from wsan_nav.tools.cli.rehearsal import (
+    add_bus_options,
+    add_mission_option,
+    bus,
+    mission_from_args,
+    status,
+)
+from wsan_nav.tools.hil.programs import run_master
+
+
+def add_subparser(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "master", help="send a rehearsal's time (SYNC/FUP) and inject its node faults"
+    )
+    add_mission_option(parser)
+    add_bus_options(parser, "channel", "radio-channel", "ugv-channel")
+    parser.add_argument("--report", type=Path, help="write a JSON report (faults applied)")
+    parser.add_argument(
+        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    mission = mission_from_args(args)
+    network, radio, internal = (bus(args, c) for c in ("channel", "radio_channel", "ugv_channel"))
+    hold = sys.stdin.readline if args.hold else None
+    run_master(mission, network, radio, internal, args.report, status, hold)
+    return 0
