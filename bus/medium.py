@@ -8,6 +8,7 @@ filters, and each node's filter entry for the UGV, follow the UGV as it moves.
 from __future__ import annotations
 
 from collections.abc import Collection, Iterable, Iterator, Mapping
+from typing import Protocol
 
 import can
 
@@ -52,6 +53,20 @@ def _read_on(bus: can.BusABC) -> Iterator[can.Message]:
             return
         if already_filtered or bus._matches_filters(message):
             yield message
+
+
+class Medium(Protocol):
+    """What the world asks of a radio medium: every device hears the senders in its
+    range (the medium delivers each frame to exactly those), and the UGV's range moves.
+    In one process it is ``RadioMedium`` (a bus per device, range = acceptance
+    filters); split over programs it is ``bus/segment.py``'s ``FieldSegment`` per node
+    program, with the plant's ``UgvRadio`` moving the range (``SIM_RANGE``)."""
+
+    def set_ugv_in_range(self, nodes: Collection[int]) -> None:
+        """The UGV now hears ``nodes`` (and they hear it)."""
+
+    def shutdown(self) -> None:
+        """Close every bus of the medium."""
 
 
 class RadioMedium:

@@ -315,7 +315,7 @@ class UgvRadio:
         self.in_range: frozenset[int] = frozenset()
         self.counters: Counter[str] = Counter()
 
-    def set_range(self, nodes: Collection[int]) -> None:
+    def set_ugv_in_range(self, nodes: Collection[int]) -> None:
         """The UGV now hears ``nodes``: tell every segment what changed."""
         new = frozenset(nodes)
         for node in sorted(new ^ self.in_range):

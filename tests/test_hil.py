@@ -95,7 +95,7 @@ def test_the_plant_radio_forwards_only_within_range_and_ranges_first():
     switched = []
     link = UgvRadio(plant_net, plant_radio, lambda node, f: switched.append((node, f)))
     try:
-        link.set_range({4})
+        link.set_ugv_in_range({4})
         field.send(_message("LEVEL_REPLY", 4, Dest=UGV_ID, Phase=0, Level=3, IsTarget=0))
         field.send(_message("LEVEL_REPLY", 5, Dest=UGV_ID, Phase=0, Level=2, IsTarget=0))
         field.send(_message("SIM_ACTUATOR", NONE_ID, Node=5, Frequency=1, On=0))
@@ -132,6 +132,7 @@ def _in_process_summary(mission) -> dict:
     )
     return {
         "reached": result.reached,
+        "outcome": result.outcome,
         "levels": list(result.levels.levels),
         "triplets": result.triplets,
         "path": [list(point) for point in result.path],
@@ -160,7 +161,8 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     trace = tmp_path / "hil.log"
     summary = run_hil(mission_path, tmp_path / "work", "remote", node_programs=3, trace=trace)
     assert summary["reached"] and summary["levels_match_bfs"]
-    assert set(summary["exit_statuses"].values()) == {0} and len(summary["exit_statuses"]) == 5
+    statuses = summary["exit_statuses"]  # master, 3 node programs, plant, UGV
+    assert set(statuses.values()) == {0} and len(statuses) == 6 and "master" in statuses
     mission = load_mission(mission_path)
     assert compare_in_process(mission, summary) == {}
     reports = summary["reports"]

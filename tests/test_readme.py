@@ -31,6 +31,7 @@ NOT_RUN = {
     "sudo ": "needs SocketCAN (tests/test_socketcan.py runs these in tools/vcan-vm.sh)",
     "for i in 0 1 2": "needs SocketCAN",
     "canplayer ": "needs SocketCAN and can-utils",
+    "wsan master ": "needs SocketCAN vcan0-2 (tests/test_socketcan.py)",
     "wsan node ": "needs SocketCAN vcan0 (tests/test_socketcan.py)",
     "wsan plant ": "needs SocketCAN vcan0-2 (tests/test_socketcan.py)",
     "wsan ugv ": "needs SocketCAN vcan1-2 (tests/test_socketcan.py)",

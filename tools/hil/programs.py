@@ -323,7 +323,7 @@ def run_plant(
                 listeners,
                 mission.start,
                 params.step or params.rho,
-                link.set_range,
+                link.set_ugv_in_range,
             )
             rng = np.random.default_rng([mission.seed, 0xADC])
             period = max(params.adc_period_ms, TIMING[WALL_CLOCK].adc_period_floor_ms)

@@ -20,7 +20,7 @@ from wsan_nav.dbc.protocol import FRESH, MAC, SecuredForm, plain_of, secured_for
 from wsan_nav.firmware.secoc import CHALLENGES, Keys, ReplayWindow, restore, too_old_or_new
 from wsan_nav.tools.security import deployment_key
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
-from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.model import TIME_SYNC_ERROR_MS, WALL_CLOCK_TRIP_MS, Scenario
 
 
 @dataclass(frozen=True)
@@ -108,9 +108,19 @@ class _Classifier:
 
     def _an_attackers(self, record: Record) -> bool:
         """True for a frame an attacker says it sent (at that time, that id, those
-        bytes): under whatever id it claims, it is not that device's."""
-        key = (round(record.timestamp * 1000), record.frame.can_id, bytes(record.frame.data))
-        left = self._attackers_frames.get(key, 0)
-        if left:
-            self._attackers_frames[key] = left - 1
-        return bool(left)
+        bytes): under whatever id it claims, it is not that device's. On the wall clock
+        (a rehearsal) the trace stamps a frame when it reached the tap, a few ms after
+        the attacker's clock said it sent it: the earliest listed send in that window."""
+        frame = record.frame
+        ms = round(record.timestamp * 1000)
+        if self.scenario.mode.delay_ms is not None:
+            candidates = [(ms, frame.can_id, bytes(frame.data))]
+        else:
+            window = range(ms - WALL_CLOCK_TRIP_MS, ms + TIME_SYNC_ERROR_MS + 1)
+            candidates = [(sent, frame.can_id, bytes(frame.data)) for sent in window]
+        for key in candidates:
+            left = self._attackers_frames.get(key, 0)
+            if left:
+                self._attackers_frames[key] = left - 1
+                return True
+        return False

@@ -5,12 +5,10 @@ from __future__ import annotations
 
 from wsan_nav.tools.trace.verify.checks import PASS, WARN, Check, check
 from wsan_nav.tools.trace.verify.events import Event
-from wsan_nav.tools.trace.verify.model import Scenario
+from wsan_nav.tools.trace.verify.model import TIME_SYNC_ERROR_MS, WALL_CLOCK_TRIP_MS, Scenario
 from wsan_nav.tools.trace.verify.timeline import Faults
 
 _TOLERANCE_MS = 0.5
-WALL_CLOCK_TRIP_MS = 100.0  # a rehearsal: from the master's SIM_EVENT to the trace's tap
-TIME_SYNC_ERROR_MS = 10.0  # a rehearsal: how far the tap's clock may be behind the master's
 
 
 def _on_time(event_ms: float, at_ms: float, scenario: Scenario) -> bool:

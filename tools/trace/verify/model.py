@@ -103,6 +103,12 @@ class Attacker:
     frames: dict[tuple[int, int, bytes], int]
 
 
+# a rehearsal (wall clock): the most a frame takes from its sender to the trace's tap,
+# and how far the tap's clock (a SYNC/FUP slave) may be behind its sender's
+WALL_CLOCK_TRIP_MS = 100
+TIME_SYNC_ERROR_MS = 10
+
+
 @dataclass(frozen=True)
 class Mode:
     """How the run was made, as far as the checks depend on it."""
