@@ -10,18 +10,17 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from wsan_nav.dbc import MAX_NODE_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc import MAX_NODE_ID, NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import choices, secured_forms, sent_by
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
-from wsan_nav.firmware.prng import JITTER, XorShift32, mix_seed
+from wsan_nav.firmware.prng import XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
+from wsan_nav.firmware.upkeep import IGNORED, INFINITE_LEVEL, upkeep_for
 
-INFINITE_LEVEL = UNASSIGNED_LEVEL
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]  # of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL", secured_forms()["LEVEL"].name})  # as on the wire
-IGNORED = "ignored"  # a valid frame that is not for this node (another Dest, old phase)
 _FROM_UGV, _FROM_NODES = sent_by("UGV"), sent_by("NODE")  # the DBC's transmitters
 
 
@@ -90,7 +89,6 @@ class NodeFirmware:
         self.actuating: int | None = None
         self._last_change_ms = 0
         self._ties = XorShift32(mix_seed(config.seed, node_id))
-        self._jitter_rng = XorShift32(mix_seed(config.seed, node_id, JITTER))
         # state while acting as B: phase, reply deadline, replies (neighbour -> level)
         self._b_phase: int | None = None
         self._b_deadline = 0
@@ -99,25 +97,17 @@ class NodeFirmware:
         self._act_phase: int | None = None  # the phase the actuator was switched on for
         self._act_by: int | None = None  # ... and the B that switched it on
         self._served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
-        # hardened mode: neighbour table (level, heard at), refresh and rate limits
-        self._table: dict[int, tuple[int, int]] = {}
-        self._next_refresh = 0
-        self._last_broadcast = -(10**9)
-        self._broadcast_due: int | None = None
-        self._buckets: dict[int, tuple[float, int]] = {}
-        self._reflood_epoch: int | None = None
-        self._reflood_at = -(10**9)  # when the last REFLOOD was acted on
-        self._purge_at: int | None = None  # forget neighbours not re-heard by then
+        self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
+        self._buckets: dict[int, tuple[float, int]] = {}  # hardened: per-sender rate limits
 
     # -- superloop -------------------------------------------------------------------
     def setup(self) -> None:
         """Power-on: actuator off; Algorithm 1 lines 1-5."""
         self._actuate(None)
         self._last_change_ms = self.hal.millis()
-        if self._hardened:
-            self._next_refresh = self.hal.millis() + self._jitter()
+        self._upkeep.start(self.hal.millis())
         if self.is_target:
-            self._set_level(0)
+            self.set_level(0)
 
     def loop(self) -> None:
         """Handle up to ``frames_per_loop`` received frames, then the timers; return.
@@ -155,8 +145,7 @@ class NodeFirmware:
                 self.dropped[outcome] += 1
         if self._b_phase is not None and self.hal.millis() >= self._b_deadline:
             self._finish_as_b()
-        if self._hardened:
-            self._soft_state_timers()
+        self._upkeep.timers(self.hal.millis())
 
     @property
     def settled(self) -> bool:
@@ -165,21 +154,13 @@ class NodeFirmware:
 
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
+        times = self._upkeep.wake_times()
+        if self._b_phase is not None:
+            times.append(self._b_deadline)
         settle = self._last_change_ms + self._settle_ms
-        if self._hardened:
-            timers = [self._next_refresh]
-            if self._broadcast_due is not None:
-                timers.append(self._broadcast_due)
-            if self._b_phase is not None:
-                timers.append(self._b_deadline)
-            if self._purge_at is not None:
-                timers.append(self._purge_at)
-            if settle > self.hal.millis():
-                timers.append(settle)
-            return min(timers)
-        if self._b_phase is None:
-            return settle if settle > self.hal.millis() else None
-        return min(settle, self._b_deadline) if settle > self.hal.millis() else self._b_deadline
+        if settle > self.hal.millis():
+            times.append(settle)
+        return min(times) if times else None
 
     @property
     def algorithm2_frames(self) -> int:
@@ -188,25 +169,26 @@ class NodeFirmware:
 
     # -- Algorithm 1 -------------------------------------------------------------------
     def _on_level(self, sender: int, signals: dict[str, int]) -> str | None:
-        received = signals["Level"]
-        if self._hardened:
-            self._table[sender] = (received, self.hal.millis())
-            self._recompute()
-        elif self.level > received + 1:
-            self._set_level(received + 1)
+        self._upkeep.heard(sender, signals["Level"])
         return None
 
-    def _set_level(self, level: int) -> None:
+    def set_level(self, level: int) -> None:
+        """Take ``level`` and broadcast it (Algorithm 1, lines 4 and 9)."""
         self.level = level
-        self._last_change_ms = self.hal.millis()
-        self._broadcast_level()
+        self.level_changed(self.hal.millis())
+        self.broadcast_level()
 
-    def _broadcast_level(self) -> None:
-        self._send("LEVEL", Level=self.level)
+    def level_changed(self, now: int) -> None:
+        """The level changed at ``now``: the settle time starts again."""
+        self._last_change_ms = now
+
+    def broadcast_level(self) -> None:
+        """Send ``LEVEL`` with the current level."""
+        self.send("LEVEL", Level=self.level)
         self.broadcasts += 1
         self.advertised = self.level
 
-    # -- hardened mode: soft-state levels, rate limits ---------------------------------
+    # -- hardened mode: rate limits ---------------------------------------------------
     def _screen(self, sender: int) -> str | None:
         """Per-sender token bucket, and no frame may claim to come from this node."""
         if sender == self.node_id:
@@ -220,75 +202,15 @@ class NodeFirmware:
         self._buckets[sender] = (tokens - 1.0, now)
         return None
 
-    def _jitter(self) -> int:
-        return self.config.refresh_ms + self._jitter_rng.below(max(1, self.config.refresh_ms // 4))
-
-    def _recompute(self, heard_since: int | None = None) -> None:
-        """Level = 1 + the lowest level of a neighbour heard recently (0 for targets).
-
-        Neighbours not heard within the expiry time, or since ``heard_since``, are
-        forgotten first.
-        """
-        now, expiry = self.hal.millis(), self.config.refresh_ms * self.config.expiry_refreshes
-        oldest = now - expiry if heard_since is None else max(now - expiry, heard_since)
-        for node in [n for n, (_, heard) in self._table.items() if heard < oldest]:
-            del self._table[node]
-        if self.is_target:
-            level = 0
-        else:
-            live = [level for level, _ in self._table.values() if level != INFINITE_LEVEL]
-            level = min(live) + 1 if live else INFINITE_LEVEL
-            if level > min(self.config.max_level, 3 * self.config.d_estimate):
-                level = INFINITE_LEVEL
-        if level != self.level:
-            self.level = level
-            self._last_change_ms = now
-            self._schedule_broadcast(now)
-
-    def _schedule_broadcast(self, now: int) -> None:
-        earliest = self._last_broadcast + self.config.min_gap_ms
-        self._broadcast_due = max(now, earliest)
-
     def _on_reflood(self, sender: int, signals: dict[str, int]) -> str | None:
-        """Hardened: pass the request on once, re-advertise now, and forget at the end
-        of the window every neighbour that did not re-advertise (dead nodes' levels
-        go without waiting for them to expire)."""
-        if not self._hardened:
-            return IGNORED  # the paper's nodes know no re-flood
-        now = self.hal.millis()
-        if signals["Epoch"] == self._reflood_epoch:
-            return IGNORED  # already acted on (the flood comes back from every side)
-        if now - self._reflood_at < self.config.reflood_holdoff_ms:
-            return "rate_limited"  # bounds what a forged request can make the field send
-        self._reflood_epoch, self._reflood_at = signals["Epoch"], now
-        self._purge_at = now + self.config.reflood_window_ms
-        self._send("REFLOOD", Epoch=signals["Epoch"])
-        self._schedule_broadcast(now)
-        self._next_refresh = min(self._next_refresh, now + self.config.reflood_window_ms // 2)
-        return None
-
-    def _soft_state_timers(self) -> None:
-        now = self.hal.millis()
-        if self._purge_at is not None and now >= self._purge_at:
-            self._purge_at = None
-            self._recompute(heard_since=self._reflood_at)
-        if now >= self._next_refresh:
-            self._next_refresh = now + self._jitter()
-            self._recompute()
-            if self._broadcast_due is None:
-                self._schedule_broadcast(now)
-        if self._broadcast_due is not None and now >= self._broadcast_due:
-            self._broadcast_due = None
-            self._last_broadcast = now
-            if self.level != INFINITE_LEVEL:
-                self._broadcast_level()
+        return self._upkeep.reflood(sender, signals["Epoch"])
 
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
         if self._hardened and self.actuating is not None and signals["Phase"] != self._act_phase:
             self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
         phase, target = signals["Phase"], int(self.is_target)
-        self._send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
+        self.send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
         return None
 
     def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -302,7 +224,7 @@ class NodeFirmware:
             self._announce(*self._served)  # our NB_IDS was lost: the same triplet again
             return None
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
-            self._send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
+            self.send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
             self._act_phase, self._act_by = signals["Phase"], self.node_id
             self._actuate(F2)
             return None
@@ -310,13 +232,13 @@ class NodeFirmware:
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
         self._b_replies = {}
         self._b_rounds = 1
-        self._send("NB_QUERY", Phase=self._b_phase, Level=self.level)
+        self.send("NB_QUERY", Phase=self._b_phase, Level=self.level)
         return None
 
     def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
         if self.level == INFINITE_LEVEL:
             return IGNORED  # a node without a level cannot help B
-        self._send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
+        self.send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
         return None
 
     def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -339,7 +261,7 @@ class NodeFirmware:
         ):
             self._b_rounds += 1
             self._b_deadline = self.hal.millis() + self.config.query_window_ms
-            self._send("NB_QUERY", Phase=phase, Level=self.level)
+            self.send("NB_QUERY", Phase=phase, Level=self.level)
             return
         self._b_phase, self._b_replies = None, {}
         node_c = self._lowest(lower, replies) if lower else NONE_ID
@@ -352,10 +274,10 @@ class NodeFirmware:
         """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on."""
         for _ in range(self.config.repeats if self._hardened else 1):
             if node_a != NONE_ID:
-                self._send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
+                self.send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
             if node_c != NONE_ID:
-                self._send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
-        self._send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
+                self.send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
+        self.send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
         self._act_phase, self._act_by = phase, self.node_id
         self._actuate(F2)
 
@@ -393,7 +315,8 @@ class NodeFirmware:
         else:
             self.hal.actuator_on(frequency)
 
-    def _send(self, name: str, **signals: int) -> None:
+    def send(self, name: str, **signals: int) -> None:
+        """Encode (plain or secured, by the link) and send one frame; count it."""
         self.hal.send(self.codec.encode(name, self.node_id, **signals))
         self.frames_sent += 1
         self.sent_by_type[self.codec.wire_name(name)] += 1

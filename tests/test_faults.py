@@ -212,7 +212,7 @@ def test_a_jammed_ugv_asks_for_a_reflood_and_gets_going_sooner(monkeypatch):
     asked = mission()
     assert asked.reached and "recovery:jammed" in [t["end"] for t in asked.triplets]
     assert asked.frames_by_type["REFLOOD"] >= deployment.n // 2  # it went across the field
-    monkeypatch.setattr(UgvController, "_request_reflood", lambda self: None)
+    monkeypatch.setattr(UgvController, "request_reflood", lambda self: None)
     waited = mission()
     assert waited.reached and "REFLOOD" not in waited.frames_by_type
     assert asked.mission_ms < waited.mission_ms - 300

@@ -18,6 +18,7 @@ from wsan_nav.firmware.hal import Frame, Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
 from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.controller.recovery import recovery_for
 
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
@@ -118,9 +119,8 @@ class UgvController:
         self._b: int | None = None
         self._b_level = UNASSIGNED_LEVEL
         self._stuck = 0
-        self._recovered = 0
+        self._recovery = recovery_for(self, config)  # when a phase fails: give up or recover
         self._epoch = 0  # REFLOOD requests sent
-        self._vanished = 0
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
         self._samples: dict[int, tuple[int, int, int]] = {}
@@ -234,7 +234,7 @@ class UgvController:
             self._choose_b()
         elif self.state is State.WAIT_IDS and self.net.millis() >= self._deadline:
             if self._tries >= self.config.retries:
-                if self._recover("b_silent"):
+                if self._recovery.recover("b_silent"):
                     return
                 self._finish(Outcome.B_SILENT)
             else:
@@ -245,7 +245,7 @@ class UgvController:
         known = {node: lt for node, lt in self._replies.items() if lt[0] != UNASSIGNED_LEVEL}
         if not known:
             if self._replies:
-                if not self._resettle("unreachable"):  # hardened: maybe re-converging
+                if not self._recovery.resettle("unreachable"):  # maybe re-converging
                     self._finish(Outcome.UNREACHABLE)
             elif self._tries >= self.config.retries:
                 self._finish(Outcome.NO_REPLY)
@@ -266,7 +266,7 @@ class UgvController:
         self._b_level = lowest
         if self._stuck >= self.config.max_stuck_phases:
             self._stuck = 0
-            if not self._resettle("stuck"):
+            if not self._recovery.resettle("stuck"):
                 self._finish(Outcome.STUCK)
             return
         self._tries = 0
@@ -275,10 +275,7 @@ class UgvController:
     def _send_nb_on(self) -> None:
         self.state = State.WAIT_IDS
         self._tries += 1
-        timeout = self.config.ids_timeout_ms
-        if self.config.hardened:  # B may ask its neighbours several times
-            timeout *= 2
-        self._deadline = self.net.millis() + timeout
+        self._deadline = self.net.millis() + self._recovery.ids_timeout(self.config.ids_timeout_ms)
         self._send_net(
             "UGV_NB_ON",
             Dest=self._b,
@@ -292,7 +289,7 @@ class UgvController:
         self.phases.append(PhaseRecord(self._phase, self._b, a, c, self._b_level))
         self._triplet = (node_a, self._b, node_c)
         if c is None and not self.config.single_beacon:
-            if self._recover("jammed"):
+            if self._recovery.recover("jammed"):
                 return
             self._send_off()
             self._finish(Outcome.JAMMED)
@@ -303,52 +300,39 @@ class UgvController:
         self._samples = {}
         self._best_centre = float("inf")
         self._stalled = 0
-        self._vanished = 0
+        self._recovery.on_triplet()
 
-    def _resettle(self, why: str) -> bool:
-        """Hardened: levels may still be re-converging after failures; wait, ask again."""
-        if not self.config.hardened or self._recovered >= self.config.recoveries:
-            return False
-        self._recovered += 1
-        self._request_reflood()
-        self.state = State.BACKOFF
-        self._deadline = self.net.millis() + self.config.resettle_ms
-        return True
+    # -- what the recovery strategy does to the mission -------------------------------
+    def close_phase(self, end: str) -> None:
+        """End the current phase early: its record says why, its triplet goes off."""
+        self.phases[-1].end = end
+        self._send_off("recovery")
 
-    def _recover(self, why: str) -> bool:
-        """Hardened: end this phase, wait (exponential backoff), start a new one."""
-        if not self.config.hardened or self._recovered >= self.config.recoveries:
-            return False
-        self._recovered += 1
-        if why != "b_silent":  # B never formed a triplet: no phase record to close
-            self.phases[-1].end = f"recovery:{why}"
-            self._send_off("recovery")
+    def next_phase_after(self, wait_ms: int) -> None:
+        """A new phase, after waiting ``wait_ms``."""
         self._phase += 1
         self._tries = 0
-        self.state = State.BACKOFF
-        wait = self.config.backoff_ms * (1 << min(3, self._recovered - 1))
-        if why == "jammed":  # no lower neighbour: levels are stale somewhere
-            self._request_reflood()
-            wait = max(wait, self.config.reflood_wait_ms)
-        self._deadline = self.net.millis() + wait
-        return True
+        self.back_off(wait_ms)
 
-    def _request_reflood(self) -> None:
-        """Hardened: ask the field to re-advertise its levels and drop dead neighbours."""
+    def back_off(self, wait_ms: int) -> None:
+        """Request again after ``wait_ms``."""
+        self.state = State.BACKOFF
+        self._deadline = self.net.millis() + wait_ms
+
+    def request_reflood(self) -> None:
+        """Ask the field to re-advertise its levels and drop dead neighbours."""
         self._send_net("REFLOOD", Epoch=self._epoch % 256)
         self._epoch += 1
 
     def _step(self, samples: dict[int, tuple[int, int, int]]) -> None:
         """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
-        if self.config.hardened:
-            listeners = range(self.config.listeners + 1)
-            dark = any(all(samples[j][k] == 0 for j in listeners) for k in self._active)
-            self._vanished = self._vanished + 1 if dark else 0
-            if self._vanished >= self.config.vanish_sets and self._recover("triplet_lost"):
-                return
+        listeners = range(self.config.listeners + 1)
+        dark = any(all(samples[j][k] == 0 for j in listeners) for k in self._active)
+        if self._recovery.triplet_lost(dark):
+            return
         potentials = [self._potential(samples[j]) for j in range(self.config.listeners + 1)]
         if min(potentials) == max(potentials):
-            if self._recover("no_signal"):
+            if self._recovery.recover("no_signal"):
                 return
             self._send_off()
             self._finish(Outcome.NO_SIGNAL)
@@ -399,7 +383,7 @@ class UgvController:
 
     def _send_off(self, reason: str = "recovery") -> None:
         a, b, c = self._triplet
-        for _ in range(self.config.repeats if self.config.hardened else 1):
+        for _ in range(self._recovery.repeats):
             self._send_net(
                 "UGV_OFF",
                 Phase=self._phase % 256,

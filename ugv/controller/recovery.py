@@ -1,0 +1,95 @@
+"""What the UGV controller does when a phase goes wrong: the strategies.
+
+``GiveUp`` is the paper's UGV: a B that never reports its triplet, a jam (no lower
+neighbour), no signal or no progress ends the mission, and the outcome says why.
+``Recover`` is the hardened mode's: such a phase is closed (its triplet switched off),
+the UGV waits (exponential backoff; after a jam or while levels may still re-converge
+it asks the field to re-flood first) and starts a new phase, up to a budget of
+recoveries; a triplet whose fields vanish (an actuator crashed) counts as lost; B gets
+longer to answer (it may ask its neighbours again) and each ``UGV_OFF`` goes twice.
+The controller's configuration chooses one (``recovery_for``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from wsan_nav.ugv.controller.controller import ControllerConfig, UgvController
+
+
+class GiveUp:
+    """The paper's behaviour: nothing is retried beyond the request's own retries."""
+
+    repeats = 1  # UGV_OFF frames per switch-off
+
+    def recover(self, why: str) -> bool:
+        """A failed phase: False, the mission ends."""
+        return False
+
+    def resettle(self, why: str) -> bool:
+        """No level at all, or no progress: False, the mission ends."""
+        return False
+
+    def ids_timeout(self, base_ms: int) -> int:
+        return base_ms
+
+    def on_triplet(self) -> None:
+        """A new triplet actuates."""
+
+    def triplet_lost(self, dark: bool) -> bool:
+        """A sample set with an active channel dark at every listener: ignored."""
+        return False
+
+
+class Recover:
+    """Hardened: end the phase, not the mission, within a budget of recoveries."""
+
+    def __init__(self, controller: UgvController, config: ControllerConfig) -> None:
+        self.controller, self.config = controller, config
+        self.repeats = config.repeats
+        self.recovered = 0
+        self._dark_sets = 0
+
+    def recover(self, why: str) -> bool:
+        if not self._spend():
+            return False
+        controller = self.controller
+        if why != "b_silent":  # B never formed a triplet: no phase record to close
+            controller.close_phase(f"recovery:{why}")
+        wait = self.config.backoff_ms * (1 << min(3, self.recovered - 1))
+        if why == "jammed":  # no lower neighbour: levels are stale somewhere
+            controller.request_reflood()
+            wait = max(wait, self.config.reflood_wait_ms)
+        controller.next_phase_after(wait)
+        return True
+
+    def resettle(self, why: str) -> bool:
+        """Levels may still be re-converging after failures: ask again, wait, retry."""
+        if not self._spend():
+            return False
+        self.controller.request_reflood()
+        self.controller.back_off(self.config.resettle_ms)
+        return True
+
+    def ids_timeout(self, base_ms: int) -> int:
+        return 2 * base_ms  # B may ask its neighbours several times
+
+    def on_triplet(self) -> None:
+        self._dark_sets = 0
+
+    def triplet_lost(self, dark: bool) -> bool:
+        """A triplet dark for ``vanish_sets`` sample sets in a row is lost: recover."""
+        self._dark_sets = self._dark_sets + 1 if dark else 0
+        return self._dark_sets >= self.config.vanish_sets and self.recover("triplet_lost")
+
+    def _spend(self) -> bool:
+        if self.recovered >= self.config.recoveries:
+            return False
+        self.recovered += 1
+        return True
+
+
+def recovery_for(controller: UgvController, config: ControllerConfig) -> GiveUp | Recover:
+    """The strategy the controller's configuration chooses."""
+    return Recover(controller, config) if config.hardened else GiveUp()
