@@ -30,8 +30,9 @@ def test_hardened_refresh_jitter_leaves_the_tie_breaks_alone():
     for hardened in (False, True):
         node = NodeFirmware(4, False, ListHal([]), codec, NodeConfig(hardened=hardened))
         node.setup()  # hardened: draws the first refresh's jitter
-        for _ in range(50):
-            node._jitter()
+        if hardened:  # soft state's refreshes, 50 of them (the paper's nodes have none)
+            for _ in range(50):
+                node._upkeep._jitter()
         draws.append(
             [node._lowest([1, 2, 3, 4, 5], dict.fromkeys(range(1, 6), 2)) for _ in range(20)]
         )

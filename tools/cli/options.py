@@ -11,7 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
@@ -128,8 +128,8 @@ def add_deployment_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--deployment",
         default="random",
-        metavar="random|lattice|FILE",
-        help="uniform random, the triangle lattice of Fig. 3, or a JSON file",
+        metavar="|".join([*DEPLOYMENTS, "FILE"]),
+        help=", ".join(help for _, help in DEPLOYMENTS.values()) + ", or a JSON file",
     )
     group.add_argument("--targets", type=int, help="number of target nodes (1)")
     group.add_argument(
@@ -308,31 +308,58 @@ def seed_from_args(args: argparse.Namespace) -> int:
 
 def deployment_file(args: argparse.Namespace) -> str | None:
     """The deployment file --deployment names (None for random and lattice)."""
-    return None if args.deployment in ("random", "lattice") else args.deployment
+    return None if args.deployment in DEPLOYMENTS else args.deployment
+
+
+def _random(args: argparse.Namespace, shape: dict) -> Deployment:
+    """Uniform random positions (``--resample``: until every node reaches a target)."""
+    return random_deployment(
+        shape["nodes"],
+        shape["width"],
+        shape["height"],
+        args.rc,
+        args.density,
+        shape["targets"],
+        shape["seed"],
+        bool(args.resample),
+    )
+
+
+def _lattice(args: argparse.Namespace, shape: dict) -> Deployment:
+    """The triangle lattice of Fig. 3 (its edge is --rc, or set by --nodes)."""
+    refuse_ignored(options_given(args, {"density": "--density"}), "on the lattice: give --rc")
+    refuse_ignored(options_given(args, {"resample": "--resample"}), "on the lattice")
+    if args.rc is not None:
+        refuse_ignored(
+            options_given(args, {"nodes": "--nodes"}),
+            "on a lattice of edge --rc: --area and --rc fix the number of nodes",
+        )
+    return lattice_deployment(
+        shape["nodes"], shape["width"], shape["height"], args.rc, shape["targets"], shape["seed"]
+    )
+
+
+#: --deployment KIND -> how the options build it, and its help (else: a JSON file)
+DEPLOYMENTS: dict[str, tuple[Callable[[argparse.Namespace, dict], Deployment], str]] = {
+    "random": (_random, "uniform random"),
+    "lattice": (_lattice, "the triangle lattice of Fig. 3"),
+}
 
 
 def deployment_from_args(args: argparse.Namespace) -> Deployment:
     """Build the deployment the options describe (refusing options it would ignore)."""
-    seed = seed_from_args(args)
     width, height = args.area or DEFAULT_AREA
-    nodes = DEFAULT_NODES if args.nodes is None else args.nodes
-    targets = 1 if args.targets is None else args.targets
-    with naming(DEPLOYMENT_OPTIONS):
-        if args.deployment == "random":
-            return random_deployment(
-                nodes, width, height, args.rc, args.density, targets, seed, bool(args.resample)
-            )
-        if args.deployment == "lattice":
-            refuse_ignored(
-                options_given(args, {"density": "--density"}), "on the lattice: give --rc"
-            )
-            refuse_ignored(options_given(args, {"resample": "--resample"}), "on the lattice")
-            if args.rc is not None:
-                refuse_ignored(
-                    options_given(args, {"nodes": "--nodes"}),
-                    "on a lattice of edge --rc: --area and --rc fix the number of nodes",
-                )
-            return lattice_deployment(nodes, width, height, args.rc, targets, seed)
+    shape = {
+        "nodes": DEFAULT_NODES if args.nodes is None else args.nodes,
+        "width": width,
+        "height": height,
+        "targets": 1 if args.targets is None else args.targets,
+        "seed": seed_from_args(args),
+    }
+    if args.deployment in DEPLOYMENTS:
+        make, _ = DEPLOYMENTS[args.deployment]
+        with naming(DEPLOYMENT_OPTIONS):
+            return make(args, shape)
     refuse_ignored(
         options_given(args, _SHAPE_OPTIONS), f"with the deployment file {args.deployment}"
     )

@@ -49,6 +49,7 @@ from wsan_nav.tools.processes import Stopped
 from wsan_nav.tools.security import NEXT_TO_VICTIM, attacker_name, heard_by_attacker
 from wsan_nav.tools.timing import TIMING, WALL_CLOCK
 from wsan_nav.ugv.controller.controller import UgvController
+from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
 
@@ -407,10 +408,11 @@ def run_ugv(
 
 class _MasterField:
     """The master's view of the field for the fault injector: which nodes are down;
-    the node programs apply each fault when its ``SIM_EVENT`` arrives."""
+    the node programs apply each fault when its ``SIM_EVENT`` arrives. Its nodes are
+    every node of the field, sinkholes too, as the in-process network's are."""
 
-    def __init__(self, deployment, nodes: range) -> None:
-        self.deployment, self.nodes = deployment, nodes
+    def __init__(self, deployment: Deployment) -> None:
+        self.deployment, self.nodes = deployment, range(deployment.n)
         self.down: set[int] = set()
         self.removed: set[int] = set()
 
@@ -449,6 +451,32 @@ class _Roles:
             self.triplet = {role: None if n == NONE_ID else n for role, n in named.items()}
 
 
+def _injector(
+    mission: Mission, master: TimeMaster, bus: can.BusABC, roles: _Roles
+) -> FaultInjector:
+    """The mission's node faults on the master's time, each published on ``bus``."""
+    codec, (field, _) = Codec(), field_of(mission)
+
+    def publish(kind: str, node: int, now: int, step: int) -> None:
+        bus.send(to_message(sim_event(codec, kind, node, step)))
+
+    plan = list(mission.faults)
+    injector = FaultInjector(_MasterField(field), plan, mission.seed, master.millis, publish)
+    injector.steps, injector.triplet = lambda: roles.steps, lambda: roles.triplet
+    return injector
+
+
+def _powered(hold: Callable[[], None] | None) -> threading.Event:
+    """Set once ``hold`` returns (at once without one): the field's power-on. The
+    master's time runs meanwhile, in its loop."""
+    powered = threading.Event()
+    if hold is None:
+        powered.set()
+    else:
+        threading.Thread(target=lambda: (hold(), powered.set()), daemon=True).start()
+    return powered
+
+
 def run_master(
     mission: Mission,
     network: BusConfig,
@@ -474,26 +502,9 @@ def run_master(
             for config, filters in listen:
                 buses.append(config.open(can_filters=filters))
             net_bus, radio_bus, internal_bus = buses
-            master = TimeMaster([net_bus, radio_bus])
-            codec, roles = Codec(), _Roles()
-            field, _ = field_of(mission)
-
-            def publish(kind: str, node: int, now: int, step: int) -> None:
-                net_bus.send(to_message(sim_event(codec, kind, node, step)))
-
-            injector = FaultInjector(
-                _MasterField(field, range(mission.deployment.n)),
-                list(mission.faults),
-                mission.seed,
-                master.millis,
-                publish,
-            )
-            injector.steps, injector.triplet = lambda: roles.steps, lambda: roles.triplet
-            powered = threading.Event()  # the time runs while the field waits for power
-            if hold is None:
-                powered.set()
-            else:
-                threading.Thread(target=lambda: (hold(), powered.set()), daemon=True).start()
+            master, roles = TimeMaster([net_bus, radio_bus]), _Roles()
+            injector = _injector(mission, master, net_bus, roles)
+            powered = _powered(hold)
             status("ready")
             stop.looping, on = True, False
             while not stop.is_set():
@@ -520,6 +531,20 @@ def run_master(
                 bus.shutdown()
 
 
+def _attacker_radio(
+    mission: Mission, network: BusConfig, attack, neighbours, time_base: TimeSlave
+) -> tuple[can.BusABC, RadioHal]:
+    """An attacker's own radio next to its victim: it hears what the in-process one
+    hears, and the time; its receptions pass the channel faults of its name."""
+    filters = [*sender_filters(heard_by_attacker(attack, neighbours))]
+    filters += [type_filter(SYNC_ID), type_filter(FUP_ID)]
+    bus = network.open(can_filters=filters)
+    link = None
+    if mission.channel.active:
+        link = LinkFaults(mission.channel, mission.seed, attacker_name(attack))
+    return bus, RadioHal(bus, time_base, link)
+
+
 def run_attackers(
     mission: Mission,
     network: BusConfig,
@@ -543,19 +568,10 @@ def run_attackers(
         try:
             time_base = segment.time if segment else TimeSlave()
             for attack in (a for a in mission.attacks if a.kind != "sinkhole"):
-                filters = [
-                    *sender_filters(heard_by_attacker(attack, neighbours)),
-                    type_filter(SYNC_ID),
-                    type_filter(FUP_ID),
-                ]
-                bus = network.open(can_filters=filters)
+                bus, hal = _attacker_radio(mission, network, attack, neighbours, time_base)
                 buses.append(bus)
-                link = None
-                if mission.channel.active:
-                    link = LinkFaults(mission.channel, mission.seed, attacker_name(attack))
-                hal = RadioHal(bus, time_base, link)
-                kind = NEXT_TO_VICTIM[attack.kind]
-                radios.append((attack, kind.make(attack, hal, codec, neighbours), hal))
+                device = NEXT_TO_VICTIM[attack.kind].make(attack, hal, codec, neighbours)
+                radios.append((attack, device, hal))
             sync_source = (
                 (lambda: segment.wait(0.05))
                 if segment
