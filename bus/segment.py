@@ -309,8 +309,12 @@ class UgvRadio:
         network: can.BusABC,
         radio: can.BusABC,
         on_actuator: Callable[[int, int | None], None],
+        on_frame: Callable[[can.Message], None] | None = None,
     ) -> None:
+        """``on_frame`` sees every frame the UGV gets and every simulation frame but
+        ``SIM_ACTUATOR`` (the time, faults: the plant's part of node faults needs them)."""
         self.network, self.radio, self._on_actuator = network, radio, on_actuator
+        self._on_frame = on_frame or (lambda message: None)
         self.codec = Codec()
         self.in_range: frozenset[int] = frozenset()
         self.counters: Counter[str] = Counter()
@@ -353,9 +357,12 @@ class UgvRadio:
             self._on_actuator(signals["Node"], frequency)
             self.counters["actuator_updates"] += 1
         elif can_id & TYPE_MASK >= FIRST_SIMULATION_TYPE or can_id & SENDER_MASK == UGV_ID:
+            if can_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
+                self._on_frame(message)
             self.counters["ignored"] += 1  # our own range updates and forwards
         elif can_id & SENDER_MASK in self.in_range:
             self.radio.send(message)
+            self._on_frame(message)
             self.counters["to_ugv"] += 1
         else:
             self.counters["out_of_range"] += 1

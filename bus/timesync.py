@@ -93,7 +93,7 @@ class TimeSlave:
         self._codec = Codec()
         self._sync: tuple[int, int, float] | None = None  # counter, seconds, received at
         self._offset: float | None = None
-        self._last_ms = 0
+        self._last_s = 0.0
         self.pairs = 0
 
     @property
@@ -125,11 +125,14 @@ class TimeSlave:
             self._sync = None
         return True
 
-    def millis(self) -> int:
-        """The global time in ms (0 before the first pair); it never goes back, so a
-        correction that would set it back holds it instead."""
+    def seconds(self) -> float:
+        """The global time in s, at the local clock's resolution (0 before the first
+        pair); it never goes back, so a correction that would set it back holds it."""
         if self._offset is None:
-            return 0
-        now = int((self._local() + self._offset) * 1000)
-        self._last_ms = max(self._last_ms, now)
-        return self._last_ms
+            return 0.0
+        self._last_s = max(self._last_s, self._local() + self._offset)
+        return self._last_s
+
+    def millis(self) -> int:
+        """The global time in ms (the HAL clock of every device of a rehearsal)."""
+        return int(self.seconds() * 1000)

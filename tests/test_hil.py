@@ -263,7 +263,8 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
         text=True,
     )
     deadline = time.monotonic() + 120
-    while len(children(launcher.pid)) < 5 and time.monotonic() < deadline:  # servers + nodes
+    # 3 servers, the master and 2 node programs
+    while len(children(launcher.pid)) < 6 and time.monotonic() < deadline:
         time.sleep(0.2)
     family = children(launcher.pid)
     launcher.send_signal(number)
@@ -273,7 +274,7 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
         assert stderr.strip().endswith("wsan hil: interrupted")
         assert "Traceback" not in stderr
     time.sleep(2.0)  # SIGKILL: the programs get SIGTERM from the kernel (parent death)
-    assert len(family) >= 5 and [pid for pid in family if alive(pid)] == []
+    assert len(family) >= 6 and [pid for pid in family if alive(pid)] == []
 
 
 @pytest.mark.parametrize(

@@ -178,9 +178,7 @@ class _Tap:
 
     def __init__(self, path: Path, network: BusConfig, internal: BusConfig) -> None:
         time_base = TimeSlave()  # stamps are the rehearsal's time, as its devices read it
-        self._recorder = TraceRecorder(
-            path, clock=lambda: time_base.millis() / 1000.0, observe=time_base.consume
-        )
+        self._recorder = TraceRecorder(path, clock=time_base.seconds, observe=time_base.consume)
         self._recorder.tap(network.open(), NETWORK)
         self._recorder.tap(internal.open(), INTERNAL)
         self._failure: Exception | None = None
@@ -409,7 +407,7 @@ def _merge(
     phases = [PhaseRecord(**entry) for entry in reports["ugv"]["phases"]]
     path = [tuple(point) for point in reports["plant"]["path"]]
     metrics = path_metrics(mission.start, path, phases, deployment)
-    master = reports["master"]
+    master, plant_faults = reports["master"], reports["plant"]
     return {
         "outcome": reports["ugv"]["outcome"],
         "reached": reports["ugv"]["outcome"] == "reached",
@@ -422,8 +420,10 @@ def _merge(
         "lemma1_violations": metrics.lemma1_violations,
         "levels_match_bfs": all(levels[n] == reference.get(n) for n in range(deployment.n)),
         "node_programs": len(nodes),
-        "faults_applied": master["applied"],
-        "faults_pending": master["pending"],
+        "faults_applied": sorted(
+            master["applied"] + plant_faults["applied"], key=lambda f: f["at_ms"]
+        ),
+        "faults_pending": master["pending"] + plant_faults["pending"],
         "levels": levels,
         "final_levels": level_list("final_level"),
         "triplets": triplet_rows(phases),

@@ -35,14 +35,15 @@ from wsan_nav.bus.faults import LinkFaults
 from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain, sender_filters
 from wsan_nav.bus.runtime import ThreadedHal
-from wsan_nav.bus.segment import FieldSegment, RadioHal, UgvRadio, type_filter
+from wsan_nav.bus.segment import SIM_EVENT_ID, FieldSegment, RadioHal, UgvRadio, type_filter
 from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeMaster, TimeSlave
 from wsan_nav.dbc import CONTROLLER_ID, NONE_ID, TYPE_MASK, load_database
 from wsan_nav.dbc.protocol import plain_of, secured_forms
 from wsan_nav.firmware.attacks import Sinkhole
 from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import NodeFirmware
-from wsan_nav.tools.faults import EVENT_KINDS, FaultInjector, sim_event
+from wsan_nav.tools.faults import EVENT_KINDS, FAULT_KINDS, FaultInjector, sim_event
 from wsan_nav.tools.files import write_json
 from wsan_nav.tools.mission import Mission, field_of, node_config, ugv_config
 from wsan_nav.tools.processes import Stopped
@@ -290,6 +291,73 @@ def _superloop(
             segment.wait(nap_ms / 1000)
 
 
+class _StepFaults:
+    """The plant's part of the node faults: those at a UGV step. It is the drive's HAL:
+    a ``MOVE_CMD`` counts a step, the faults due then are published (``SIM_EVENT``) and
+    the move waits until every node they hit has switched its actuator off, so that,
+    as in one process, no reading after the step still sees it (at most ``HOLD_MS``)."""
+
+    HOLD_MS = 2000
+
+    def __init__(self, mission: Mission, bus: can.BusABC) -> None:
+        self.time = TimeSlave()  # faults are stamped with the rehearsal's time
+        self.clock, self.roles, self.codec = self.time.millis, _Roles(), Codec()
+        self.field = _MasterField(field_of(mission)[0])
+        at_steps = [fault for fault in mission.faults if fault.at_step is not None]
+
+        def publish(kind: str, node: int, now: int, step: int) -> None:
+            bus.send(to_message(sim_event(self.codec, kind, node, step)))
+
+        self.injector = FaultInjector(self.field, at_steps, mission.seed, self.clock, publish)
+        self.injector.steps = lambda: self.roles.steps
+        self.injector.triplet = lambda: self.roles.triplet
+        self.hal: ThreadedHal | None = None
+        self.plant: Plant | None = None
+        self.held = 0
+        self._move: Frame | None = None
+        self._hit: set[int] = set()
+        self._until = 0
+
+    def heard(self, message: can.Message) -> None:
+        """A frame the UGV gets (its triplet), the time, or a fault the master applied."""
+        if self.time.consume(message):
+            return
+        if message.arbitration_id & TYPE_MASK != SIM_EVENT_ID:
+            self.roles.heard_radio(message)
+            return
+        try:
+            signals = self.codec.decode(to_frame(message)).signals
+        except ValueError:
+            return
+        kind = EVENT_KINDS.get(signals["Event"])
+        if kind is not None:  # the master's (or, echoed, our own): the field as it is
+            FAULT_KINDS[kind](self.field, signals["Node"])
+
+    # the drive's HAL
+    def recv(self) -> Frame | None:
+        if self._move is None:
+            frame = self.hal.recv()
+            if frame is None or frame.can_id & TYPE_MASK != MOVE_CMD_ID:
+                return frame
+            self.roles.steps += 1
+            applied = len(self.injector.applied)
+            self.injector()
+            self._hit = {entry["node"] for entry in self.injector.applied[applied:]}
+            self._move, self._until = frame, self.clock() + self.HOLD_MS
+        if self._hit & set(self.plant.actuators) and self.clock() < self._until:
+            return None
+        if self._hit:
+            self.held += 1
+        frame, self._move, self._hit = self._move, None, set()
+        return frame
+
+    def millis(self) -> int:
+        return self.hal.millis()
+
+    def send(self, frame: Frame) -> None:
+        self.hal.send(frame)
+
+
 def run_plant(
     mission: Mission,
     network: BusConfig,
@@ -317,7 +385,10 @@ def run_plant(
             physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
             listeners = ListenerArray(params.listeners, params.rho)
             plant: Plant | None = None
-            link = UgvRadio(net_bus, radio_bus, lambda node, f: plant.actuator_changed(node, f))
+            steps = _StepFaults(mission, net_bus)
+            link = UgvRadio(
+                net_bus, radio_bus, lambda node, f: plant.actuator_changed(node, f), steps.heard
+            )
             plant = Plant(
                 deployment,
                 physics,
@@ -329,7 +400,8 @@ def run_plant(
             rng = np.random.default_rng([mission.seed, 0xADC])
             period = max(params.adc_period_ms, TIMING[WALL_CLOCK].adc_period_floor_ms)
             adc = AdcFrontEnd(ThreadedHal(adc_bus, clock), codec, plant, params.adc, period, rng)
-            drive = Drive(ThreadedHal(drive_bus, clock), codec, plant)
+            steps.hal, steps.plant = ThreadedHal(drive_bus, clock), plant
+            drive = Drive(steps, codec, plant)
             adc.setup()
             status("ready")
             stop.looping = True
@@ -347,6 +419,8 @@ def run_plant(
                 "adc_sets": adc.sets_published,
                 "drive_dropped": dict(drive.dropped),
                 "radio": dict(link.counters),
+                "moves_held_for_faults": steps.held,
+                **steps.injector.to_json(),
             }
             _write(report, document)
             return document
@@ -460,7 +534,7 @@ def _injector(
     def publish(kind: str, node: int, now: int, step: int) -> None:
         bus.send(to_message(sim_event(codec, kind, node, step)))
 
-    plan = list(mission.faults)
+    plan = [fault for fault in mission.faults if fault.at_ms is not None]  # at a step: the plant's
     injector = FaultInjector(_MasterField(field), plan, mission.seed, master.millis, publish)
     injector.steps, injector.triplet = lambda: roles.steps, lambda: roles.triplet
     return injector
@@ -488,9 +562,9 @@ def run_master(
     stop: threading.Event | None = None,
 ) -> dict:
     """The rehearsal's time master (SYNC/FUP on the network and radio channels) and
-    its node-fault injector: faults at a time count from power-on (after ``hold``),
-    faults at a step from the UGV's ``MOVE_CMD`` frames; each applied fault is a
-    ``SIM_EVENT`` on the network channel, which the node programs obey."""
+    the injector of the node faults at a time, counted from power-on (after ``hold``);
+    each applied fault is a ``SIM_EVENT`` on the network channel, which the node
+    programs obey (faults at a UGV step are the plant's, which holds the move)."""
     with _stopped_by_signals(stop) as stop:
         buses = []
         try:
