@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.levels import run_levels
-from wsan_nav.tools.navigate import run_navigation
+from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 SCALING_SIZES = (100, 400, 1_600, 6_400, 10_000)
@@ -103,7 +104,8 @@ def _navigation_row(name: str, nodes: int, seed: int) -> dict:
     width, height = field_for(nodes)
     deployment = random_deployment(nodes, width, height, density=DENSITY, seed=seed, resample=True)
     start = time.perf_counter()
-    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", seed)
+    mission = Mission(deployment, seed, NavigationParams())
+    result = run_mission(mission, resolve_bus_config("radio"))
     wall = time.perf_counter() - start
     return {
         "bench": name,

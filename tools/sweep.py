@@ -48,7 +48,8 @@ from wsan_nav.tools.files import (
     write_text,
 )
 from wsan_nav.tools.levels import bfs_levels, run_levels
-from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
+from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.navigate import NavigationParams, default_start
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.tools.provenance import commit, provenance, version
 from wsan_nav.tools.security import KINDS, Attack
@@ -337,7 +338,7 @@ def _run_fig5_trial(trial: Trial) -> dict:
     params = NavigationParams(
         listeners=trial.listeners, start=start, single_beacon=trial.beacon == "single"
     )
-    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", trial.seed, params)
+    result = run_mission(Mission(deployment, trial.seed, params), resolve_bus_config("radio"))
     return {
         "key": trial.key,
         "experiment": "fig5",
@@ -371,17 +372,17 @@ def _run_fault_trial(trial: Trial) -> dict:
             NodeFault("crash", "random", at_step=20, share=trial.fail),
         ]
     attacks = _trial_attacks(trial.attack, deployment)
-    result = run_navigation(
+    mission = Mission(
         deployment,
-        resolve_bus_config("radio"),
-        "sched",
         trial.seed,
-        faults=ChannelFaults(loss=trial.loss),
-        node_faults=node_faults,
+        NavigationParams(),
         hardened=trial.mode != "paper",
-        attacks=attacks,
         auth=trial.mode == "secure",
+        channel=ChannelFaults(loss=trial.loss),
+        faults=tuple(node_faults),
+        attacks=tuple(attacks),
     )
+    result = run_mission(mission, resolve_bus_config("radio"))
     return {
         "key": trial.key,
         "experiment": "faults",
