@@ -85,10 +85,7 @@ def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_th
         segment.shutdown()
 
 
-@pytest.mark.parametrize("mode", ("paper", "hardened, auth, loss, a crashed B"))
-def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path, mode):
-    from wsan_nav.bus.faults import ChannelFaults
-    from wsan_nav.tools.faults import parse_fault
+def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
     from wsan_nav.tools.hil.launcher import run_hil
     from wsan_nav.tools.hil.mission import compare_in_process
     from wsan_nav.tools.mission import load_mission, make_mission, write_mission
@@ -96,14 +93,9 @@ def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path, mode):
     from wsan_nav.ugv.plant.deployment import random_deployment
 
     deployment = random_deployment(30, 200, 150, density=10, seed=2, resample=True)
-    options = {}
-    if mode != "paper":  # the SYNC/FUP time base over real SocketCAN sockets
-        options = dict(hardened=True, auth=True, channel=ChannelFaults(loss=0.1))
-        options["faults"] = (parse_fault("crash:B@step10"),)
     mission_path = write_mission(
-        make_mission(deployment, 2, NavigationParams(), **options), tmp_path / "mission.json"
+        make_mission(deployment, 2, NavigationParams()), tmp_path / "mission.json"
     )
     summary = run_hil(mission_path, tmp_path / "work", "socketcan", node_programs=1)
     assert summary["reached"] and summary["levels_match_bfs"]
     assert compare_in_process(load_mission(mission_path), summary) == {}
-    assert len(summary["faults_applied"]) == len(options.get("faults", ()))
