@@ -56,14 +56,21 @@ def _step(entry: dict) -> int:
 
 def silent_when_down(events: list[Event], faults: Faults, scenario: Scenario) -> Check:
     """A crashed or removed node sends nothing until it reboots (frames under its id
-    from an attacker that claims it are not its own)."""
-    down: set[int] = set()
+    from an attacker that claims it are not its own). On the wall clock (a rehearsal)
+    a node goes down when its program hears the fault's ``SIM_EVENT``: what it sent
+    before that may reach the trace after it, within one trip."""
+    down: dict[int, float] = {}  # node -> when its fault was recorded (ms)
+    grace = WALL_CLOCK_TRIP_MS if scenario.mode.delay_ms is None else 0.0
     pending = list(faults.events)
     bad = []
     for event in events:
         while pending and pending[0].line < event.line:
             fault = pending.pop(0)
-            (down.discard if fault.kind == "reboot" else down.add)(fault.node)
-        if event.sender in down and not event.hostile:
+            if fault.kind == "reboot":
+                down.pop(fault.node, None)
+            else:
+                down[fault.node] = fault.ms
+        since = down.get(event.sender)
+        if since is not None and event.ms - since > grace and not event.hostile:
             bad.append(f"line {event.line}: {event.name} from node {event.sender}, which is down")
     return check("failed nodes silent", bad, f"{len(faults.touched)} nodes failed")
