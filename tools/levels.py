@@ -227,20 +227,23 @@ def arm(network: Network, attacks: list[Attack], sinkholes: list[int]) -> None:
 
 
 def attacker_rows(network: Network) -> list[dict]:
-    """Each attacker for the scenario: its kind, where it is (its own node, or the
+    """Each attacker for the scenario (``attacker_row``)."""
+    positions = network.deployment.positions
+    return [attacker_row(a, device, node, positions) for a, device, node in network.attackers]
+
+
+def attacker_row(attack: Attack, device, node: int | None, positions) -> dict:
+    """One attacker for the scenario: its kind, where it is (its own node, or the
     victim it sits next to) and what it sent, by claimed sender and message name."""
-    rows = []
-    for attack, device, node in network.attackers:
-        row: dict = {"kind": attack.kind}
-        if node is None:
-            row["victim"] = attack.victim
-        else:
-            x, y = network.deployment.positions[node]
-            row.update(id=node, x=float(x), y=float(y))
-        sent: dict[str, dict[str, int]] = {}
-        for (sender, name), count in sorted(device.sent.items()):
-            sent.setdefault(str(sender), {})[name] = count
-        row["sent"] = sent
-        row["frames"] = [[ms, frame.can_id, frame.data.hex()] for ms, frame in device.log]
-        rows.append(row)
-    return rows
+    row: dict = {"kind": attack.kind}
+    if node is None:
+        row["victim"] = attack.victim
+    else:
+        x, y = positions[node]
+        row.update(id=node, x=float(x), y=float(y))
+    sent: dict[str, dict[str, int]] = {}
+    for (sender, name), count in sorted(device.sent.items()):
+        sent.setdefault(str(sender), {})[name] = count
+    row["sent"] = sent
+    row["frames"] = [[ms, frame.can_id, frame.data.hex()] for ms, frame in device.log]
+    return row

@@ -45,6 +45,7 @@ from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import NodeFirmware
 from wsan_nav.tools.faults import EVENT_KINDS, FAULT_KINDS, FaultInjector, sim_event
 from wsan_nav.tools.files import write_json
+from wsan_nav.tools.levels import attacker_row
 from wsan_nav.tools.mission import Mission, field_of, node_config, ugv_config
 from wsan_nav.tools.processes import Stopped
 from wsan_nav.tools.security import NEXT_TO_VICTIM, attacker_name, heard_by_attacker
@@ -655,17 +656,21 @@ def run_attackers(
             status("ready")
             if hold is not None:
                 hold()
+            holes = [a for a in mission.attacks if a.kind == "sinkhole"]  # in their order
             devices = [
-                *((node, Sinkhole(node, segment.hals[node], codec)) for node in sinkholes),
-                *((attack, device) for attack, device, _ in radios),
+                *(
+                    (attack, Sinkhole(node, segment.hals[node], codec), node)
+                    for attack, node in zip(holes, sinkholes, strict=True)
+                ),
+                *((attack, device, None) for attack, device, _ in radios),
             ]
-            for _, device in devices:
+            for _, device, _ in devices:
                 device.setup()
             stop.looping = True
             while not stop.is_set():
                 if segment is not None:
                     segment.pump()
-                for _, device in devices:
+                for _, device, _ in devices:
                     device.loop()
                 time.sleep(IDLE_S)
             hals = [hal for *_, hal in radios] + list(segment.hals.values() if segment else [])
@@ -685,19 +690,5 @@ def run_attackers(
 
 def _attacker_rows(mission: Mission, devices: list) -> list[dict]:
     """The scenario's rows of the attackers, in the order ``arm`` lists them."""
-    field, _ = field_of(mission)
-    rows = []
-    for where, device in devices:
-        row: dict = {"kind": "sinkhole"} if isinstance(where, int) else {"kind": where.kind}
-        if isinstance(where, int):
-            x, y = field.positions[where]
-            row.update(id=where, x=float(x), y=float(y))
-        else:
-            row["victim"] = where.victim
-        sent: dict[str, dict[str, int]] = {}
-        for (sender, name), count in sorted(device.sent.items()):
-            sent.setdefault(str(sender), {})[name] = count
-        row["sent"] = sent
-        row["frames"] = [[ms, frame.can_id, frame.data.hex()] for ms, frame in device.log]
-        rows.append(row)
-    return rows
+    positions = field_of(mission)[0].positions
+    return [attacker_row(attack, device, node, positions) for attack, device, node in devices]
