@@ -199,3 +199,22 @@ def test_an_attacker_program_jams_the_papers_rehearsal_and_auth_stops_it(tmp_pat
         assert compare_in_process(mission, summary) == {}
         (attacker,) = scenario["attackers"]
         assert attacker["kind"] == "forge-ids" and attacker["frames"]
+
+
+def test_a_down_node_may_be_heard_within_one_trip_of_its_fault_on_the_wall_clock():
+    from types import SimpleNamespace as Fake
+
+    from wsan_nav.tools.trace.verify.faults import silent_when_down
+    from wsan_nav.tools.trace.verify.model import WALL_CLOCK_TRIP_MS
+
+    crash = Fake(line=10, kind="crash", node=22, ms=5000.0)
+    faults = Fake(events=[crash], touched={22})
+
+    def frame(line: int, ms: float):
+        return Fake(line=line, ms=ms, sender=22, name="LEVEL_AUTH", hostile=False)
+
+    late = [frame(11, 5000.0 + WALL_CLOCK_TRIP_MS - 1), frame(12, 5000.0 + WALL_CLOCK_TRIP_MS + 50)]
+    wall, emulated = (Fake(mode=Fake(delay_ms=delay)) for delay in (None, (1, 10)))
+    assert silent_when_down(late[:1], faults, wall).status == "PASS"
+    assert "line 12" in silent_when_down(late, faults, wall).detail
+    assert "line 11" in silent_when_down(late[:1], faults, emulated).detail
