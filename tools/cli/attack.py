@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
+    add_hold_option,
     add_mission_option,
     bus,
+    hold_from_args,
     mission_from_args,
     status,
 )
@@ -21,9 +22,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_mission_option(parser)
     add_bus_options(parser, "channel")
     parser.add_argument("--report", type=Path, help="write a JSON report (what they sent)")
-    parser.add_argument(
-        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
-    )
+    add_hold_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -31,6 +30,6 @@ def run(args: argparse.Namespace) -> int:
     mission = mission_from_args(args)
     if not mission.attacks:
         raise ValueError(f"--mission: {args.mission} has no attacks")
-    hold = sys.stdin.readline if args.hold else None
+    hold = hold_from_args(args)
     run_attackers(mission, bus(args, "channel"), args.report, status, hold)
     return 0

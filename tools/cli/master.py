@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
+    add_hold_option,
     add_mission_option,
     bus,
+    hold_from_args,
     mission_from_args,
     status,
 )
@@ -23,15 +24,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     add_mission_option(parser)
     add_bus_options(parser, "channel", "radio-channel", "ugv-channel")
     parser.add_argument("--report", type=Path, help="write a JSON report (faults applied)")
-    parser.add_argument(
-        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
-    )
+    add_hold_option(parser)
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     mission = mission_from_args(args)
     network, radio, internal = (bus(args, c) for c in ("channel", "radio_channel", "ugv_channel"))
-    hold = sys.stdin.readline if args.hold else None
+    hold = hold_from_args(args)
     run_master(mission, network, radio, internal, args.report, status, hold)
     return 0

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
+    add_hold_option,
     add_mission_option,
     bus,
+    hold_from_args,
     mission_from_args,
     status,
 )
@@ -35,9 +36,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     add_bus_options(parser, "channel")
     parser.add_argument("--report", type=Path, help="write a JSON report (levels, counters)")
-    parser.add_argument(
-        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
-    )
+    add_hold_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -45,6 +44,6 @@ def run(args: argparse.Namespace) -> int:
     mission = mission_from_args(args)
     if args.nodes.stop > mission.deployment.n:
         raise ValueError(f"--nodes: the mission has nodes 0-{mission.deployment.n - 1}")
-    hold = sys.stdin.readline if args.hold else None
+    hold = hold_from_args(args)
     run_nodes(mission, bus(args, "channel"), args.nodes, args.report, status, hold)
     return 0

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
@@ -30,6 +32,19 @@ def add_bus_options(parser: argparse.ArgumentParser, *channels: str) -> None:
     }
     for name in channels:
         group.add_argument(f"--{name}", required=True, help=helps[name])
+
+
+def add_hold_option(parser: argparse.ArgumentParser) -> None:
+    """--hold: wait for a line on stdin between "ready" and power-on (``wsan hil`` sends
+    it once every program listens, so that none misses the first frames)."""
+    parser.add_argument(
+        "--hold", action="store_true", help="after 'ready', power on at a line on stdin"
+    )
+
+
+def hold_from_args(args: argparse.Namespace) -> Callable[[], object] | None:
+    """What the program calls before power-on: read a line (--hold), or nothing."""
+    return sys.stdin.readline if args.hold else None
 
 
 def mission_from_args(args: argparse.Namespace) -> Mission:
