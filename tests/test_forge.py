@@ -9,10 +9,10 @@ import pytest
 
 from tests.test_verify import failures
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.tools.experiments.faults import first_b
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
 from wsan_nav.tools.security import parse_attack
-from wsan_nav.tools.sweep import first_b
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 SEEDS = (0, 2)

@@ -15,6 +15,7 @@ from tests.test_verify import failures
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.timesync import TimeMaster, TimeSlave
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.experiments.faults import first_b
 from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.hil.launcher import run_hil
 from wsan_nav.tools.hil.mission import (
@@ -25,7 +26,6 @@ from wsan_nav.tools.hil.mission import (
 from wsan_nav.tools.mission import load_mission, make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.tools.security import parse_attack
-from wsan_nav.tools.sweep import first_b
 from wsan_nav.ugv.adc import AdcSpec
 from wsan_nav.ugv.plant.deployment import DeploymentError, random_deployment
 

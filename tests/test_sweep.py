@@ -18,6 +18,7 @@ import pytest
 import wsan_nav.tools.sweep as sweep
 from tests.conftest import alive, children, wsan
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.experiments import faults, fig4, fig5
 from wsan_nav.tools.files import read_json
 from wsan_nav.tools.provenance import commit
 
@@ -129,7 +130,7 @@ def test_tiny_sweep_end_to_end(tmp_path, experiment, capsys):
 
 
 def test_resume_reruns_only_the_trial_of_a_torn_last_line(tmp_path, monkeypatch):
-    trials = sweep.plan("fig4", (8.0, 10.0), trials=2)
+    trials = fig4.plan((8.0, 10.0), trials=2)
     sweep.run_sweep(trials, tmp_path, progress=False)
     path = tmp_path / "results.csv"
     before = _rows(path)
@@ -188,7 +189,7 @@ def test_a_stopped_parallel_sweep_leaves_no_worker_and_a_whole_csv(tmp_path, num
     again = _rows(out / "results.csv")
     keys = [row["key"] for row in again]
     assert len(set(keys)) == len(keys)
-    assert {trial.key for trial in sweep.plan("fig4", (6.0,), trials=3)} <= set(keys)
+    assert {trial.key for trial in fig4.plan((6.0,), trials=3)} <= set(keys)
     assert _but_wall(rows).items() <= _but_wall(again).items()
 
 
@@ -304,11 +305,11 @@ def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys):
 
 def test_keys_name_everything_that_defines_a_trial():
     """A resume skips a trial by its key: two different trials must never share one."""
-    fig4 = sweep.plan("fig4", (6.0, 6.0000001), trials=1)
-    assert len({trial.key for trial in fig4}) == 2
+    close = fig4.plan((6.0, 6.0000001), trials=1)
+    assert len({trial.key for trial in close}) == 2
     # at density 12, fig5's field and start come from the sparsest density planned
     sparse, dense = (
-        {t.key for t in sweep.plan("fig5", densities, trials=1) if t.density == 12.0}
+        {t.key for t in fig5.plan(densities, trials=1) if t.density == 12.0}
         for densities in ((6.0, 12.0), (8.0, 12.0))
     )
     assert sparse.isdisjoint(dense)
@@ -318,13 +319,13 @@ def test_rows_of_a_worker_running_other_code_are_refused(tmp_path, monkeypatch):
     real = sweep.run_trial
     monkeypatch.setattr(sweep, "run_trial", lambda trial: {**real(trial), "commit": "elsewhere"})
     with pytest.raises(sweep.SweepError, match="a worker runs other code [(]elsewhere; this is"):
-        sweep.run_sweep(sweep.plan("fig4", (8.0,), trials=1), tmp_path, progress=False)
+        sweep.run_sweep(fig4.plan((8.0,), trials=1), tmp_path, progress=False)
     assert _rows(tmp_path / "results.csv") == []
     assert read_json(tmp_path / "manifest.json")["runs"][0]["status"].startswith("failed: ")
 
 
 def test_faults_sweep_runs_at_every_density_given(tmp_path):
-    trials = sweep.plan_faults((0.0,), (0.0,), ("none",), ("paper",), 1, 0, (8.0, 10.0, 8.0))
+    trials = faults.plan((0.0,), (0.0,), ("none",), ("paper",), 1, 0, (8.0, 10.0, 8.0))
     assert [trial.density for trial in trials] == [8.0, 10.0]
     rows = sweep.run_sweep(trials, tmp_path, progress=False)
     by_density = {float(row["density"]): row for row in rows}
@@ -389,7 +390,7 @@ def test_a_damaged_results_csv_is_refused_and_left_alone(tmp_path, capsys, damag
 @pytest.mark.parametrize("content", ["", "key,experi"])
 def test_an_empty_or_torn_header_starts_afresh(tmp_path, content):
     (tmp_path / "results.csv").write_text(content)
-    rows = sweep.run_sweep(sweep.plan("fig4", (8.0,), trials=1), tmp_path, progress=False)
+    rows = sweep.run_sweep(fig4.plan((8.0,), trials=1), tmp_path, progress=False)
     assert len(rows) == 1 and _rows(tmp_path / "results.csv") == rows
 
 
@@ -466,7 +467,7 @@ def test_two_runs_of_the_same_trials_give_the_same_rows(tmp_path, experiment):
 
 def test_a_dask_executor_runs_a_sweep(tmp_path):
     distributed = pytest.importorskip("distributed")
-    trials = sweep.plan("fig4", (10.0,), trials=2)
+    trials = fig4.plan((10.0,), trials=2)
     with distributed.Client(
         processes=False, n_workers=1, threads_per_worker=2, dashboard_address=None
     ) as client:
@@ -511,3 +512,69 @@ def test_faults_sweep_end_to_end(tmp_path, capsys):
     )
     assert (out / "faults.png").read_bytes()[:4] == b"\x89PNG"
     assert "| mode |" in capsys.readouterr().out
+
+
+TOY_EXPERIMENT = '''
+"""A toy experiment: its row is the seed squared."""
+from dataclasses import dataclass
+from typing import ClassVar
+
+from wsan_nav.tools.experiments.planning import seeds
+
+HELP, DEFAULT_DENSITIES, DEFAULT_TRIALS = "toy", (1.0,), 3
+FIELDS = ["key", "experiment", "seed", "square", "commit"]
+
+
+@dataclass(frozen=True)
+class Trial:
+    experiment: ClassVar[str] = "toy"
+    seed: int
+
+    @property
+    def key(self):
+        return f"toy|s={self.seed}"
+
+
+def add_arguments(parser):
+    pass
+
+
+def plan_from_args(args):
+    return [Trial(s) for s in seeds(args.trials, args.seed)]
+
+
+def run(trial):
+    return {"key": trial.key, "experiment": "toy", "seed": trial.seed, "square": trial.seed**2}
+
+
+def summarize(rows):
+    return [{"trials": len(rows), "sum": sum(int(row["square"]) for row in rows)}]
+
+
+def plot(summary, plt):
+    figure, axes = plt.subplots()
+    axes.bar([0], [summary[0]["sum"]])
+    return figure
+'''
+
+
+def test_a_new_experiment_is_one_module_and_one_entry(tmp_path, monkeypatch, capsys):
+    from wsan_nav.tools import experiments
+
+    (tmp_path / "toy_experiment.py").write_text(TOY_EXPERIMENT)
+    (tmp_path / "broken_experiment.py").write_text("import no_such_module_here\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.setitem(experiments.EXPERIMENTS, "toy", "toy_experiment")
+    monkeypatch.setitem(experiments.EXPERIMENTS, "broken", "broken_experiment")
+    out = tmp_path / "sweep"
+    assert main(["sweep", "toy", "--trials", "4", "--seed", "2", "--out", str(out)]) == 0
+    assert [int(row["square"]) for row in _rows(out / "results.csv")] == [4, 9, 16, 25]
+    assert "| 4 | 54 |" in (out / "summary.md").read_text()
+    assert (out / "toy.png").stat().st_size > 0
+    capsys.readouterr()
+    # a broken experiment says why, and leaves the others working
+    assert main(["sweep", "broken"]) == 2
+    assert "No module named 'no_such_module_here'" in capsys.readouterr().err
+    assert main(["sweep", "toy", "--trials", "4", "--seed", "2", "--out", str(out)]) == 0
+    with pytest.raises(ValueError, match="unknown experiment 'fig6': choose from fig4, fig5"):
+        experiments.experiment("fig6")

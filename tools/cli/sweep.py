@@ -12,19 +12,14 @@ from collections.abc import Iterator
 from concurrent.futures import Executor
 from pathlib import Path
 
+from wsan_nav.tools.experiments import experiment, names
+from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
 from wsan_nav.tools.sweep import (
-    ATTACKS,
-    DEFAULT_DENSITIES,
-    DEFAULT_FAULT_DENSITY,
-    DEFAULT_LISTENERS,
-    MODES,
     RESULTS,
     SweepError,
     check_folder,
     check_workers,
-    plan,
-    plan_faults,
     read_results,
     run_sweep,
     summarize,
@@ -34,88 +29,66 @@ from wsan_nav.tools.sweep import (
 DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
 
 
-def _floats(text: str) -> tuple[float, ...]:
-    try:
-        return tuple(float(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected numbers like 4,6,8, got {text!r}") from None
-
-
-def _ints(text: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers like 4,8,16, got {text!r}") from None
-
-
-def _words(text: str) -> tuple[str, ...]:
-    return tuple(text.split(","))
-
-
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("sweep", help="the paper's experiments, resumable and parallel")
     experiments = parser.add_subparsers(dest="experiment", required=True, parser_class=type(parser))
-    for name, text, densities in (
-        ("fig4", "Algorithm 1 messages per node vs density", DEFAULT_DENSITIES),
-        ("fig5", "R and p_i vs density per listener count, with the baseline", DEFAULT_DENSITIES),
-        (
-            "faults",
-            "loss x failed nodes x attack x protocol mode, 400 nodes at each density",
-            (DEFAULT_FAULT_DENSITY,),
-        ),
-    ):
-        sub = experiments.add_parser(name, help=text)
-        sub.add_argument(
-            "--densities",
-            type=_floats,
-            default=densities,
-            help=f"densities ({','.join(f'{d:g}' for d in densities)})",
-        )
-        sub.add_argument("--trials", type=int, help="trials per point (100; faults: 10)")
-        sub.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
-        sub.add_argument(
-            "--workers", type=int, help="worker processes (1), or --dask local's workers (2)"
-        )
-        sub.add_argument(
-            "--dask",
-            metavar="ADDRESS",
-            help="run on a Dask cluster (scheduler address, or 'local')",
-        )
-        sub.add_argument(
-            "--out",
-            type=Path,
-            default=Path(f"sweeps/{name}"),
-            help=f"output folder (sweeps/{name}); a rerun resumes there",
-        )
-        sub.add_argument(
-            "--allow-other-code",
-            action="store_true",
-            help="resume a folder holding rows of another commit (each row keeps its commit)",
-        )
-        sub.add_argument("--no-progress", action="store_true", help="no progress bar")
-        if name == "faults":
-            sub.add_argument(
-                "--losses", type=_floats, default=(0.0, 0.1, 0.2), help="loss rates (0,0.1,0.2)"
-            )
-            sub.add_argument(
-                "--fails",
-                type=_floats,
-                default=(0.0, 0.05),
-                help="shares of nodes failing at step 20, with B (0,0.05)",
-            )
-            sub.add_argument("--attacks", type=_words, default=ATTACKS, help=",".join(ATTACKS))
-            sub.add_argument("--modes", type=_words, default=MODES, help="paper,hardened,secure")
-        if name == "fig5":
-            sub.add_argument(
-                "--listeners",
-                type=_ints,
-                default=DEFAULT_LISTENERS,
-                help="listener counts (4,8,16,32)",
-            )
-            sub.add_argument(
-                "--no-baseline", action="store_true", help="skip the single-beacon baseline"
-            )
+    for name in names():
+        try:
+            module = experiment(name)
+        except ImportError as error:  # a broken experiment leaves the others working
+            _unavailable(experiments, name, error)
+            continue
+        sub = experiments.add_parser(name, help=module.HELP)
+        _add_common_arguments(sub, name, module)
+        module.add_arguments(sub)
         sub.set_defaults(func=run)
+
+
+def _add_common_arguments(sub: argparse.ArgumentParser, name: str, module) -> None:
+    densities = module.DEFAULT_DENSITIES
+    sub.add_argument(
+        "--densities",
+        type=floats,
+        default=densities,
+        help=f"densities ({','.join(f'{d:g}' for d in densities)})",
+    )
+    sub.add_argument(
+        "--trials",
+        type=int,
+        default=module.DEFAULT_TRIALS,
+        help=f"trials per point ({module.DEFAULT_TRIALS})",
+    )
+    sub.add_argument("--seed", type=int, default=0, help="first trial seed (0)")
+    sub.add_argument(
+        "--workers", type=int, help="worker processes (1), or --dask local's workers (2)"
+    )
+    sub.add_argument(
+        "--dask", metavar="ADDRESS", help="run on a Dask cluster (scheduler address, or 'local')"
+    )
+    sub.add_argument(
+        "--out",
+        type=Path,
+        default=Path(f"sweeps/{name}"),
+        help=f"output folder (sweeps/{name}); a rerun resumes there",
+    )
+    sub.add_argument(
+        "--allow-other-code",
+        action="store_true",
+        help="resume a folder holding rows of another commit (each row keeps its commit)",
+    )
+    sub.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _unavailable(experiments: argparse._SubParsersAction, name: str, error: ImportError) -> None:
+    reason = f"unavailable: {error}"
+    sub = experiments.add_parser(name, help=reason, add_help=False)
+    sub.add_argument("rest", nargs=argparse.REMAINDER)
+
+    def explain(args: argparse.Namespace) -> int:
+        print(f"wsan sweep {name}: error: {reason}", file=sys.stderr)
+        return 2
+
+    sub.set_defaults(func=explain)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -157,24 +130,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> list:
-    if args.experiment == "faults":
-        return plan_faults(
-            args.losses,
-            args.fails,
-            args.attacks,
-            args.modes,
-            10 if args.trials is None else args.trials,
-            args.seed,
-            args.densities,
-        )
-    return plan(
-        args.experiment,
-        args.densities,
-        100 if args.trials is None else args.trials,
-        getattr(args, "listeners", DEFAULT_LISTENERS),
-        not getattr(args, "no_baseline", False),
-        args.seed,
-    )
+    return experiment(args.experiment).plan_from_args(args)
 
 
 def _check_executor(args: argparse.Namespace) -> None:

@@ -1,0 +1,96 @@
+"""What every experiment's plan shares: the paper's field, and the checks of a plan's
+values (each a ValueError naming the option's values, before anything runs)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterable
+
+from wsan_nav.ugv.plant.deployment import MAX_SEED, resolve_rc
+
+NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
+MAX_RUNS = 1_000_000  # trials a sweep plans at once
+
+
+def g(value: float) -> str:
+    """A number as short as ``:g`` writes it, unless that would merge two values
+    (a trial's key must name it exactly)."""
+    short = f"{value:g}"
+    return short if float(short) == value else repr(value)
+
+
+def numbers(
+    name: str, values: Iterable[float], valid: Callable[[float], bool], what: str
+) -> list[float]:
+    """Distinct values, sorted; a NaN or an infinity never passes."""
+    values = [float(value) for value in values]
+    bad = [value for value in values if not (math.isfinite(value) and valid(value))]
+    if not values or bad:
+        raise ValueError(f"{name} must be {what}, got {listed(bad or values)}")
+    return sorted(set(values))
+
+
+def choices(name: str, values: Iterable[str], allowed: tuple[str, ...]) -> list[str]:
+    """Distinct values, in the order given."""
+    values = list(dict.fromkeys(values))
+    bad = [repr(value) for value in values if value not in allowed]
+    if not values or bad:
+        raise ValueError(f"unknown {name} {listed(bad)}: choose from {listed(allowed)}")
+    return values
+
+
+def field_densities(densities: Iterable[float]) -> list[float]:
+    """Densities the paper's field can have (checked as a run would check them)."""
+    densities = numbers("densities", densities, lambda d: d > 0, "finite and > 0")
+    for density in densities:
+        try:
+            resolve_rc(NODES, WIDTH, HEIGHT, None, density)
+        except ValueError as error:
+            raise ValueError(f"densities: {error}") from None
+    return densities
+
+
+def seeds(trials: int, seed: int) -> range:
+    """The seeds of ``trials`` trials from ``seed`` on."""
+    if trials < 1:
+        raise ValueError(f"trials must be at least 1, got {trials}")
+    if not 0 <= seed <= MAX_SEED - trials + 1:
+        raise ValueError(f"seeds {seed}..{seed + trials - 1} must lie in 0..{MAX_SEED}")
+    return range(seed, seed + trials)
+
+
+def fits(runs: int, trials: int) -> None:
+    """A plan small enough to hold in memory (and to finish)."""
+    if runs > MAX_RUNS:
+        raise ValueError(f"trials: {trials} per point make {runs:,} runs, over {MAX_RUNS:,}")
+
+
+def listed(values: Iterable) -> str:
+    return ",".join(str(value) for value in values) or "nothing"
+
+
+def number(value: str) -> float | None:
+    """A CSV cell as a number (None for an empty or None cell)."""
+    return None if value in ("", "None") else float(value)
+
+
+def floats(text: str) -> tuple[float, ...]:
+    """An option's comma-separated numbers (argparse type)."""
+    try:
+        return tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers like 4,6,8, got {text!r}") from None
+
+
+def ints(text: str) -> tuple[int, ...]:
+    """An option's comma-separated integers (argparse type)."""
+    try:
+        return tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers like 4,8,16, got {text!r}") from None
+
+
+def words(text: str) -> tuple[str, ...]:
+    """An option's comma-separated words (argparse type)."""
+    return tuple(text.split(","))
