@@ -19,8 +19,7 @@ from dataclasses import dataclass, field
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.frames import Codec
-from wsan_nav.tools.levels import run_levels
-from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.mission import Mission, run_mission, run_mission_levels
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
 
@@ -86,7 +85,8 @@ class BenchResult:
 def _levels_row(name: str, nodes: int, interface: str, seed: int) -> dict:
     width, height = field_for(nodes)
     deployment = random_deployment(nodes, width, height, density=DENSITY, seed=seed)
-    result = run_levels(deployment, resolve_bus_config(interface), "sched", seed)
+    mission = Mission(deployment, seed, NavigationParams())
+    result = run_mission_levels(mission, resolve_bus_config(interface), "sched")
     return {
         "bench": name,
         "nodes": nodes,

@@ -17,7 +17,7 @@ from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.firmware.node import NodeConfig
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import InputError, read_json, write_json
-from wsan_nav.tools.levels import bfs_levels
+from wsan_nav.tools.levels import LevelsResult, bfs_levels, run_levels
 from wsan_nav.tools.navigate import (
     NavigationParams,
     NavigationResult,
@@ -96,6 +96,27 @@ def run_mission(
         runtime,
         mission.seed,
         mission.params,
+        trace_path=trace_path,
+        faults=mission.channel,
+        node_faults=list(mission.faults),
+        hardened=mission.hardened,
+        attacks=list(mission.attacks),
+        auth=mission.auth,
+    )
+
+
+def run_mission_levels(
+    mission: Mission,
+    bus_config: BusConfig,
+    runtime: str = "sched",
+    trace_path: str | Path | None = None,
+) -> LevelsResult:
+    """Run only Algorithm 1 of ``mission`` (its UGV parameters play no part)."""
+    return run_levels(
+        mission.deployment,
+        bus_config,
+        runtime,
+        mission.seed,
         trace_path=trace_path,
         faults=mission.channel,
         node_faults=list(mission.faults),

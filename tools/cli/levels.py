@@ -14,11 +14,13 @@ from wsan_nav.tools.cli.options import (
     check_run_outputs,
     deployment_file,
     deployment_from_args,
-    fault_kwargs,
+    mode_from_args,
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
-from wsan_nav.tools.levels import LevelsResult, run_levels
+from wsan_nav.tools.levels import LevelsResult
+from wsan_nav.tools.mission import Mission, run_mission_levels
+from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.tools.scenario import levels_scenario
 
 
@@ -42,14 +44,8 @@ def run(args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     check_faults_fit(args, deployment, navigation=False)
     bus_config = bus_config_from_args(args)
-    result = run_levels(
-        deployment,
-        bus_config,
-        args.runtime,
-        seed_from_args(args),
-        trace_path=args.trace,
-        **fault_kwargs(args),
-    )
+    mission = Mission(deployment, seed_from_args(args), NavigationParams(), **mode_from_args(args))
+    result = run_mission_levels(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))
     print(dumps_json(result.summary()) if args.json else format_summary(result))

@@ -201,19 +201,6 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def fault_kwargs(args: argparse.Namespace) -> dict:
-    """The keyword arguments of ``run_levels``/``run_navigation`` that the fault,
-    hardening and attack options describe."""
-    channel, node_faults = faults_from_args(args)
-    return {
-        "faults": channel,
-        "node_faults": node_faults,
-        "hardened": args.hardened,
-        "attacks": list(args.attack),
-        "auth": args.auth,
-    }
-
-
 def mode_from_args(args: argparse.Namespace) -> dict:
     """The fields of a ``Mission`` (beyond field, seed and UGV) that the fault,
     hardening, authentication and attack options describe."""
