@@ -132,6 +132,55 @@ def test_mode_options_beside_a_mission_file_are_refused(tmp_path, capsys):
         assert option[0] in capsys.readouterr().err
 
 
+PROGRAMS = {  # each rehearsal program, with every channel it needs
+    "master": ["--channel", "c", "--radio-channel", "r", "--ugv-channel", "u"],
+    "node": ["--nodes", "0-3", "--channel", "c"],
+    "attack": ["--channel", "c"],
+    "plant": ["--channel", "c", "--radio-channel", "r", "--ugv-channel", "u"],
+    "ugv": ["--radio-channel", "r", "--ugv-channel", "u"],
+}
+
+
+def test_every_program_takes_the_mode_options_and_refuses_any_the_file_does_not_say(
+    tmp_path, capsys
+):
+    mission = make_mission(
+        _field(40),
+        1,
+        NavigationParams(),
+        hardened=True,
+        channel=ChannelFaults(loss=0.1),
+        faults=(parse_fault("crash:B@step20"),),
+        attacks=(parse_attack("forge-off:3"),),
+    )
+    path = write_mission(mission, tmp_path / "m.json")
+    agreeing = [
+        "--hardened",
+        "--loss",
+        "0.1",
+        "--fail",
+        "crash:B@step20",
+        "--attack",
+        "forge-off:3",
+    ]
+    for program, channels in PROGRAMS.items():
+        base = [program, "--mission", str(path), "--interface", "virtual", *channels]
+        # the file's own mode is accepted: the program gets as far as its bus (refused)
+        assert main([*base, *agreeing]) == 2
+        assert "lives inside one process" in capsys.readouterr().err
+        for given, says in (
+            (["--auth"], "says auth false, the options true"),
+            (["--loss", "0.2"], "says loss 0.1, the options loss 0.2"),
+            (["--jitter", "4"], "loss 0.1 and jitter_ms 0, the options loss 0.0 and jitter_ms 4"),
+            (["--fail", "crash:A@step20"], "faults [crash:B@step20], the options [crash:A@step20]"),
+            (["--attack", "forge-ids:3"], "attacks [forge-off:3], the options [forge-ids:3]"),
+        ):
+            assert main([*base, *given]) == 2
+            error = capsys.readouterr().err.strip()
+            assert error.startswith(f"wsan {program}: error: {given[0]}: the mission file")
+            assert says in error and "\n" not in error
+
+
 def test_differences_a_mode_may_have_are_named_and_only_those():
     deployment, params = _field(40), NavigationParams()
     assert expected_differences(make_mission(deployment, 1, params)) == {}

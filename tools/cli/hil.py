@@ -18,6 +18,7 @@ from wsan_nav.tools.cli.options import (
     deployment_from_args,
     deployment_options_given,
     mode_from_args,
+    mode_options_given,
     options_given,
     refuse_ignored,
     seed_from_args,
@@ -122,14 +123,6 @@ def _channels(args: argparse.Namespace) -> dict[str, str] | None:
             if given[option] == given[other]:
                 raise ValueError(f"{option} and {other} are the same channel {given[option]}")
     return dict(zip(("network", "radio", "ugv"), given.values(), strict=True))
-
-
-def mode_options_given(args: argparse.Namespace) -> list[str]:
-    """The fault, hardening, authentication and attack options given (a mission file
-    holds its own)."""
-    defaults = {"loss": 0.0, "burst": None, "jitter": 0, "duplicate": 0.0, "reorder": 0.0}
-    defaults.update(fail=[], hardened=False, attack=[], auth=False)
-    return [f"--{dest}" for dest, value in defaults.items() if getattr(args, dest) != value]
 
 
 WORKDIR_LOCK = "hil.lock"  # held while a rehearsal runs; marks a folder as one's

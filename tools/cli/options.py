@@ -161,7 +161,7 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
 
 def add_fault_options(parser: argparse.ArgumentParser) -> None:
     """--loss, --burst, --jitter, --duplicate, --reorder, --fail, --hardened, --attack."""
-    group = parser.add_argument_group("faults and hardening (cooperative scheduler)")
+    group = parser.add_argument_group("protocol mode, faults and attacks")
     group.add_argument(
         "--loss", type=_probability, default=0.0, help="loss probability per delivery"
     )
@@ -212,6 +212,27 @@ def mode_from_args(args: argparse.Namespace) -> dict:
         "faults": tuple(node_faults),
         "attacks": tuple(args.attack),
     }
+
+
+#: option destination -> its default and the ``Mission`` field it sets
+MODE_OPTIONS = {
+    "loss": (0.0, "channel"),
+    "burst": (None, "channel"),
+    "jitter": (0, "channel"),
+    "duplicate": (0.0, "channel"),
+    "reorder": (0.0, "channel"),
+    "fail": ([], "faults"),
+    "hardened": (False, "hardened"),
+    "auth": (False, "auth"),
+    "attack": ([], "attacks"),
+}
+
+
+def mode_options_given(args: argparse.Namespace) -> list[str]:
+    """The fault, hardening, authentication and attack options given."""
+    return [
+        f"--{dest}" for dest, (default, _) in MODE_OPTIONS.items() if getattr(args, dest) != default
+    ]
 
 
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:

@@ -8,15 +8,24 @@ from collections.abc import Callable
 from pathlib import Path
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
-from wsan_nav.tools.cli.options import check_run_outputs
+from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.tools.cli.options import (
+    MODE_OPTIONS,
+    add_fault_options,
+    check_run_outputs,
+    mode_from_args,
+    mode_options_given,
+)
 from wsan_nav.tools.mission import Mission, load_mission
 
 
 def add_mission_option(parser: argparse.ArgumentParser) -> None:
-    """--mission FILE (written by ``wsan hil --mission-out``)."""
+    """--mission FILE (written by ``wsan hil --mission-out``), and the mode options of
+    ``wsan navigate``, which must say what the file says."""
     parser.add_argument(
         "--mission", type=Path, required=True, metavar="FILE", help="the mission file (JSON)"
     )
+    add_fault_options(parser)
 
 
 def add_bus_options(parser: argparse.ArgumentParser, *channels: str) -> None:
@@ -51,7 +60,40 @@ def mission_from_args(args: argparse.Namespace) -> Mission:
     """The mission file the options name, checked as ``wsan hil`` checks it, after
     --report (before anything starts)."""
     check_run_outputs({"--report": args.report}, {"--mission": args.mission})
-    return load_mission(args.mission)
+    mission = load_mission(args.mission)
+    check_mode_agrees(args, mission)
+    return mission
+
+
+def check_mode_agrees(args: argparse.Namespace, mission: Mission) -> None:
+    """Mode options given to one program of a rehearsal must say what its mission file
+    says: every program reads its mode from that one file, so that all of them agree;
+    a program that ran another mode than the others would make the rehearsal wrong."""
+    wanted = mode_from_args(args)
+    for option in mode_options_given(args):
+        field = MODE_OPTIONS[option.removeprefix("--").replace("-", "_")][1]
+        have, want = getattr(mission, field), wanted[field]
+        if have != want:
+            raise ValueError(
+                f"{option}: the mission file {args.mission} says {_shown(field, have, want)}; "
+                "every program takes its mode from the one file (make it with "
+                "wsan hil --mission-out and these options)"
+            )
+
+
+def _shown(field: str, have: object, want: object) -> str:
+    """What the file and the options say of one field of the mode."""
+    if isinstance(have, ChannelFaults):
+        have, want = have.to_json(), want.to_json()
+        keys = [key for key in have if have[key] != want[key]]
+        return (
+            " and ".join(f"{key} {have[key]}" for key in keys)
+            + ", the options "
+            + " and ".join(f"{key} {want[key]}" for key in keys)
+        )
+    if isinstance(have, tuple):
+        return f"{field} [{', '.join(map(str, have))}], the options [{', '.join(map(str, want))}]"
+    return f"{field} {str(have).lower()}, the options {str(want).lower()}"
 
 
 def bus(args: argparse.Namespace, channel: str) -> BusConfig:
