@@ -15,6 +15,7 @@ from wsan_nav.dbc.protocol import choices, secured_forms, sent_by
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
+from wsan_nav.firmware.repairs import NOT_REPEATED, repairs_for
 from wsan_nav.firmware.secoc import link
 from wsan_nav.firmware.upkeep import IGNORED, INFINITE_LEVEL, upkeep_for
 
@@ -75,7 +76,6 @@ class NodeFirmware:
         self.codec = link(codec, config.auth_key, node_id, hal.millis)
         self.config = config
         self._settle_ms = config.settle_ms
-        self._hardened = config.hardened
         self._frames_per_loop = config.frames_per_loop
         self.level = INFINITE_LEVEL
         self.advertised: int | None = None  # the level of the last LEVEL frame sent
@@ -90,20 +90,20 @@ class NodeFirmware:
         self._last_change_ms = 0
         self._ties = XorShift32(mix_seed(config.seed, node_id))
         # state while acting as B: phase, reply deadline, replies (neighbour -> level)
-        self._b_phase: int | None = None
+        self.b_phase: int | None = None
         self._b_deadline = 0
         self._b_replies: dict[int, int] = {}
-        self._b_rounds = 0
-        self._act_phase: int | None = None  # the phase the actuator was switched on for
-        self._act_by: int | None = None  # ... and the B that switched it on
-        self._served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
+        self.b_rounds = 0
+        self.act_phase: int | None = None  # the phase the actuator was switched on for
+        self.act_by: int | None = None  # ... and the B that switched it on
+        self.served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
-        self._buckets: dict[int, tuple[float, int]] = {}  # hardened: per-sender rate limits
+        self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
 
     # -- superloop -------------------------------------------------------------------
     def setup(self) -> None:
         """Power-on: actuator off; Algorithm 1 lines 1-5."""
-        self._actuate(None)
+        self.actuate(None)
         self._last_change_ms = self.hal.millis()
         self._upkeep.start(self.hal.millis())
         if self.is_target:
@@ -115,7 +115,8 @@ class NodeFirmware:
         Every received frame ends up counted once: handled, ignored (valid, not for
         this node) or dropped with a reason.
         """
-        recv, decode, hardened = self.hal.recv, self.codec.decode, self._hardened
+        recv, decode = self.hal.recv, self.codec.decode
+        screen = self._repairs.screen if self._repairs.screens else None
         for _ in range(self._frames_per_loop):
             frame = recv()
             if frame is None:
@@ -133,7 +134,7 @@ class NodeFirmware:
                 _FROM_UGV if sender == UGV_ID else _FROM_NODES if sender <= MAX_NODE_ID else ()
             ):
                 outcome = "bad_sender"  # the DBC's transmitters: UGV frames from the UGV
-            elif hardened and (outcome := self._screen(sender)):
+            elif screen is not None and (outcome := screen(sender)):
                 pass
             else:
                 outcome = handler(self, sender, signals)
@@ -143,7 +144,7 @@ class NodeFirmware:
                 self.frames_ignored += 1
             else:
                 self.dropped[outcome] += 1
-        if self._b_phase is not None and self.hal.millis() >= self._b_deadline:
+        if self.b_phase is not None and self.hal.millis() >= self._b_deadline:
             self._finish_as_b()
         self._upkeep.timers(self.hal.millis())
 
@@ -155,7 +156,7 @@ class NodeFirmware:
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
         times = self._upkeep.wake_times()
-        if self._b_phase is not None:
+        if self.b_phase is not None:
             times.append(self._b_deadline)
         settle = self._last_change_ms + self._settle_ms
         if settle > self.hal.millis():
@@ -188,27 +189,12 @@ class NodeFirmware:
         self.broadcasts += 1
         self.advertised = self.level
 
-    # -- hardened mode: rate limits ---------------------------------------------------
-    def _screen(self, sender: int) -> str | None:
-        """Per-sender token bucket, and no frame may claim to come from this node."""
-        if sender == self.node_id:
-            return "spoofed_self"
-        now = self.hal.millis()
-        tokens, last = self._buckets.get(sender, (float(self.config.rate_burst), now))
-        tokens = min(self.config.rate_burst, tokens + (now - last) * self.config.rate_per_s / 1000)
-        if tokens < 1.0:
-            self._buckets[sender] = (tokens, now)
-            return "rate_limited"
-        self._buckets[sender] = (tokens - 1.0, now)
-        return None
-
     def _on_reflood(self, sender: int, signals: dict[str, int]) -> str | None:
         return self._upkeep.reflood(sender, signals["Epoch"])
 
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
-        if self._hardened and self.actuating is not None and signals["Phase"] != self._act_phase:
-            self._actuate(None)  # a new phase began: our UGV_OFF must have been lost
+        self._repairs.phase_began(signals["Phase"])
         phase, target = signals["Phase"], int(self.is_target)
         self.send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
         return None
@@ -218,21 +204,18 @@ class NodeFirmware:
             return IGNORED
         if self.level == INFINITE_LEVEL:
             return "no_level"
-        if self._hardened and signals["Phase"] == self._b_phase:
-            return IGNORED  # a repeated request while still asking the neighbours
-        if self._hardened and self._served and self._served[0] == signals["Phase"]:
-            self._announce(*self._served)  # our NB_IDS was lost: the same triplet again
-            return None
+        if (repeated := self._repairs.repeated_nb_on(signals["Phase"])) != NOT_REPEATED:
+            return repeated
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
             self.send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
-            self._act_phase, self._act_by = signals["Phase"], self.node_id
-            self._actuate(F2)
+            self.act_phase, self.act_by = signals["Phase"], self.node_id
+            self.actuate(F2)
             return None
-        self._b_phase = signals["Phase"]
+        self.b_phase = signals["Phase"]
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
         self._b_replies = {}
-        self._b_rounds = 1
-        self.send("NB_QUERY", Phase=self._b_phase, Level=self.level)
+        self.b_rounds = 1
+        self.send("NB_QUERY", Phase=self.b_phase, Level=self.level)
         return None
 
     def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -242,44 +225,37 @@ class NodeFirmware:
         return None
 
     def _on_nb_reply(self, sender: int, signals: dict[str, int]) -> str | None:
-        if signals["Dest"] != self.node_id or signals["Phase"] != self._b_phase:
+        if signals["Dest"] != self.node_id or signals["Phase"] != self.b_phase:
             return IGNORED
         self._b_replies[sender] = signals["Level"]
         return None
 
     def _finish_as_b(self) -> None:
-        """Lines 23-25: choose C (lower level) and A (another neighbour), switch on.
-
-        Hardened: while no lower-level neighbour has answered, ask again (bounded).
-        """
-        phase, replies = self._b_phase, self._b_replies
+        """Lines 23-25: choose C (lower level) and A (another neighbour), switch on
+        (or, by the repairs strategy, ask the neighbours again)."""
+        phase, replies = self.b_phase, self._b_replies
         lower = sorted(node for node, level in replies.items() if level < self.level)
-        if (
-            self._hardened
-            and self._b_rounds < self.config.query_rounds
-            and (not lower or len(replies) < 2)
-        ):
-            self._b_rounds += 1
+        if self._repairs.ask_again(replies, lower):
             self._b_deadline = self.hal.millis() + self.config.query_window_ms
             self.send("NB_QUERY", Phase=phase, Level=self.level)
             return
-        self._b_phase, self._b_replies = None, {}
+        self.b_phase, self._b_replies = None, {}
         node_c = self._lowest(lower, replies) if lower else NONE_ID
         others = sorted(node for node in replies if node != node_c)
         node_a = self._lowest(others, replies) if others else NONE_ID
-        self._served = (phase, node_a, node_c)
-        self._announce(phase, node_a, node_c)
+        self.served = (phase, node_a, node_c)
+        self.announce(phase, node_a, node_c)
 
-    def _announce(self, phase: int, node_a: int, node_c: int) -> None:
+    def announce(self, phase: int, node_a: int, node_c: int) -> None:
         """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on."""
-        for _ in range(self.config.repeats if self._hardened else 1):
+        for _ in range(self._repairs.repeats):
             if node_a != NONE_ID:
                 self.send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
             if node_c != NONE_ID:
                 self.send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
         self.send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
-        self._act_phase, self._act_by = phase, self.node_id
-        self._actuate(F2)
+        self.act_phase, self.act_by = phase, self.node_id
+        self.actuate(F2)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""
@@ -289,18 +265,18 @@ class NodeFirmware:
     def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:
             return IGNORED
-        self._act_phase, self._act_by = signals["Phase"], sender
-        self._actuate(signals["Frequency"])
+        self.act_phase, self.act_by = signals["Phase"], sender
+        self.actuate(signals["Frequency"])
         return None
 
     def _on_off(self, sender: int, signals: dict[str, int]) -> str | None:
         """The triplet of B for the phase is off: B, and whoever B switched on for it
         (the authenticated UGV_OFF names B only), or a node it names."""
-        switched_on_by_b = (self._act_phase, self._act_by) == (signals["Phase"], signals["NodeB"])
+        switched_on_by_b = (self.act_phase, self.act_by) == (signals["Phase"], signals["NodeB"])
         named = self.node_id in (signals["NodeA"], signals["NodeB"], signals["NodeC"])
         if not (named or switched_on_by_b):
             return IGNORED
-        self._actuate(None)
+        self.actuate(None)
         return None
 
     def _on_ugv_only(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -308,7 +284,7 @@ class NodeFirmware:
         return IGNORED
 
     # -- HAL helpers ----------------------------------------------------------------------
-    def _actuate(self, frequency: int | None) -> None:
+    def actuate(self, frequency: int | None) -> None:
         self.actuating = frequency
         if frequency is None:
             self.hal.actuator_off()

@@ -1,0 +1,103 @@
+"""How a node serves Algorithm 2 when frames go missing: the strategies behind the one
+node superloop, as ``upkeep.py``'s are for Algorithm 1.
+
+``AsThePaper`` takes every request as it comes and sends everything once. ``Repairing``
+is the hardened mode's: frames from a sender beyond its rate are dropped, and so is a
+frame claiming to be this node's own; a new phase switches off an actuator whose
+``UGV_OFF`` was lost; a repeated ``UGV_NB_ON`` is answered with the triplet already
+formed (its ``NB_IDS`` was lost) or ignored while B still asks; B asks its neighbours
+again while no lower one answered; ``NB_ACTUATE`` (idempotent) goes out more than once.
+The node's configuration chooses one (``repairs_for``).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from wsan_nav.firmware.upkeep import IGNORED
+
+if TYPE_CHECKING:
+    from wsan_nav.firmware.node import NodeFirmware
+
+NOT_REPEATED = "not repeated"  # a UGV_NB_ON of a phase this node serves for the first time
+
+
+class AsThePaper:
+    """The paper's node side of Algorithm 2: no repairs."""
+
+    screens = False  # the superloop asks ``screen`` nothing
+    repeats = 1  # copies of each NB_ACTUATE
+
+    def __init__(self, node: NodeFirmware) -> None:
+        self.node = node
+
+    def screen(self, sender: int) -> str | None:
+        """Every sender's frames are taken."""
+        return None
+
+    def phase_began(self, phase: int) -> None:
+        """A ``UGV_REQUEST``: the paper's actuators are switched off by ``UGV_OFF`` only."""
+
+    def repeated_nb_on(self, phase: int) -> str | None:
+        """Every ``UGV_NB_ON`` starts B's work afresh."""
+        return NOT_REPEATED
+
+    def ask_again(self, replies: dict[int, int], lower: list[int]) -> bool:
+        """B chooses from the replies of one query window."""
+        return False
+
+
+class Repairing(AsThePaper):
+    """Hardened: rate limits, and the repairs of lost Algorithm 2 frames."""
+
+    screens = True
+
+    def __init__(self, node: NodeFirmware) -> None:
+        super().__init__(node)
+        self.config = node.config
+        self.repeats = self.config.repeats
+        self._buckets: dict[int, tuple[float, int]] = {}  # sender -> (tokens, last frame)
+
+    def screen(self, sender: int) -> str | None:
+        """Per-sender token bucket, and no frame may claim to come from this node."""
+        if sender == self.node.node_id:
+            return "spoofed_self"
+        now = self.node.hal.millis()
+        rate, burst = self.config.rate_per_s, self.config.rate_burst
+        tokens, last = self._buckets.get(sender, (float(burst), now))
+        tokens = min(burst, tokens + (now - last) * rate / 1000)
+        if tokens < 1.0:
+            self._buckets[sender] = (tokens, now)
+            return "rate_limited"
+        self._buckets[sender] = (tokens - 1.0, now)
+        return None
+
+    def phase_began(self, phase: int) -> None:
+        """Still actuating for an earlier phase: its ``UGV_OFF`` must have been lost."""
+        node = self.node
+        if node.actuating is not None and phase != node.act_phase:
+            node.actuate(None)
+
+    def repeated_nb_on(self, phase: int) -> str | None:
+        """Ignored while B still asks its neighbours for this phase; the triplet formed
+        for it announced again (its ``NB_IDS`` was lost)."""
+        node = self.node
+        if phase == node.b_phase:
+            return IGNORED
+        if node.served and node.served[0] == phase:
+            node.announce(*node.served)
+            return None
+        return NOT_REPEATED
+
+    def ask_again(self, replies: dict[int, int], lower: list[int]) -> bool:
+        """Within ``query_rounds``, while no lower neighbour or fewer than two answered."""
+        node = self.node
+        if node.b_rounds < self.config.query_rounds and (not lower or len(replies) < 2):
+            node.b_rounds += 1
+            return True
+        return False
+
+
+def repairs_for(node: NodeFirmware) -> AsThePaper:
+    """The strategy the node's configuration chooses."""
+    return Repairing(node) if node.config.hardened else AsThePaper(node)

@@ -1,0 +1,120 @@
+"""The node's Algorithm 2 repairs (``firmware/repairs.py``), each against the paper's
+behaviour on the same frames: the paper takes every request as it comes, the hardened
+node makes good a lost ``UGV_OFF``, ``NB_IDS``, ``NB_REPLY`` and ``NB_ACTUATE``."""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.conftest import ListHal
+from wsan_nav.dbc import UGV_ID
+from wsan_nav.firmware.frames import Codec
+from wsan_nav.firmware.node import F1, F2, F3, NodeConfig, NodeFirmware
+
+CODEC = Codec()
+B = 5  # the node under test, level 3 (its neighbour 1 has level 2)
+
+
+def _node(hardened: bool) -> tuple[NodeFirmware, ListHal]:
+    hal = ListHal()
+    node = NodeFirmware(B, False, hal, CODEC, NodeConfig(hardened=hardened))
+    node.setup()
+    _hear(node, hal, ("LEVEL", 1, {"Level": 2}))
+    hal.sent.clear()
+    return node, hal
+
+
+def _hear(node: NodeFirmware, hal: ListHal, *frames, until_ms: int | None = None) -> None:
+    hal.inbox += [CODEC.encode(name, sender, **signals) for name, sender, signals in frames]
+    while hal.inbox:
+        node.loop()
+    if until_ms is not None:
+        hal.now = until_ms
+        node.loop()
+
+
+def _sent(hal: ListHal) -> list[tuple[str, dict]]:
+    decoded = [CODEC.decode(frame) for frame in hal.sent]
+    hal.sent.clear()
+    return [(name, signals) for name, _, signals in decoded]
+
+
+def _names(sent) -> list[str]:
+    return [name for name, _ in sent]
+
+
+NB_ON = ("UGV_NB_ON", UGV_ID, {"Dest": B, "Phase": 4, "Beacon": 0})
+
+
+def _serve(node, hal) -> None:
+    """Phase 4: the UGV asks B; neighbours 1 (lower) and 9 answer; B forms the triplet."""
+    _hear(node, hal, NB_ON)
+    replies = [("NB_REPLY", n, {"Dest": B, "Phase": 4, "Level": lv}) for n, lv in ((1, 2), (9, 3))]
+    _hear(node, hal, *replies, until_ms=hal.now + node.config.query_window_ms)
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_nb_actuate_goes_out_once_in_the_paper_and_repeated_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _serve(node, hal)
+    sent = _sent(hal)
+    actuate = [s for name, s in sent if name == "NB_ACTUATE"]
+    copies = node.config.repeats if hardened else 1
+    assert sorted((s["Dest"], s["Frequency"]) for s in actuate) == sorted(
+        [(9, F1), (1, F3)] * copies
+    )
+    assert _names(sent)[-1] == "NB_IDS" and node.actuating == F2
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_repeated_nb_on_is_answered_with_the_same_triplet_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _serve(node, hal)
+    first = [s for name, s in _sent(hal) if name == "NB_IDS"]
+    _hear(node, hal, NB_ON)  # our NB_IDS was lost: the UGV asks again
+    again = _sent(hal)
+    if hardened:
+        assert [s for name, s in again if name == "NB_IDS"] == first
+        assert "NB_QUERY" not in _names(again)
+    else:  # the paper's B starts afresh
+        assert _names(again) == ["NB_QUERY"]
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_repeated_nb_on_while_b_asks_is_ignored_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _hear(node, hal, NB_ON)
+    assert _names(_sent(hal)) == ["NB_QUERY"]
+    _hear(node, hal, NB_ON)
+    assert _names(_sent(hal)) == ([] if hardened else ["NB_QUERY"])
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_b_asks_again_while_no_lower_neighbour_answered_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _hear(node, hal, NB_ON)
+    for _ in range(5):  # nobody answers
+        _hear(node, hal, until_ms=hal.now + node.config.query_window_ms)
+    sent = _names(_sent(hal))
+    rounds = node.config.query_rounds if hardened else 1
+    assert sent.count("NB_QUERY") == rounds
+    assert sent[-1] == "NB_IDS"  # then B gives what it has: no A, no C
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_new_phase_switches_off_an_actuator_whose_ugv_off_was_lost_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert node.actuating == F1
+    _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 4}))  # the same phase: stays on
+    assert node.actuating == F1
+    _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 5}))
+    assert node.actuating == (None if hardened else F1)
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_frame_claiming_to_be_the_nodes_own_is_dropped_when_hardened(hardened):
+    node, hal = _node(hardened)
+    _hear(node, hal, ("NB_QUERY", B, {"Phase": 4, "Level": 1}))
+    assert node.dropped["spoofed_self"] == int(hardened)
+    assert _names(_sent(hal)) == ([] if hardened else ["NB_REPLY"])
