@@ -12,7 +12,7 @@ import networkx as nx
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
-from wsan_nav.tools.faults import NodeFault, attach, delivery_counters
+from wsan_nav.tools.faults import FaultInjector, NodeFault, attach, delivery_counters
 from wsan_nav.tools.network import Network, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
@@ -107,6 +107,46 @@ def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[b
     return outcome.finished, outcome.reason, wall_s
 
 
+def field_network(
+    deployment: Deployment,
+    bus_config: BusConfig,
+    runtime: str,
+    seed: int,
+    faults: ChannelFaults,
+    node_faults: list[NodeFault],
+    attacks: list[Attack],
+    hardened: bool = False,
+    auth: bool = False,
+    trace_path: str | Path | None = None,
+    node_config: NodeConfig | None = None,
+    with_ugv: bool = False,
+) -> tuple[Network, FaultInjector]:
+    """A mission's field on ``runtime``: a node per sinkhole added, every node flashed
+    with the mode's configuration (unless ``node_config`` is given), the attackers
+    armed and the node faults planned. The caller shuts the network down."""
+    deployment, sinkholes = with_sinkholes(deployment, attacks)
+    key = deployment_key(seed) if auth else None
+    node_config = node_config or default_node_config(
+        deployment, runtime, seed, hardened, key, faults.extra_delay_ms
+    )
+    network = build_network(
+        deployment,
+        bus_config,
+        runtime,
+        seed,
+        node_config,
+        with_ugv=with_ugv,
+        trace_path=trace_path,
+        faults=faults,
+    )
+    try:
+        arm(network, attacks, sinkholes)
+        return network, attach(network, node_faults, seed)
+    except BaseException:
+        network.shutdown()
+        raise
+
+
 def run_levels(
     deployment: Deployment,
     bus_config: BusConfig,
@@ -122,21 +162,21 @@ def run_levels(
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
     graph that survived, when nodes fail; attackers' nodes are not part of it)."""
-    deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
-    node_config = node_config or default_node_config(
+    faults = faults or ChannelFaults()
+    network, injector = field_network(
         deployment,
+        bus_config,
         runtime,
         seed,
-        hardened,
-        deployment_key(seed) if auth else None,
-        (faults or ChannelFaults()).extra_delay_ms,
-    )
-    network = build_network(
-        deployment, bus_config, runtime, seed, node_config, trace_path=trace_path, faults=faults
+        faults,
+        list(node_faults or []),
+        list(attacks or []),
+        hardened=hardened,
+        auth=auth,
+        trace_path=trace_path,
+        node_config=node_config,
     )
     try:
-        arm(network, list(attacks or []), sinkholes)
-        injector = attach(network, list(node_faults or []), seed)
         finished, reason, wall_s = assign_levels(network)
         seen = 0
         # faults still to come, or applied while levels were settling: settle again
@@ -146,7 +186,7 @@ def run_levels(
             finished, reason, wall_s = more[0], more[1], wall_s + more[2]
         result = levels_result(network, finished, reason, wall_s, runtime, seed)
         result.faults = {
-            "channel": (faults or ChannelFaults()).to_json(),
+            "channel": faults.to_json(),
             **injector.to_json(),
             **delivery_counters(network),
         }

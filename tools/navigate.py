@@ -16,11 +16,11 @@ from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.trace import INTERNAL
 from wsan_nav.dbc import UGV_ID
-from wsan_nav.tools.faults import NodeFault, attach, delivery_counters
-from wsan_nav.tools.levels import LevelsResult, arm, assign_levels, levels_result
+from wsan_nav.tools.faults import NodeFault, delivery_counters
+from wsan_nav.tools.levels import LevelsResult, assign_levels, field_network, levels_result
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
-from wsan_nav.tools.network import Network, build_network, default_node_config
-from wsan_nav.tools.security import Attack, deployment_key, with_sinkholes
+from wsan_nav.tools.network import Network
+from wsan_nav.tools.security import Attack
 from wsan_nav.tools.timing import TIMING
 from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check_magnitude
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
@@ -211,30 +211,28 @@ def run_navigation(
     hardening of the nodes).
     """
     params = params or NavigationParams()
-    field = deployment
-    deployment, sinkholes = with_sinkholes(deployment, list(attacks or []))
-    key = deployment_key(seed) if auth else None
-    late_ms = (faults or ChannelFaults()).extra_delay_ms
-    node_config = default_node_config(deployment, runtime, seed, hardened, key, late_ms)
-    network = build_network(
+    faults = faults or ChannelFaults()
+    late_ms = faults.extra_delay_ms
+    node_faults = list(node_faults or [])
+    network, injector = field_network(
         deployment,
         bus_config,
         runtime,
         seed,
-        node_config,
-        with_ugv=True,
+        faults,
+        [f for f in node_faults if f.at_step is None]
+        + [f for f in node_faults if f.at_step is not None],
+        list(attacks or []),
+        hardened=hardened,
+        auth=auth,
         trace_path=trace_path,
-        faults=faults,
+        with_ugv=True,
     )
     internal = []
     try:
-        time_faults = [f for f in node_faults or [] if f.at_step is None]
-        step_faults = [f for f in node_faults or [] if f.at_step is not None]
-        arm(network, list(attacks or []), sinkholes)
-        injector = attach(network, time_faults + step_faults, seed)
         finished, reason, levels_wall = assign_levels(network)
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
-        start = params.start or default_start(field, levels.levels)
+        start = params.start or default_start(deployment, levels.levels)
         plant, controller, adc = _attach_ugv(
             network, params, runtime, seed, start, internal, late_ms
         )
@@ -258,7 +256,7 @@ def run_navigation(
         result = _result(network, levels, plant, controller, adc, params, start, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {
-            "channel": (faults or ChannelFaults()).to_json(),
+            "channel": faults.to_json(),
             **injector.to_json(),
             **delivery_counters(network),
         }
