@@ -174,15 +174,22 @@ class ScheduledHal(BusHal):
 
 
 class ThreadedHal(BusHal):
-    """HAL of the threaded runtime: frames are visible as soon as the bus has them."""
+    """HAL of the threaded runtime: frames are visible as soon as the bus has them,
+    or, with ``link`` (the receiver's channel faults), when its delay line says."""
 
-    def __init__(self, bus: can.BusABC, clock: Callable[[], int]) -> None:
+    def __init__(
+        self, bus: can.BusABC, clock: Callable[[], int], link: LinkFaults | None = None
+    ) -> None:
         super().__init__(bus, clock)
+        self.link = link
         self._inbox: deque[Frame] = deque()
+        self._pending: list[tuple[int, int, Frame]] = []  # (due, arrival, frame) under faults
+        self._arrivals = 0
 
     def recv(self) -> Frame | None:
-        if not self._inbox:
-            self._inbox.extend(self._received())
+        for message in drain(self.bus):
+            self._take(message)
+        self._release()
         if self._inbox:
             self.frames_delivered += 1
             return self._inbox.popleft()
@@ -190,25 +197,51 @@ class ThreadedHal(BusHal):
 
     def wait(self, timeout_s: float) -> None:
         """Block until a frame arrives or the timeout passes (the CPU's sleep)."""
+        self._release()
         if self._inbox:
             return
         message = self.bus.recv(timeout=timeout_s)
-        if message is None:
-            return
-        if message.is_error_frame or message.is_remote_frame:
-            self.non_data_frames += 1
-        else:
-            self._inbox.append(to_frame(message))
+        if message is not None:
+            self._take(message)
 
     def idle(self) -> bool:
-        """True when nothing is buffered for the firmware."""
+        """True when nothing is buffered for the firmware now."""
+        self._release()
         return not self._inbox
+
+    def next_due(self) -> int | None:
+        """When the next frame held back by the channel faults is due, if any."""
+        return self._pending[0][0] if self._pending else None
 
     def discard(self) -> None:
         """A device that is off: what reached its bus is lost."""
+        for message in drain(self.bus):
+            self._consumed(message)
         self._inbox.clear()
-        for _ in drain(self.bus):
-            pass
+        self._pending.clear()
+
+    def _consumed(self, message: can.Message) -> bool:
+        """A frame this HAL takes for itself before the firmware could see it."""
+        return False
+
+    def _take(self, message: can.Message) -> None:
+        if self._consumed(message):
+            return
+        if message.is_error_frame or message.is_remote_frame:
+            self.non_data_frames += 1
+            return
+        frame = to_frame(message)
+        if self.link is None:
+            self._inbox.append(frame)
+            return
+        for due in self.link.deliveries(self.millis(), frame.can_id):
+            self._arrivals += 1
+            heapq.heappush(self._pending, (due, self._arrivals, frame))
+
+    def _release(self) -> None:
+        pending, now = self._pending, self.millis()
+        while pending and pending[0][0] <= now:
+            self._inbox.append(heapq.heappop(pending)[2])
 
 
 class Runtime:
@@ -506,11 +539,19 @@ class _Thread:
     def idle(self) -> bool:
         return all(hal.idle() for hal in self.hals)
 
+    def next_due(self) -> int | None:
+        """When the next frame held back for this device is due, if any."""
+        return min((due for hal in self.hals if (due := hal.next_due()) is not None), default=None)
+
 
 class ThreadedRuntime(Runtime):
     """One thread per device on the wall clock."""
 
-    def __init__(self, poll_s: float = 0.02) -> None:
+    def __init__(
+        self, poll_s: float = 0.02, seed: int = 1, faults: ChannelFaults | None = None
+    ) -> None:
+        self.seed = seed
+        self.faults = faults if faults is not None and faults.active else None
         self._start = time.monotonic()
         self._poll_s = poll_s
         self._entries: list[_Thread] = []
@@ -524,8 +565,12 @@ class ThreadedRuntime(Runtime):
         return int((time.monotonic() - self._start) * 1000)
 
     def hal(self, bus: can.BusABC, name: object, group: str = "network") -> ThreadedHal:
-        """A HAL for ``bus`` (``name`` and ``group`` are unused: the asynchrony is real)."""
-        return ThreadedHal(bus, self.clock)
+        """A HAL for ``bus``: the asynchrony is real; on the network, the receiver
+        ``name``'s channel faults (the same draws as under the scheduler)."""
+        link = None
+        if self.faults is not None and group == "network":
+            link = LinkFaults(self.faults, self.seed, name)
+        return ThreadedHal(bus, self.clock, link)
 
     def add(self, device: Device, *hals: ThreadedHal) -> int:
         """Register a device and its HAL(s); its thread starts with the next ``run``."""
@@ -581,7 +626,8 @@ class ThreadedRuntime(Runtime):
                 return RunOutcome(True, self.clock(), "done")
             if until is None:
                 quiet = all(
-                    entry.device.wake_at() is None and entry.idle() for entry in self._entries
+                    entry.device.wake_at() is None and entry.idle() and entry.next_due() is None
+                    for entry in self._entries
                 )
                 quiet_since = (quiet_since or self.clock()) if quiet else None
                 if quiet_since is not None and self.clock() - quiet_since >= 100:
@@ -613,6 +659,9 @@ class ThreadedRuntime(Runtime):
                         for hal in entry.hals:
                             hal.discard()
                     wake = entry.device.wake_at() if entry.alive else None
+                due = entry.next_due()
+                if due is not None and (wake is None or due < wake):
+                    wake = due  # a frame the channel faults hold back: sleep until then
                 if entry.idle():
                     timeout = poll_s
                     if wake is not None:

@@ -375,59 +375,13 @@ class RadioHal(ThreadedHal):
     what it receives passes its receiver's channel faults (``link``)."""
 
     def __init__(self, bus: can.BusABC, time: TimeSlave, link: LinkFaults | None = None) -> None:
-        super().__init__(bus, time.millis)
-        self.time, self.link = time, link
-        self._pending: list[tuple[int, int, Frame]] = []
-        self._arrivals = 0
-
-    def recv(self) -> Frame | None:
-        for message in drain(self.bus):
-            self._take(message)
-        self._release()
-        return super().recv()
-
-    def wait(self, timeout_s: float) -> None:
-        self._release()
-        if not self._inbox:
-            message = self.bus.recv(timeout=timeout_s)
-            if message is not None:
-                self._take(message)
-
-    def idle(self) -> bool:
-        self._release()
-        return not self._inbox
-
-    def discard(self) -> None:
-        """Forget everything received so far (the device's radio was off until now);
-        the time frames among it still set the time."""
-        for message in drain(self.bus):
-            self.time.consume(message)
-        self._inbox.clear()
-        self._pending.clear()
+        super().__init__(bus, time.millis, link)
+        self.time = time
 
     def wait_for_time(self, timeout_s: float) -> None:
         """Listen (and hear nothing but the time) until the first SYNC/FUP pair."""
         self.wait(timeout_s)
         self.discard()
 
-    def _received(self) -> list[Frame]:
-        return []  # ``recv`` took everything already
-
-    def _take(self, message: can.Message) -> None:
-        if self.time.consume(message):
-            return
-        if message.is_error_frame or message.is_remote_frame:
-            self.non_data_frames += 1
-            return
-        frame = to_frame(message)
-        if self.link is None:
-            self._inbox.append(frame)
-            return
-        for due in self.link.deliveries(self.millis(), frame.can_id):
-            self._arrivals += 1
-            heapq.heappush(self._pending, (due, self._arrivals, frame))
-
-    def _release(self) -> None:
-        pending, now = self._pending, self.millis()
-        while pending and pending[0][0] <= now:
-            self._inbox.append(heapq.heappop(pending)[2])
+    def _consumed(self, message: can.Message) -> bool:
+        return self.time.consume(message)

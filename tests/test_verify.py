@@ -73,6 +73,14 @@ MODES = {
         "node_faults": [F("crash:random20%@step5")],
     },
     "threads runtime": {"runtime": "threads", "nodes": 40},
+    "threads runtime, hardened, auth, 10 % loss, jitter, B crashes": {
+        "runtime": "threads",
+        "nodes": 40,
+        "hardened": True,
+        "auth": True,
+        "faults": ChannelFaults(loss=0.1, jitter_ms=5),
+        "node_faults": [F("crash:B@step5")],
+    },
     "levels only": {"levels_only": True},
     "levels only, hardened, 20 % loss": {
         "levels_only": True,

@@ -109,9 +109,7 @@ def make_runtime(
     if kind == "sched":
         return CooperativeScheduler(seed, delay_ms, faults)
     if kind == "threads":
-        if faults is not None and faults.active:
-            raise ValueError("channel faults need the cooperative scheduler (--runtime sched)")
-        return ThreadedRuntime()
+        return ThreadedRuntime(seed=seed, faults=faults)
     raise ValueError(f"unknown runtime {kind!r}; choose from {', '.join(RUNTIMES)}")
 
 

@@ -250,22 +250,9 @@ def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[Node
 
 
 def check_faults_fit(args: argparse.Namespace, deployment: Deployment, navigation: bool) -> None:
-    """Refuse faults that could never apply: any fault or attack without the
-    cooperative scheduler, --fail and --attack on nodes not in this field, and
-    (without ``navigation``) faults on the triplet or at a UGV step."""
+    """Refuse faults that could never apply: --fail and --attack on nodes not in this
+    field, and (without ``navigation``) faults on the triplet or at a UGV step."""
     faults_from_args(args)  # the channel faults' own checks
-    wanted = {
-        "--loss": args.loss,
-        "--burst": args.burst,
-        "--jitter": args.jitter,
-        "--duplicate": args.duplicate,
-        "--reorder": args.reorder,
-        "--fail": args.fail,
-        "--attack": args.attack,
-    }
-    needs_scheduler = [option for option, value in wanted.items() if value]
-    if needs_scheduler and args.runtime != "sched":
-        raise ValueError(f"{needs_scheduler[0]} needs the cooperative scheduler (--runtime sched)")
     with _prefixed("--fail"):
         check_faults(args.fail, deployment.n, navigation)
     with _prefixed("--attack"):
