@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,22 @@ import numpy as np
 import pytest
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
+
+
+@pytest.fixture
+def one_rehearsal_at_a_time(tmp_path_factory):
+    """Hold a lock shared by every test worker while a multi-program rehearsal runs.
+
+    A rehearsal is some six processes on the wall clock; two at once on CI's two
+    cores starve each other until frames wait past SecOC's freshness window (about
+    a tenth of them dropped as stale), and the rehearsal no longer equals the
+    in-process run. One rehearsal beside an in-process test keeps up (measured: no
+    stale frame with a core kept busy)."""
+    root = tmp_path_factory.getbasetemp().parent  # the same for every xdist worker
+    with (root / "rehearsal.lock").open("w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+        fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def geometric_graph(positions: np.ndarray, rc: float) -> nx.Graph:

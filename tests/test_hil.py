@@ -156,7 +156,9 @@ def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, ca
         assert ("levels differ from the in-process run: node 5" in err) == bool(status)
 
 
-def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
+def test_a_mission_over_python_can_remote_equals_the_in_process_run(
+    tmp_path, one_rehearsal_at_a_time
+):
     mission_path = _mission(tmp_path)
     trace = tmp_path / "hil.log"
     summary = run_hil(mission_path, tmp_path / "work", "remote", node_programs=3, trace=trace)
@@ -176,10 +178,10 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(tmp_path):
     assert "0 failed" in result.stdout
 
 
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_path):
+def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(
+    tmp_path, one_rehearsal_at_a_time
+):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
         [sys.executable, "-m", "wsan_nav.tools.cli", "hil", "--mission", str(mission_path)]
@@ -214,7 +216,7 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(tmp_pat
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("trace", [False, True])
-def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path):
+def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path, one_rehearsal_at_a_time):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     extra = ["--trace", str(tmp_path / "hil.log")] if trace else []
     launcher = subprocess.Popen(
@@ -254,7 +256,7 @@ def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path):
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
-def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path):
+def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path, one_rehearsal_at_a_time):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
         [sys.executable, "-m", "wsan_nav.tools.cli", "hil", "--mission", str(mission_path)],

@@ -211,6 +211,7 @@ def _rehearse(tmp_path, mission, name: str) -> tuple[dict, dict]:
 
 def test_a_hardened_authenticated_rehearsal_with_loss_and_a_crashed_b_equals_in_process(
     tmp_path,
+    one_rehearsal_at_a_time,
 ):
     mission = make_mission(
         _field(100, seed=1),
@@ -238,7 +239,9 @@ def test_a_hardened_authenticated_rehearsal_with_loss_and_a_crashed_b_equals_in_
     assert radio and all(name.endswith("_AUTH") for name in radio)
 
 
-def test_an_attacker_program_jams_the_papers_rehearsal_and_auth_stops_it(tmp_path):
+def test_an_attacker_program_jams_the_papers_rehearsal_and_auth_stops_it(
+    tmp_path, one_rehearsal_at_a_time
+):
     deployment = _field(60, seed=2)
     attack = (parse_attack(f"forge-ids:{first_b(deployment)}"),)
     for auth, reached in ((False, False), (True, True)):
