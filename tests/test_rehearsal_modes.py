@@ -149,7 +149,7 @@ def test_every_program_takes_the_mode_options_and_refuses_any_the_file_does_not_
         1,
         NavigationParams(),
         hardened=True,
-        channel=ChannelFaults(loss=0.1),
+        channel=ChannelFaults(loss=0.1, jitter_ms=3),
         faults=(parse_fault("crash:B@step20"),),
         attacks=(parse_attack("forge-off:3"),),
     )
@@ -170,13 +170,19 @@ def test_every_program_takes_the_mode_options_and_refuses_any_the_file_does_not_
         assert "lives inside one process" in capsys.readouterr().err
         for given, says in (
             (["--auth"], "says auth false, the options true"),
-            (["--loss", "0.2"], "says loss 0.1, the options loss 0.2"),
-            (["--jitter", "4"], "loss 0.1 and jitter_ms 0, the options loss 0.0 and jitter_ms 4"),
+            (["--loss", "0.2"], "says loss 0.1, the options 0.2"),
+            (["--loss", "0"], "says loss 0.1, the options 0"),  # a default given is given
+            (["--jitter", "4"], "says jitter_ms 3, the options 4"),
+            (["--jitter", "3", "--duplicate", "0"], None),  # agrees: only what is given
+            (["--burst", "0.1,0.5"], "says burst_enter and burst_exit 0,0.5, the options 0.1,0.5"),
             (["--fail", "crash:A@step20"], "faults [crash:B@step20], the options [crash:A@step20]"),
             (["--attack", "forge-ids:3"], "attacks [forge-off:3], the options [forge-ids:3]"),
         ):
             assert main([*base, *given]) == 2
             error = capsys.readouterr().err.strip()
+            if says is None:
+                assert "lives inside one process" in error
+                continue
             assert error.startswith(f"wsan {program}: error: {given[0]}: the mission file")
             assert says in error and "\n" not in error
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import ctypes
+import json
 import os
 import re
 import signal
@@ -558,23 +559,73 @@ def plot(summary, plt):
 '''
 
 
+def test_a_finished_sweep_rerun_on_two_workers_adds_nothing_and_succeeds(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert _status(_tiny("fig4", out), capsys)[0] == 0
+    before = _rows(out / "results.csv")
+    assert _status(_tiny("fig4", out, "--workers", "2"), capsys)[0] == 0
+    assert _rows(out / "results.csv") == before
+    assert read_json(out / "manifest.json")["runs"][-1]["rows_added"] == 0
+
+
+@pytest.mark.parametrize(
+    "runs", [[1], [{}], [{"provenance": {"version": 1, "commit": None, "command": [3]}}]]
+)
+def test_a_manifest_with_a_garbage_run_is_refused_before_anything_runs(tmp_path, capsys, runs):
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / "manifest.json").write_text(json.dumps({"experiment": "fig4", "runs": runs}))
+    error = _one_line_error(*_status(_tiny("fig4", out), capsys))
+    assert "manifest.json: run 1 is not a run of a sweep" in error
+    assert not (out / "results.csv").exists()
+
+
+def test_a_garbage_value_in_a_row_is_refused_with_its_line_before_anything_runs(tmp_path, capsys):
+    out = tmp_path / "s"
+    assert _status(_tiny("fig4", out), capsys)[0] == 0
+    text = (out / "results.csv").read_text().splitlines()
+    header, row = text[0].split(","), text[1].split(",")
+    row[header.index("messages_per_node")] = "xyz"
+    (out / "results.csv").write_text("\n".join([text[0], ",".join(row)]) + "\n")
+    error = _one_line_error(*_status(_tiny("fig4", out, "--seed", "1"), capsys))
+    assert "results.csv line 2: a value is not one of a fig4 row" in error
+    assert len(_rows(out / "results.csv")) == 1  # nothing ran
+
+
+def test_minus_zero_is_zero_one_trial_one_key():
+    assert [t.key for t in faults.plan((-0.0, 0.0), (-0.0,), ("none",), ("paper",), 1)] == [
+        "faults|d=10|s=0|L=8|b=triplet|loss=0|fail=0|atk=none|mode=paper"
+    ]
+
+
 def test_a_new_experiment_is_one_module_and_one_entry(tmp_path, monkeypatch, capsys):
     from wsan_nav.tools import experiments
 
     (tmp_path / "toy_experiment.py").write_text(TOY_EXPERIMENT)
     (tmp_path / "broken_experiment.py").write_text("import no_such_module_here\n")
+    (tmp_path / "helpless_experiment.py").write_text(TOY_EXPERIMENT.replace("HELP, ", "_, "))
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.setitem(experiments.EXPERIMENTS, "toy", "toy_experiment")
     monkeypatch.setitem(experiments.EXPERIMENTS, "broken", "broken_experiment")
+    monkeypatch.setitem(experiments.EXPERIMENTS, "helpless", "helpless_experiment")
     out = tmp_path / "sweep"
     assert main(["sweep", "toy", "--trials", "4", "--seed", "2", "--out", str(out)]) == 0
     assert [int(row["square"]) for row in _rows(out / "results.csv")] == [4, 9, 16, 25]
     assert "| 4 | 54 |" in (out / "summary.md").read_text()
     assert (out / "toy.png").stat().st_size > 0
     capsys.readouterr()
-    # a broken experiment says why, and leaves the others working
-    assert main(["sweep", "broken"]) == 2
+    # a broken experiment says why, whatever follows its name, and leaves the others
+    # (and the other commands) working
+    assert main(["sweep", "broken", "--trials", "1"]) == 2
     assert "No module named 'no_such_module_here'" in capsys.readouterr().err
+    assert main(["sweep", "helpless"]) == 2
+    assert "wsan sweep helpless: error: unavailable: " in capsys.readouterr().err
     assert main(["sweep", "toy", "--trials", "4", "--seed", "2", "--out", str(out)]) == 0
+    assert main(["levels", "--nodes", "20", "--area", "100x100", "--seed", "1"]) == 0
+    # a folder of other columns is still named as such
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "results.csv").write_text("a,b,c\n")
+    error = _one_line_error(*_status(_tiny("fig4", tmp_path / "other"), capsys))
+    assert "its columns are not those of a fig4 sweep" in error
     with pytest.raises(ValueError, match="unknown experiment 'fig6': choose from fig4, fig5"):
         experiments.experiment("fig6")

@@ -77,6 +77,14 @@ def fields(experiment: str) -> list[str]:
     return experiment_module(experiment).FIELDS
 
 
+def _fields_or_none(experiment: str) -> list[str] | None:
+    """The columns of an experiment that may be broken (another distribution's)."""
+    try:
+        return fields(experiment)
+    except Exception:  # a broken plugin must not hide the folder's own problem
+        return None
+
+
 def read_results(path: Path, experiment: str) -> list[dict]:
     """The finished rows of a results CSV ([] if there is none); a last line torn by an
     interruption is not one. SweepError for the columns of another sweep or a row that
@@ -114,13 +122,28 @@ def _rows(reader, path: Path, experiment: str) -> list[dict]:
                 f"{path} line {reader.line_num}: {reason}; remove the line or use a fresh folder"
             )
         row = dict(zip(columns, values, strict=True))
+        if not _summarizes(experiment, row):
+            raise SweepError(
+                f"{path} line {reader.line_num}: a value is not one of a {experiment} row; "
+                "remove the line or use a fresh folder"
+            )
         lines[row["key"]] = reader.line_num
         rows.append(row)
     return rows
 
 
+def _summarizes(experiment: str, row: dict) -> bool:
+    """The row's values are ones the experiment's summary can read (checked before a
+    sweep starts, not after hours of trials)."""
+    try:
+        experiment_module(experiment).summarize([row])
+    except (ValueError, TypeError, KeyError, ArithmeticError):
+        return False
+    return True
+
+
 def _columns_differ(header: list[str], experiment: str) -> str:
-    others = [name for name in names() if fields(name) == header]
+    others = [name for name in names() if _fields_or_none(name) == header]
     if others:
         return f"holds a {others[0]} sweep, not {experiment}"
     missing = [name for name in fields(experiment) if name not in header]
@@ -186,11 +209,31 @@ def _read_manifest(out_dir: Path) -> dict | None:
         raise SweepError(str(error)) from None
     if not (
         isinstance(manifest, dict)
-        and manifest.get("experiment") in names()
+        and isinstance(manifest.get("experiment"), str)
+        and manifest["experiment"] in names()
         and isinstance(manifest.get("runs"), list)
     ):
         raise SweepError(f"{path}: not a sweep manifest (experiment and runs)")
+    for number, run in enumerate(manifest["runs"], 1):
+        if not _is_run(run):
+            raise SweepError(f"{path}: run {number} is not a run of a sweep")
     return manifest
+
+
+_RUN_KEYS = {"provenance", "started", "finished", "status", "rows_added"}
+_PROVENANCE_KEYS = {"version", "commit", "command"}
+
+
+def _is_run(run: object) -> bool:
+    """An entry of the manifest's runs, as ``_start_run`` writes it."""
+    return (
+        isinstance(run, dict)
+        and _RUN_KEYS <= set(run)
+        and isinstance(run["provenance"], dict)
+        and _PROVENANCE_KEYS <= set(run["provenance"])
+        and isinstance(run["provenance"]["command"], list)
+        and all(isinstance(word, str) for word in run["provenance"]["command"])
+    )
 
 
 def run_sweep(
@@ -330,7 +373,7 @@ def _check_code(row: dict, out_dir: Path, allow_other_code: bool) -> None:
 def _finished_rows(todo: list, workers: int, executor: Executor | None) -> Iterator[Iterator[dict]]:
     """The rows of ``todo`` as they finish: here, on ``executor``, or on a process pool
     of ``workers`` that this function owns, stops and never leaves behind."""
-    if executor is None and workers == 1:
+    if not todo or (executor is None and workers == 1):
         yield map(run_trial, todo)
         return
     pool = executor or ProcessPoolExecutor(  # no more workers than trials

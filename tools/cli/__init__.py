@@ -56,9 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _unavailable(subparsers: argparse._SubParsersAction, name: str, error: ImportError) -> None:
-    """A command whose module cannot be imported: it says why, and exits 2."""
+    """A command whose module cannot be imported: it says why, and exits 2 (no option
+    prefix: whatever follows the name is taken, and the reason given)."""
     reason = f"unavailable: {_one_line(error)}"
-    sub = subparsers.add_parser(name, help=reason, add_help=False)
+    sub = subparsers.add_parser(name, help=reason, add_help=False, prefix_chars="\0")
     sub.add_argument("rest", nargs=argparse.REMAINDER)
 
     def explain(args: argparse.Namespace) -> int:

@@ -162,18 +162,16 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
 def add_fault_options(parser: argparse.ArgumentParser) -> None:
     """--loss, --burst, --jitter, --duplicate, --reorder, --fail, --hardened, --attack."""
     group = parser.add_argument_group("protocol mode, faults and attacks")
-    group.add_argument(
-        "--loss", type=_probability, default=0.0, help="loss probability per delivery"
-    )
+    group.add_argument("--loss", type=_probability, help="loss probability per delivery (0)")
     group.add_argument(
         "--burst",
         type=_pair,
         metavar="ENTER,EXIT",
         help="bursty loss: Gilbert-Elliott P(good->bad),P(bad->good)",
     )
-    group.add_argument("--jitter", type=_jitter, default=0, metavar="MS", help="extra delay 0..MS")
-    group.add_argument("--duplicate", type=_probability, default=0.0, help="duplicate probability")
-    group.add_argument("--reorder", type=_probability, default=0.0, help="reorder probability")
+    group.add_argument("--jitter", type=_jitter, metavar="MS", help="extra delay 0..MS (0)")
+    group.add_argument("--duplicate", type=_probability, help="duplicate probability (0)")
+    group.add_argument("--reorder", type=_probability, help="reorder probability (0)")
     group.add_argument(
         "--fail",
         action="append",
@@ -214,37 +212,42 @@ def mode_from_args(args: argparse.Namespace) -> dict:
     }
 
 
-#: option destination -> its default and the ``Mission`` field it sets
+#: option destination -> the ``Mission`` field it sets, and the ``ChannelFaults``
+#: fields of a channel option (a channel option given is compared field by field)
 MODE_OPTIONS = {
-    "loss": (0.0, "channel"),
-    "burst": (None, "channel"),
-    "jitter": (0, "channel"),
-    "duplicate": (0.0, "channel"),
-    "reorder": (0.0, "channel"),
-    "fail": ([], "faults"),
-    "hardened": (False, "hardened"),
-    "auth": (False, "auth"),
-    "attack": ([], "attacks"),
+    "loss": ("channel", ("loss",)),
+    "burst": ("channel", ("burst_enter", "burst_exit")),
+    "jitter": ("channel", ("jitter_ms",)),
+    "duplicate": ("channel", ("duplicate",)),
+    "reorder": ("channel", ("reorder",)),
+    "fail": ("faults", ()),
+    "hardened": ("hardened", ()),
+    "auth": ("auth", ()),
+    "attack": ("attacks", ()),
 }
 
 
 def mode_options_given(args: argparse.Namespace) -> list[str]:
-    """The fault, hardening, authentication and attack options given."""
-    return [
-        f"--{dest}" for dest, (default, _) in MODE_OPTIONS.items() if getattr(args, dest) != default
-    ]
+    """The fault, hardening, authentication and attack options given (at any value:
+    their defaults are None, False or [], which no given option has)."""
+    given = [dest for dest in MODE_OPTIONS if _given(getattr(args, dest))]
+    return [f"--{dest}" for dest in given]
+
+
+def _given(value: object) -> bool:
+    return value is not None and value is not False and value != []
 
 
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:
     """The channel faults and node faults the options describe."""
     enter, leave = args.burst if args.burst else (0.0, 0.5)
     channel = ChannelFaults(
-        loss=args.loss,
+        loss=args.loss or 0.0,
         burst_enter=enter,
         burst_exit=leave,
-        jitter_ms=args.jitter,
-        duplicate=args.duplicate,
-        reorder=args.reorder,
+        jitter_ms=args.jitter or 0,
+        duplicate=args.duplicate or 0.0,
+        reorder=args.reorder or 0.0,
     )
     return channel, list(args.fail)
 

@@ -8,7 +8,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
-from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.tools.cli.options import (
     MODE_OPTIONS,
     add_fault_options,
@@ -71,29 +70,26 @@ def check_mode_agrees(args: argparse.Namespace, mission: Mission) -> None:
     a program that ran another mode than the others would make the rehearsal wrong."""
     wanted = mode_from_args(args)
     for option in mode_options_given(args):
-        field = MODE_OPTIONS[option.removeprefix("--").replace("-", "_")][1]
+        field, channel_fields = MODE_OPTIONS[option.removeprefix("--")]
         have, want = getattr(mission, field), wanted[field]
+        if channel_fields:  # only what this option sets
+            have = [getattr(have, name) for name in channel_fields]
+            want = [getattr(want, name) for name in channel_fields]
+            field = " and ".join(channel_fields)
         if have != want:
             raise ValueError(
-                f"{option}: the mission file {args.mission} says {_shown(field, have, want)}; "
-                "every program takes its mode from the one file (make it with "
-                "wsan hil --mission-out and these options)"
+                f"{option}: the mission file {args.mission} says {field} {_shown(have)}, "
+                f"the options {_shown(want)}; every program takes its mode from the one "
+                "file (make it with wsan hil --mission-out and these options)"
             )
 
 
-def _shown(field: str, have: object, want: object) -> str:
-    """What the file and the options say of one field of the mode."""
-    if isinstance(have, ChannelFaults):
-        have, want = have.to_json(), want.to_json()
-        keys = [key for key in have if have[key] != want[key]]
-        return (
-            " and ".join(f"{key} {have[key]}" for key in keys)
-            + ", the options "
-            + " and ".join(f"{key} {want[key]}" for key in keys)
-        )
-    if isinstance(have, tuple):
-        return f"{field} [{', '.join(map(str, have))}], the options [{', '.join(map(str, want))}]"
-    return f"{field} {str(have).lower()}, the options {str(want).lower()}"
+def _shown(value: object) -> str:
+    if isinstance(value, tuple):  # node faults, attacks: in order
+        return f"[{', '.join(map(str, value))}]"
+    if isinstance(value, list):
+        return ",".join(f"{part:g}" for part in value)
+    return str(value).lower()
 
 
 def bus(args: argparse.Namespace, channel: str) -> BusConfig:

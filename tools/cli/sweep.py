@@ -35,10 +35,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     for name in names():
         try:
             module = experiment(name)
-        except ImportError as error:  # a broken experiment leaves the others working
+            text = module.HELP
+            trial = argparse.ArgumentParser(add_help=False)  # its options, tried first
+            _add_common_arguments(trial, name, module)
+            module.add_arguments(trial)
+        except Exception as error:  # a broken experiment leaves the others working
             _unavailable(experiments, name, error)
             continue
-        sub = experiments.add_parser(name, help=module.HELP)
+        sub = experiments.add_parser(name, help=text)
         _add_common_arguments(sub, name, module)
         module.add_arguments(sub)
         sub.set_defaults(func=run)
@@ -79,9 +83,10 @@ def _add_common_arguments(sub: argparse.ArgumentParser, name: str, module) -> No
     sub.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def _unavailable(experiments: argparse._SubParsersAction, name: str, error: ImportError) -> None:
-    reason = f"unavailable: {error}"
-    sub = experiments.add_parser(name, help=reason, add_help=False)
+def _unavailable(experiments: argparse._SubParsersAction, name: str, error: Exception) -> None:
+    reason = f"unavailable: {error!r}" if not str(error) else f"unavailable: {error}"
+    # no option prefix: whatever follows the name is taken, and the reason given
+    sub = experiments.add_parser(name, help=reason, add_help=False, prefix_chars="\0")
     sub.add_argument("rest", nargs=argparse.REMAINDER)
 
     def explain(args: argparse.Namespace) -> int:

@@ -17,7 +17,7 @@ take the others down.
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import entry_points
+from importlib.metadata import EntryPoint, entry_points
 from types import ModuleType
 
 #: experiment name -> the module that is it
@@ -35,11 +35,13 @@ def names() -> list[str]:
 
 def experiment(name: str) -> ModuleType:
     """The module of experiment ``name`` (ValueError if there is none)."""
-    path = EXPERIMENTS.get(name) or _plugins().get(name)
-    if path is None:
+    if name in EXPERIMENTS:
+        return importlib.import_module(EXPERIMENTS[name])
+    point = _plugins().get(name)
+    if point is None:
         raise ValueError(f"unknown experiment {name!r}: choose from {', '.join(names())}")
-    return importlib.import_module(path)
+    return point.load()  # "package.module", or "package.module:object"
 
 
-def _plugins() -> dict[str, str]:
-    return {point.name: point.value for point in entry_points(group="wsan_nav.experiments")}
+def _plugins() -> dict[str, EntryPoint]:
+    return {point.name: point for point in entry_points(group="wsan_nav.experiments")}

@@ -24,7 +24,7 @@ def numbers(
     name: str, values: Iterable[float], valid: Callable[[float], bool], what: str
 ) -> list[float]:
     """Distinct values, sorted; a NaN or an infinity never passes."""
-    values = [float(value) for value in values]
+    values = [float(value) + 0.0 for value in values]  # -0.0 is 0.0: one trial, one key
     bad = [value for value in values if not (math.isfinite(value) and valid(value))]
     if not values or bad:
         raise ValueError(f"{name} must be {what}, got {listed(bad or values)}")
