@@ -83,8 +83,6 @@ def _started(process, out, rows=1, timeout=120.0) -> set[int]:
     raise AssertionError(f"no row within {timeout:.0f} s: {process.communicate()[1]}")
 
 
-
-
 def _survivors(pids, within_s=5.0) -> list[int]:
     deadline = time.monotonic() + within_s
     while any(alive(pid) for pid in pids) and time.monotonic() < deadline:
@@ -257,26 +255,26 @@ def test_a_folder_of_another_experiment_or_version_is_refused(tmp_path, capsys):
 @pytest.mark.parametrize(
     "experiment, args, message",
     [
-        ("fig4", ["--trials", "0"], "trials must be at least 1"),
+        ("fig4", ["--trials", "0"], "--trials must be at least 1"),
         ("fig4", ["--densities", "a,b"], "--densities: expected numbers"),
-        ("fig4", ["--densities", "-1"], "densities must be finite and > 0, got -1.0"),
+        ("fig4", ["--densities", "-1"], "--densities must be finite and > 0, got -1.0"),
         ("fig4", ["--densities", "0,8"], "densities must be finite and > 0, got 0.0"),
         ("fig4", ["--densities", "nan"], "densities must be finite and > 0, got nan"),
         ("fig5", ["--densities", "8,inf"], "densities must be finite and > 0, got inf"),
-        ("fig4", ["--seed", "-1"], "seeds -1..-1 must lie in 0..4294967295"),
+        ("fig4", ["--seed", "-1"], "--seed: seeds -1..-1 must lie in 0..4294967295"),
         ("fig4", ["--seed", "4294967295", "--trials", "2"], "must lie in 0..4294967295"),
-        ("fig4", ["--densities", "1e308"], "densities: density must be"),
-        ("fig4", ["--trials", "100000000"], "over 1,000,000"),
+        ("fig4", ["--densities", "1e308"], "--densities: density must be"),
+        ("fig4", ["--trials", "100000000"], "--trials: 100000000 per point make"),
         ("fig4", ["--workers", "1000"], "--workers must be 1..256"),
         ("fig4", ["--workers", "0"], "--workers must be 1..256"),
-        ("fig5", ["--listeners", "2,8"], "listener counts must be integers 3..64"),
-        ("fig5", ["--listeners", "65"], "listener counts must be integers 3..64"),
-        ("faults", ["--losses", "1.5"], "losses must be in [0, 1], got 1.5"),
+        ("fig5", ["--listeners", "2,8"], "--listeners must be integers 3..64"),
+        ("fig5", ["--listeners", "65"], "--listeners must be integers 3..64, got 65"),
+        ("faults", ["--losses", "1.5"], "--losses must be in [0, 1], got 1.5"),
         ("faults", ["--losses", "nan"], "losses must be in [0, 1], got nan"),
-        ("faults", ["--fails", "-0.1"], "fails must be in [0, 1], got -0.1"),
+        ("faults", ["--fails", "-0.1"], "--fails must be in [0, 1], got -0.1"),
         ("faults", ["--densities", "inf"], "densities must be finite and > 0"),
-        ("faults", ["--attacks", "sinkhole,worm"], "unknown attacks 'worm'"),
-        ("faults", ["--modes", "paper,"], "unknown modes '': choose from paper,hardened,secure"),
+        ("faults", ["--attacks", "sinkhole,worm"], "--attacks: unknown 'worm'"),
+        ("faults", ["--modes", "paper,"], "--modes: unknown '': choose from paper,hardened,secure"),
         ("fig4", ["--dask", "no address"], "--dask: expected 'local' or an address"),
         ("fig4", ["--dask", "tcp://h:8786", "--workers", "2"], "--workers: a Dask cluster"),
     ],

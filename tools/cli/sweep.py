@@ -135,7 +135,11 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _plan(args: argparse.Namespace) -> list:
-    return experiment(args.experiment).plan_from_args(args)
+    """The trials; a bad value is named by its option (the message starts with it)."""
+    try:
+        return experiment(args.experiment).plan_from_args(args)
+    except ValueError as error:
+        raise ValueError(f"--{error}") from None
 
 
 def _check_executor(args: argparse.Namespace) -> None:

@@ -104,7 +104,7 @@ def plan(
     counts = sorted(set(listeners))
     fits(len(densities) * len(runs) * (len(counts) + baseline), trials)
     if not counts or not all(isinstance(n, int) and 3 <= n <= 64 for n in counts):
-        raise ValueError(f"listener counts must be integers 3..64, got {listed(counts)}")
+        raise ValueError(f"listeners must be integers 3..64, got {listed(counts)}")
     base = densities[0]
     plan = [Trial(d, s, n, "triplet", base) for n in counts for d in densities for s in runs]
     if baseline:

@@ -1,5 +1,6 @@
 """What every experiment's plan shares: the paper's field, and the checks of a plan's
-values (each a ValueError naming the option's values, before anything runs)."""
+values (each a ValueError whose message starts with the parameter's name, which is
+the option's: ``wsan sweep`` puts ``--`` before it)."""
 
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ def choices(name: str, values: Iterable[str], allowed: tuple[str, ...]) -> list[
     values = list(dict.fromkeys(values))
     bad = [repr(value) for value in values if value not in allowed]
     if not values or bad:
-        raise ValueError(f"unknown {name} {listed(bad)}: choose from {listed(allowed)}")
+        raise ValueError(f"{name}: unknown {listed(bad)}: choose from {listed(allowed)}")
     return values
 
 
@@ -56,7 +57,7 @@ def seeds(trials: int, seed: int) -> range:
     if trials < 1:
         raise ValueError(f"trials must be at least 1, got {trials}")
     if not 0 <= seed <= MAX_SEED - trials + 1:
-        raise ValueError(f"seeds {seed}..{seed + trials - 1} must lie in 0..{MAX_SEED}")
+        raise ValueError(f"seed: seeds {seed}..{seed + trials - 1} must lie in 0..{MAX_SEED}")
     return range(seed, seed + trials)
 
 
