@@ -97,11 +97,7 @@ def run_mission(
         mission.seed,
         mission.params,
         trace_path=trace_path,
-        faults=mission.channel,
-        node_faults=list(mission.faults),
-        hardened=mission.hardened,
-        attacks=list(mission.attacks),
-        auth=mission.auth,
+        **_mode(mission),
     )
 
 
@@ -118,12 +114,19 @@ def run_mission_levels(
         runtime,
         mission.seed,
         trace_path=trace_path,
-        faults=mission.channel,
-        node_faults=list(mission.faults),
-        hardened=mission.hardened,
-        attacks=list(mission.attacks),
-        auth=mission.auth,
+        **_mode(mission),
     )
+
+
+def _mode(mission: Mission) -> dict:
+    """The mission's mode as the keyword arguments of ``run_levels``/``run_navigation``."""
+    return {
+        "faults": mission.channel,
+        "node_faults": list(mission.faults),
+        "hardened": mission.hardened,
+        "attacks": list(mission.attacks),
+        "auth": mission.auth,
+    }
 
 
 def write_mission(mission: Mission, path: str | Path) -> Path:

@@ -49,21 +49,24 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(f"wsan_nav.tools.cli.{name}")
         except ImportError as error:
-            _unavailable(subparsers, name, error)
+            unavailable(subparsers, name, error)
             continue
         module.add_subparser(subparsers)
     return parser
 
 
-def _unavailable(subparsers: argparse._SubParsersAction, name: str, error: ImportError) -> None:
-    """A command whose module cannot be imported: it says why, and exits 2 (no option
-    prefix: whatever follows the name is taken, and the reason given)."""
-    reason = f"unavailable: {_one_line(error)}"
+def unavailable(
+    subparsers: argparse._SubParsersAction, name: str, error: Exception, prog: str = "wsan"
+) -> None:
+    """A command (or a sweep's experiment) that cannot be loaded: it says why, and
+    exits 2 (no option prefix: whatever follows the name is taken, and the reason
+    given)."""
+    reason = f"unavailable: {_one_line(error) or repr(error)}"
     sub = subparsers.add_parser(name, help=reason, add_help=False, prefix_chars="\0")
     sub.add_argument("rest", nargs=argparse.REMAINDER)
 
     def explain(args: argparse.Namespace) -> int:
-        print(f"wsan {name}: error: {reason}", file=sys.stderr)
+        print(f"{prog} {name}: error: {reason}", file=sys.stderr)
         return 2
 
     sub.set_defaults(func=explain)

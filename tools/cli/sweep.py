@@ -12,6 +12,7 @@ from collections.abc import Iterator
 from concurrent.futures import Executor
 from pathlib import Path
 
+from wsan_nav.tools.cli import unavailable
 from wsan_nav.tools.experiments import experiment, names
 from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
@@ -40,7 +41,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
             _add_common_arguments(trial, name, module)
             module.add_arguments(trial)
         except Exception as error:  # a broken experiment leaves the others working
-            _unavailable(experiments, name, error)
+            unavailable(experiments, name, error, "wsan sweep")
             continue
         sub = experiments.add_parser(name, help=text)
         _add_common_arguments(sub, name, module)
@@ -81,19 +82,6 @@ def _add_common_arguments(sub: argparse.ArgumentParser, name: str, module) -> No
         help="resume a folder holding rows of another commit (each row keeps its commit)",
     )
     sub.add_argument("--no-progress", action="store_true", help="no progress bar")
-
-
-def _unavailable(experiments: argparse._SubParsersAction, name: str, error: Exception) -> None:
-    reason = f"unavailable: {error!r}" if not str(error) else f"unavailable: {error}"
-    # no option prefix: whatever follows the name is taken, and the reason given
-    sub = experiments.add_parser(name, help=reason, add_help=False, prefix_chars="\0")
-    sub.add_argument("rest", nargs=argparse.REMAINDER)
-
-    def explain(args: argparse.Namespace) -> int:
-        print(f"wsan sweep {name}: error: {reason}", file=sys.stderr)
-        return 2
-
-    sub.set_defaults(func=explain)
 
 
 def run(args: argparse.Namespace) -> int:
