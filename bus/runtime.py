@@ -187,9 +187,10 @@ class ThreadedHal(BusHal):
         self._arrivals = 0
 
     def recv(self) -> Frame | None:
-        for message in drain(self.bus):
-            self._take(message)
-        self._release()
+        if not self._inbox:  # (the superloop's hot path: the bus only when needed)
+            for message in drain(self.bus):
+                self._take(message)
+            self._release()
         if self._inbox:
             self.frames_delivered += 1
             return self._inbox.popleft()
