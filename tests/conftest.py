@@ -14,20 +14,31 @@ import pytest
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 
 
+def _rehearsal_lock(tmp_path_factory, mode: int):
+    root = tmp_path_factory.getbasetemp().parent  # the same for every xdist worker
+    with (root / "rehearsal.lock").open("w") as lock:
+        fcntl.flock(lock, mode)
+        yield
+        fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 @pytest.fixture
 def one_rehearsal_at_a_time(tmp_path_factory):
-    """Hold a lock shared by every test worker while a multi-program rehearsal runs.
+    """Run an authenticated multi-program rehearsal alone: no other rehearsal beside it.
 
     A rehearsal is some six processes on the wall clock; two at once on CI's two
-    cores starve each other until frames wait past SecOC's freshness window (about
+    cores starve each other until frames wait past SecOC's freshness window (measured:
     a tenth of them dropped as stale), and the rehearsal no longer equals the
     in-process run. One rehearsal beside an in-process test keeps up (measured: no
     stale frame with a core kept busy)."""
-    root = tmp_path_factory.getbasetemp().parent  # the same for every xdist worker
-    with (root / "rehearsal.lock").open("w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
-        fcntl.flock(lock, fcntl.LOCK_UN)
+    yield from _rehearsal_lock(tmp_path_factory, fcntl.LOCK_EX)
+
+
+@pytest.fixture
+def rehearsal_beside_others(tmp_path_factory):
+    """A rehearsal without freshness (the paper's mode) may run beside another such
+    one, never beside an authenticated one (``one_rehearsal_at_a_time``)."""
+    yield from _rehearsal_lock(tmp_path_factory, fcntl.LOCK_SH)
 
 
 def geometric_graph(positions: np.ndarray, rc: float) -> nx.Graph:

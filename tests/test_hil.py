@@ -157,7 +157,7 @@ def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, ca
 
 
 def test_a_mission_over_python_can_remote_equals_the_in_process_run(
-    tmp_path, one_rehearsal_at_a_time
+    tmp_path, rehearsal_beside_others
 ):
     mission_path = _mission(tmp_path)
     trace = tmp_path / "hil.log"
@@ -180,7 +180,7 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(
-    tmp_path, one_rehearsal_at_a_time
+    tmp_path, rehearsal_beside_others
 ):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
@@ -216,7 +216,7 @@ def test_killing_a_program_mid_run_stops_everything_with_a_clear_message(
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("trace", [False, True])
-def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path, one_rehearsal_at_a_time):
+def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path, rehearsal_beside_others):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     extra = ["--trace", str(tmp_path / "hil.log")] if trace else []
     launcher = subprocess.Popen(
@@ -256,7 +256,7 @@ def test_a_dead_bus_server_is_named_and_stops_everything(trace, tmp_path, one_re
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
-def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path, one_rehearsal_at_a_time):
+def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path, rehearsal_beside_others):
     mission_path = _mission(tmp_path, nodes=60, seed=4)
     launcher = subprocess.Popen(
         [sys.executable, "-m", "wsan_nav.tools.cli", "hil", "--mission", str(mission_path)],
