@@ -241,14 +241,17 @@ def _given(value: object) -> bool:
 def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[NodeFault]]:
     """The channel faults and node faults the options describe."""
     enter, leave = args.burst if args.burst else (0.0, 0.5)
-    channel = ChannelFaults(
-        loss=args.loss or 0.0,
-        burst_enter=enter,
-        burst_exit=leave,
-        jitter_ms=args.jitter or 0,
-        duplicate=args.duplicate or 0.0,
-        reorder=args.reorder or 0.0,
-    )
+    try:
+        channel = ChannelFaults(
+            loss=args.loss or 0.0,
+            burst_enter=enter,
+            burst_exit=leave,
+            jitter_ms=args.jitter or 0,
+            duplicate=args.duplicate or 0.0,
+            reorder=args.reorder or 0.0,
+        )
+    except ValueError as error:  # the options' types checked every value but this pair
+        raise ValueError(f"--burst: {error}") from None
     return channel, list(args.fail)
 
 
