@@ -627,3 +627,22 @@ def test_a_new_experiment_is_one_module_and_one_entry(tmp_path, monkeypatch, cap
     assert "its columns are not those of a fig4 sweep" in error
     with pytest.raises(ValueError, match="unknown experiment 'fig6': choose from fig4, fig5"):
         experiments.experiment("fig6")
+
+
+def test_an_interrupt_just_after_a_row_is_written_still_counts_the_row(tmp_path, monkeypatch):
+    """A signal can land after a row reached the file and before any counter counted
+    it: the manifest counts the rows in the file."""
+    real = csv.DictWriter.writerow
+
+    def write_then_interrupt(self, row):
+        written = real(self, row)
+        if row["key"] != "key":  # (not the header)
+            raise KeyboardInterrupt
+        return written
+
+    monkeypatch.setattr(csv.DictWriter, "writerow", write_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        sweep.run_sweep(fig4.plan((8.0,), trials=2), tmp_path, progress=False)
+    run = read_json(tmp_path / "manifest.json")["runs"][-1]
+    assert run["status"] == "interrupted"
+    assert run["rows_added"] == len(_rows(tmp_path / "results.csv")) == 1

@@ -269,7 +269,6 @@ def run_sweep(
         _repair(path, experiment)
         done = {row["key"] for row in finished}
         todo = [trial for trial in trials if trial.key not in done]
-        added = 0
         try:
             with (
                 tqdm(
@@ -288,13 +287,15 @@ def run_sweep(
                     _check_code(row, out_dir, allow_other_code)
                     writer.writerow(row)
                     handle.flush()
-                    added += 1
                     bar.update()
         except BaseException as error:
+            # the rows added are counted in the file, now closed: a signal can land
+            # after a row is written and before any counter could count it
+            added = len(read_results(path, experiment)) - len(finished)
             interrupted = isinstance(error, KeyboardInterrupt)
             _end_run(out_dir, manifest, "interrupted" if interrupted else f"failed: {error}", added)
             raise
-        _end_run(out_dir, manifest, "finished", added)
+        _end_run(out_dir, manifest, "finished", len(read_results(path, experiment)) - len(finished))
     keys = {trial.key for trial in trials}
     return [row for row in read_results(path, experiment) if row["key"] in keys]
 
