@@ -99,6 +99,7 @@ class NodeFirmware:
         self.served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
+        self._screen = self._repairs.screen if self._repairs.screens else None
 
     # -- superloop -------------------------------------------------------------------
     def setup(self) -> None:
@@ -115,8 +116,7 @@ class NodeFirmware:
         Every received frame ends up counted once: handled, ignored (valid, not for
         this node) or dropped with a reason.
         """
-        recv, decode = self.hal.recv, self.codec.decode
-        screen = self._repairs.screen if self._repairs.screens else None
+        recv, decode, screen = self.hal.recv, self.codec.decode, self._screen
         for _ in range(self._frames_per_loop):
             frame = recv()
             if frame is None:

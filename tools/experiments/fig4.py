@@ -11,6 +11,7 @@ from typing import ClassVar
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.tools.experiments.planning import (
+    FIGURE_DENSITIES,
     HEIGHT,
     NODES,
     WIDTH,
@@ -24,7 +25,7 @@ from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 HELP = "Algorithm 1 messages per node vs density"
-DEFAULT_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)
+DEFAULT_DENSITIES = FIGURE_DENSITIES
 DEFAULT_TRIALS = 100
 FIELDS = [
     "key",

@@ -13,6 +13,7 @@ from typing import ClassVar
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.tools.experiments.planning import (
+    FIGURE_DENSITIES,
     HEIGHT,
     NODES,
     WIDTH,
@@ -30,7 +31,7 @@ from wsan_nav.tools.navigate import NavigationParams, default_start
 from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
 
 HELP = "R and p_i vs density per listener count, with the baseline"
-DEFAULT_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)
+DEFAULT_DENSITIES = FIGURE_DENSITIES
 DEFAULT_TRIALS = 100
 DEFAULT_LISTENERS = (4, 8, 16, 32)
 BASELINE_LISTENERS = 8

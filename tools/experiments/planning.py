@@ -11,6 +11,7 @@ from collections.abc import Callable, Iterable
 from wsan_nav.ugv.plant.deployment import MAX_SEED, resolve_rc
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
+FIGURE_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)  # Figs. 4 and 5
 MAX_RUNS = 1_000_000  # trials a sweep plans at once
 
 
