@@ -3,7 +3,7 @@
 Every frame id is a 29-bit extended id laid out J1939-style::
 
     bits 28..15  message type (lower value = higher CAN priority)
-    bits 14..0   sender id (nodes 0..32765, the UGV 32766)
+    bits 14..0   sender id (nodes 0..32764, the UGVs 32766 and 32765)
 
 ``TYPE_MASK`` selects the message type: ``python -m cantools decode -m 0x1FFF8000``.
 """
@@ -20,7 +20,7 @@ DBC_PATH = Path(__file__).with_name("wsan.dbc")
 SENDER_BITS = 15
 SENDER_MASK = (1 << SENDER_BITS) - 1  # 0x00007FFF
 TYPE_MASK = 0x1FFFFFFF & ~SENDER_MASK  # 0x1FFF8000
-MAX_NODE_ID = 32765
+MAX_NODE_ID = 32764
 UGV_ID = 32766
 NONE_ID = 32767  # "no node" in id-valued signals; never a sender
 UNASSIGNED_LEVEL = 65535  # a level of "infinity" in LEVEL_REPLY

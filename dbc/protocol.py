@@ -24,6 +24,8 @@ class SecuredForm:
     ``carried``: the plain signals it carries (the MAC covers them, in DBC order);
     ``constants``: plain signals it leaves out, with the value they stand for (the one
     value the DBC allows, or NONE);
+    ``to_asker``: plain signals a response leaves out that stand for the device that
+    asked, its receiver (``Dest`` of ``LEVEL_REPLY_AUTH``): the MAC covers them;
     ``fresh_bits``: how many low bits of the freshness value travel (0 for a response:
     its freshness is that of the request it ``answers``).
     """
@@ -32,9 +34,15 @@ class SecuredForm:
     plain: str
     carried: tuple[str, ...]
     constants: tuple[tuple[str, int], ...]
+    to_asker: tuple[str, ...]
     fresh_bits: int
     mac_bits: int
     answers: str | None
+
+    @property
+    def covered(self) -> tuple[str, ...]:
+        """The plain signals the MAC covers: those carried, and those naming the asker."""
+        return self.carried + self.to_asker
 
 
 def meaning(name: str) -> str:
@@ -47,14 +55,17 @@ def _attribute(message, name: str):
     return None if attribute is None else attribute.value
 
 
-def _left_out_value(secured: str, signal) -> int:
-    """What a signal the secured form does not carry stands for: its one value, or the
-    value its table calls NONE (UGV_OFF_AUTH names B only)."""
+def _left_out_value(secured: str, signal, answers: str | None) -> int | None:
+    """What a signal the secured form does not carry stands for: its one value, the
+    value its table calls NONE (UGV_OFF_AUTH names B only), or, for a response's
+    ``Dest``, the device that asked (None)."""
     if signal.minimum == signal.maximum:
         return int(signal.minimum)
     named = {str(name): value for value, name in (signal.choices or {}).items()}
     if "NONE" in named:
         return named["NONE"]
+    if answers and signal.name == "Dest":
+        return None
     raise ValueError(f"{secured} leaves out {signal.name}, which has neither one value nor NONE")
 
 
@@ -69,20 +80,22 @@ def secured_forms() -> dict[str, SecuredForm]:
         plain = database.get_message_by_name(plain_name)
         signals = {s.name: s for s in message.signals}
         carried = tuple(s.name for s in plain.signals if s.name in signals)
-        constants = tuple(
-            (s.name, _left_out_value(message.name, s))
+        answers = _attribute(message, "SecOCAnswers") or None
+        left_out = {
+            s.name: _left_out_value(message.name, s, answers)
             for s in plain.signals
             if s.name not in signals
-        )
+        }
         fresh = signals.get(FRESH)
         forms[plain_name] = SecuredForm(
             message.name,
             plain_name,
             carried,
-            constants,
+            tuple((name, value) for name, value in left_out.items() if value is not None),
+            tuple(name for name, value in left_out.items() if value is None),
             fresh.length if fresh is not None else 0,
             signals[MAC].length,
-            _attribute(message, "SecOCAnswers") or None,
+            answers,
         )
     return forms
 
@@ -122,3 +135,26 @@ def channels() -> dict[str, str]:
 def on_channel(kind: str) -> frozenset[str]:
     """The names of the messages of channel class ``kind``."""
     return frozenset(name for name, channel in channels().items() if channel == kind)
+
+
+@cache
+def ugv_ids() -> tuple[int, ...]:
+    """The UGVs' sender ids, the first UGV's first: the ids the DBC's table of
+    ``LEVEL_REPLY.Dest`` names UGV, UGV2, ..."""
+    named = choices("LEVEL_REPLY", "Dest")
+    return tuple(named[name] for name in sorted(named, key=lambda n: (len(n), n)))
+
+
+@cache
+def frequency_set(ugv: int) -> tuple[int, int, int]:
+    """The frequencies A, B and C of a triplet actuate at for the UGV of sender id
+    ``ugv``: F1-F3 for the first UGV, F4-F6 for the second (``NB_ACTUATE.Frequency``)."""
+    first = 3 * ugv_ids().index(ugv) + 1
+    table = choices("NB_ACTUATE", "Frequency")
+    return table[f"F{first}"], table[f"F{first + 1}"], table[f"F{first + 2}"]
+
+
+@cache
+def frequency_owner(frequency: int) -> int:
+    """The sender id of the UGV whose triplets actuate at ``frequency``."""
+    return next(ugv for ugv in ugv_ids() if frequency in frequency_set(ugv))

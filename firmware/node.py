@@ -10,8 +10,8 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass
 
-from wsan_nav.dbc import MAX_NODE_ID, NONE_ID, UGV_ID
-from wsan_nav.dbc.protocol import choices, secured_forms, sent_by
+from wsan_nav.dbc import MAX_NODE_ID, NONE_ID
+from wsan_nav.dbc.protocol import frequency_owner, frequency_set, secured_forms, sent_by, ugv_ids
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
@@ -19,8 +19,6 @@ from wsan_nav.firmware.repairs import NOT_REPEATED, repairs_for
 from wsan_nav.firmware.secoc import link
 from wsan_nav.firmware.upkeep import IGNORED, INFINITE_LEVEL, upkeep_for
 
-_FREQUENCY = choices("NB_ACTUATE", "Frequency")
-F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]  # of A, B and C
 ALGORITHM_1 = frozenset({"LEVEL", secured_forms()["LEVEL"].name})  # as on the wire
 _FROM_UGV, _FROM_NODES = sent_by("UGV"), sent_by("NODE")  # the DBC's transmitters
 
@@ -53,6 +51,19 @@ class NodeConfig:
     repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
     reflood_window_ms: int = 80  # after a REFLOOD: forget neighbours not heard again by then
     reflood_holdoff_ms: int = 1000  # act on at most one REFLOOD per this many ms
+    ugvs: int = 1  # UGVs in the field: with more, a busy node answers no B's query and a
+    # B without a lower neighbour switches nobody on (other UGVs may need them)
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.ugvs <= len(ugv_ids()):
+            raise ValueError(
+                f"ugvs must be 1 to {len(ugv_ids())} (the DBC's UGVs), got {self.ugvs}"
+            )
+
+    @property
+    def ugv_ids(self) -> frozenset[int]:
+        """The sender ids of the deployment's UGVs: UGV frames from others are refused."""
+        return frozenset(ugv_ids()[: self.ugvs])
 
     @property
     def settle_ms(self) -> int:
@@ -76,6 +87,7 @@ class NodeFirmware:
         self.codec = link(codec, config.auth_key, node_id, hal.millis)
         self.config = config
         self._settle_ms = config.settle_ms
+        self._ugvs = config.ugv_ids
         self._frames_per_loop = config.frames_per_loop
         self.level = INFINITE_LEVEL
         self.advertised: int | None = None  # the level of the last LEVEL frame sent
@@ -97,6 +109,7 @@ class NodeFirmware:
         self.act_phase: int | None = None  # the phase the actuator was switched on for
         self.act_by: int | None = None  # ... and the B that switched it on
         self.served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
+        self.serving: int | None = None  # the UGV of the triplet this node was last part of
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
         self._screen = self._repairs.screen if self._repairs.screens else None
@@ -116,7 +129,7 @@ class NodeFirmware:
         Every received frame ends up counted once: handled, ignored (valid, not for
         this node) or dropped with a reason.
         """
-        recv, decode, screen = self.hal.recv, self.codec.decode, self._screen
+        recv, decode, screen, ugvs = self.hal.recv, self.codec.decode, self._screen, self._ugvs
         for _ in range(self._frames_per_loop):
             frame = recv()
             if frame is None:
@@ -131,7 +144,7 @@ class NodeFirmware:
             if handler is None:
                 outcome = "not_for_nodes"
             elif name not in (
-                _FROM_UGV if sender == UGV_ID else _FROM_NODES if sender <= MAX_NODE_ID else ()
+                _FROM_UGV if sender in ugvs else _FROM_NODES if sender <= MAX_NODE_ID else ()
             ):
                 outcome = "bad_sender"  # the DBC's transmitters: UGV frames from the UGV
             elif screen is not None and (outcome := screen(sender)):
@@ -193,23 +206,37 @@ class NodeFirmware:
         return self._upkeep.reflood(sender, signals["Epoch"])
 
     # -- Algorithm 2, lines 15-36 --------------------------------------------------------
+    @property
+    def busy_with(self) -> int | None:
+        """The UGV whose triplet this node is part of now (actuating, or choosing A
+        and C as B), else None. One actuator, one B state: another UGV must wait."""
+        if self.actuating is None and self.b_phase is None:
+            return None
+        return self.serving
+
+    def _busy_for(self, ugv: int) -> bool:
+        return self.busy_with not in (None, ugv)
+
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
+        if self._busy_for(sender):
+            return IGNORED  # part of another UGV's triplet: not a candidate B
         self._repairs.phase_began(signals["Phase"])
         phase, target = signals["Phase"], int(self.is_target)
-        self.send("LEVEL_REPLY", Dest=UGV_ID, Phase=phase, Level=self.level, IsTarget=target)
+        self.send("LEVEL_REPLY", Dest=sender, Phase=phase, Level=self.level, IsTarget=target)
         return None
 
     def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
-        if signals["Dest"] != self.node_id:
+        if signals["Dest"] != self.node_id or self._busy_for(sender):
             return IGNORED
         if self.level == INFINITE_LEVEL:
             return "no_level"
         if (repeated := self._repairs.repeated_nb_on(signals["Phase"])) != NOT_REPEATED:
             return repeated
+        self.serving = sender
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
-            self.send("NB_IDS", Dest=UGV_ID, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
+            self.send("NB_IDS", Dest=sender, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
             self.act_phase, self.act_by = signals["Phase"], self.node_id
-            self.actuate(F2)
+            self.actuate(frequency_set(sender)[1])
             return None
         self.b_phase = signals["Phase"]
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
@@ -221,6 +248,8 @@ class NodeFirmware:
     def _on_nb_query(self, sender: int, signals: dict[str, int]) -> str | None:
         if self.level == INFINITE_LEVEL:
             return IGNORED  # a node without a level cannot help B
+        if self.config.ugvs > 1 and self.busy_with is not None:
+            return IGNORED  # B may serve another UGV: only an idle node offers itself
         self.send("NB_REPLY", Dest=sender, Phase=signals["Phase"], Level=self.level)
         return None
 
@@ -240,6 +269,9 @@ class NodeFirmware:
             self.send("NB_QUERY", Phase=phase, Level=self.level)
             return
         self.b_phase, self._b_replies = None, {}
+        if not lower and self.config.ugvs > 1:  # a jam: switch nobody on, keep them free
+            self.send("NB_IDS", Dest=self.serving, Phase=phase, NodeA=NONE_ID, NodeC=NONE_ID)
+            return
         node_c = self._lowest(lower, replies) if lower else NONE_ID
         others = sorted(node for node in replies if node != node_c)
         node_a = self._lowest(others, replies) if others else NONE_ID
@@ -247,15 +279,17 @@ class NodeFirmware:
         self.announce(phase, node_a, node_c)
 
     def announce(self, phase: int, node_a: int, node_c: int) -> None:
-        """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on."""
+        """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on, at
+        the frequencies of the UGV served."""
+        f_a, f_b, f_c = frequency_set(self.serving)
         for _ in range(self._repairs.repeats):
             if node_a != NONE_ID:
-                self.send("NB_ACTUATE", Dest=node_a, Frequency=F1, Phase=phase)
+                self.send("NB_ACTUATE", Dest=node_a, Frequency=f_a, Phase=phase)
             if node_c != NONE_ID:
-                self.send("NB_ACTUATE", Dest=node_c, Frequency=F3, Phase=phase)
-        self.send("NB_IDS", Dest=UGV_ID, Phase=phase, NodeA=node_a, NodeC=node_c)
+                self.send("NB_ACTUATE", Dest=node_c, Frequency=f_c, Phase=phase)
+        self.send("NB_IDS", Dest=self.serving, Phase=phase, NodeA=node_a, NodeC=node_c)
         self.act_phase, self.act_by = phase, self.node_id
-        self.actuate(F2)
+        self.actuate(f_b)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""
@@ -265,7 +299,10 @@ class NodeFirmware:
     def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
         if signals["Dest"] != self.node_id:
             return IGNORED
-        self.act_phase, self.act_by = signals["Phase"], sender
+        ugv = frequency_owner(signals["Frequency"])
+        if self._busy_for(ugv):
+            return "busy"  # already part of another UGV's triplet
+        self.act_phase, self.act_by, self.serving = signals["Phase"], sender, ugv
         self.actuate(signals["Frequency"])
         return None
 
@@ -274,7 +311,7 @@ class NodeFirmware:
         (the authenticated UGV_OFF names B only), or a node it names."""
         switched_on_by_b = (self.act_phase, self.act_by) == (signals["Phase"], signals["NodeB"])
         named = self.node_id in (signals["NodeA"], signals["NodeB"], signals["NodeC"])
-        if not (named or switched_on_by_b):
+        if not (named or switched_on_by_b) or self._busy_for(sender):
             return IGNORED
         self.actuate(None)
         return None

@@ -10,6 +10,7 @@ from __future__ import annotations
 _MASK = 0xFFFFFFFF
 TIES = 0  # choosing B, A and C among equal levels
 JITTER = 1  # hardened mode: when to refresh a level
+TURNS = 2  # a UGV sharing the field: how long to wait for its turn
 
 
 class XorShift32:

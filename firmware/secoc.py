@@ -16,7 +16,9 @@ truncated MAC, within 8 bytes. The widths are the DBC's signal lengths.
   sliding replay window, as IPsec's, tolerates reordering of up to ``REPLAY_SPAN`` ms).
 - **Responses** (attribute ``SecOCAnswers``: LEVEL_REPLY, NB_REPLY, NB_IDS) carry no
   freshness of their own: their MAC covers the freshness value of the request they
-  answer, which the requester knows, so a recorded response answers nothing later.
+  answer, which the requester knows, so a recorded response answers nothing later. A
+  response to a UGV does not carry its ``Dest``; the MAC covers it, so with two UGVs
+  one cannot take the other's answers for its own.
 
 A frame addressed (``Dest``) to another device is passed up unverified: its handler
 ignores it, and a receiver need not spend a MAC on it.
@@ -133,7 +135,7 @@ class SecuredLink:
         form = self._forms.get(name)
         if form is None:
             return self.codec.encode(name, sender, **signals)
-        values = tuple(signals[signal] for signal in form.carried)
+        values = tuple(signals[signal] for signal in form.covered)
         if form.answers is None:
             freshness = self._last = max(self._clock(), self._last + 1) & _FRESHNESS_MASK
             self._issued.setdefault(name, deque(maxlen=CHALLENGES)).append(freshness)
@@ -142,7 +144,7 @@ class SecuredLink:
             freshness = self._challenges[(form.answers, signals["Dest"])]
             secured = {}
         secured[MAC] = self._keys.mac(form, sender, values, freshness)
-        carried = dict(zip(form.carried, values, strict=True))
+        carried = {signal: signals[signal] for signal in form.carried}
         return self.codec.encode(form.name, sender, **carried, **secured)
 
     def decode(self, frame: Frame) -> Decoded:
@@ -156,12 +158,13 @@ class SecuredLink:
             return decoded  # a frame of the UGV's internal channel
         form = self._forms[plain]
         signals = {**dict(form.constants), **decoded.signals}
+        signals.update(dict.fromkeys(form.to_asker, self.device_id))  # we asked, if anyone
         mac = signals.pop(MAC)
         low = signals.pop(FRESH, None)
         meaning = Decoded(plain, decoded.sender, signals)
         if signals.get("Dest", self.device_id) != self.device_id:
             return meaning  # for another device: its handler ignores it
-        values = tuple(signals[signal] for signal in form.carried)
+        values = tuple(signals[signal] for signal in form.covered)
         if form.answers is not None:
             self._check_answer(form, decoded.sender, values, mac)
             return meaning

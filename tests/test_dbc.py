@@ -10,7 +10,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from wsan_nav.dbc import DBC_PATH, MAX_NODE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.dbc import (
+    DBC_PATH,
+    MAX_NODE_ID,
+    NONE_ID,
+    SENDER_MASK,
+    TYPE_MASK,
+    UGV_ID,
+    load_database,
+)
+from wsan_nav.dbc.protocol import frequency_owner, frequency_set, ugv_ids
 from wsan_nav.firmware.frames import Codec, DropReason, FrameError
 from wsan_nav.firmware.hal import Frame
 
@@ -86,7 +95,8 @@ def test_priority_follows_importance():
 
 def test_value_tables_for_enums():
     actuate = DB.get_message_by_name("NB_ACTUATE")
-    assert dict(actuate.get_signal_by_name("Frequency").choices) == {0: "F1", 1: "F2", 2: "F3"}
+    frequencies = {0: "F1", 1: "F2", 2: "F3", 3: "F4", 4: "F5", 5: "F6"}
+    assert dict(actuate.get_signal_by_name("Frequency").choices) == frequencies
     reply = DB.get_message_by_name("LEVEL_REPLY")
     assert reply.get_signal_by_name("Level").choices[65535] == "UNASSIGNED"
 
@@ -119,7 +129,19 @@ def test_out_of_range_values_are_refused_by_cantools():
     with pytest.raises(cantools.database.EncodeError):
         CODEC.encode("LEVEL", 1, Level=65535)
     with pytest.raises(cantools.database.EncodeError):
-        CODEC.encode("NB_ACTUATE", 1, Dest=3, Frequency=3, Phase=0)
+        CODEC.encode("NB_ACTUATE", 1, Dest=3, Frequency=6, Phase=0)
+    with pytest.raises(cantools.database.EncodeError):  # the id of the second UGV
+        CODEC.encode("NB_ACTUATE", 1, Dest=MAX_NODE_ID + 1, Frequency=0, Phase=0)
+
+
+def test_every_ugv_has_its_own_id_and_frequencies():
+    """The DBC's UGVs: ids above every node's, the first one UGV_ID, and three
+    frequencies each that no other UGV's triplet uses."""
+    assert ugv_ids()[0] == UGV_ID and len(ugv_ids()) == 2
+    assert all(MAX_NODE_ID < ugv < NONE_ID for ugv in ugv_ids())
+    sets = [frequency_set(ugv) for ugv in ugv_ids()]
+    assert sets == [(0, 1, 2), (3, 4, 5)]
+    assert all(frequency_owner(f) == ugv for ugv, s in zip(ugv_ids(), sets, strict=True) for f in s)
 
 
 @pytest.mark.parametrize(
@@ -133,7 +155,7 @@ def test_out_of_range_values_are_refused_by_cantools():
         ),
         (Frame(DB.get_message_by_name("LEVEL").frame_id | 4, b"\xff\xff"), DropReason.OUT_OF_RANGE),
         (
-            Frame(DB.get_message_by_name("NB_ACTUATE").frame_id | 4, b"\x01\x00\x03\x00"),
+            Frame(DB.get_message_by_name("NB_ACTUATE").frame_id | 4, b"\x01\x00\x06\x00"),
             DropReason.OUT_OF_RANGE,
         ),
     ],

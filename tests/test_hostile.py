@@ -19,7 +19,7 @@ from tests.conftest import run_main, wsan
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.mission import make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams
-from wsan_nav.ugv.plant.deployment import random_deployment
+from wsan_nav.ugv.plant.deployment import MAX_NODES, random_deployment
 
 GARBAGE = ["nan", "inf", "-inf", "", "abc"]
 LENGTH = [*GARBAGE, "-1", "0", "1e308", "1e-320"]
@@ -117,10 +117,10 @@ def test_every_bad_number_is_one_line_naming_the_option(command, option, value, 
         (["hil", "--channel", "a", "--radio-channel", "b", "--ugv-channel", "b"], ["--radio"]),
         (["hil", "--channel", "b", "--radio-channel", "a", "--ugv-channel", "b"], ["--ugv"]),
         # bench: refused before the first benchmark, not after minutes of them
-        (["bench", "--sizes", "100,40000"], ["--sizes", "32766"]),
+        (["bench", "--sizes", "100,40000"], ["--sizes", str(MAX_NODES)]),
         (["bench", "--sizes", "1"], ["--sizes"]),
         (["bench", "--navigate-nodes", "1"], ["--navigate-nodes"]),
-        (["bench", "--navigate-nodes", "40000"], ["--navigate-nodes", "32766"]),
+        (["bench", "--navigate-nodes", "40000"], ["--navigate-nodes", str(MAX_NODES)]),
         (["bench", "--navigate-nodes", "-5"], ["--navigate-nodes"]),
         (["trace", "stats", "none.log", "--bitrate", "20M"], ["--bitrate", "8,000,000"]),
         (["trace", "stats", "none.log", "--bitrate", "125k,0"], ["--bitrate"]),
@@ -199,7 +199,7 @@ def test_a_million_nodes_are_refused_naming_the_limit(tmp_path, capsys):
     nodes = ",".join(f'{{"id":{i},"x":0,"y":0}}' for i in range(10**6))
     path = _field(tmp_path, f'{{"rc":5,"nodes":[{nodes}]}}')
     status, out, err = run_main(["levels", "--deployment", str(path)], capsys)
-    assert_refused(status, out, err, str(path), "32766")
+    assert_refused(status, out, err, str(path), str(MAX_NODES))
 
 
 @pytest.mark.parametrize("option", ["--nodes=30", "--area=300x200", "--targets=2", "--rc=9"])

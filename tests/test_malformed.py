@@ -35,9 +35,9 @@ def _bad_frames(sender: int, rng: random.Random) -> list[can.Message]:
         ),  # range
         can.Message(
             arbitration_id=CODEC.frame_id("NB_ACTUATE", sender),
-            data=b"\x01\x00\x03\x00",
+            data=b"\x01\x00\x06\x00",
             is_extended_id=True,
-        ),  # frequency 3: out of range
+        ),  # frequency 6: out of range (F1-F6 are 0-5)
         can.Message(
             arbitration_id=LEVEL_ID | sender, is_extended_id=True, is_remote_frame=True, dlc=2
         ),

@@ -8,8 +8,11 @@ import pytest
 
 from tests.conftest import ListHal
 from wsan_nav.dbc import UGV_ID
+from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec
-from wsan_nav.firmware.node import F1, F2, F3, NodeConfig, NodeFirmware
+from wsan_nav.firmware.node import NodeConfig, NodeFirmware
+
+F1, F2, F3 = frequency_set(UGV_ID)  # the first UGV's A, B and C
 
 CODEC = Codec()
 B = 5  # the node under test, level 3 (its neighbour 1 has level 2)

@@ -75,8 +75,9 @@ class _Classifier:
         plain = self.plain_of.get(name)
         if plain is not None:
             form = self.forms[plain]
-            accepted = self.keys is not None and self._authentic(record, form)
-            signals = {**dict(form.constants), **signals}
+            asker = self._asker(form, record) if self.keys and form.to_asker else UGV_ID
+            accepted = self.keys is not None and self._authentic(record, form, asker)
+            signals = {**dict(form.constants), **dict.fromkeys(form.to_asker, asker), **signals}
             signals.pop(MAC)
             signals.pop(FRESH, None)
         else:
@@ -86,13 +87,26 @@ class _Classifier:
         hostile = self._an_attackers(record) or hostile
         return Event(record, plain, signals, accepted, hostile)
 
-    def _authentic(self, record: Record, form: SecuredForm) -> bool:
+    def _asker(self, form: SecuredForm, record: Record) -> int:
+        """Whom a response without ``Dest`` answers: the device whose recent request
+        its MAC covers (the first UGV if none: then it is not authentic)."""
+        signals = record.signals
+        for (kind, asker), issued in self._issued.items():
+            covered = tuple(signals[name] for name in form.carried) + (asker,)
+            if kind == form.answers and any(
+                self.keys.mac(form, record.sender, covered, f) == signals[MAC] for f in issued
+            ):
+                return asker
+        return UGV_ID
+
+    def _authentic(self, record: Record, form: SecuredForm, asker: int) -> bool:
         """What the receivers check (``SecuredLink.decode``), with the sender's clock at
         sending for theirs at receiving."""
         signals, sender = record.signals, record.sender
         values = tuple(signals[name] for name in form.carried)
         if form.answers is not None:
-            requester = dict(form.constants).get("Dest", signals.get("Dest"))
+            requester = signals.get("Dest", asker)
+            values += (asker,) * len(form.to_asker)
             issued = self._issued.get((form.answers, requester), ())
             return any(self.keys.mac(form, sender, values, f) == signals[MAC] for f in issued)
         now = round(record.timestamp * 1000)
