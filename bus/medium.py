@@ -1,8 +1,8 @@
 """The radio medium: one python-can bus per device, range emulated by acceptance filters.
 
 A node hears exactly the senders within r_c of it, because its bus carries one
-exact-match filter per neighbour on the sender-id bits of the frame id. The UGV's
-filters, and each node's filter entry for the UGV, follow the UGV as it moves.
+exact-match filter per neighbour on the sender-id bits of the frame id. Each UGV's
+filters, and each node's filter entry for that UGV, follow the UGV as it moves.
 """
 
 from __future__ import annotations
@@ -57,58 +57,63 @@ def _read_on(bus: can.BusABC) -> Iterator[can.Message]:
 
 class Medium(Protocol):
     """What the world asks of a radio medium: every device hears the senders in its
-    range (the medium delivers each frame to exactly those), and the UGV's range moves.
+    range (the medium delivers each frame to exactly those), and a UGV's range moves.
     In one process it is ``RadioMedium`` (a bus per device, range = acceptance
     filters); split over programs it is ``bus/segment.py``'s ``FieldSegment`` per node
     program, with the plant's ``UgvRadio`` moving the range (``SIM_RANGE``)."""
 
-    def set_ugv_in_range(self, nodes: Collection[int]) -> None:
-        """The UGV now hears ``nodes`` (and they hear it)."""
+    def set_ugv_in_range(self, nodes: Collection[int], ugv: int = UGV_ID) -> None:
+        """The UGV ``ugv`` now hears ``nodes`` (and they hear it)."""
 
     def shutdown(self) -> None:
         """Close every bus of the medium."""
 
 
 class RadioMedium:
-    """Buses for every node (and optionally the UGV) of one deployment."""
+    """Buses for every node (and each of ``ugvs``, by sender id) of one deployment."""
 
     def __init__(
         self,
         config: BusConfig,
         neighbours: Mapping[int, Collection[int]],
-        with_ugv: bool = False,
+        ugvs: Collection[int] = (),
     ) -> None:
         self.config = config
         self._neighbours = {node: frozenset(nbrs) for node, nbrs in neighbours.items()}
-        self._ugv_in_range: frozenset[int] = frozenset()
+        self._in_range: dict[int, frozenset[int]] = dict.fromkeys(ugvs, frozenset())
         self.buses: dict[int, can.BusABC] = {}
+        self.ugv_buses: dict[int, can.BusABC] = {}
         try:
             for node in sorted(self._neighbours):
                 self.buses[node] = config.open(can_filters=sender_filters(self._neighbours[node]))
-            self.ugv_bus = config.open(can_filters=sender_filters(())) if with_ugv else None
+            for ugv in self._in_range:
+                self.ugv_buses[ugv] = config.open(can_filters=sender_filters(()))
         except BaseException:  # a signal (KeyboardInterrupt) too: no bus left open
             self.shutdown()
             raise
 
-    def neighbours(self, node: int) -> frozenset[int]:
-        """The senders ``node`` can hear (its neighbours, plus the UGV when in range)."""
-        heard = self._neighbours[node]
-        return heard | {UGV_ID} if node in self._ugv_in_range else heard
+    @property
+    def ugv_bus(self) -> can.BusABC | None:
+        """The first UGV's bus (None without a UGV)."""
+        return next(iter(self.ugv_buses.values()), None)
 
-    def set_ugv_in_range(self, nodes: Collection[int]) -> None:
-        """Move the UGV's radio range: re-filter the UGV and every node that changed."""
-        if self.ugv_bus is None:
-            raise RuntimeError("this medium was built without a UGV")
+    def neighbours(self, node: int) -> frozenset[int]:
+        """The senders ``node`` can hear (its neighbours, plus each UGV in range)."""
+        heard = self._neighbours[node]
+        return heard | {ugv for ugv, nodes in self._in_range.items() if node in nodes}
+
+    def set_ugv_in_range(self, nodes: Collection[int], ugv: int = UGV_ID) -> None:
+        """Move a UGV's radio range: re-filter it and every node that changed."""
+        if ugv not in self.ugv_buses:
+            raise RuntimeError(f"this medium was built without the UGV {ugv}")
         new = frozenset(nodes)
-        changed = new ^ self._ugv_in_range
-        self._ugv_in_range = new
-        self.ugv_bus.set_filters(sender_filters(new))
+        changed = new ^ self._in_range[ugv]
+        self._in_range[ugv] = new
+        self.ugv_buses[ugv].set_filters(sender_filters(new))
         for node in changed:
             self.buses[node].set_filters(sender_filters(self.neighbours(node)))
 
     def shutdown(self) -> None:
         """Close every bus."""
-        for bus in self.buses.values():
+        for bus in [*self.buses.values(), *getattr(self, "ugv_buses", {}).values()]:
             bus.shutdown()
-        if getattr(self, "ugv_bus", None) is not None:
-            self.ugv_bus.shutdown()

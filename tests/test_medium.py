@@ -82,7 +82,7 @@ def test_every_frame_acted_on_came_from_within_rc_and_none_was_missed(bus_config
 
 
 def test_ugv_range_follows_set_ugv_in_range(bus_config):
-    medium = RadioMedium(bus_config, {0: {1}, 1: {0}, 2: set()}, with_ugv=True)
+    medium = RadioMedium(bus_config, {0: {1}, 1: {0}, 2: set()}, ugvs=(UGV_ID,))
     try:
         ugv = medium.ugv_bus
         medium.set_ugv_in_range({0, 2})

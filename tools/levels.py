@@ -119,7 +119,7 @@ def field_network(
     auth: bool = False,
     trace_path: str | Path | None = None,
     node_config: NodeConfig | None = None,
-    with_ugv: bool = False,
+    ugvs: tuple[int, ...] = (),
 ) -> tuple[Network, FaultInjector]:
     """A mission's field on ``runtime``: a node per sinkhole added, every node flashed
     with the mode's configuration (unless ``node_config`` is given), the attackers
@@ -127,7 +127,7 @@ def field_network(
     deployment, sinkholes = with_sinkholes(deployment, attacks)
     key = deployment_key(seed) if auth else None
     node_config = node_config or default_node_config(
-        deployment, runtime, seed, hardened, key, faults.extra_delay_ms
+        deployment, runtime, seed, hardened, key, faults.extra_delay_ms, max(1, len(ugvs))
     )
     network = build_network(
         deployment,
@@ -135,7 +135,7 @@ def field_network(
         runtime,
         seed,
         node_config,
-        with_ugv=with_ugv,
+        ugvs=ugvs,
         trace_path=trace_path,
         faults=faults,
     )

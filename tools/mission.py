@@ -22,8 +22,8 @@ from wsan_nav.tools.navigate import (
     NavigationParams,
     NavigationResult,
     controller_config,
-    default_start,
     run_navigation,
+    starts_of,
 )
 from wsan_nav.tools.network import default_node_config
 from wsan_nav.tools.security import (
@@ -76,11 +76,21 @@ def make_mission(deployment: Deployment, seed: int, params: NavigationParams, **
     mission = Mission(deployment, seed, params, **mode)
     check_faults(list(mission.faults), deployment.n, navigation=True)
     check_attacks(list(mission.attacks), deployment.n)
-    if params.start is None:
+    if params.start is None or len(params.other_starts) < params.ugvs - 1:
         levels = bfs_levels(deployment)
-        start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
-        mission = replace(mission, params=replace(params, start=start))
+        first, *others = starts_of(params, deployment, [levels.get(n) for n in range(deployment.n)])
+        starts = replace(params, start=first, other_starts=tuple(others))
+        mission = replace(mission, params=starts)
     return mission
+
+
+def check_rehearsable(mission: Mission) -> None:
+    """A rehearsal's programs drive one UGV: refuse a mission of more, naming why."""
+    if mission.params.ugvs > 1:
+        raise ValueError(
+            f"--ugvs {mission.params.ugvs}: a rehearsal runs one UGV (its simulation frames "
+            "SIM_RANGE and SIM_ACTUATOR name no UGV); run it in process with wsan navigate"
+        )
 
 
 def run_mission(
@@ -204,10 +214,13 @@ def _strings(entry: dict, key: str) -> list[str]:
     return value
 
 
+_ONE_UGV = {"ugvs", "other_starts"}  # a file of an earlier version has one UGV
+
+
 def _params(document: object, deployment: Deployment) -> NavigationParams:
     params = _object(document, "mission.params")
-    expected = {f.name for f in fields(NavigationParams)}
-    _keys(params, expected, set(), "mission.params")
+    expected = {f.name for f in fields(NavigationParams)} - _ONE_UGV
+    _keys(params, expected, _ONE_UGV, "mission.params")
     adc = _object(params["adc"], "mission.params.adc")
     _keys(adc, {f.name for f in fields(AdcSpec)}, set(), "mission.params.adc")
     start = params["start"]
@@ -219,7 +232,11 @@ def _params(document: object, deployment: Deployment) -> NavigationParams:
         if start is None:
             raise ParamError("start", "is missing (a mission file always has one)")
         start = tuple(start) if isinstance(start, list) else start
-        navigation = NavigationParams(**{**params, "adc": spec, "start": start})
+        others = params.get("other_starts", [])
+        if isinstance(others, list):
+            others = tuple(tuple(p) if isinstance(p, list) else p for p in others)
+        points = {"start": start, "other_starts": others}
+        navigation = NavigationParams(**{**params, "adc": spec, **points})
         navigation.check_against(deployment)
     except ParamError as error:
         raise error.within("params") from None
@@ -253,7 +270,9 @@ def node_config(mission: Mission, runtime: str) -> NodeConfig:
     key = deployment_key(mission.seed) if mission.auth else None
     late_ms = mission.channel.extra_delay_ms
     deployment, _ = field_of(mission)
-    return default_node_config(deployment, runtime, mission.seed, mission.hardened, key, late_ms)
+    return default_node_config(
+        deployment, runtime, mission.seed, mission.hardened, key, late_ms, mission.params.ugvs
+    )
 
 
 def ugv_config(mission: Mission, runtime: str) -> ControllerConfig:

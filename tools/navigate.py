@@ -1,10 +1,11 @@
-"""Algorithm 2 end to end: levels, then the UGV from its start to a target."""
+"""Algorithm 2 end to end: levels, then each UGV from its start to a target."""
 
 from __future__ import annotations
 
 import math
 import time
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -15,8 +16,8 @@ from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.trace import INTERNAL
-from wsan_nav.dbc import UGV_ID
-from wsan_nav.tools.faults import NodeFault, delivery_counters
+from wsan_nav.dbc.protocol import ugv_ids
+from wsan_nav.tools.faults import FaultInjector, NodeFault, delivery_counters
 from wsan_nav.tools.levels import LevelsResult, assign_levels, field_network, levels_result
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
 from wsan_nav.tools.network import Network
@@ -26,7 +27,7 @@ from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray, check_physics
-from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
+from wsan_nav.ugv.plant.world import Actuators, AdcFrontEnd, Drive, Plant
 
 
 @dataclass(frozen=True)
@@ -49,6 +50,8 @@ class NavigationParams:
     start: tuple[float, float] | None = None
     ugv_channel: str | None = None
     single_beacon: bool = False  # baseline of the prior work: only B actuates
+    ugvs: int = 1  # UGVs navigating at once, each with its id and frequencies in the DBC
+    other_starts: tuple[tuple[float, float], ...] = ()  # UGVs 2...: default along the edge
 
     def __post_init__(self) -> None:
         ListenerArray(self.listeners, self.rho)
@@ -60,10 +63,15 @@ class NavigationParams:
         # a feed that samples less than once a minute leaves the controller blind
         check_int("adc_period_ms", self.adc_period_ms, 1, 60_000)
         if self.start is not None:
-            if not (isinstance(self.start, tuple | list) and len(self.start) == 2):
-                raise ParamError("start", f"must be a point X,Y, got {self.start!r}")
-            for coordinate in self.start:
-                check_finite("start", coordinate)
+            _check_point("start", self.start)
+        check_int("ugvs", self.ugvs, 1, len(ugv_ids()))
+        if not isinstance(self.other_starts, tuple) or len(self.other_starts) >= self.ugvs:
+            raise ParamError(
+                "other_starts",
+                f"gives {len(self.other_starts) + 1} starts for {self.ugvs} UGV(s)",
+            )
+        for point in self.other_starts:
+            _check_point("other_starts", point)
         if not (self.ugv_channel is None or isinstance(self.ugv_channel, str)):
             raise ParamError("ugv_channel", f"must be a channel name, got {self.ugv_channel!r}")
         if not isinstance(self.single_beacon, bool):
@@ -79,12 +87,17 @@ class NavigationParams:
         for name, value in (("rho", self.rho), ("step", self.step)):
             if value is not None and value > rc:
                 raise ParamError(name, f"must be at most r_c = {rc:.6g}, got {value:g}")
-        if self.start is not None:
-            x, y = self.start
+        starts = [("start", self.start)] if self.start is not None else []
+        for name, (x, y) in starts + [("other_starts", p) for p in self.other_starts]:
             if not (0 <= x <= width and 0 <= y <= height):
-                raise ParamError(
-                    "start", f"({x:g}, {y:g}) is outside the {width:g}x{height:g} field"
-                )
+                raise ParamError(name, f"({x:g}, {y:g}) is outside the {width:g}x{height:g} field")
+
+
+def _check_point(name: str, point: object) -> None:
+    if not (isinstance(point, tuple | list) and len(point) == 2):
+        raise ParamError(name, f"must be a point X,Y, got {point!r}")
+    for coordinate in point:
+        check_finite(name, coordinate)
 
 
 @dataclass
@@ -126,6 +139,7 @@ class NavigationResult:
     adc_frames: int = 0  # ADC_SAMPLE frames the listener ADC published
     end_ms: int = 0  # the emulated (or wall) clock when the run ended
     never_applied: list[str] = field(default_factory=list)  # planned faults: after the end
+    ugvs: list[dict] = field(default_factory=list, repr=False)  # every UGV: ugv_row + path
 
     def summary(self) -> dict:
         """The JSON object of ``--json``."""
@@ -141,25 +155,36 @@ class NavigationResult:
         data["levels_wall_s"] = self.levels.wall_s
         data["nodes"] = self.levels.nodes
         data["density"] = self.levels.density
+        data["ugvs"] = [  # every UGV, the first one too (whose path the keys above are)
+            {key: value for key, value in row.items() if key not in ("path", "triplets")}
+            for row in self.ugvs
+        ]
         return data
 
 
-def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[float, float]:
+def default_start(
+    deployment: Deployment,
+    levels: list[int | None],
+    away_from: Sequence[tuple[float, float]] = (),
+) -> tuple[float, float]:
     """A point near the outer boundary, within r_c of a node that can reach a target:
-    the boundary node farthest from the targets, moved toward its nearest edge."""
+    the boundary node farthest from the targets (and from the points ``away_from``:
+    the starts of the UGVs before), moved toward its nearest edge."""
     positions, rc = deployment.positions, deployment.rc
     width, height = deployment.width, deployment.height
     edge_gap = np.minimum.reduce(
         [positions[:, 0], width - positions[:, 0], positions[:, 1], height - positions[:, 1]]
     )
-    targets = positions[list(deployment.targets)]
-    to_target = np.min(np.linalg.norm(positions[:, None] - targets[None], axis=2), axis=1)
+    far = [positions[list(deployment.targets)], *(np.array([p]) for p in away_from)]
+    to_nearest = np.min(
+        np.linalg.norm(positions[:, None] - np.concatenate(far)[None], axis=2), axis=1
+    )
     reachable = np.array([level is not None for level in levels])
     if not reachable.any():
         reachable[:] = True
     near_edge = reachable & (edge_gap <= rc)
     candidates = near_edge if near_edge.any() else reachable
-    node = int(np.flatnonzero(candidates)[np.argmax(to_target[candidates])])
+    node = int(np.flatnonzero(candidates)[np.argmax(to_nearest[candidates])])
     x, y = positions[node]
     gaps = {(0.0, y): x, (width, y): width - x, (x, 0.0): y, (x, height): height - y}
     edge_point, gap = min(gaps.items(), key=lambda item: item[1])
@@ -170,6 +195,29 @@ def default_start(deployment: Deployment, levels: list[int | None]) -> tuple[flo
         float(x + (edge_point[0] - x) * fraction),
         float(y + (edge_point[1] - y) * fraction),
     )
+
+
+def starts_of(
+    params: NavigationParams, deployment: Deployment, levels: list[int | None]
+) -> list[tuple[float, float]]:
+    """Every UGV's start: the given ones, the rest chosen by ``default_start`` away
+    from the starts before them."""
+    starts = [params.start or default_start(deployment, levels)]
+    starts += [tuple(point) for point in params.other_starts]
+    while len(starts) < params.ugvs:
+        starts.append(default_start(deployment, levels, starts))
+    return starts
+
+
+@dataclass
+class UgvRun:
+    """One UGV of a mission: its id, plant, devices and start."""
+
+    ugv_id: int
+    plant: Plant
+    controller: UgvController
+    adc: AdcFrontEnd
+    start: tuple[float, float]
 
 
 def controller_config(
@@ -183,6 +231,7 @@ def controller_config(
         listeners=params.listeners,
         adc=params.adc,
         single_beacon=params.single_beacon,
+        ugvs=params.ugvs,
         seed=seed,
         hardened=hardened,
         reply_window_ms=timing.reply_window_ms + 2 * late_ms,
@@ -204,13 +253,16 @@ def run_navigation(
     attacks: list[Attack] | None = None,
     auth: bool = False,
 ) -> NavigationResult:
-    """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck).
+    """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck), for
+    every UGV of ``params`` at once.
 
     With ``trace_path``, every frame of both channels is recorded there; ``faults``
     and ``node_faults`` inject channel and node faults (``hardened``: the protocol
-    hardening of the nodes).
+    hardening of the nodes). Faults at a step count the first UGV's steps.
     """
     params = params or NavigationParams()
+    if trace_path is not None and params.ugvs > 1:
+        raise ParamError("ugvs", "a trace holds one UGV's internal channel: trace one UGV")
     faults = faults or ChannelFaults()
     late_ms = faults.extra_delay_ms
     node_faults = list(node_faults or [])
@@ -226,34 +278,29 @@ def run_navigation(
         hardened=hardened,
         auth=auth,
         trace_path=trace_path,
-        with_ugv=True,
+        ugvs=ugv_ids()[: params.ugvs],
     )
     internal = []
     try:
         finished, reason, levels_wall = assign_levels(network)
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
-        start = params.start or default_start(deployment, levels.levels)
-        plant, controller, adc = _attach_ugv(
-            network, params, runtime, seed, start, internal, late_ms
-        )
-        injector.steps = lambda: controller.steps
-        injector.triplet = lambda: (
-            {
-                "A": controller.phases[-1].a,
-                "B": controller.phases[-1].b,
-                "C": controller.phases[-1].c,
-            }
-            if controller.phases
-            else {}
-        )
+        actuators = _wire_actuators(network)
+        runs = [
+            _attach_ugv(network, params, runtime, seed, start, internal, late_ms, ugv, actuators)
+            for ugv, start in zip(
+                ugv_ids()[: params.ugvs], starts_of(params, deployment, levels.levels), strict=True
+            )
+        ]
+        _faults_follow(injector, runs[0].controller)
         began, mission_start = time.perf_counter(), network.runtime.clock()
         network.runtime.run(
-            lambda: controller.finished, time_limit_ms=network.runtime.clock() + 86_400_000
+            lambda: all(run.controller.finished for run in runs),
+            time_limit_ms=network.runtime.clock() + 86_400_000,
         )
         wall_s = levels_wall + time.perf_counter() - began
         network.runtime.stop()
         mission_ms = network.runtime.clock() - mission_start
-        result = _result(network, levels, plant, controller, adc, params, start, wall_s, mission_ms)
+        result = _result(network, levels, runs, params, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {
             "channel": faults.to_json(),
@@ -270,6 +317,29 @@ def run_navigation(
             bus.shutdown()
 
 
+def _faults_follow(injector: FaultInjector, controller: UgvController) -> None:
+    """Faults at a step, or naming a triplet's role, follow this UGV (the first)."""
+    injector.steps = lambda: controller.steps
+
+    def triplet() -> dict[str, int | None]:
+        if not controller.phases:
+            return {}
+        phase = controller.phases[-1]
+        return {"A": phase.a, "B": phase.b, "C": phase.c}
+
+    injector.triplet = triplet
+
+
+def _wire_actuators(network: Network) -> Actuators:
+    """The field's actuators, kept up to date by every node's HAL."""
+    actuators = Actuators()
+    for node_id, hal in network.hals.items():
+        hal.on_actuator = lambda frequency, node_id=node_id: actuators.changed(node_id, frequency)
+        if hal.actuator is not None:
+            actuators.changed(node_id, hal.actuator)
+    return actuators
+
+
 def _attach_ugv(
     network: Network,
     params: NavigationParams,
@@ -277,135 +347,169 @@ def _attach_ugv(
     seed: int,
     start: tuple[float, float],
     buses: list[can.BusABC],
-    late_ms: int = 0,
-) -> tuple[Plant, UgvController, AdcFrontEnd]:
-    """Build the plant, the UGV's internal channel (its buses go in ``buses``) and
-    the UGV's three devices: controller, ADC front end, drive."""
+    late_ms: int,
+    ugv: int,
+    actuators: Actuators,
+) -> UgvRun:
+    """Build one UGV: its plant, its internal channel (the buses go in ``buses``) and
+    its three devices: controller, ADC front end, drive."""
     deployment, medium, rt = network.deployment, network.medium, network.runtime
     physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
     listeners = ListenerArray(params.listeners, params.rho)
-    for _ in drain(medium.ugv_bus):
+    radio = medium.ugv_buses[ugv]
+    for _ in drain(radio):
         pass  # the UGV's radio was off during Algorithm 1: it heard nothing
 
     def set_radio_range(nodes) -> None:
         rt.flush()  # frames sent before the move are heard with the old range
-        medium.set_ugv_in_range(nodes)
+        medium.set_ugv_in_range(nodes, ugv)
 
-    plant = Plant(deployment, physics, listeners, start, params.step or params.rho, set_radio_range)
-    for node_id, hal in network.hals.items():
-        hal.on_actuator = lambda frequency, node_id=node_id: plant.actuator_changed(
-            node_id, frequency
-        )
-        if hal.actuator is not None:
-            plant.actuator_changed(node_id, hal.actuator)
-    channel = params.ugv_channel or f"{medium.config.channel}-ugv"
+    step = params.step or params.rho
+    plant = Plant(deployment, physics, listeners, start, step, set_radio_range, actuators, ugv)
+    index = ugv_ids().index(ugv)
+    suffix = f"{index + 1}" if index else ""  # the first UGV's devices: as with one UGV
+    channel = (params.ugv_channel or f"{medium.config.channel}-ugv") + suffix
     internal = medium.config.with_channel(channel)
-    for _ in range(3):
-        buses.append(internal.open())
-    controller_bus, adc_bus, drive_bus = buses
+    opened = [internal.open() for _ in range(3)]
+    buses.extend(opened)
+    controller_bus, adc_bus, drive_bus = opened
     if network.trace is not None:
         network.trace.tap(internal.open(), INTERNAL)
     codec = network.codec
-    net_hal = rt.hal(medium.ugv_bus, "ugv", "network")
-    controller_hal = rt.hal(controller_bus, "ugv-internal", "internal")
+    net_hal = rt.hal(radio, f"ugv{suffix}", "network")
+    controller_hal = rt.hal(controller_bus, f"ugv{suffix}-internal", "internal")
     legit = [network.nodes[n] for n in network.nodes if n not in network.hostile]
     hardened = any(n.config.hardened for n in legit)
     config = controller_config(params, runtime, seed, hardened, late_ms)
-    config = replace(config, auth_key=legit[0].config.auth_key)
+    config = replace(config, auth_key=legit[0].config.auth_key, ugv_id=ugv)
     controller = UgvController(net_hal, controller_hal, codec, config)
-    rng = np.random.default_rng([seed, 0xADC])
-    adc_hal = rt.hal(adc_bus, "adc", "internal")
+    rng = np.random.default_rng([seed, 0xADC] + ([index] if index else []))
+    adc_hal = rt.hal(adc_bus, f"adc{suffix}", "internal")
     period = max(params.adc_period_ms, TIMING[runtime].adc_period_floor_ms)
     adc = AdcFrontEnd(adc_hal, codec, plant, params.adc, period, rng)
-    drive_hal = rt.hal(drive_bus, "drive", "internal")
+    drive_hal = rt.hal(drive_bus, f"drive{suffix}", "internal")
     drive = Drive(drive_hal, codec, plant)
     rt.add(controller, net_hal, controller_hal)
     rt.add(adc, adc_hal)
     rt.add(drive, drive_hal)
     network.extra_hals.extend((net_hal, controller_hal, adc_hal, drive_hal))
-    return plant, controller, adc
+    return UgvRun(ugv, plant, controller, adc, start)
+
+
+def ugv_row(network: Network, run: UgvRun) -> dict:
+    """One UGV's part of the result: how it ended, its path metrics, its target."""
+    deployment, controller = network.deployment, run.controller
+    metrics = path_metrics(run.start, run.plant.path, controller.phases, deployment)
+    target = controller.final_b
+    outcome = mission_outcome(controller, run.plant, network)
+    ends = [target] if target is not None else deployment.targets
+    return {
+        "ugv_id": run.ugv_id,
+        "reached": outcome == Outcome.REACHED.value,
+        "outcome": outcome,
+        "phases": len(controller.phases),
+        "steps": controller.steps,
+        "distance": metrics.distance,
+        "shortest": metrics.shortest,
+        "R": metrics.R,
+        "straight": min(math.dist(run.start, deployment.positions[t]) for t in ends),
+        "lemma1_violations": metrics.lemma1_violations,
+        "lemma1_checked": len(metrics.minima),
+        "start": (float(run.start[0]), float(run.start[1])),
+        "end": run.plant.path[-1],
+        "target": target,
+        "hijacked": target in network.hostile,
+        "minima": metrics.minima,
+    }
 
 
 def _result(
     network: Network,
     levels: LevelsResult,
-    plant: Plant,
-    controller: UgvController,
-    adc: AdcFrontEnd,
+    runs: list[UgvRun],
     params: NavigationParams,
-    start: tuple[float, float],
     wall_s: float,
     mission_ms: int,
 ) -> NavigationResult:
-    deployment = network.deployment
-    positions = deployment.positions
-    path = plant.path
-    metrics = path_metrics(start, path, controller.phases, deployment)
-    target = controller.final_b
-    outcome = mission_outcome(controller, plant, network)
-    if target is not None:
-        straight = math.dist(start, positions[target])
-    else:
-        straight = min(math.dist(start, positions[t]) for t in deployment.targets)
+    """The mission's result: the first UGV's path and metrics, every UGV's row, and
+    the frames of all of them."""
+    deployment, first = network.deployment, runs[0]
+    rows = [ugv_row(network, run) for run in runs]
     by_type: Counter[str] = Counter()
     for node in range(network.field_nodes):
         by_type.update(network.sent_by_type(node))
-    by_type.update(controller.frames_sent)
-    adc_frames = adc.sets_published * (params.listeners + 1)
+    ugv_sent: Counter[str] = Counter()
+    for run in runs:
+        ugv_sent.update(run.controller.frames_sent)
+    by_type.update(ugv_sent)
+    adc_frames = sum(run.adc.sets_published for run in runs) * (params.listeners + 1)
     by_type["ADC_SAMPLE"] += adc_frames
     alg2 = [
         sum(image.algorithm2_frames for image in network.images(node))
         for node in range(network.field_nodes)
     ]
-    triplets = triplet_rows(controller.phases)
+    row = rows[0]
     return NavigationResult(
-        reached=outcome == Outcome.REACHED.value,
-        outcome=outcome,
-        phases=len(controller.phases),
-        steps=controller.steps,
-        distance=metrics.distance,
-        shortest=metrics.shortest,
-        R=metrics.R,
-        straight=straight,
-        lemma1_violations=metrics.lemma1_violations,
-        lemma1_checked=len(metrics.minima),
+        reached=all(r["reached"] for r in rows),
+        outcome=next((r["outcome"] for r in rows if not r["reached"]), row["outcome"]),
+        phases=row["phases"],
+        steps=row["steps"],
+        distance=row["distance"],
+        shortest=row["shortest"],
+        R=row["R"],
+        straight=row["straight"],
+        lemma1_violations=row["lemma1_violations"],
+        lemma1_checked=row["lemma1_checked"],
         frames=sum(by_type.values()),
         deliveries=sum(h.frames_delivered for h in [*network.hals.values(), *network.extra_hals]),
         frames_by_type=dict(sorted(by_type.items())),
         alg2_messages_per_node={"mean": sum(alg2) / len(alg2), "max": float(max(alg2))},
-        frequency_conflicts=plant.frequency_conflicts,
-        actuators_on_at_end=len(plant.actuators),
-        hijacked=controller.final_b in network.hostile,
-        zero_readings=controller.zero_readings,
-        saturated_readings=controller.saturated_readings,
-        start=(float(start[0]), float(start[1])),
-        end=path[-1],
-        target=target,
+        frequency_conflicts=first.plant.frequency_conflicts,
+        actuators_on_at_end=len(first.plant.actuators),
+        hijacked=any(r["hijacked"] for r in rows),
+        zero_readings=sum(run.controller.zero_readings for run in runs),
+        saturated_readings=sum(run.controller.saturated_readings for run in runs),
+        start=row["start"],
+        end=row["end"],
+        target=row["target"],
         wall_s=wall_s,
         mission_ms=mission_ms,
         levels=levels,
-        ugv_sent=dict(sorted(controller.frames_sent.items())),
+        ugv_sent=dict(sorted(ugv_sent.items())),
         adc_frames=adc_frames,
         end_ms=network.runtime.clock(),
-        path=path,
-        minima=metrics.minima,
-        triplets=triplets,
-        params={
-            "listeners": params.listeners,
-            "rho": params.rho,
-            "step": params.step or params.rho,
-            "m": params.m,
-            "a": params.a,
-            "ra": params.ra or 2.0 * deployment.rc,
-            "adc": vars(params.adc),
-            "adc_period_ms": params.adc_period_ms,
-            "runtime": levels.runtime,
-            "seed": levels.seed,
-            "ugv_id": UGV_ID,
-            "beacon": "single" if params.single_beacon else "triplet",
-            "controller": controller_limits(controller.config),
-        },
+        path=first.plant.path,
+        minima=row["minima"],
+        triplets=triplet_rows(first.controller.phases),
+        ugvs=[
+            {key: value for key, value in r.items() if key != "minima"}
+            | {"path": run.plant.path, "triplets": triplet_rows(run.controller.phases)}
+            for r, run in zip(rows, runs, strict=True)
+        ],
+        params=_params_row(params, deployment, levels, first),
     )
+
+
+def _params_row(
+    params: NavigationParams, deployment: Deployment, levels: LevelsResult, first: UgvRun
+) -> dict:
+    """The parameters the mission ran with, defaults resolved (the scenario's)."""
+    return {
+        "listeners": params.listeners,
+        "rho": params.rho,
+        "step": params.step or params.rho,
+        "m": params.m,
+        "a": params.a,
+        "ra": params.ra or 2.0 * deployment.rc,
+        "adc": vars(params.adc),
+        "adc_period_ms": params.adc_period_ms,
+        "runtime": levels.runtime,
+        "seed": levels.seed,
+        "ugv_id": first.ugv_id,
+        "ugvs": params.ugvs,
+        "beacon": "single" if params.single_beacon else "triplet",
+        "controller": controller_limits(first.controller.config),
+    }
 
 
 def controller_limits(config: ControllerConfig) -> dict:

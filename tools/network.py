@@ -120,10 +120,12 @@ def default_node_config(
     hardened: bool = False,
     auth_key: bytes | None = None,
     late_ms: int = 0,
+    ugvs: int = 1,
 ) -> NodeConfig:
     """Node tunables for a runtime (its ``TIMING``) and mode;
     ``late_ms``: how late the channel may deliver beyond that (jitter, reordering), so
-    that a hop and B's query (a frame there, its answer back) wait for it."""
+    that a hop and B's query (a frame there, its answer back) wait for it; ``ugvs``:
+    how many UGVs the field serves."""
     timing = TIMING[runtime]
     return NodeConfig(
         d_estimate=deployment.d_estimate(),
@@ -132,6 +134,7 @@ def default_node_config(
         seed=seed,
         hardened=hardened,
         auth_key=auth_key,
+        ugvs=ugvs,
     )
 
 
@@ -141,7 +144,7 @@ def build_network(
     runtime_kind: str = "sched",
     seed: int = 1,
     node_config: NodeConfig | None = None,
-    with_ugv: bool = False,
+    ugvs: tuple[int, ...] = (),
     trace_path: str | Path | None = None,
     faults: ChannelFaults | None = None,
 ) -> Network:
@@ -152,7 +155,7 @@ def build_network(
     """
     runtime = make_runtime(runtime_kind, seed, faults=faults)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
-    medium = RadioMedium(bus_config, deployment.neighbours(), with_ugv=with_ugv)
+    medium = RadioMedium(bus_config, deployment.neighbours(), ugvs)
     network = Network(deployment, medium, runtime, {}, {}, Codec(cache_size=1 << 16), None)
     try:
         if trace_path is not None:

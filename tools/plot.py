@@ -65,11 +65,12 @@ def plot_navigation(deployment: Deployment, result: NavigationResult, out: str |
         [p[1] for p in path],
         color="tab:red",
         linewidth=1.6,
-        label=f"UGV path (d = {result.distance:.0f}, R = {result.R or 0:.3f})",
+        label=f"{_name(result)} path (d = {result.distance:.0f}, R = {result.R or 0:.3f})",
         zorder=6,
     )
     for minimum in result.minima:
         axes.plot(minimum["x"], minimum["y"], marker="o", markersize=3, color="tab:red", zorder=7)
+    _other_ugvs(axes, result)
     targets = positions[list(deployment.targets)]
     axes.scatter(
         targets[:, 0],
@@ -103,3 +104,19 @@ def plot_navigation(deployment: Deployment, result: NavigationResult, out: str |
     with atomic_output(out, "wb") as handle:
         figure.savefig(handle, format=Path(out).suffix.lstrip(".").lower())
     plt.close(figure)
+
+
+def _name(result: NavigationResult) -> str:
+    """The first UGV's name: its id when there are others."""
+    return f"UGV {result.params['ugv_id']}" if len(result.ugvs) > 1 else "UGV"
+
+
+def _other_ugvs(axes, result: NavigationResult) -> None:
+    """The paths of the UGVs after the first (``--ugvs``), each its own colour."""
+    for row, colour in zip(result.ugvs[1:], ("tab:blue", "tab:green", "tab:purple"), strict=False):
+        xs, ys = zip(*row["path"], strict=True)
+        r_text = "n/a" if row["R"] is None else f"{row['R']:.3f}"
+        label = f"UGV {row['ugv_id']} path (d = {row['distance']:.0f}, R = {r_text})"
+        axes.plot(xs, ys, color=colour, linewidth=1.6, label=label, zorder=6)
+        for point in (row["start"], row["end"]):
+            axes.scatter([point[0]], [point[1]], marker="s", s=60, c=colour, zorder=9)

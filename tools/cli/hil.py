@@ -30,7 +30,13 @@ from wsan_nav.tools.hil.mission import (
     expected_differences,
     rehearsal_scenario,
 )
-from wsan_nav.tools.mission import Mission, load_mission, make_mission, write_mission
+from wsan_nav.tools.mission import (
+    Mission,
+    check_rehearsable,
+    load_mission,
+    make_mission,
+    write_mission,
+)
 
 _RUN_OPTIONS = {
     "trace": "--trace",
@@ -169,14 +175,17 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 
 def _mission(args: argparse.Namespace) -> Mission:
-    """The mission a file or the options describe, checked alike."""
+    """The mission a file or the options describe, checked alike (and one UGV)."""
     if args.mission is None:
         deployment = deployment_from_args(args)
         params = params_from_args(args, deployment)
-        return make_mission(deployment, seed_from_args(args), params, **mode_from_args(args))
-    given = deployment_options_given(args) + ugv_options_given(args) + mode_options_given(args)
-    refuse_ignored(given, "with --mission")
-    return load_mission(args.mission)
+        mission = make_mission(deployment, seed_from_args(args), params, **mode_from_args(args))
+    else:
+        given = deployment_options_given(args) + ugv_options_given(args)
+        refuse_ignored(given + mode_options_given(args), "with --mission")
+        mission = load_mission(args.mission)
+    check_rehearsable(mission)
+    return mission
 
 
 def run(args: argparse.Namespace) -> int:

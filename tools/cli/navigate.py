@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -36,7 +37,9 @@ PARAM_OPTIONS = {
     "a": "--a",
     "ra": "--ra",
     "start": "--start",
+    "other_starts": "--start",
     "adc_period_ms": "--adc-period",
+    "ugvs": "--ugvs",
 }
 ADC_OPTIONS = {
     "bits": "--adc-bits",
@@ -86,7 +89,17 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     ugv.add_argument("--a", type=float, help=f"actuation amplitude ({p.a:g})")
     ugv.add_argument("--ra", type=float, help="actuation range, >= 2 r_c (default: 2 r_c)")
     ugv.add_argument(
-        "--start", type=_point, metavar="X,Y", help="UGV start (default: near the edge)"
+        "--ugvs",
+        type=int,
+        help=f"UGVs navigating at once, 1..{len(ugv_ids())}: each its own id and "
+        "frequencies in the DBC (UGV F1-F3, UGV2 F4-F6) (1)",
+    )
+    ugv.add_argument(
+        "--start",
+        type=_point,
+        action="append",
+        metavar="X,Y",
+        help="UGV start, once per UGV in order (default: near the edge, apart)",
     )
     ugv.add_argument(
         "--beacon",
@@ -137,6 +150,10 @@ def params_from_args(
     with naming(ADC_OPTIONS):
         adc = AdcSpec(**_values_given(args, ADC_OPTIONS))
     kwargs = _values_given(args, PARAM_OPTIONS)
+    kwargs.pop("other_starts", None)
+    if "start" in kwargs:  # --start once per UGV: the first UGV's, then the others'
+        first, *others = kwargs["start"]
+        kwargs.update(start=first, other_starts=tuple(others))
     if args.beacon is not None:
         kwargs["single_beacon"] = args.beacon == "single"
     with naming(PARAM_OPTIONS):
@@ -152,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
     )
     deployment = deployment_from_args(args)
     params = params_from_args(args, deployment, args.ugv_channel)
+    if args.trace is not None and params.ugvs > 1:
+        raise ValueError("--trace records one UGV's internal channel: trace with --ugvs 1")
     check_faults_fit(args, deployment, navigation=True)
     bus_config = bus_config_from_args(args)
     if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
@@ -212,4 +231,22 @@ def format_summary(result: NavigationResult) -> str:
         f"ADC readings      {result.zero_readings} zero, {result.saturated_readings} saturated",
         f"wall time         {result.wall_s:.3f} s (levels {levels.wall_s:.3f} s)",
     ]
+    if len(result.ugvs) > 1:  # one line per UGV for the path lines (the first UGV's)
+        violations = sum(row["lemma1_violations"] for row in result.ugvs)
+        checked = sum(row["lemma1_checked"] for row in result.ugvs)
+        lines[3:10] = [
+            f"outcome           {result.outcome} (all {len(result.ugvs)} UGVs)",
+            *(_ugv_line(row) for row in result.ugvs),
+            f"Lemma 1           {checked - violations}/{checked} local minima of all UGVs "
+            f"within r_c of A, B, C ({violations} violations)",
+        ]
     return "\n".join(lines)
+
+
+def _ugv_line(row: dict) -> str:
+    r_text = "n/a" if row["R"] is None else f"{row['R']:.4f}"
+    (x, y), (u, v) = row["start"], row["end"]
+    return (
+        f"UGV {row['ugv_id']:<14}{row['outcome']}, B {row['target']}, {row['phases']} phases, "
+        f"{row['steps']} steps, R {r_text}, ({x:.1f}, {y:.1f}) -> ({u:.1f}, {v:.1f})"
+    )

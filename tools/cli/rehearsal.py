@@ -15,7 +15,7 @@ from wsan_nav.tools.cli.options import (
     mode_from_args,
     mode_options_given,
 )
-from wsan_nav.tools.mission import Mission, load_mission
+from wsan_nav.tools.mission import Mission, check_rehearsable, load_mission
 
 
 def add_mission_option(parser: argparse.ArgumentParser) -> None:
@@ -60,6 +60,7 @@ def mission_from_args(args: argparse.Namespace) -> Mission:
     --report (before anything starts)."""
     check_run_outputs({"--report": args.report}, {"--mission": args.mission})
     mission = load_mission(args.mission)
+    check_rehearsable(mission)
     check_mode_agrees(args, mission)
     return mission
 

@@ -32,7 +32,7 @@ from wsan_nav.dbc import UNASSIGNED_LEVEL
 from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
-from wsan_nav.tools.mission import Mission, load_mission
+from wsan_nav.tools.mission import Mission, check_rehearsable, load_mission
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.ugv.controller.controller import PhaseRecord
 
@@ -281,6 +281,7 @@ def run_hil(
     settled, and the UGV; when the UGV ends, the rest are told to stop.
     """
     mission = load_mission(mission_path)
+    check_rehearsable(mission)
     if trace is not None:
         check_trace_path(trace)
     if interface in IN_PROCESS_INTERFACES:

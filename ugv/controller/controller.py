@@ -23,6 +23,7 @@ from wsan_nav.ugv.controller.recovery import recovery_for
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
 _SECURED = frozenset(plain_of())  # secured forms: unreadable without the key
+_ANSWERS = frozenset({"LEVEL_REPLY", "NB_IDS"})  # addressed to the UGV that asked
 
 
 class State(Enum):
@@ -74,6 +75,10 @@ class ControllerConfig:
     resettle_ms: int = 2000  # wait this long when levels stop decreasing (re-convergence)
     reflood_wait_ms: int = 600  # after asking for a re-flood, wait at least this long
     auth_key: bytes | None = None  # authenticated mode: the network's SecOC master key
+    ugv_id: int = UGV_ID  # this UGV's sender id (the DBC's UGV, UGV2, ...)
+    ugvs: int = 1  # UGVs in the field: with more, a phase that fails may wait its turn
+    turns: int = 40  # ... this many times (paper mode; hardened mode recovers instead)
+    turn_ms: int = 100  # ... each time for 1 to 4 times this long
 
 
 OFF_REASONS = {name.lower(): code for name, code in choices("UGV_OFF", "Reason").items()}
@@ -98,7 +103,8 @@ class UgvController:
 
     def __init__(self, net: Hal, internal: Hal, codec: Codec, config: ControllerConfig) -> None:
         self.net, self.internal, self.codec, self.config = net, internal, codec, config
-        self.radio = link(codec, config.auth_key, UGV_ID, net.millis)  # the network's codec
+        self.ugv_id = config.ugv_id
+        self.radio = link(codec, config.auth_key, self.ugv_id, net.millis)  # the network's codec
         self.state = State.REQUEST
         self.outcome: Outcome | None = None
         self.phases: list[PhaseRecord] = []
@@ -111,7 +117,7 @@ class UgvController:
         self.dropped: Counter[str] = Counter()
         self.zero_readings = 0
         self.saturated_readings = 0
-        self._ties = XorShift32(mix_seed(config.seed, UGV_ID))
+        self._ties = XorShift32(mix_seed(config.seed, self.ugv_id))
         self._phase = 0
         self._deadline = 0
         self._tries = 0
@@ -177,6 +183,9 @@ class UgvController:
         phase = self._phase % 256
         if decoded.name in _SECURED:  # not in authenticated mode: nothing to check it with
             self.frames_ignored += 1
+            return
+        if decoded.name in _ANSWERS and signals["Dest"] != self.ugv_id:
+            self.frames_ignored += 1  # another UGV's answer
             return
         if (
             decoded.name == "LEVEL_REPLY"
@@ -248,7 +257,8 @@ class UgvController:
                 if not self._recovery.resettle("unreachable"):  # maybe re-converging
                     self._finish(Outcome.UNREACHABLE)
             elif self._tries >= self.config.retries:
-                self._finish(Outcome.NO_REPLY)
+                if not self._recovery.no_reply():
+                    self._finish(Outcome.NO_REPLY)
             else:
                 self._start_phase()
             return
@@ -398,7 +408,7 @@ class UgvController:
         self.state = State.DONE
 
     def _send_net(self, name: str, **signals: int) -> None:
-        self.net.send(self.radio.encode(name, UGV_ID, **signals))
+        self.net.send(self.radio.encode(name, self.ugv_id, **signals))
         self.frames_sent[self.radio.wire_name(name)] += 1
 
     def _send_internal(self, name: str, **signals: int) -> None:

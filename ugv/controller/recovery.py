@@ -7,12 +7,18 @@ the UGV waits (exponential backoff; after a jam or while levels may still re-con
 it asks the field to re-flood first) and starts a new phase, up to a budget of
 recoveries; a triplet whose fields vanish (an actuator crashed) counts as lost; B gets
 longer to answer (it may ask its neighbours again) and each ``UGV_OFF`` goes twice.
+``TakeTurns`` is the paper's UGV sharing the field with other UGVs: a node serves
+one UGV at a time, so a jam, a silent B or a field that does not answer may be
+another UGV's triplet holding the nodes needed; the UGV switches its phase off, waits
+a seeded random while, and starts a new phase, up to a budget of turns.
 The controller's configuration chooses one (``recovery_for``).
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
+
+from wsan_nav.firmware.prng import TURNS, XorShift32, mix_seed
 
 if TYPE_CHECKING:
     from wsan_nav.ugv.controller.controller import ControllerConfig, UgvController
@@ -29,6 +35,10 @@ class GiveUp:
 
     def resettle(self, why: str) -> bool:
         """No level at all, or no progress: False, the mission ends."""
+        return False
+
+    def no_reply(self) -> bool:
+        """Nobody answered the request, however often asked: False, the mission ends."""
         return False
 
     def ids_timeout(self, base_ms: int) -> int:
@@ -72,6 +82,10 @@ class Recover:
         self.controller.back_off(self.config.resettle_ms)
         return True
 
+    def no_reply(self) -> bool:
+        """Nobody answered, however often asked: the mission ends, as the paper's."""
+        return False
+
     def ids_timeout(self, base_ms: int) -> int:
         return 2 * base_ms  # B may ask its neighbours several times
 
@@ -90,6 +104,44 @@ class Recover:
         return True
 
 
-def recovery_for(controller: UgvController, config: ControllerConfig) -> GiveUp | Recover:
+class TakeTurns(GiveUp):
+    """The paper's UGV beside other UGVs: wait for the busy nodes, within ``turns``."""
+
+    def __init__(self, controller: UgvController, config: ControllerConfig) -> None:
+        self.controller, self.config = controller, config
+        self.waited = 0
+        self._draws = XorShift32(mix_seed(config.seed, config.ugv_id, TURNS))
+
+    def recover(self, why: str) -> bool:
+        """A jam or a silent B: switch the phase off and try again after a while."""
+        if why != "b_silent":  # B never formed a triplet: no phase record to close
+            if not self._turn():
+                return False
+            self.controller.close_phase(f"recovery:{why}")
+            self.controller.next_phase_after(self._wait_ms())
+            return True
+        return self.no_reply()
+
+    def no_reply(self) -> bool:
+        """Every node in range busy with another UGV (or none there): ask again later."""
+        if not self._turn():
+            return False
+        self.controller.next_phase_after(self._wait_ms())
+        return True
+
+    def _turn(self) -> bool:
+        if self.waited >= self.config.turns:
+            return False
+        self.waited += 1
+        return True
+
+    def _wait_ms(self) -> int:
+        """One to four ``turn_ms``: two UGVs that collided do not retry in step."""
+        return self.config.turn_ms * (1 + self._draws.below(4))
+
+
+def recovery_for(controller: UgvController, config: ControllerConfig) -> GiveUp:
     """The strategy the controller's configuration chooses."""
-    return Recover(controller, config) if config.hardened else GiveUp()
+    if config.hardened:
+        return Recover(controller, config)
+    return TakeTurns(controller, config) if config.ugvs > 1 else GiveUp()

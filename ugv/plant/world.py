@@ -1,8 +1,10 @@
-"""The world the UGV lives in, and the UGV's own hardware on its internal channel.
+"""The world the UGVs live in, and each UGV's own hardware on its internal channel.
 
-``Plant`` knows the geometry: node positions, which actuators are on, the UGV's true
-pose. ``AdcFrontEnd`` and ``Drive`` are the UGV's hardware, emulated here: they talk
-to the controller only through ``ADC_SAMPLE`` and ``MOVE_CMD`` frames.
+``Actuators`` is the field's: which node actuates at which frequency, whichever UGV's
+triplet it is part of. ``Plant`` is one UGV's view of the geometry: node positions,
+its true pose, and the three frequencies its listeners are tuned to. ``AdcFrontEnd``
+and ``Drive`` are the UGV's hardware, emulated here: they talk to the controller only
+through ``ADC_SAMPLE`` and ``MOVE_CMD`` frames.
 """
 
 from __future__ import annotations
@@ -12,18 +14,35 @@ from collections.abc import Callable, Collection
 
 import numpy as np
 
-from wsan_nav.dbc import ADC_ID, CONTROLLER_ID
+from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
+from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.ugv.adc import AdcSpec
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
-FREQUENCIES = 3
+
+class Actuators:
+    """The actuators switched on in the field, shared by every UGV's plant."""
+
+    def __init__(self) -> None:
+        self.on: dict[int, int] = {}  # node -> frequency
+        self.frequency_conflicts = 0  # switch-ons at a frequency another node used
+
+    def changed(self, node: int, frequency: int | None) -> None:
+        """A node's actuator switched (called from its HAL)."""
+        if frequency is None:
+            self.on.pop(node, None)
+            return
+        self.on[node] = frequency
+        if sum(1 for f in self.on.values() if f == frequency) > 1:
+            self.frequency_conflicts += 1
 
 
 class Plant:
-    """Geometry and physics: the field, the actuators, the UGV's pose and radio range."""
+    """Geometry and physics for one UGV: the field, the actuators, its pose and radio
+    range, and its listeners tuned to its frequencies (``frequency_set(ugv)``)."""
 
     def __init__(
         self,
@@ -33,6 +52,8 @@ class Plant:
         start: tuple[float, float],
         step: float,
         set_radio_range: Callable[[Collection[int]], None] | None = None,
+        actuators: Actuators | None = None,
+        ugv: int = UGV_ID,
     ) -> None:
         if not step > 0:
             raise ValueError(f"the step must be positive, got {step}")
@@ -42,8 +63,8 @@ class Plant:
         self.step = step
         self.position = np.array(start, dtype=float)
         self.path: list[tuple[float, float]] = [(float(start[0]), float(start[1]))]
-        self.actuators: dict[int, int] = {}
-        self.frequency_conflicts = 0
+        self.field = actuators or Actuators()
+        self.frequencies = frequency_set(ugv)
         self._set_radio_range = set_radio_range
         self._offsets = listeners.offsets()
         self.update_radio_range()
@@ -53,14 +74,18 @@ class Plant:
         """Steps the drive has executed."""
         return len(self.path) - 1
 
+    @property
+    def actuators(self) -> dict[int, int]:
+        """The actuators on in the field: node -> frequency."""
+        return self.field.on
+
+    @property
+    def frequency_conflicts(self) -> int:
+        return self.field.frequency_conflicts
+
     def actuator_changed(self, node: int, frequency: int | None) -> None:
         """A node's actuator switched (called from its HAL)."""
-        if frequency is None:
-            self.actuators.pop(node, None)
-            return
-        self.actuators[node] = frequency
-        if sum(1 for f in self.actuators.values() if f == frequency) > 1:
-            self.frequency_conflicts += 1
+        self.field.changed(node, frequency)
 
     def nodes_in_range(self, point: np.ndarray | None = None) -> list[int]:
         """Nodes within r_c of ``point`` (default: the UGV)."""
@@ -74,12 +99,13 @@ class Plant:
             self._set_radio_range(self.nodes_in_range())
 
     def field_values(self) -> np.ndarray:
-        """U_jk at each listener j (rows, centre first) for each frequency k (columns)."""
+        """U_jk at each listener j (rows, centre first) for each of this UGV's
+        frequencies k (columns: its A, B and C)."""
         points = self.position + self._offsets
-        values = np.zeros((len(points), FREQUENCIES))
+        values = np.zeros((len(points), len(self.frequencies)))
         positions = self.deployment.positions
-        for k in range(FREQUENCIES):
-            sources = [node for node, f in self.actuators.items() if f == k]
+        for k, frequency in enumerate(self.frequencies):
+            sources = [node for node, f in self.actuators.items() if f == frequency]
             values[:, k] = self.physics.field(positions[sources], points)
         return values
 

@@ -194,6 +194,9 @@ def load_scenario(document: object) -> Scenario:
         navigation = document.get("navigation")
         if navigation is not None and not isinstance(navigation, dict):
             raise ScenarioError("navigation must be an object")
+        ugvs = (navigation or {}).get("params", {}).get("ugvs", 1)
+        if ugvs != 1:
+            raise ScenarioError(f"a scenario of {ugvs!r} UGVs: verify checks missions of one UGV")
         return Scenario(
             document=document,
             geometry=geometry,
