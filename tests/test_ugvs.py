@@ -269,3 +269,10 @@ def test_a_rehearsal_program_refuses_a_mission_of_two_ugvs(tmp_path, capsys):
         argv = [program, *options, "--mission", path, "--interface", "virtual"]
         status, out, err = run_main(argv, capsys)
         assert status == 2 and "a rehearsal runs one UGV" in err, (program, err)
+
+
+def test_two_ugvs_reach_on_the_threaded_runtime():
+    deployment = random_deployment(nodes=100, width=400, height=300, seed=1, resample=True)
+    params = NavigationParams(ugvs=2)
+    result = run_navigation(deployment, resolve_bus_config("virtual"), "threads", 1, params)
+    _check_against_geometry(deployment, result)
