@@ -108,7 +108,7 @@ class NodeFirmware:
         self.b_rounds = 0
         self.act_phase: int | None = None  # the phase the actuator was switched on for
         self.act_by: int | None = None  # ... and the B that switched it on
-        self.served: tuple[int, int, int] | None = None  # as B: (phase, A, C) last formed
+        self.served: tuple[int, int, int, int] | None = None  # as B: (UGV, phase, A, C)
         self.serving: int | None = None  # the UGV of the triplet this node was last part of
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
@@ -230,7 +230,7 @@ class NodeFirmware:
             return IGNORED
         if self.level == INFINITE_LEVEL:
             return "no_level"
-        if (repeated := self._repairs.repeated_nb_on(signals["Phase"])) != NOT_REPEATED:
+        if (repeated := self._repairs.repeated_nb_on(sender, signals["Phase"])) != NOT_REPEATED:
             return repeated
         self.serving = sender
         if signals["Beacon"]:  # single-beacon baseline: B alone actuates
@@ -275,7 +275,7 @@ class NodeFirmware:
         node_c = self._lowest(lower, replies) if lower else NONE_ID
         others = sorted(node for node in replies if node != node_c)
         node_a = self._lowest(others, replies) if others else NONE_ID
-        self.served = (phase, node_a, node_c)
+        self.served = (self.serving, phase, node_a, node_c)
         self.announce(phase, node_a, node_c)
 
     def announce(self, phase: int, node_a: int, node_c: int) -> None:
@@ -300,6 +300,8 @@ class NodeFirmware:
         if signals["Dest"] != self.node_id:
             return IGNORED
         ugv = frequency_owner(signals["Frequency"])
+        if ugv not in self._ugvs:
+            return "foreign_frequency"  # another UGV's set, and that UGV is not in the field
         if self._busy_for(ugv):
             return "busy"  # already part of another UGV's triplet
         self.act_phase, self.act_by, self.serving = signals["Phase"], sender, ugv

@@ -38,7 +38,7 @@ class AsThePaper:
     def phase_began(self, phase: int) -> None:
         """A ``UGV_REQUEST``: the paper's actuators are switched off by ``UGV_OFF`` only."""
 
-    def repeated_nb_on(self, phase: int) -> str | None:
+    def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Every ``UGV_NB_ON`` starts B's work afresh."""
         return NOT_REPEATED
 
@@ -78,14 +78,16 @@ class Repairing(AsThePaper):
         if node.actuating is not None and phase != node.act_phase:
             node.actuate(None)
 
-    def repeated_nb_on(self, phase: int) -> str | None:
+    def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Ignored while B still asks its neighbours for this phase; the triplet formed
-        for it announced again (its ``NB_IDS`` was lost)."""
+        for this UGV's phase announced again (its ``NB_IDS`` was lost). Phases are
+        counted per UGV: another UGV's phase of the same number is a new request."""
         node = self.node
-        if phase == node.b_phase:
+        if phase == node.b_phase and ugv == node.serving:
             return IGNORED
-        if node.served and node.served[0] == phase:
-            node.announce(*node.served)
+        if node.served and node.served[:2] == (ugv, phase):
+            node.serving = ugv
+            node.announce(*node.served[1:])
             return None
         return NOT_REPEATED
 

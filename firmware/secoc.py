@@ -31,6 +31,7 @@ import hmac
 from collections import deque
 from collections.abc import Callable
 
+from wsan_nav.dbc import NONE_ID
 from wsan_nav.dbc.protocol import FRESH, MAC, SecuredForm, plain_of, secured_forms
 from wsan_nav.firmware.frames import Codec, Decoded, DropReason, FrameError
 from wsan_nav.firmware.hal import Frame
@@ -158,7 +159,8 @@ class SecuredLink:
             return decoded  # a frame of the UGV's internal channel
         form = self._forms[plain]
         signals = {**dict(form.constants), **decoded.signals}
-        signals.update(dict.fromkeys(form.to_asker, self.device_id))  # we asked, if anyone
+        asker = self.device_id if form.answers in self._issued else NONE_ID  # we asked?
+        signals.update(dict.fromkeys(form.to_asker, asker))
         mac = signals.pop(MAC)
         low = signals.pop(FRESH, None)
         meaning = Decoded(plain, decoded.sender, signals)

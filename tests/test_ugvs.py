@@ -21,16 +21,16 @@ from wsan_nav.firmware.secoc import SecuredLink
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.mission import load_mission, make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams, default_start, run_navigation
-from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
+from wsan_nav.ugv.plant.deployment import Deployment, DeploymentError, random_deployment
 
 CODEC = Codec()
 UGV2 = ugv_ids()[1]
 NODE = 5  # the node under test, level 3 (its neighbour 1 has level 2)
 
 
-def _node(ugvs: int = 2) -> tuple[NodeFirmware, ListHal]:
+def _node(ugvs: int = 2, hardened: bool = False) -> tuple[NodeFirmware, ListHal]:
     hal = ListHal()
-    node = NodeFirmware(NODE, False, hal, CODEC, NodeConfig(ugvs=ugvs))
+    node = NodeFirmware(NODE, False, hal, CODEC, NodeConfig(ugvs=ugvs, hardened=hardened))
     node.setup()
     _hear(node, hal, ("LEVEL", 1, {"Level": 2}))
     hal.sent.clear()
@@ -99,6 +99,27 @@ def test_a_field_of_one_ugv_refuses_frames_from_a_second():
     node, hal = _node(ugvs=1)
     assert _hear(node, hal, _request(UGV2)) == []
     assert node.dropped["bad_sender"] == 1
+    assert _hear(node, hal, _actuate(frequency_set(UGV2)[0])) == []  # its frequencies too
+    assert node.dropped["foreign_frequency"] == 1 and node.actuating is None
+    assert _names(_hear(node, hal, _request(UGV_ID))) == ["LEVEL_REPLY"]  # not deaf
+
+
+def test_a_hardened_b_tells_the_ugvs_phases_apart():
+    """Each UGV counts its phases from 0: B of the first UGV's phase 4, asked by the
+    second UGV for its phase 4, forms a new triplet instead of announcing the old one."""
+    node, hal = _node(hardened=True)
+    _hear(node, hal, ("UGV_NB_ON", UGV_ID, {"Dest": NODE, "Phase": 4, "Beacon": 0}))
+    replies = [
+        ("NB_REPLY", n, {"Dest": NODE, "Phase": 4, "Level": lv}) for n, lv in ((1, 2), (9, 3))
+    ]
+    _hear(node, hal, *replies, until_ms=hal.now + node.config.query_window_ms)
+    off = {"Phase": 4, "NodeA": 9, "NodeB": NODE, "NodeC": 1, "Reason": 0}
+    _hear(node, hal, ("UGV_OFF", UGV_ID, off))
+    again = _hear(node, hal, ("UGV_NB_ON", UGV_ID, {"Dest": NODE, "Phase": 4, "Beacon": 0}))
+    assert _names(again)[-1] == "NB_IDS" and again[-1][1]["Dest"] == UGV_ID  # a lost NB_IDS
+    _hear(node, hal, ("UGV_OFF", UGV_ID, off))
+    sent = _hear(node, hal, ("UGV_NB_ON", UGV2, {"Dest": NODE, "Phase": 4, "Beacon": 0}))
+    assert _names(sent) == ["NB_QUERY"] and node.busy_with == UGV2
 
 
 def _names(sent) -> list[str]:
@@ -128,6 +149,17 @@ def test_a_jammed_b_beside_other_ugvs_switches_nobody_on():
     sent = _hear(node, hal, *higher, until_ms=hal.now + node.config.query_window_ms)
     assert sent == [("NB_IDS", {"Dest": UGV_ID, "Phase": 4, "NodeA": 32767, "NodeC": 32767})]
     assert node.actuating is None and node.busy_with is None
+
+
+def test_a_node_overhearing_a_secured_answer_does_not_check_it():
+    """Only a device that asked takes an answer without ``Dest`` for its own: a node
+    that overhears a neighbour's LEVEL_REPLY_AUTH passes it up unverified (ignored),
+    not as a bad MAC."""
+    key, clock = b"k" * 16, lambda: 5000
+    ugv, node, neighbour = (SecuredLink(CODEC, key, i, clock) for i in (UGV_ID, NODE, 7))
+    node.decode(ugv.encode("UGV_REQUEST", UGV_ID, Phase=1))
+    answer = node.encode("LEVEL_REPLY", NODE, Dest=UGV_ID, Phase=1, Level=3, IsTarget=0)
+    assert neighbour.decode(answer).signals["Dest"] != 7
 
 
 def test_a_secured_answer_is_bound_to_the_ugv_that_asked():
@@ -174,6 +206,27 @@ def test_two_ugvs_from_one_spot_take_turns_and_both_reach(seed):
     assert result.reached and result.outcome == "reached"
     waits = [t for row in result.ugvs for t in row["triplets"] if t["end"].startswith("recovery")]
     assert waits, "the UGVs never contended: the test shows nothing"
+
+
+def test_two_hardened_ugvs_from_one_spot_leave_no_stray_actuator():
+    """The hostile pass's case: same start, hardened, the phases of the two UGVs
+    numbered alike (a B must not re-announce the other UGV's triplet)."""
+    deployment = random_deployment(nodes=200, seed=1)
+    params = NavigationParams(ugvs=2, start=(796.9, 145.9), other_starts=((796.9, 145.9),))
+    result = run_navigation(
+        deployment, resolve_bus_config("virtual"), "sched", 1, params, hardened=True
+    )
+    _check_against_geometry(deployment, result)
+
+
+def test_two_authenticated_ugvs_drop_no_honest_frame_as_forged():
+    deployment = random_deployment(nodes=200, seed=6, resample=True)
+    params = NavigationParams(ugvs=2)
+    result = run_navigation(
+        deployment, resolve_bus_config("virtual"), "sched", 6, params, auth=True
+    )
+    _check_against_geometry(deployment, result)
+    assert "bad_mac" not in result.final_levels.dropped
 
 
 def test_two_ugvs_hardened_and_authenticated_reach():
@@ -232,7 +285,7 @@ def test_navigate_fails_unless_every_ugv_reaches(tmp_path, capsys):
             ["--start", "outside"],
         ),
         (["navigate", "--ugvs", "2", "--trace", "{tmp}/t.asc"], ["--trace", "--ugvs 1"]),
-        (["hil", "--ugvs", "2"], ["--ugvs 2", "rehearsal runs one UGV"]),
+        (["hil", "--ugvs", "2"], ["--ugvs 2", "a rehearsal runs one"]),
     ],
 )
 def test_bad_ugv_options_are_one_line_naming_the_option(argv, names, tmp_path, capsys):
@@ -241,6 +294,18 @@ def test_bad_ugv_options_are_one_line_naming_the_option(argv, names, tmp_path, c
     assert status == 2 and out == "" and len(err.strip().splitlines()) == 1, err
     assert all(name in err for name in names), err
     assert not (tmp_path / "t.asc").exists()
+
+
+@pytest.mark.parametrize("others", [5, None, "10,10", {"a": 1}, [[1, 2, 3]], [["x", 1]]])
+def test_a_bad_list_of_starts_in_a_mission_file_is_one_line(others, tmp_path):
+    deployment = random_deployment(nodes=100, width=400, height=300, seed=1, resample=True)
+    path = write_mission(make_mission(deployment, 1, NavigationParams(ugvs=2)), tmp_path / "m.json")
+    document = json.loads(path.read_text())
+    document["mission"]["params"]["other_starts"] = others
+    path.write_text(json.dumps(document))
+    with pytest.raises(DeploymentError, match="other_starts") as error:
+        load_mission(path)
+    assert str(path) in str(error.value) and "\n" not in str(error.value)
 
 
 def test_a_mission_file_keeps_every_start_and_an_old_one_has_one_ugv(tmp_path):
@@ -268,7 +333,7 @@ def test_a_rehearsal_program_refuses_a_mission_of_two_ugvs(tmp_path, capsys):
     for program, options in programs.items():
         argv = [program, *options, "--mission", path, "--interface", "virtual"]
         status, out, err = run_main(argv, capsys)
-        assert status == 2 and "a rehearsal runs one UGV" in err, (program, err)
+        assert status == 2 and "a rehearsal runs one" in err and str(path) in err, err
 
 
 def test_two_ugvs_reach_on_the_threaded_runtime():

@@ -84,12 +84,13 @@ def make_mission(deployment: Deployment, seed: int, params: NavigationParams, **
     return mission
 
 
-def check_rehearsable(mission: Mission) -> None:
-    """A rehearsal's programs drive one UGV: refuse a mission of more, naming why."""
+def check_rehearsable(mission: Mission, source: str) -> None:
+    """A rehearsal's programs drive one UGV: refuse a mission of more, naming its
+    ``source`` (the option or the mission file) and why."""
     if mission.params.ugvs > 1:
         raise ValueError(
-            f"--ugvs {mission.params.ugvs}: a rehearsal runs one UGV (its simulation frames "
-            "SIM_RANGE and SIM_ACTUATOR name no UGV); run it in process with wsan navigate"
+            f"{source}: {mission.params.ugvs} UGVs, but a rehearsal runs one (its simulation "
+            "frames SIM_RANGE and SIM_ACTUATOR name no UGV); run it with wsan navigate"
         )
 
 

@@ -65,7 +65,11 @@ class NavigationParams:
         if self.start is not None:
             _check_point("start", self.start)
         check_int("ugvs", self.ugvs, 1, len(ugv_ids()))
-        if not isinstance(self.other_starts, tuple) or len(self.other_starts) >= self.ugvs:
+        if not isinstance(self.other_starts, tuple):
+            raise ParamError(
+                "other_starts", f"must be a list of points X,Y, got {self.other_starts!r:.40}"
+            )
+        if len(self.other_starts) >= self.ugvs:
             raise ParamError(
                 "other_starts",
                 f"gives {len(self.other_starts) + 1} starts for {self.ugvs} UGV(s)",

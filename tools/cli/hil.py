@@ -184,7 +184,9 @@ def _mission(args: argparse.Namespace) -> Mission:
         given = deployment_options_given(args) + ugv_options_given(args)
         refuse_ignored(given + mode_options_given(args), "with --mission")
         mission = load_mission(args.mission)
-    check_rehearsable(mission)
+    check_rehearsable(
+        mission, f"--ugvs {mission.params.ugvs}" if args.mission is None else str(args.mission)
+    )
     return mission
 
 

@@ -235,7 +235,8 @@ def format_summary(result: NavigationResult) -> str:
         violations = sum(row["lemma1_violations"] for row in result.ugvs)
         checked = sum(row["lemma1_checked"] for row in result.ugvs)
         lines[3:10] = [
-            f"outcome           {result.outcome} (all {len(result.ugvs)} UGVs)",
+            f"outcome           {result.outcome} "
+            f"({sum(row['reached'] for row in result.ugvs)} of {len(result.ugvs)} UGVs reached)",
             *(_ugv_line(row) for row in result.ugvs),
             f"Lemma 1           {checked - violations}/{checked} local minima of all UGVs "
             f"within r_c of A, B, C ({violations} violations)",

@@ -60,7 +60,7 @@ def mission_from_args(args: argparse.Namespace) -> Mission:
     --report (before anything starts)."""
     check_run_outputs({"--report": args.report}, {"--mission": args.mission})
     mission = load_mission(args.mission)
-    check_rehearsable(mission)
+    check_rehearsable(mission, str(args.mission))
     check_mode_agrees(args, mission)
     return mission
 

@@ -281,7 +281,7 @@ def run_hil(
     settled, and the UGV; when the UGV ends, the rest are told to stop.
     """
     mission = load_mission(mission_path)
-    check_rehearsable(mission)
+    check_rehearsable(mission, str(mission_path))
     if trace is not None:
         check_trace_path(trace)
     if interface in IN_PROCESS_INTERFACES:

@@ -318,6 +318,11 @@ class UgvController:
         self.phases[-1].end = end
         self._send_off("recovery")
 
+    def switch_off_b(self) -> None:
+        """B never answered: switch off whatever it switched on for the phase."""
+        self._triplet = (NONE_ID, self._b, NONE_ID)
+        self._send_off("recovery")
+
     def next_phase_after(self, wait_ms: int) -> None:
         """A new phase, after waiting ``wait_ms``."""
         self._phase += 1

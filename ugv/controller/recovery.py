@@ -83,8 +83,12 @@ class Recover:
         return True
 
     def no_reply(self) -> bool:
-        """Nobody answered, however often asked: the mission ends, as the paper's."""
-        return False
+        """Nobody answered, however often asked: alone, the mission ends as the paper's;
+        beside other UGVs, the nodes in range may all be busy: wait and ask again."""
+        if self.config.ugvs == 1 or not self._spend():
+            return False
+        self.controller.next_phase_after(self.config.backoff_ms * (1 << min(3, self.recovered - 1)))
+        return True
 
     def ids_timeout(self, base_ms: int) -> int:
         return 2 * base_ms  # B may ask its neighbours several times
@@ -113,14 +117,16 @@ class TakeTurns(GiveUp):
         self._draws = XorShift32(mix_seed(config.seed, config.ugv_id, TURNS))
 
     def recover(self, why: str) -> bool:
-        """A jam or a silent B: switch the phase off and try again after a while."""
-        if why != "b_silent":  # B never formed a triplet: no phase record to close
-            if not self._turn():
-                return False
+        """A jam or a silent B: switch the phase off and try again after a while (a
+        silent B may have switched a triplet on and lost its ``NB_IDS``: off it goes)."""
+        if not self._turn():
+            return False
+        if why == "b_silent":  # no phase record to close: whatever B switched on
+            self.controller.switch_off_b()
+        else:
             self.controller.close_phase(f"recovery:{why}")
-            self.controller.next_phase_after(self._wait_ms())
-            return True
-        return self.no_reply()
+        self.controller.next_phase_after(self._wait_ms())
+        return True
 
     def no_reply(self) -> bool:
         """Every node in range busy with another UGV (or none there): ask again later."""

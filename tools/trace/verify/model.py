@@ -195,7 +195,7 @@ def load_scenario(document: object) -> Scenario:
         if navigation is not None and not isinstance(navigation, dict):
             raise ScenarioError("navigation must be an object")
         ugvs = (navigation or {}).get("params", {}).get("ugvs", 1)
-        if ugvs != 1:
+        if type(ugvs) is not int or ugvs != 1:
             raise ScenarioError(f"a scenario of {ugvs!r} UGVs: verify checks missions of one UGV")
         return Scenario(
             document=document,
