@@ -32,7 +32,7 @@ from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.runtime import ThreadedHal
 from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeSlave
-from wsan_nav.dbc import NONE_ID, SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.dbc import SENDER_MASK, SIM_SENDER, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
 
@@ -43,7 +43,6 @@ SIM_RANGE_ID = _DB.get_message_by_name("SIM_RANGE").frame_id
 SIM_ACTUATOR_ID = _DB.get_message_by_name("SIM_ACTUATOR").frame_id
 SIM_EVENT_ID = _DB.get_message_by_name("SIM_EVENT").frame_id
 FIRST_SIMULATION_TYPE = _DB.get_message_by_name("SIM_EVENT").frame_id
-SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node filter ever passes it
 
 
 def cover_filters(senders: Collection[int], limit: int = KERNEL_FILTER_LIMIT) -> list[dict]:

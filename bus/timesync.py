@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterable
 import can
 
 from wsan_nav.bus.frames import to_frame, to_message
-from wsan_nav.dbc import NONE_ID, TYPE_MASK, load_database
+from wsan_nav.dbc import SIM_SENDER, TYPE_MASK, load_database
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.frames import Codec
 
@@ -27,7 +27,6 @@ SYNC_ID = _DB.get_message_by_name("SIM_TIME_SYNC").frame_id
 FUP_ID = _DB.get_message_by_name("SIM_TIME_FUP").frame_id
 SYNC_TYPE = choices("SIM_TIME_SYNC", "Type")["SYNC_NOT_CRC"]
 FUP_TYPE = choices("SIM_TIME_FUP", "Type")["FUP_NOT_CRC"]
-SYNC_SENDER = NONE_ID  # the sender bits of SIM_* frames (no node's filter passes them)
 PERIOD_S = 0.2  # how often the master sends a SYNC/FUP pair
 
 
@@ -69,12 +68,12 @@ class TimeMaster:
             sent = self.now_s()
             seconds, nanoseconds = int(sent), int((sent - int(sent)) * 1e9)
             sync = self._codec.encode(
-                "SIM_TIME_SYNC", SYNC_SENDER, Type=SYNC_TYPE, SyncTimeSec=seconds, **common
+                "SIM_TIME_SYNC", SIM_SENDER, Type=SYNC_TYPE, SyncTimeSec=seconds, **common
             )
             bus.send(to_message(sync))
             fup = self._codec.encode(
                 "SIM_TIME_FUP",
-                SYNC_SENDER,
+                SIM_SENDER,
                 Type=FUP_TYPE,
                 Overflow=0,
                 SyncTimeNSec=nanoseconds,

@@ -30,8 +30,8 @@ import can
 
 from wsan_nav.bus.frames import to_message
 from wsan_nav.bus.medium import drain
-from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE, SIM_SENDER
-from wsan_nav.dbc import TYPE_MASK
+from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
+from wsan_nav.dbc import SIM_SENDER, TYPE_MASK
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
@@ -43,6 +43,10 @@ INCOMPLETE = "incomplete trace"
 #: Longest text line read: a frame takes under 200 characters in every text format.
 MAX_LINE = 4096
 _NUMBERED = {label: number for number, label in enumerate(CHANNELS)}
+#: a ``.log``'s interface names: the label, and the number python-can's writers of the
+#: numbered formats read from its digits (``channel2int``), so conversions keep the split
+LOG_NAMES = {label: f"{label}{number}" for label, number in _NUMBERED.items()}
+_LABELS = {**{name: label for label, name in LOG_NAMES.items()}, **{c: c for c in CHANNELS}}
 _FIRST_INTERNAL_TYPE = 0x100 << 15  # MOVE_CMD and ADC_SAMPLE live from here up
 _CLASSIC_MAX_BYTES = 8
 _STANDARD_ID_MAX, _EXTENDED_ID_MAX = (1 << 11) - 1, (1 << 29) - 1
@@ -68,13 +72,13 @@ def partial_trace_path(path: str | Path) -> Path:
 class TraceRecorder:
     """Taps channels with one unfiltered bus each and writes what they carry.
 
-    The runtime calls ``poll()`` after every step; frames are written in timestamp
-    order (the emulation's clock), kept monotone. With ``clock``, frames are stamped
-    with its reading when polled instead (for buses whose timestamps come from other
-    clocks, as in a rehearsal; ``observe`` sees each frame first, e.g. the time base's
-SYNC/FUP). ``SIM_*`` frames go on channel ``sim`` whichever bus
-    carried them. The file is complete only after ``close()``; until then, and after
-    ``abort()``, it is the partial file ``partial``.
+        The runtime calls ``poll()`` after every step; frames are written in timestamp
+        order (the emulation's clock), kept monotone. With ``clock``, frames are stamped
+        with its reading when polled instead (for buses whose timestamps come from other
+        clocks, as in a rehearsal; ``observe`` sees each frame first, e.g. the time base's
+    SYNC/FUP). ``SIM_*`` frames go on channel ``sim`` whichever bus
+        carried them. The file is complete only after ``close()``; until then, and after
+        ``abort()``, it is the partial file ``partial``.
     """
 
     def __init__(
@@ -171,7 +175,7 @@ SYNC/FUP). ``SIM_*`` frames go on channel ``sim`` whichever bus
             is_fd=message.is_fd,
             bitrate_switch=message.bitrate_switch,
             error_state_indicator=message.error_state_indicator,
-            channel=label if self._named else _NUMBERED[label],
+            channel=LOG_NAMES[label] if self._named else _NUMBERED[label],
             dlc=message.dlc,
             data=message.data,
             is_rx=True,
@@ -332,19 +336,14 @@ def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | Trac
     if not message.is_error_frame and not 0 <= message.arbitration_id <= widest:
         return TraceProblem(line, f"id {message.arbitration_id:#x} is not a CAN identifier")
     channel = message.channel
-    if suffix == ".csv" or channel is None:
-        kind = message.arbitration_id & TYPE_MASK if message.is_extended_id else 0
-        channel = (
-            SIMULATION
-            if kind >= FIRST_SIMULATION_TYPE
-            else INTERNAL
-            if kind >= _FIRST_INTERNAL_TYPE
-            else NETWORK
-        )
-    elif isinstance(channel, int):
+    if isinstance(channel, int):
         if suffix == ".trc":
             channel -= 1  # python-can writes TRC channels 1-based and reads them back as is
         channel = CHANNELS[channel] if 0 <= channel < len(CHANNELS) else str(channel)
+    elif channel is not None:
+        channel = _LABELS.get(str(channel))
+    if suffix == ".csv" or channel is None:  # not told, or by a name not ours: by type
+        channel = _channel_of_type(message)
     return TraceFrame(
         line,
         timestamp,
@@ -355,6 +354,15 @@ def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | Trac
         message.is_remote_frame,
         message.is_error_frame,
     )
+
+
+def _channel_of_type(message: can.Message) -> str:
+    """The channel a frame's type belongs to (a format without channels, or a name
+    another tool gave: ``vcan0``, or python-can's ``can1`` from a numbered format)."""
+    kind = message.arbitration_id & TYPE_MASK if message.is_extended_id else 0
+    if kind >= FIRST_SIMULATION_TYPE:
+        return SIMULATION
+    return INTERNAL if kind >= _FIRST_INTERNAL_TYPE else NETWORK
 
 
 class _Lines:

@@ -22,7 +22,8 @@ SENDER_MASK = (1 << SENDER_BITS) - 1  # 0x00007FFF
 TYPE_MASK = 0x1FFFFFFF & ~SENDER_MASK  # 0x1FFF8000
 MAX_NODE_ID = 32764
 UGV_ID = 32766
-NONE_ID = 32767  # "no node" in id-valued signals; never a sender
+NONE_ID = 32767  # "no node" in id-valued signals; never a device's sender id
+SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node's filter passes them
 UNASSIGNED_LEVEL = 65535  # a level of "infinity" in LEVEL_REPLY
 
 # sender ids on the UGV's internal channel

@@ -12,6 +12,8 @@ import pytest
 from tests.conftest import ListHal, geometric_graph, run_main, wsan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
+from wsan_nav.bus.trace import LOG_NAMES
+from wsan_nav.dbc import SIM_SENDER
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
@@ -335,7 +337,8 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
     document = json.loads(scenario.read_text())
     assert document["faults"]["channel"]["loss"] == 0.05
     assert document["faults"]["applied"][0]["kind"] == "crash"
-    assert " sim 01700000#" in trace.read_text()
+    sim_event = Codec().frame_id("SIM_EVENT", SIM_SENDER)  # simulation frames' sender
+    assert f" {LOG_NAMES['sim']} {sim_event:08X}#" in trace.read_text()
     verified = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
     assert verified.returncode == 0, verified.stdout
 

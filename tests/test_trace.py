@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.bus.trace import TraceFrame, TraceProblem, read_trace
+from wsan_nav.bus.trace import LOG_NAMES, TraceFrame, TraceProblem, read_trace
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
@@ -243,5 +243,25 @@ def test_stats_cli_text_and_json(recorded, capsys):
     assert main(["trace", "stats", str(trace), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     *frames, end = trace.read_text().splitlines()
-    assert " sim 0171FFFF#" in end, "the last line is the end-of-trace record"
+    assert f" {LOG_NAMES['sim']} 0171FFFF#" in end, "the last line is the end-of-trace record"
     assert data["frames"] == len(frames) and data["problems"] == []
+
+
+def test_decode_raw_shows_each_frame_as_candump_wrote_it(recorded, capsys):
+    _, _, trace, _ = recorded
+    assert main(["trace", "decode", str(trace), "--raw"]) == 0
+    shown = [line.rsplit(None, 1)[1] for line in capsys.readouterr().out.splitlines()]
+    written = [line.split()[2] for line in trace.read_text().splitlines()][:-1]  # end record
+    assert shown == written and len(shown) > 1000
+
+
+def test_decode_choices_names_values_by_the_dbc_value_tables(recorded, capsys):
+    _, _, trace, _ = recorded
+    argv = ["trace", "decode", str(trace), "--message", "NB_ACTUATE", "--message", "LEVEL_REPLY"]
+    assert main([*argv, "--choices"]) == 0
+    named = capsys.readouterr().out
+    assert main(argv) == 0
+    plain = capsys.readouterr().out
+    assert "Frequency=F1" in named and "Frequency=F3" in named and "Dest=UGV " in named
+    assert "IsTarget=NO" in named and "Frequency=0" in plain and "Dest=32766" in plain
+    assert len(named.splitlines()) == len(plain.splitlines())

@@ -25,7 +25,14 @@ import can
 import pytest
 
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.bus.trace import NETWORK, TraceFrame, TraceProblem, TraceRecorder, read_trace
+from wsan_nav.bus.trace import (
+    LOG_NAMES,
+    NETWORK,
+    TraceFrame,
+    TraceProblem,
+    TraceRecorder,
+    read_trace,
+)
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.hil.launcher import HilError, _Tap
@@ -135,7 +142,7 @@ def test_a_trace_is_written_partial_and_renamed_into_place_with_its_end_record(t
     assert (end.arbitration_id, end.is_extended_id) == (END_ID, True)
     assert bytes(end.data) == struct.pack("<I", 20)
     if suffix == ".log":
-        assert end.channel == "sim"
+        assert end.channel == LOG_NAMES["sim"]
     assert _problems(path) == [] and len(_frames(path)) == 20
 
 
@@ -278,7 +285,7 @@ def _edit(path: Path, out: Path, change) -> Path:
 def test_the_end_record_must_be_last_once_and_count_the_frames(tmp_path):
     trace = _finished_log(tmp_path)
     lines = trace.read_text().splitlines()
-    assert len(lines) == 21 and f" sim {END_ID:08X}#14000000" in lines[-1]
+    assert len(lines) == 21 and f" {LOG_NAMES['sim']} {END_ID:08X}#14000000" in lines[-1]
     dropped = _edit(trace, tmp_path / "dropped.log", lambda ls: ls[:5] + ls[6:])
     assert _problems(dropped) == [
         "incomplete trace: the end-of-trace record counts 20 frames, 19 read"
@@ -660,3 +667,37 @@ def test_decode_streams_a_million_lines_in_flat_memory(tmp_path):
     assert result.returncode == 1, result.stderr[-500:]
     assert result.stderr.strip() == f"line 1000001: {NO_END}"
     assert len(result.stdout.splitlines()) == 2500
+
+
+@pytest.fixture(scope="module")
+def mission_log(tmp_path_factory) -> Path:
+    """A small mission's trace as ``.log``: frames on all three channels."""
+    path = tmp_path_factory.mktemp("convert") / "run.log"
+    status = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
+         "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    return path
+
+
+def _channels(path: Path) -> list[tuple[int, str]]:
+    return [(f.can_id, f.channel) for f in read_trace(path) if isinstance(f, TraceFrame)]
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".asc", ".trc", ".csv"])
+def test_can_logconvert_there_and_back_keeps_the_channel_split(mission_log, suffix, tmp_path):
+    """python-can's own converter, ``.log`` -> each format -> ``.log``: every frame
+    keeps its channel (net, ugv; the end record, on sim, keeps the trace complete)."""
+    original = _channels(mission_log)
+    assert {channel for _, channel in original} == {"net", "ugv"}
+    there, back = tmp_path / f"run{suffix}", tmp_path / "back.log"
+    for source, target in ((mission_log, there), (there, back)):
+        converted = subprocess.run(
+            [sys.executable, "-m", "can.logconvert", str(source), str(target)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert converted.returncode == 0, converted.stderr
+        assert _channels(target) == original, target.name
+        assert _problems(target) == [], target.name

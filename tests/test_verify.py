@@ -12,6 +12,7 @@ import pytest
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.trace import LOG_NAMES
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.levels import run_levels
@@ -214,9 +215,10 @@ def test_a_scenario_that_hides_a_success_is_caught(paper):
 def test_frames_on_the_wrong_channel_and_time_jumps_are_caught(tmp_path, paper):
     trace, scenario = paper
     lines = _lines(trace)
-    index = next(i for i, line in enumerate(lines) if " net " in line)
+    net, ugv = (f" {LOG_NAMES[channel]} " for channel in ("net", "ugv"))
+    index = next(i for i, line in enumerate(lines) if net in line)
     moved = [*lines]
-    moved[index] = moved[index].replace(" net ", " ugv ", 1)
+    moved[index] = moved[index].replace(net, ugv, 1)
     failed = {c.name for c in failures(_write(tmp_path, moved), scenario)}
     assert "frames on their channels" in failed
     jumped = [*lines]

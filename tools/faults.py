@@ -18,6 +18,7 @@ from collections.abc import Callable, Collection
 from dataclasses import asdict, dataclass
 from typing import Protocol
 
+from wsan_nav.dbc import SIM_SENDER
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.network import Network
@@ -213,7 +214,8 @@ class FaultInjector:
 
 def sim_event(codec: Codec, kind: str, node: int, step: int):
     """The ``SIM_EVENT`` frame of a fault (its step saturates at the signal's 16 bits)."""
-    return codec.encode("SIM_EVENT", 0, Event=EVENT_CODES[kind], Node=node, Step=min(step, 65535))
+    event, step = EVENT_CODES[kind], min(step, 65535)
+    return codec.encode("SIM_EVENT", SIM_SENDER, Event=event, Node=node, Step=step)
 
 
 def delivery_counters(network: Network) -> dict:

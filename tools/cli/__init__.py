@@ -28,6 +28,7 @@ SUBCOMMANDS = (
     "attack",
     "plant",
     "ugv",
+    "dbc",
 )
 
 

@@ -14,7 +14,9 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import CHANNELS, END_RECORD, INTERNAL, TraceProblem
-from wsan_nav.dbc import SENDER_MASK, UGV_ID, load_database
+from wsan_nav.dbc import SENDER_MASK, load_database
+from wsan_nav.dbc.concrete import ugv_names
+from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.trace.records import Record, decoded_records, load
 from wsan_nav.tools.trace.replay import replay
@@ -129,6 +131,14 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     decode.add_argument("--since", type=_number, help="only frames at or after this time (s)")
     decode.add_argument("--until", type=_number, help="only frames at or before this time (s)")
+    decode.add_argument(
+        "--raw", action="store_true", help="also the frame as candump writes it (ID#DATA)"
+    )
+    decode.add_argument(
+        "--choices",
+        action="store_true",
+        help="values by their value-table names (Frequency=F1, Dest=UGV), as cantools",
+    )
     decode.set_defaults(func=_quiet_on_closed_pipe(run_decode))
 
     stats = commands.add_parser("stats", help="frames by type, node and phase; bus load")
@@ -176,11 +186,31 @@ def _no_match(filters: list[str]) -> None:
     print(f"no frame matches {' '.join(filters)}", file=sys.stderr)
 
 
-def format_record(record: Record) -> str:
-    """One human-readable line for a frame."""
-    signals = " ".join(f"{name}={value}" for name, value in record.signals.items())
-    sender = "UGV" if record.sender == UGV_ID and record.channel != INTERNAL else str(record.sender)
-    return f"{record.timestamp:12.6f} {record.channel:<4} {sender:>6} {record.name:<12} {signals}"
+def format_record(record: Record, raw: bool = False, names: bool = False) -> str:
+    """One human-readable line for a frame; ``raw``: with its id and bytes as candump
+    writes them; ``names``: values by their value-table names."""
+    signals = " ".join(
+        f"{name}={_value_name(record.name, name, value) if names else value}"
+        for name, value in record.signals.items()
+    )
+    sender = str(record.sender)
+    if record.channel != INTERNAL and record.sender in ugv_names():
+        sender = ugv_names()[record.sender]
+    line = f"{record.timestamp:12.6f} {record.channel:<4} {sender:>6} {record.name:<12} {signals}"
+    if raw:
+        frame = record.frame
+        line += f"  {frame.can_id:0{8 if frame.extended else 3}X}#{frame.data.hex().upper()}"
+    return line
+
+
+@functools.cache
+def _value_names(message: str, signal: str) -> dict[int, str]:
+    return {value: name for name, value in choices(message, signal).items()}
+
+
+def _value_name(message: str, signal: str, value: int) -> str | int:
+    """A signal's value by its name in the DBC's value table, if it has one."""
+    return _value_names(message, signal).get(value, value)
 
 
 def _decode_filters(args: argparse.Namespace) -> tuple[list[str], Callable[[Record], bool]]:
@@ -217,7 +247,7 @@ def run_decode(args: argparse.Namespace) -> int:
             _report(item)
         elif wanted(item):
             shown += 1
-            print(format_record(item))
+            print(format_record(item, args.raw, args.choices))
     if given and not shown:
         _no_match(given)
     return 1 if problems or (given and not shown) else 0
@@ -285,8 +315,7 @@ def run_verify(args: argparse.Namespace) -> int:
         print(f"{check.status}  {check.name}: {check.detail}")
     count = Counter(check.status for check in checks)
     print(
-        f"{count[PASS]} passed, {count[SKIP]} skipped, {count[WARN]} warnings, "
-        f"{count[FAIL]} failed"
+        f"{count[PASS]} passed, {count[SKIP]} skipped, {count[WARN]} warnings, {count[FAIL]} failed"
     )
     return 1 if count[FAIL] else 0
 
