@@ -701,3 +701,19 @@ def test_can_logconvert_there_and_back_keeps_the_channel_split(mission_log, suff
         assert converted.returncode == 0, converted.stderr
         assert _channels(target) == original, target.name
         assert _problems(target) == [], target.name
+
+
+@pytest.mark.parametrize("source, target", [(".blf", ".asc"), (".asc", ".blf"), (".blf", ".trc")])
+def test_can_logconvert_between_numbered_formats_keeps_the_split(
+    mission_log, source, target, tmp_path
+):
+    """Numbered formats to each other (not from ``.trc``: python-can reads its channels
+    from 1 and writes the others' from 0, one channel up; the README says so)."""
+    first, second = tmp_path / f"run{source}", tmp_path / f"again{target}"
+    for inp, out in ((mission_log, first), (first, second)):
+        converted = subprocess.run(
+            [sys.executable, "-m", "can.logconvert", str(inp), str(out)],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert converted.returncode == 0, converted.stderr
+    assert _channels(second) == _channels(mission_log)
