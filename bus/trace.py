@@ -1,10 +1,12 @@
 """Frame traces: record every frame of every channel with python-can's writers, and
 read traces back robustly (a bad line is reported with its number, not fatal).
 
-Formats follow the file extension, as in ``can.Logger``: ``.log`` (candump),
-``.asc``, ``.blf``, ``.csv``, ``.trc``. Channels are named in ``.log`` traces and
-numbered (0 = network, 1 = UGV internal, 2 = simulation) in the others; python-can's
-``.csv`` has no channel column, so there the channel is told by the message type.
+Formats follow the file extension, as in ``can.Logger``: ``.log`` (candump; ``.log.gz``
+compressed; ``-`` reads candump lines from standard input), ``.asc``, ``.blf``, ``.csv``,
+``.trc``, ``.mf4`` (with asammdf). Channels are named in ``.log`` traces (``net0``,
+``ugv1``, ``sim2``: the digits are the numbers of the others) and numbered (0 = network,
+1 = UGV internal, 2 = simulation) in the others; where none of ours is carried
+(``.csv``, another tool's names), the channel is told by the message type.
 
 A trace is never half-written at its path. The recorder writes a partial file next
 to it, named so that it is recognisable and still read by its suffix (``run.log`` is
@@ -17,10 +19,14 @@ correct end record as incomplete: cut short, interrupted, or recorded by another
 
 from __future__ import annotations
 
+import gzip
+import importlib.util
 import io
 import math
 import os
+import sys
 import threading
+import zlib
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,7 +41,11 @@ from wsan_nav.dbc import SIM_SENDER, TYPE_MASK
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
-FORMATS = (".log", ".asc", ".blf", ".csv", ".trc")
+FORMATS = (".log", ".log.gz", ".asc", ".blf", ".csv", ".trc")  # recorded and read
+#: read only: python-can's MF4 writer keeps every frame in memory until it closes, so a
+#: killed run would leave no partial file (record .blf and convert with can.logconvert)
+READ_ONLY = (".mf4",)
+STDIN = "-"  # read_trace("-"): candump lines (``candump -L``) from standard input
 NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"
 CHANNELS = (NETWORK, INTERNAL, SIMULATION)
 END_RECORD = "SIM_TRACE_END"
@@ -54,19 +64,39 @@ _CODEC = Codec()
 END_ID = _CODEC.frame_id(END_RECORD, SIM_SENDER)
 
 
-def check_trace_path(path: str | Path) -> Path:
-    """The path, if its extension names a supported format."""
+def trace_format(path: str | Path) -> str:
+    """A trace's format: its suffix (``.log.gz``: gzip-compressed candump lines)."""
+    name = Path(path).name.lower()
+    return ".log.gz" if name.endswith(".log.gz") else Path(name).suffix
+
+
+def check_trace_path(path: str | Path, reading: bool = False) -> Path:
+    """The path, if its extension names a format recorded (or, ``reading``, read;
+    ``.mf4`` needs asammdf)."""
     path = Path(path)
-    if path.suffix.lower() not in FORMATS:
-        raise ValueError(f"{path}: trace format must be one of {', '.join(FORMATS)}")
+    fmt, known = trace_format(path), FORMATS + (READ_ONLY if reading else ())
+    if fmt not in known:
+        raise ValueError(f"{path}: trace format must be one of {', '.join(known)}")
+    if fmt == ".mf4" and importlib.util.find_spec("asammdf") is None:
+        raise ValueError(f"{path}: .mf4 traces need asammdf (pip install asammdf)")
     return path
+
+
+def _writer(path: Path) -> can.io.generic.MessageWriter:
+    """python-can's writer of the format (``can.Logger`` takes a ``.gz`` name of exactly
+    two suffixes, which a partial file's name is not: ``.log.gz`` is opened here)."""
+    if trace_format(path) == ".log.gz":
+        return can.CanutilsLogWriter(gzip.open(path, "wt", encoding="ascii"))
+    return can.Logger(str(path))
 
 
 def partial_trace_path(path: str | Path) -> Path:
     """Where this process writes the trace ``path`` until it is complete: next to
     it, marked partial, with the same suffix (``run.log`` -> ``run.<pid>.partial.log``)."""
     path = Path(path)
-    return path.with_name(f"{path.stem}.{os.getpid()}.partial{path.suffix}")
+    fmt = trace_format(path)
+    stem = path.name[: len(path.name) - len(fmt)] if fmt else path.name
+    return path.with_name(f"{stem}.{os.getpid()}.partial{path.name[len(stem) :]}")
 
 
 class TraceRecorder:
@@ -90,9 +120,9 @@ class TraceRecorder:
         self.path = check_trace_path(path)
         self._observe = observe
         self.partial = partial_trace_path(self.path)
-        self._named = self.path.suffix.lower() == ".log"
+        self._named = trace_format(self.path) in (".log", ".log.gz")
         self._clock = clock
-        self._writer = can.Logger(str(self.partial))
+        self._writer = _writer(self.partial)
         self._taps: list[tuple[str, can.BusABC]] = []
         self._last = 0.0
         self._lock = threading.Lock()
@@ -243,8 +273,11 @@ def read_trace(path: str | Path) -> Iterator[TraceFrame | TraceProblem]:
     Memory stays bounded whatever the file holds (lines are read at most
     ``MAX_LINE`` characters at a time). Raises ``FileNotFoundError``,
     ``IsADirectoryError`` or ``ValueError`` (unknown format) at once, before reading.
+    ``STDIN`` ("-") reads candump lines from standard input.
     """
-    path = check_trace_path(path)
+    if str(path) == STDIN:
+        return _read_stream(sys.stdin)
+    path = check_trace_path(path, reading=True)
     if path.is_dir():
         raise IsADirectoryError(f"{path}: is a directory, not a trace")
     if not path.exists():
@@ -258,8 +291,18 @@ def _read(path: Path) -> Iterator[TraceFrame | TraceProblem]:
     if path.stat().st_size == 0:
         yield TraceProblem(0, f"{INCOMPLETE}: empty file")
         return
-    ending, previous, suffix = _Ending(), None, path.suffix.lower()
-    for line, item in _parse(path):
+    yield from _frames(_parse(path), trace_format(path))
+
+
+def _read_stream(stream: TextIO) -> Iterator[TraceFrame | TraceProblem]:
+    """candump lines from a stream (a pipe): read as they come."""
+    yield from _frames(_parse_each_line(_Lines(stream), can.CanutilsLogReader), ".log")
+
+
+def _frames(parsed, suffix: str) -> Iterator[TraceFrame | TraceProblem]:
+    """The frames and problems of a parsed trace, the end record checked."""
+    ending, previous = _Ending(), None
+    for line, item in parsed:
         if isinstance(item, TraceProblem):
             yield item
         elif not ending.take(line, item):
@@ -411,11 +454,14 @@ class _Lines:
 
 def _parse(path: Path) -> Iterator[tuple[int, can.Message | TraceProblem]]:
     """python-can's reading of the file: (line, message or problem) in file order."""
-    suffix = path.suffix.lower()
-    if suffix == ".blf":
-        yield from _parse_blf(path)
+    suffix = trace_format(path)
+    if suffix in _BINARY:
+        yield from _parse_binary(path, _BINARY[suffix]())
         return
-    with path.open("r", encoding="utf-8", errors="replace") as handle:
+    if suffix == ".log.gz":
+        yield from _parse_gzip(path)
+        return
+    with open(path, encoding="utf-8", errors="replace") as handle:
         lines = _Lines(handle)
         if suffix == ".log":
             yield from _parse_each_line(lines, can.CanutilsLogReader)
@@ -486,11 +532,27 @@ def _parse_with_state(
     yield from lines.problems()
 
 
-def _parse_blf(path: Path) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+def _parse_gzip(path: Path) -> Iterator[tuple[int, can.Message | TraceProblem]]:
+    """candump lines, gzip-compressed; a stream cut short (a killed run) is a problem
+    at the line where it ends, not an error."""
+    line = 0
+    try:
+        with gzip.open(path, "rt", encoding="utf-8", errors="replace") as handle:
+            for line, item in _parse_each_line(_Lines(handle), can.CanutilsLogReader):
+                yield line, item
+    except (EOFError, OSError, zlib.error) as error:
+        yield line + 1, TraceProblem(line + 1, f"trace unreadable from here ({_describe(error)})")
+
+
+#: binary formats: their python-can readers (imported when used: MF4's needs asammdf)
+_BINARY = {".blf": lambda: can.BLFReader, ".mf4": lambda: can.MF4Reader}
+
+
+def _parse_binary(path: Path, reader_class) -> Iterator[tuple[int, can.Message | TraceProblem]]:
     """Binary logging: frames are numbered, there are no lines."""
     count = 0
     try:
-        with can.BLFReader(str(path)) as reader:
+        with reader_class(str(path)) as reader:
             for message in reader:
                 count += 1
                 yield count, message

@@ -26,11 +26,13 @@ import pytest
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import (
+    FORMATS,
     LOG_NAMES,
     NETWORK,
     TraceFrame,
     TraceProblem,
     TraceRecorder,
+    check_trace_path,
     read_trace,
 )
 from wsan_nav.firmware.frames import Codec
@@ -42,7 +44,6 @@ from wsan_nav.tools.trace.records import load
 from wsan_nav.tools.trace.replay import replay
 from wsan_nav.ugv.plant.deployment import random_deployment
 
-FORMATS = (".log", ".asc", ".blf", ".csv", ".trc")
 END_ID = (0x2E3 << 15) | 32767  # SIM_TRACE_END, sent by SIM_SENDER (the DBC's numbering)
 LEVEL_TYPE = 0x024 << 15  # LEVEL: BO_ 2148663296 in the DBC
 NB_IDS_TYPE = 0x010 << 15  # NB_IDS: BO_ 2148007936
@@ -717,3 +718,67 @@ def test_can_logconvert_between_numbered_formats_keeps_the_split(
         )  # fmt: skip
         assert converted.returncode == 0, converted.stderr
     assert _channels(second) == _channels(mission_log)
+
+
+def _timed(path: Path) -> list[tuple]:
+    return [
+        (f.can_id, f.channel, f.data, f.timestamp)
+        for f in read_trace(path)
+        if isinstance(f, TraceFrame)
+    ]
+
+
+def test_a_mission_records_to_gzip_and_reads_back(mission_log, tmp_path):
+    path = tmp_path / "run.log.gz"
+    status = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
+         "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    assert _problems(path) == [] and not list(tmp_path.glob("*partial*"))
+    assert _timed(path) == _timed(mission_log)
+
+
+def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path):
+    """MF4 is read (asammdf); it is not recorded: python-can's writer holds every frame
+    in memory until it closes, so a killed run would leave no partial file."""
+    mf4 = tmp_path / "run.mf4"
+    converted = subprocess.run(
+        [sys.executable, "-m", "can.logconvert", str(mission_log), str(mf4)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert converted.returncode == 0, converted.stderr
+    reference, again = _timed(mission_log), _timed(mf4)
+    assert [row[:3] for row in again] == [row[:3] for row in reference]
+    assert all(abs(a[3] - r[3]) <= 1e-4 for a, r in zip(again, reference, strict=True))
+    assert _problems(mf4) == []
+    with pytest.raises(ValueError, match="trace format must be one of"):
+        check_trace_path(tmp_path / "out.mf4")  # as an output
+
+
+def test_candump_lines_are_read_from_standard_input(mission_log):
+    piped = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "trace", "stats", "-", "--json"],
+        input=mission_log.read_text(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert piped.returncode == 0, piped.stderr
+    assert json.loads(piped.stdout)["frames"] == len(_timed(mission_log))
+    live = "(1.000000) vcan0 00120005#0300\n(1.000100) vcan0 00120006#0400\n"  # candump -L
+    decoded = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "trace", "decode", "-"],
+        input=live, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert decoded.stdout.count(" LEVEL ") == 2 and " net " in decoded.stdout
+    assert decoded.returncode == 1 and "no end-of-trace record" in decoded.stderr
+
+
+def test_mf4_without_asammdf_is_refused_naming_it(tmp_path, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "asammdf" else real(name, *a)
+    )
+    with pytest.raises(ValueError, match="asammdf"):
+        check_trace_path(tmp_path / "run.mf4", reading=True)
