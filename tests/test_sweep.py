@@ -646,3 +646,23 @@ def test_an_interrupt_just_after_a_row_is_written_still_counts_the_row(tmp_path,
     run = read_json(tmp_path / "manifest.json")["runs"][-1]
     assert run["status"] == "interrupted"
     assert run["rows_added"] == len(_rows(tmp_path / "results.csv")) == 1
+
+
+def test_distributed_reports_of_futures_the_sweep_cancelled_are_dropped():
+    """The race a Ctrl-C on a Dask sweep can meet (seen once on CI): distributed logs
+    each future it was gathering when the sweep cancelled it, with a traceback."""
+    distributed = pytest.importorskip("distributed")
+    import logging
+
+    from wsan_nav.tools.cli.sweep import _CancelledByUs
+
+    def record(message, error=None):
+        exc_info = (type(error), error, None) if error else None
+        return logging.LogRecord("tornado.application", logging.ERROR, "", 0, message, (), exc_info)
+
+    cancelled = distributed.client.FutureCancelledError("run_trial-1", reason="unknown")
+    keep = _CancelledByUs().filter
+    assert not keep(record("Exception in callback", cancelled))
+    assert not keep(record("Couldn't gather keys: {'run_trial-1': 'forgotten'}"))
+    assert keep(record("Exception in callback", RuntimeError("a worker's real error")))
+    assert keep(record("a scheduler warning"))

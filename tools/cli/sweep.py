@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import re
 import signal
 import sys
@@ -177,12 +178,30 @@ def _executor(args: argparse.Namespace) -> Iterator[Executor | None]:
                 processes=True, n_workers=args.workers or 2, threads_per_worker=1
             )
     client = Client(cluster or args.dask)
+    quiet = _CancelledByUs()
+    for name in _DASK_LOGGERS:
+        logging.getLogger(name).addFilter(quiet)
     try:
         yield client.get_executor()
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+_DASK_LOGGERS = ("tornado.application", "distributed.client", "distributed.scheduler")
+
+
+class _CancelledByUs(logging.Filter):
+    """At Ctrl-C the sweep cancels its futures, and distributed reports each one it was
+    gathering as an error (a traceback from tornado's callback, "Couldn't gather keys"):
+    they are the sweep's own doing, and its one line says what happened."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        if type(error).__name__ in ("FutureCancelledError", "CancelledError"):
+            return False
+        return not record.getMessage().startswith("Couldn't gather")
 
 
 @contextlib.contextmanager
