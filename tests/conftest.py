@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -12,6 +13,29 @@ import numpy as np
 import pytest
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
+
+WITHOUT_ASAMMDF = Path(__file__).with_name("without_asammdf")
+
+
+def _python_path(*folders) -> str:
+    return os.pathsep.join([*map(str, folders), *filter(None, [os.environ.get("PYTHONPATH")])])
+
+
+@pytest.fixture(autouse=True, scope="session")
+def children_without_asammdf():
+    """Child processes (``wsan`` commands, rehearsal programs) run without asammdf, as a
+    plain install does: python-can imports it on ``import can``, 0.6 s per child. Set
+    here, in the process that runs the tests (an xdist worker has asammdf itself)."""
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("PYTHONPATH", _python_path(WITHOUT_ASAMMDF))
+        yield
+
+
+@pytest.fixture
+def children_with_asammdf(monkeypatch):
+    """For a test whose child process reads or writes MF4."""
+    paths = os.environ["PYTHONPATH"].split(os.pathsep)
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(p for p in paths if p != str(WITHOUT_ASAMMDF)))
 
 
 def _rehearsal_lock(tmp_path_factory, mode: int):

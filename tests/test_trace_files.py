@@ -740,7 +740,7 @@ def test_a_mission_records_to_gzip_and_reads_back(mission_log, tmp_path):
     assert _timed(path) == _timed(mission_log)
 
 
-def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path):
+def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path, children_with_asammdf):
     """MF4 is read (asammdf); it is not recorded: python-can's writer holds every frame
     in memory until it closes, so a killed run would leave no partial file."""
     mf4 = tmp_path / "run.mf4"
@@ -782,3 +782,17 @@ def test_mf4_without_asammdf_is_refused_naming_it(tmp_path, monkeypatch):
     )
     with pytest.raises(ValueError, match="asammdf"):
         check_trace_path(tmp_path / "run.mf4", reading=True)
+
+
+def _child_has_asammdf() -> bool:
+    probe = "import can.io.mf4 as mf4; print(mf4.asammdf is not None)"
+    child = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    return child.stdout.strip() == "True"
+
+
+def test_children_run_without_asammdf_unless_a_test_asks(request):
+    """The suite's children run as a plain install's (tests/conftest.py); the MF4 tests
+    get asammdf back, or they would test nothing."""
+    assert not _child_has_asammdf()
+    request.getfixturevalue("children_with_asammdf")
+    assert _child_has_asammdf()
