@@ -32,6 +32,7 @@ from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.runtime import ThreadedHal
 from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeSlave
+from wsan_nav.bus.txretry import TxStats, retry_sends
 from wsan_nav.dbc import SENDER_MASK, SIM_SENDER, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
@@ -159,6 +160,8 @@ class FieldSegment:
     the channel) unless ``clock`` is given; ``faults`` (seeded by ``seed``) are applied
     per receiver, as the in-process medium applies them; ``on_event`` gets the
     ``SIM_EVENT`` node faults the rehearsal's master sends (kind code, node, step).
+    Its socket retries a full transmit queue (``bus/txretry.py``), counted in ``tx``
+    (the program's, or the segment's own).
     """
 
     def __init__(
@@ -171,6 +174,7 @@ class FieldSegment:
         faults: ChannelFaults | None = None,
         seed: int = 0,
         on_event: Callable[[dict[str, int]], None] | None = None,
+        tx: TxStats | None = None,
     ) -> None:
         self.local = sorted(set(local))
         if not self.local:
@@ -201,7 +205,8 @@ class FieldSegment:
         self.in_range: set[int] = set()  # local nodes within the UGV's range
         self.ready: set[int] = set()  # local nodes frames reached since ``take_ready``
         self.counters: Counter[str] = Counter()
-        self.bus = config.open(can_filters=self.filters)
+        self.tx = TxStats() if tx is None else tx
+        self.bus = retry_sends(config.open(can_filters=self.filters), self.tx)
 
     def pump(self) -> int:
         """Hand every frame the socket holds now to the local nodes; how many there were."""
@@ -244,7 +249,9 @@ class FieldSegment:
         self._deliver(to_frame(message), hearers)
 
     def transmit(self, node: int, frame: Frame) -> None:
-        """A local node sends: to the bus, and to the local nodes in its range."""
+        """A local node sends: to the bus, and to the local nodes in its range (a frame
+        the full transmit queue made the segment give up still reaches them: the
+        loss is on the wire, counted in ``tx``)."""
         self.bus.send(to_message(frame))
         self.counters["sent"] += 1
         self._deliver(frame, self._hearers.get(node, ()))

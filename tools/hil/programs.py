@@ -13,6 +13,10 @@ All of them read one mission file (``tools/mission.py``) and run its mode.
 Each runs on the wall clock until it is done (the UGV) or told to stop (SIGTERM or
 SIGINT), then writes a JSON report. Progress goes to ``status`` one word a line
 ("ready", "settled"), which is how ``wsan hil`` sequences them.
+
+Every bus a program opens retries a full transmit queue (``bus/txretry.py``); each
+report counts the retries (``tx_full_retries``) and the frames given up
+(``tx_dropped``), and a program that gave frames up says so on stderr.
 """
 
 from __future__ import annotations
@@ -20,6 +24,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import signal
+import sys
 import threading
 import time
 from collections import Counter
@@ -37,6 +42,7 @@ from wsan_nav.bus.medium import drain, sender_filters
 from wsan_nav.bus.runtime import ThreadedHal
 from wsan_nav.bus.segment import SIM_EVENT_ID, FieldSegment, RadioHal, UgvRadio, type_filter
 from wsan_nav.bus.timesync import FUP_ID, SYNC_ID, TimeMaster, TimeSlave
+from wsan_nav.bus.txretry import TxStats, retry_sends
 from wsan_nav.dbc import CONTROLLER_ID, NONE_ID, TYPE_MASK, load_database
 from wsan_nav.dbc.protocol import plain_of, secured_forms
 from wsan_nav.firmware.attacks import Sinkhole
@@ -103,9 +109,24 @@ def _stopped_by_signals(stop: threading.Event | None) -> Iterator[threading.Even
             signal.signal(number, handler)
 
 
-def _write(report: Path | None, document: dict) -> None:
+def _write(report: Path | None, document: dict, tx: TxStats) -> None:
+    """The program's report, with what full transmit queues did to its sends; frames
+    it gave up are a loss the rehearsal must not hide: it says so on stderr too."""
+    document.update(tx.to_json())
+    if tx.dropped:
+        print(
+            f"wsan {document['program']}: {tx.dropped} frame(s) given up on a full transmit "
+            f"queue ({tx.full_retries} retries): they never reached the bus",
+            file=sys.stderr,
+            flush=True,
+        )
     if report is not None:
         write_json(report, document)
+
+
+def _open(config: BusConfig, tx: TxStats, **overrides) -> can.BusABC:
+    """A bus of the program: its sends retry a full transmit queue, counted in ``tx``."""
+    return retry_sends(config.open(**overrides), tx)
 
 
 class _Images:
@@ -207,6 +228,7 @@ def run_nodes(
             faults=mission.channel,
             seed=mission.seed,
             on_event=lambda signals: images.apply(signals) if images else None,
+            tx=TxStats(),
         )
         try:
             _wait_for_time(lambda: segment.time.synced, lambda: segment.wait(0.05), stop)
@@ -233,7 +255,7 @@ def run_nodes(
                 **_link_counters(segment.hals.values()),
                 "nodes": {str(n): images.row(n, settled.get(n)) for n in images.firmware},
             }
-            _write(report, document)
+            _write(report, document, segment.tx)
             return document
         finally:
             segment.shutdown()
@@ -371,7 +393,7 @@ def run_plant(
     """Run the world until stopped; the UGV's true path and the plant's counters."""
     with _stopped_by_signals(stop) as stop:
         (deployment, _), params, clock = field_of(mission), mission.params, _Clock()
-        buses = []
+        buses, tx = [], TxStats()
         try:
             codec = Codec()
             move = CONTROLLER_ID | MOVE_CMD_ID
@@ -381,7 +403,7 @@ def run_plant(
                 (internal, sender_filters(())),  # the ADC listens to nothing
                 (internal, [{"can_id": move, "can_mask": 0x1FFFFFFF, "extended": True}]),  # drive
             ):
-                buses.append(config.open(can_filters=filters))
+                buses.append(_open(config, tx, can_filters=filters))
             net_bus, radio_bus, adc_bus, drive_bus = buses
             physics = ActuatorPhysics(params.a, params.m, params.ra or 2.0 * deployment.rc)
             listeners = ListenerArray(params.listeners, params.rho)
@@ -423,7 +445,7 @@ def run_plant(
                 "moves_held_for_faults": steps.held,
                 **steps.injector.to_json(),
             }
-            _write(report, document)
+            _write(report, document, tx)
             return document
         finally:
             for bus in buses:
@@ -441,10 +463,10 @@ def run_ugv(
     """Run the UGV controller in the mission's mode to the end of the mission (or until
     stopped), on the master's time, its receptions through the channel faults."""
     with _stopped_by_signals(stop) as stop:
-        buses = []
+        buses, tx = [], TxStats()
         try:
             for config in (radio, internal):
-                buses.append(config.open())
+                buses.append(_open(config, tx))
             time_base = TimeSlave()
             link = None
             if mission.channel.active:
@@ -474,7 +496,7 @@ def run_ugv(
                 "dropped": dict(controller.dropped),
                 **_link_counters([net_hal]),
             }
-            _write(report, document)
+            _write(report, document, tx)
             return document
         finally:
             for bus in buses:
@@ -567,7 +589,7 @@ def run_master(
     each applied fault is a ``SIM_EVENT`` on the network channel, which the node
     programs obey (faults at a UGV step are the plant's, which holds the move)."""
     with _stopped_by_signals(stop) as stop:
-        buses = []
+        buses, tx = [], TxStats()
         try:
             listen = (
                 (network, sender_filters(())),  # it only sends there
@@ -575,7 +597,7 @@ def run_master(
                 (internal, [type_filter(MOVE_CMD_ID)]),
             )
             for config, filters in listen:
-                buses.append(config.open(can_filters=filters))
+                buses.append(_open(config, tx, can_filters=filters))
             net_bus, radio_bus, internal_bus = buses
             master, roles = TimeMaster([net_bus, radio_bus]), _Roles()
             injector = _injector(mission, master, net_bus, roles)
@@ -599,7 +621,7 @@ def run_master(
                 "steps": roles.steps,
                 **injector.to_json(),
             }
-            _write(report, document)
+            _write(report, document, tx)
             return document
         finally:
             for bus in buses:
@@ -607,13 +629,13 @@ def run_master(
 
 
 def _attacker_radio(
-    mission: Mission, network: BusConfig, attack, neighbours, time_base: TimeSlave
+    mission: Mission, network: BusConfig, attack, neighbours, time_base: TimeSlave, tx: TxStats
 ) -> tuple[can.BusABC, RadioHal]:
     """An attacker's own radio next to its victim: it hears what the in-process one
     hears, and the time; its receptions pass the channel faults of its name."""
     filters = [*sender_filters(heard_by_attacker(attack, neighbours))]
     filters += [type_filter(SYNC_ID), type_filter(FUP_ID)]
-    bus = network.open(can_filters=filters)
+    bus = _open(network, tx, can_filters=filters)
     link = None
     if mission.channel.active:
         link = LinkFaults(mission.channel, mission.seed, attacker_name(attack))
@@ -633,17 +655,17 @@ def run_attackers(
     what the victim hears; all on the master's time, through the channel faults."""
     with _stopped_by_signals(stop) as stop:
         field, sinkholes = field_of(mission)
-        neighbours, codec = field.neighbours(), Codec()
+        neighbours, codec, tx = field.neighbours(), Codec(), TxStats()
         segment = None
         if sinkholes:
             segment = FieldSegment(
-                network, neighbours, sinkholes, faults=mission.channel, seed=mission.seed
+                network, neighbours, sinkholes, faults=mission.channel, seed=mission.seed, tx=tx
             )
         radios, buses = [], []
         try:
             time_base = segment.time if segment else TimeSlave()
             for attack in (a for a in mission.attacks if a.kind != "sinkhole"):
-                bus, hal = _attacker_radio(mission, network, attack, neighbours, time_base)
+                bus, hal = _attacker_radio(mission, network, attack, neighbours, time_base, tx)
                 buses.append(bus)
                 device = NEXT_TO_VICTIM[attack.kind].make(attack, hal, codec, neighbours)
                 radios.append((attack, device, hal))
@@ -679,7 +701,7 @@ def run_attackers(
                 "attackers": _attacker_rows(mission, devices),
                 **_link_counters(hals),
             }
-            _write(report, document)
+            _write(report, document, tx)
             return document
         finally:
             for bus in buses:
