@@ -218,6 +218,9 @@ def run(args: argparse.Namespace) -> int:
             print(f"wsan hil: error: {error}", file=sys.stderr)
             return 1
     differences = compare_in_process(mission, summary) if args.check else {}
+    lost = _tx_dropped(summary)
+    if args.check and lost:
+        differences["tx_dropped"] = lost
     expected = expected_differences(mission)
     if args.check:
         summary["differences_from_in_process"] = differences
@@ -226,11 +229,23 @@ def run(args: argparse.Namespace) -> int:
         write_json(args.trace.with_suffix(".json"), rehearsal_scenario(mission, summary))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
     print(dumps_json(shown) if args.json else _format(shown))
+    if lost and not args.check:
+        print(f"wsan hil: {lost}", file=sys.stderr)
     for aspect, detail in differences.items():
         why = f" (expected: {expected[aspect]})" if aspect in expected else ""
         print(f"wsan hil: {aspect} differ from the in-process run: {detail}{why}", file=sys.stderr)
     unexpected = [aspect for aspect in differences if aspect not in expected]
     return 0 if summary["reached"] and not unexpected else 1
+
+
+def _tx_dropped(summary: dict) -> str | None:
+    """In words, the frames the programs gave up on a full transmit queue (None if
+    none): frames the in-process run sent and the rehearsal lost, never an expected
+    difference."""
+    if not summary.get("tx_dropped"):
+        return None
+    where = ", ".join(f"{name}: {n}" for name, n in summary["tx_dropped_by_program"].items())
+    return f"{summary['tx_dropped']} frame(s) given up on a full transmit queue ({where})"
 
 
 def _format(summary: dict) -> str:

@@ -425,10 +425,23 @@ def _merge(
             master["applied"] + plant_faults["applied"], key=lambda f: f["at_ms"]
         ),
         "faults_pending": master["pending"] + plant_faults["pending"],
+        **_tx_counters(reports),
         "levels": levels,
         "final_levels": level_list("final_level"),
         "triplets": triplet_rows(phases),
         "path": [list(point) for point in path],
         "minima": metrics.minima,
         "reports": reports,
+    }
+
+
+def _tx_counters(reports: dict[str, dict]) -> dict:
+    """What full transmit queues did, over every program (``bus/txretry.py``): the
+    retries, the frames given up (lost: the rehearsal is not the mission it was asked
+    to run) and which programs gave them up."""
+    dropped = {name: report.get("tx_dropped", 0) for name, report in reports.items()}
+    return {
+        "tx_full_retries": sum(report.get("tx_full_retries", 0) for report in reports.values()),
+        "tx_dropped": sum(dropped.values()),
+        "tx_dropped_by_program": {name: count for name, count in dropped.items() if count},
     }
