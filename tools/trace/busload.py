@@ -76,3 +76,83 @@ def bus_load(
         busy[window] = busy.get(window, 0) + bits
     capacity = bitrate * window_s
     return [(index * window_s, busy[index] / capacity) for index in sorted(busy)]
+
+
+#: How ``frame_bits`` counts, in words, for reports: canbusload's ``-e``.
+BIT_COUNTING = (
+    "exact: stuff bits of each frame's contents, SOF to the end of the 3-bit interframe "
+    "space (as canbusload -e)"
+)
+#: Overlap of two frames' times on the wire taken as none: a ``.log`` stamps to the
+#: microsecond, so frames recorded back to back can seem to overlap by that much.
+TIMESTAMP_RESOLUTION_S = 1e-6
+
+
+def payload_bits(data: bytes) -> int:
+    """canbusload's "bits payload": 8 per data byte."""
+    return 8 * len(data)
+
+
+def received_windows(
+    frames: Iterable[tuple[float, int, int]], window_s: float
+) -> list[tuple[int, int, int, int]]:
+    """canbusload's accounting per window: (window index, frames, bits, payload bits)
+    of the frames whose timestamp falls in the window (canbusload counts a frame when
+    it is received, i.e. at its end), from (timestamp, bits, payload bits), for the
+    windows that hold frames, in order."""
+    _check_window(window_s)
+    counts: dict[int, list[int]] = {}
+    for timestamp, bits, payload in frames:
+        entry = counts.setdefault(_window_of(timestamp, window_s), [0, 0, 0])
+        entry[0] += 1
+        entry[1] += bits
+        entry[2] += payload
+    return [(index, *counts[index]) for index in sorted(counts)]
+
+
+def busy_windows(
+    frames: Iterable[tuple[float, int]], bitrate: int, window_s: float
+) -> list[tuple[int, float]]:
+    """Busy time of every window (window index, seconds), for the windows any frame's
+    time on the wire touches, in order, from (timestamp, bits) pairs in time order.
+
+    Each frame is taken to occupy the wire over ``[timestamp - bits / bitrate,
+    timestamp]``, its timestamp being the end of its time on the wire (what a receiver
+    stamps; ``wsan navigate --bitrate`` records so), and its time is shared out over
+    the windows that interval crosses. Frames that overlap (a trace recorded without
+    bit timing) count twice where they overlap, so a window can be busy for longer
+    than it lasts: over capacity. An overlap of at most ``TIMESTAMP_RESOLUTION_S`` is
+    taken for the timestamps' rounding and left out, so a trace recorded at the
+    bitrate never exceeds 100 %.
+    """
+    if bitrate <= 0:
+        raise ValueError("bitrate must be positive")
+    _check_window(window_s)
+    busy: dict[int, float] = {}
+    previous_end = -math.inf
+    for timestamp, bits in frames:
+        end = timestamp
+        start = end - bits / bitrate
+        if previous_end - TIMESTAMP_RESOLUTION_S <= start < previous_end:
+            start = previous_end  # back to back, but for the timestamps' rounding
+        previous_end = max(previous_end, end)
+        if start >= end:
+            continue
+        first, last = _window_of(start, window_s), _window_of(end, window_s)
+        for index in range(first, last + 1):
+            low, high = max(start, index * window_s), min(end, (index + 1) * window_s)
+            if high > low:
+                busy[index] = busy.get(index, 0.0) + (high - low)
+    return sorted(busy.items())
+
+
+def _check_window(window_s: float) -> None:
+    if not 0 < window_s < math.inf:
+        raise ValueError("the window must be positive and finite")
+
+
+def _window_of(timestamp: float, window_s: float) -> int:
+    quotient = timestamp // window_s
+    if not math.isfinite(quotient):
+        raise ValueError(f"timestamp {timestamp} s is too far out for windows of {window_s} s")
+    return int(quotient)

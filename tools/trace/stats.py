@@ -8,7 +8,13 @@ from dataclasses import dataclass
 from wsan_nav.bus.trace import SIMULATION
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.dbc.protocol import meaning
-from wsan_nav.tools.trace.busload import bus_load, frame_bits
+from wsan_nav.tools.trace.busload import (
+    BIT_COUNTING,
+    busy_windows,
+    frame_bits,
+    payload_bits,
+    received_windows,
+)
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 
 LEVELS_STAGE = "levels"
@@ -39,15 +45,28 @@ class TraceStats:
     alg1_messages_per_node: dict[str, float]
     duration_s: float
     bus_load: dict[str, dict[str, dict[str, float]]]
+    bit_counting: str = BIT_COUNTING
+    window_s: float = 0.01
+
+
+#: The bitrates the bus load is given at when none are asked for.
+DEFAULT_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
+#: Decimal places a busy fraction keeps: a window busy from end to end by frames back
+#: to back is 1.0, not 1.0000000000000002 from adding up the pieces.
+_BUSY_DIGITS = 12
 
 
 def trace_stats(
     records: list[Record],
     nodes: int | None = None,
-    bitrates: tuple[int, ...] = (125_000, 250_000, 500_000, 1_000_000),
+    bitrates: tuple[int, ...] | dict[str | None, tuple[int, ...]] = DEFAULT_BITRATES,
     window_s: float = 0.01,
 ) -> TraceStats:
-    """Everything ``stats`` prints, from the trace alone (``nodes`` if known)."""
+    """Everything ``stats`` prints, from the trace alone (``nodes`` if known).
+
+    ``bitrates``: the same for every channel, or per channel name (``None``: the
+    channels not named; a channel with no bitrate has no bus load)."""
+    per_channel = bitrates if isinstance(bitrates, dict) else {None: tuple(bitrates)}
     by_type = Counter(record.name for record in records)
     channels = Counter(record.channel for record in records)
     network = [r for r in records if r.name not in INTERNAL_NAMES and r.channel != SIMULATION]
@@ -59,8 +78,13 @@ def trace_stats(
     count = nodes if nodes is not None else len(by_node)
     alg1 = sum(level_frames.values())
     loads = {
-        channel: _channel_load([r for r in records if r.channel == channel], bitrates, window_s)
+        channel: channel_load(
+            [r for r in records if r.channel == channel],
+            per_channel.get(channel, per_channel.get(None, ())),
+            window_s,
+        )
         for channel in sorted(channels)
+        if per_channel.get(channel, per_channel.get(None))
     }
     stamps = [record.timestamp for record in records]
     duration = max(stamps) - min(stamps) if stamps else 0.0
@@ -78,26 +102,47 @@ def trace_stats(
         },
         duration_s=duration,
         bus_load=loads,
+        window_s=window_s,
     )
 
 
-def _channel_load(
+def channel_load(
     records: list[Record], bitrates: tuple[int, ...], window_s: float
 ) -> dict[str, dict[str, float]]:
-    """Mean, peak (the busiest window) and bits, per bitrate. The mean is over the same
-    windows as the peak, from the first that holds a frame to the last (so it never
-    exceeds the peak)."""
+    """One channel's load per bitrate, its frames' bits counted exactly
+    (``BIT_COUNTING``):
+
+    - ``frames``, ``bits``: totals (canbusload -e's counts, summed over its intervals);
+    - ``mean``: the bits' time on the wire over the windows from the first that holds
+      a frame to the last (so it never exceeds ``peak``);
+    - ``busy_peak`` (at ``busy_peak_at_s``, a window's start): the busiest window by
+      the time frames were on the wire in it, each frame's time ending at its
+      timestamp and shared out over the windows it crosses; above 1 only where frames
+      overlap (a trace recorded without bit timing);
+    - ``peak`` (at ``peak_at_s``): canbusload's figure, the bits of the frames whose
+      timestamp falls in the window over what the window holds; it can exceed 1 for a
+      window even on a bus that never did (a frame begun in the previous window).
+    """
     bits = [
-        (r.timestamp, frame_bits(r.frame.can_id, r.frame.extended, r.frame.data)) for r in records
+        (r.timestamp, frame_bits(r.frame.can_id, r.frame.extended, r.frame.data), r.frame.data)
+        for r in records
     ]
-    total = sum(b for _, b in bits)
-    windows = [timestamp // window_s for timestamp, _ in bits]
-    span = (max(windows) - min(windows) + 1) * window_s if windows else window_s
-    return {
-        str(bitrate): {
-            "mean": total / bitrate / span,
-            "peak": max((load for _, load in bus_load(bits, bitrate, window_s)), default=0.0),
+    received = received_windows(((t, b, payload_bits(d)) for t, b, d in bits), window_s)
+    total = sum(b for _, b, _ in bits)
+    span = (received[-1][0] - received[0][0] + 1) * window_s if received else window_s
+    loads = {}
+    for bitrate in bitrates:
+        capacity = bitrate * window_s
+        peak = max(received, key=lambda w: w[2], default=(0, 0, 0, 0))
+        busy = busy_windows(((t, b) for t, b, _ in bits), bitrate, window_s)
+        busy_peak = max(busy, key=lambda w: w[1], default=(0, 0.0))
+        loads[str(bitrate)] = {
+            "frames": float(len(bits)),
             "bits": float(total),
+            "mean": total / bitrate / span,
+            "peak": peak[2] / capacity,
+            "peak_at_s": peak[0] * window_s,
+            "busy_peak": round(busy_peak[1] / window_s, _BUSY_DIGITS),
+            "busy_peak_at_s": busy_peak[0] * window_s,
         }
-        for bitrate in bitrates
-    }
+    return loads
