@@ -3,24 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import math
 import os
 import signal
 import sys
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
-from wsan_nav.bus.factory import resolve_bus_config
+import can
+
+from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.trace import CHANNELS, END_RECORD, INTERNAL, TraceProblem
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.files import dumps_json, read_json
-from wsan_nav.tools.trace.records import Record, decoded_records, load
-from wsan_nav.tools.trace.replay import replay
-from wsan_nav.tools.trace.stats import trace_stats
+from wsan_nav.tools.trace.busload import frame_bits, payload_bits, received_windows
+from wsan_nav.tools.trace.records import Record, decoded_records
+from wsan_nav.tools.trace.replay import Replay, channel_numbering, play
+from wsan_nav.tools.trace.stats import DEFAULT_BITRATES, trace_stats
 from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
 
 #: What a command killed by SIGPIPE exits with in a shell: 128 + the signal's number.
@@ -33,20 +37,80 @@ MESSAGE_NAMES = tuple(m.name for m in load_database().messages if m.name != END_
 MAX_BITRATE = 8_000_000
 
 
-def _bitrates(text: str) -> tuple[int, ...]:
-    scale = {"k": 1_000, "m": 1_000_000}
+_SCALE = {"k": 1_000, "m": 1_000_000}
+
+
+def _one_bitrate(part: str) -> int:
+    part = part.strip().lower()
+    rate = int(float(part[:-1]) * _SCALE[part[-1]]) if part[-1] in _SCALE else int(part)
+    if not 0 < rate <= MAX_BITRATE:
+        raise argparse.ArgumentTypeError(f"bitrates must be 1..{MAX_BITRATE:,} bit/s")
+    return rate
+
+
+def _bitrates(text: str) -> dict[str | None, tuple[int, ...]]:
+    """``125k,500000,1M`` for every channel, or per channel ``net=500k,ugv=125k``
+    (both: the plain ones for the channels not named): channel (None: the others) ->
+    its bitrates."""
+    rates: dict[str | None, list[int]] = {}
     try:
-        rates = tuple(
-            int(float(part[:-1]) * scale[part[-1]]) if part[-1] in scale else int(part)
-            for part in (item.strip().lower() for item in text.split(","))
-        )
+        for item in text.split(","):
+            channel, _, rate = item.rpartition("=")
+            channel = channel.strip() or None
+            if channel is not None and channel not in CHANNELS:
+                raise argparse.ArgumentTypeError(
+                    f"unknown channel {channel!r} in {text!r} (channels: {', '.join(CHANNELS)})"
+                )
+            if _one_bitrate(rate) not in rates.setdefault(channel, []):
+                rates[channel].append(_one_bitrate(rate))
     except (ValueError, IndexError, OverflowError):
         raise argparse.ArgumentTypeError(
-            f"expected bitrates like 125k,500000,1M, got {text!r}"
+            f"expected bitrates like 125k,500000,1M or net=500k,ugv=125k, got {text!r}"
         ) from None
-    if not rates or min(rates) <= 0 or max(rates) > MAX_BITRATE:
-        raise argparse.ArgumentTypeError(f"bitrates must be 1..{MAX_BITRATE:,} bit/s")
-    return rates
+    return {channel: tuple(values) for channel, values in rates.items()}
+
+
+def _pairs(text: str) -> list[tuple[str, str]]:
+    """``a=b,c=d`` as pairs, each side non-empty, each trace channel (the left side)
+    known and named once."""
+    pairs = []
+    for item in text.split(","):
+        channel, equals, value = (side.strip() for side in item.partition("="))
+        if not (channel and equals and value):
+            raise argparse.ArgumentTypeError(
+                f"expected CHANNEL=VALUE items such as net=..., got {item.strip()!r} in {text!r}"
+            )
+        if channel not in CHANNELS:
+            raise argparse.ArgumentTypeError(
+                f"unknown trace channel {channel!r} (channels: {', '.join(CHANNELS)})"
+            )
+        if channel in (c for c, _ in pairs):
+            raise argparse.ArgumentTypeError(f"channel {channel!r} given twice in {text!r}")
+        pairs.append((channel, value))
+    return pairs
+
+
+def _bus_map(text: str) -> dict[str, str]:
+    """``--map net=vcan0,ugv=vcan1``: trace channel -> the bus channel it is played on."""
+    return dict(_pairs(text))
+
+
+def _channel_numbers(text: str) -> dict[int, str]:
+    """``--channels net=1,ugv=2``: the number a numbered format gives each channel ->
+    that channel."""
+    numbers: dict[int, str] = {}
+    for channel, value in _pairs(text):
+        try:
+            number = int(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected a channel number, got {value!r} for {channel}"
+            ) from None
+        if number < 0 or number in numbers:
+            why = "negative" if number < 0 else f"also {numbers.get(number)}'s"
+            raise argparse.ArgumentTypeError(f"channel number {number} for {channel} is {why}")
+        numbers[number] = channel
+    return numbers
 
 
 def _number(text: str) -> float:
@@ -139,6 +203,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         action="store_true",
         help="values by their value-table names (Frequency=F1, Dest=UGV), as cantools",
     )
+    _channels_option(decode)
     decode.set_defaults(func=_quiet_on_closed_pipe(run_decode))
 
     stats = commands.add_parser("stats", help="frames by type, node and phase; bus load")
@@ -147,19 +212,28 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     stats.add_argument(
         "--bitrate",
         type=_bitrates,
-        default=(125_000, 250_000, 500_000, 1_000_000),
-        help="bitrates for the bus load, e.g. 125k,250k,500k,1M (all four)",
+        default={None: DEFAULT_BITRATES},
+        help="bitrates for the bus load: 125k,250k,500k,1M (all four), or per channel "
+        "net=500k,ugv=125k (a channel not named has none)",
     )
     stats.add_argument(
         "--window", type=_positive, default=0.01, help="load window in s (0.01; at least a bit)"
     )
+    stats.add_argument(
+        "--canbusload",
+        action="store_true",
+        help="also every window as canbusload -e prints an interval: frames, bits, payload "
+        "bits, %% (--window 1: its 1 s intervals)",
+    )
     stats.add_argument("--per-node", action="store_true", help="list every node")
+    _channels_option(stats)
     stats.add_argument("--json", action="store_true", help="print one JSON object")
     stats.set_defaults(func=_quiet_on_closed_pipe(run_stats))
 
     check = commands.add_parser("verify", help="re-derive and check a run from trace + scenario")
     check.add_argument("file", type=Path)
     check.add_argument("--scenario", type=Path, required=True, help="the --scenario-out file")
+    _channels_option(check)
     check.set_defaults(func=_quiet_on_closed_pipe(run_verify))
 
     play = commands.add_parser("replay", help="play a trace onto a python-can bus")
@@ -169,13 +243,44 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     play.add_argument("--channel", help="python-can channel")
     play.add_argument("--fast", action="store_true", help="as fast as possible, not in real time")
-    play.add_argument(
+    which = play.add_mutually_exclusive_group()
+    which.add_argument(
         "--only",
         metavar="CHANNEL",
         choices=CHANNELS,
         help=f"only frames of this trace channel ({', '.join(CHANNELS)})",
     )
+    which.add_argument(
+        "--map",
+        type=_bus_map,
+        metavar="CHANNEL=BUS,...",
+        help="each trace channel onto its own bus channel (same --interface), e.g. "
+        "net=vcan0,ugv=vcan1, as canplayer vcan0=net0 vcan1=ugv1; channels not named "
+        "are not played",
+    )
+    play.add_argument(
+        "--loop",
+        type=_count,
+        nargs="?",
+        const=0,
+        default=1,
+        metavar="N",
+        help="play the trace N times (no N: until Ctrl-C), the time base restarting "
+        "each time, as canplayer -l",
+    )
+    _channels_option(play)
     play.set_defaults(func=run_replay)
+
+
+def _channels_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--channels",
+        type=_channel_numbers,
+        metavar="CHANNEL=NUMBER,...",
+        help="which number is which channel in a format that numbers them (.asc, .blf, "
+        ".trc from 1, .mf4 from 0, as the file holds them), e.g. net=1,ugv=2; other "
+        "numbers are told from the message type",
+    )
 
 
 def _report(problem: TraceProblem) -> None:
@@ -184,6 +289,29 @@ def _report(problem: TraceProblem) -> None:
 
 def _no_match(filters: list[str]) -> None:
     print(f"no frame matches {' '.join(filters)}", file=sys.stderr)
+
+
+def _none_matched(filters: list[str]) -> None:
+    """The filters that matched no frame, each on its own, on one line."""
+    print(f"no frame matches {', nor '.join(filters)}", file=sys.stderr)
+
+
+def _records(args: argparse.Namespace) -> Iterator[Record | TraceProblem]:
+    """The trace's records and problems, channels renumbered by ``--channels``."""
+    numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
+    for item in decoded_records(args.file):
+        if numbering is not None and isinstance(item, Record):
+            frame = numbering(item.frame)
+            item = dataclasses.replace(item, channel=frame.channel, frame=frame)
+        yield item
+
+
+def _load(args: argparse.Namespace) -> tuple[list[Record], list[TraceProblem]]:
+    records: list[Record] = []
+    problems: list[TraceProblem] = []
+    for item in _records(args):
+        (problems if isinstance(item, TraceProblem) else records).append(item)
+    return records, problems
 
 
 def format_record(record: Record, raw: bool = False, names: bool = False) -> str:
@@ -213,19 +341,22 @@ def _value_name(message: str, signal: str, value: int) -> str | int:
     return _value_names(message, signal).get(value, value)
 
 
-def _decode_filters(args: argparse.Namespace) -> tuple[list[str], Callable[[Record], bool]]:
-    """The filters as given on the command line, and the test they make."""
+def _decode_filters(
+    args: argparse.Namespace,
+) -> tuple[list[tuple[str, Callable[[Record], bool]]], Callable[[Record], bool]]:
+    """Each filter as given on the command line with its own test, and the test they
+    make together (a frame passes one of several ``--node`` or ``--message``)."""
     if args.since is not None and args.until is not None and args.since > args.until:
         raise ValueError(f"--since {args.since} is after --until {args.until}: no time is both")
     nodes, names = set(args.node or ()), set(args.message or ())
-    given = [f"--node {n}" for n in args.node or ()] + [
-        f"--message {m}" for m in args.message or ()
+    given: list[tuple[str, Callable[[Record], bool]]] = [
+        (f"--node {n}", lambda r, n=n: r.sender == n) for n in args.node or ()
     ]
-    given += [
-        f"--{name} {getattr(args, name)}"
-        for name in ("since", "until")
-        if getattr(args, name) is not None
-    ]
+    given += [(f"--message {m}", lambda r, m=m: r.name == m) for m in args.message or ()]
+    if args.since is not None:
+        given.append((f"--since {args.since}", lambda r: r.timestamp >= args.since))
+    if args.until is not None:
+        given.append((f"--until {args.until}", lambda r: r.timestamp <= args.until))
 
     def wanted(record: Record) -> bool:
         return (
@@ -240,33 +371,44 @@ def _decode_filters(args: argparse.Namespace) -> tuple[list[str], Callable[[Reco
 
 def run_decode(args: argparse.Namespace) -> int:
     given, wanted = _decode_filters(args)
+    matched = Counter[str]()
     problems = shown = 0
-    for item in decoded_records(args.file):
+    for item in _records(args):
         if isinstance(item, TraceProblem):
             problems += 1
             _report(item)
-        elif wanted(item):
+            continue
+        if not shown:  # until a frame is shown: which filter matches some frame alone
+            matched.update(text for text, test in given if test(item))
+        if wanted(item):
             shown += 1
             print(format_record(item, args.raw, args.choices))
     if given and not shown:
-        _no_match(given)
+        unmatched = [text for text, _ in given if not matched[text]]
+        if unmatched:
+            _none_matched(unmatched)
+        else:  # each matches some frame, none all of them
+            _no_match([text for text, _ in given])
     return 1 if problems or (given and not shown) else 0
 
 
 def run_stats(args: argparse.Namespace) -> int:
-    bit_s = 1 / max(args.bitrate)
+    fastest = max(rate for rates in args.bitrate.values() for rate in rates)
+    bit_s = 1 / fastest
     if args.window < bit_s:
         raise ValueError(
-            f"--window {args.window} s is shorter than one bit at {max(args.bitrate)} bit/s "
-            f"({bit_s:g} s)"
+            f"--window {args.window} s is shorter than one bit at {fastest} bit/s ({bit_s:g} s)"
         )
-    records, problems = load(args.file)
+    records, problems = _load(args)
     for problem in problems:
         _report(problem)
     stats = trace_stats(records, args.nodes, args.bitrate, args.window)
+    windows = _canbusload_windows(records, stats, args.window) if args.canbusload else None
     if args.json:
         data = dict(vars(stats))
         data["problems"] = [{"line": p.line, "message": p.message} for p in problems]
+        if windows is not None:
+            data["canbusload"] = windows
         print(dumps_json(data))
         return 1 if problems else 0
     print(
@@ -296,20 +438,80 @@ def run_stats(args: argparse.Namespace) -> int:
         f"Alg. 1 msgs/node {mpn['mean']:.3f} mean, {mpn['max']:.0f} max "
         f"({stats.alg1_messages} LEVEL frames, {stats.nodes} nodes)"
     )
-    print(f"bus load         window {args.window} s (exact frame bits with stuffing)")
+    _print_bus_load(stats, args.window)
+    if windows is not None:
+        _print_canbusload(windows, args.window)
+    return 1 if problems else 0
+
+
+def _print_bus_load(stats, window_s: float) -> None:
+    print(f"bus load         windows of {window_s} s; bits counted {stats.bit_counting}")
+    print(
+        "                 peak busy: the busiest window by the frames' time on the wire in it"
+        " (each frame's time ending at its timestamp);"
+    )
+    print(
+        "                 peak received: by the bits of the frames stamped in it, as "
+        "canbusload counts an interval"
+    )
     for channel, by_rate in stats.bus_load.items():
         for rate, usage in by_rate.items():
-            flag = "  OVER CAPACITY" if usage["peak"] > 1 else ""
+            flag = "  OVER CAPACITY" if usage["busy_peak"] > 1 else ""
             print(
-                f"  {channel:<4} {int(rate):>8} bit/s  mean {100 * usage['mean']:6.2f} %  "
-                f"peak {100 * usage['peak']:7.2f} %{flag}"
+                f"  {channel:<4} {int(rate):>8} bit/s  frames {int(usage['frames']):>7}  "
+                f"bits {int(usage['bits']):>9}  mean {100 * usage['mean']:6.2f} %  "
+                f"peak busy {100 * usage['busy_peak']:7.2f} % "
+                f"(at {usage['busy_peak_at_s']:.3f} s)  "
+                f"peak received {100 * usage['peak']:7.2f} %{flag}"
             )
-    return 1 if problems else 0
+
+
+def _canbusload_windows(
+    records: list[Record], stats, window_s: float
+) -> dict[str, dict[str, list[list[float]]]]:
+    """canbusload -e's lines, per channel and bitrate: [window start s, frames, bits,
+    payload bits, percent] for every window that holds frames; percent as canbusload
+    computes it (bits * 100 // bitrate over a 1 s interval: here over the window)."""
+    result: dict[str, dict[str, list[list[float]]]] = {}
+    for channel, by_rate in stats.bus_load.items():
+        frames = [
+            (r.timestamp, frame_bits_of(r), payload_bits(r.frame.data))
+            for r in records
+            if r.channel == channel
+        ]
+        counted = received_windows(frames, window_s)
+        result[channel] = {
+            rate: [
+                [index * window_s, count, bits, payload, int(bits * 100 // (int(rate) * window_s))]
+                for index, count, bits, payload in counted
+            ]
+            for rate in by_rate
+        }
+    return result
+
+
+def frame_bits_of(record: Record) -> int:
+    frame = record.frame
+    return frame_bits(frame.can_id, frame.extended, frame.data)
+
+
+def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s: float) -> None:
+    print(
+        f"canbusload -e    every window of {window_s} s that holds frames: start, "
+        "channel@bitrate, frames, bits, payload bits, %"
+    )
+    for channel, by_rate in windows.items():
+        for rate, lines in by_rate.items():
+            for start, count, bits, payload, percent in lines:
+                print(
+                    f"  {start:12.6f} {channel}@{rate} {count:5d} {bits:7d} {payload:6d} "
+                    f"{percent:3d}%"
+                )
 
 
 def run_verify(args: argparse.Namespace) -> int:
     scenario = read_json(args.scenario, "scenario")
-    records, problems = load(args.file)
+    records, problems = _load(args)
     checks = verify(records, problems, scenario)
     for check in checks:
         print(f"{check.status}  {check.name}: {check.detail}")
@@ -321,11 +523,70 @@ def run_verify(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    config = resolve_bus_config(args.interface, args.channel)
-    sent, problems = replay(args.file, config, realtime=not args.fast, only=args.only)
-    for problem in problems:
+    numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
+    loops = args.loop or None  # --loop alone: for ever
+    if args.map is None:
+        configs = {args.only: resolve_bus_config(args.interface, args.channel)}
+    else:
+        configs = {
+            label: resolve_bus_config(args.interface, target) for label, target in args.map.items()
+        }
+    progress = Replay()
+    buses: dict[str | None, can.BusABC] = {}
+    opened: dict[str, can.BusABC] = {}  # one bus per bus channel, shared by the labels on it
+    try:
+        for label, config in configs.items():
+            key = f"{config.interface} {config.channel}"
+            buses[label] = opened[key] = opened.get(key) or config.open()
+        play(args.file, buses, progress, realtime=not args.fast, loops=loops, numbering=numbering)
+    except KeyboardInterrupt:
+        _replay_summary(progress, configs, loops, args.map is not None, interrupted=True)
+        raise
+    finally:
+        for bus in opened.values():
+            bus.shutdown()
+    return _replay_summary(progress, configs, loops, args.map is not None)
+
+
+def _replay_summary(
+    progress: Replay,
+    configs: dict[str | None, BusConfig],
+    loops: int | None,
+    mapped: bool,
+    interrupted: bool = False,
+) -> int:
+    """Print what the replay did (stdout), then its problems and each filter (``--only``,
+    an item of ``--map``) that matched no frame (stderr); the exit status."""
+    for problem in progress.problems:
         _report(problem)
-    print(f"replayed {sent} frames onto {config.interface} {config.channel}")
-    if args.only is not None and not sent:
-        _no_match([f"--only {args.only}"])
-    return 1 if problems or not sent else 0
+    done = f" in {progress.loops} loops" if loops != 1 and progress.loops > 1 else ""
+    if not mapped:
+        [config] = configs.values()
+        line = f"replayed {progress.total} frames onto {config.interface} {config.channel}{done}"
+    else:
+        line = f"replayed {progress.total} frames{done}: " + ", ".join(
+            f"{label} {progress.sent[label]} onto {config.interface} {config.channel}"
+            for label, config in configs.items()
+        )
+        if progress.skipped:
+            which = ", ".join(f"{label} {n}" for label, n in sorted(progress.skipped.items()))
+            line += (
+                f"; {sum(progress.skipped.values())} frames of channels not in --map "
+                f"skipped ({which})"
+            )
+    print(line + ("; interrupted" if interrupted else ""), flush=True)
+    if interrupted:
+        return 130
+    if mapped:
+        unmatched = [
+            f"--map {label}={config.channel}"
+            for label, config in configs.items()
+            if not progress.sent[label]
+        ]
+    else:
+        unmatched = [f"--only {label}" for label in configs if label and not progress.total]
+    if unmatched:
+        _none_matched(unmatched)
+    elif not progress.total:
+        print("no frame to replay", file=sys.stderr)
+    return 1 if progress.problems or not progress.total or unmatched else 0
