@@ -23,9 +23,10 @@ import random
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import partial
+from types import MappingProxyType
 from typing import Protocol
 
 import can
@@ -33,6 +34,7 @@ import can
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
+from wsan_nav.bus.wire import Wire
 from wsan_nav.firmware.hal import Frame
 
 
@@ -68,7 +70,11 @@ class BusHal:
         return self._clock()
 
     def send(self, frame: Frame) -> None:
-        self.bus.send(to_message(frame, self._clock() / 1000.0))
+        self.transmit(to_message(frame, self._clock() / 1000.0))
+
+    def transmit(self, message: can.Message) -> None:
+        """Put ``message`` on the medium now."""
+        self.bus.send(message)
         self.frames_sent += 1
         if self.on_send is not None:
             self.on_send()
@@ -108,10 +114,12 @@ class ScheduledHal(BusHal):
         group: str = "network",
         frames: dict[int, Frame] | None = None,
         link: LinkFaults | None = None,
+        wire: Wire | None = None,
     ) -> None:
         super().__init__(bus, clock)
         self.group = group
         self.link = link
+        self.wire = wire
         self.powered = True
         self.frames_missed = 0  # arrived while the device was off
         self._frames = {} if frames is None else frames
@@ -154,16 +162,26 @@ class ScheduledHal(BusHal):
         self._arrivals = arrivals
         return arrived
 
+    def send(self, frame: Frame) -> None:
+        """On a bit-timed channel the frame waits for the bus (``bus/wire.py``)."""
+        if self.wire is None:
+            super().send(frame)
+        else:
+            self.wire.submit(self, self.transmit, to_message(frame), self._clock())
+
     def next_due(self) -> int | None:
         """When the next delayed frame becomes visible, if any."""
         return self._pending[0][0] if self._pending else None
 
     def power(self, on: bool) -> None:
-        """Switch the device's radio on or off; switching off loses what was queued."""
+        """Switch the device's radio on or off; switching off loses what was queued,
+        received or waiting for the bus."""
         self.powered = on
         if not on:
             self.frames_missed += len(self._pending)
             self._pending.clear()
+            if self.wire is not None:
+                self.wire.cancel(self)
 
     def recv(self) -> Frame | None:
         pending = self._pending
@@ -250,6 +268,7 @@ class Runtime:
     class per way of running, the same calls)."""
 
     observers: list[Callable[[], None]]
+    wires: Mapping[str, Wire] = MappingProxyType({})  # bit-timed channels, by group
 
     def clock(self) -> int:
         """The runtime's clock in ms (emulated or wall)."""
@@ -329,11 +348,17 @@ class CooperativeScheduler(Runtime):
     """
 
     def __init__(
-        self, seed: int, delay_ms: tuple[int, int] = (1, 10), faults: ChannelFaults | None = None
+        self,
+        seed: int,
+        delay_ms: tuple[int, int] = (1, 10),
+        faults: ChannelFaults | None = None,
+        wires: Callable[[str], Wire | None] | None = None,
     ) -> None:
         if not 1 <= delay_ms[0] <= delay_ms[1]:
             raise ValueError("delivery delays must satisfy 1 <= min <= max")
         self.seed = seed
+        self._make_wire = wires
+        self.wires: dict[str, Wire] = {}  # by channel group, when bit-timed
         self.delay_ms = delay_ms
         self.faults = faults if faults is not None and faults.active else None
         self.now = 0
@@ -356,7 +381,16 @@ class CooperativeScheduler(Runtime):
         link = None
         if self.faults is not None and group == "network":
             link = LinkFaults(self.faults, self.seed, name)
-        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link)
+        wire = self._wire(group)
+        return ScheduledHal(bus, self.clock, rng, self.delay_ms, group, self._frames, link, wire)
+
+    def _wire(self, group: str) -> Wire | None:
+        """The wire of channel ``group``, made on first use, if the channel is bit-timed."""
+        if group not in self.wires and self._make_wire is not None:
+            wire = self._make_wire(group)
+            if wire is not None:
+                self.wires[group] = wire
+        return self.wires.get(group)
 
     def add(self, device: Device, *hals: ScheduledHal) -> int:
         """Register a device and the HAL(s) it was built with.
@@ -453,6 +487,17 @@ class CooperativeScheduler(Runtime):
         self.add(observer)
         self.observers.append(observer)
 
+    def stop(self) -> None:
+        """Let the frames still waiting for a bit-timed bus go out (the devices sent
+        them; only the bus held them), the clock following, with no device running."""
+        while events := [t for w in self.wires.values() if (t := w.next_event_ms()) is not None]:
+            self.now = max(self.now, min(events))
+            for wire in self.wires.values():
+                wire.advance(self.now)
+            self._collect()
+        for observer in self.observers:
+            observer()
+
     def _plan(self, index: int) -> None:
         entry = self._entries[index]
         if not entry.alive:
@@ -484,16 +529,27 @@ class CooperativeScheduler(Runtime):
             heapq.heappush(self._timeline, (entry.planned, index))
 
     def _pop_ready(self, time_limit_ms: int) -> list[int] | None:
-        """Advance the clock to the next event; the devices due then (None: no events)."""
+        """Advance the clock to the next event; the devices due then (None: no events).
+        A bit-timed wire's events (a frame's end, arbitration) are handled on the way."""
         timeline = self._timeline
-        while timeline and self._entries[timeline[0][1]].planned != timeline[0][0]:
-            heapq.heappop(timeline)
-        if not self._timeline:
-            return None
-        when = self._timeline[0][0]
-        if when > time_limit_ms:
-            return []
-        self.now = max(self.now, when)
+        while True:
+            while timeline and self._entries[timeline[0][1]].planned != timeline[0][0]:
+                heapq.heappop(timeline)
+            events = [t for wire in self.wires.values() if (t := wire.next_event_ms()) is not None]
+            wire_when = min(events, default=None)
+            if timeline:
+                events.append(timeline[0][0])
+            if not events:
+                return None
+            when = min(events)
+            if when > time_limit_ms:
+                return []
+            self.now = max(self.now, when)
+            if wire_when is None or wire_when > self.now:
+                break
+            for wire in self.wires.values():
+                wire.advance(self.now)
+            self._collect()
         ready = []
         while self._timeline and self._timeline[0][0] <= self.now:
             when, index = heapq.heappop(self._timeline)

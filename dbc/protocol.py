@@ -158,3 +158,12 @@ def frequency_set(ugv: int) -> tuple[int, int, int]:
 def frequency_owner(frequency: int) -> int:
     """The sender id of the UGV whose triplets actuate at ``frequency``."""
     return next(ugv for ugv in ugv_ids() if frequency in frequency_set(ugv))
+
+
+@cache
+def adc_code_signals() -> tuple[tuple[str, ...], int]:
+    """The ``ADC_SAMPLE`` signals that carry listener codes (``Code1``.., in order) and
+    their width: how many codes one frame packs, and the finest ADC they can carry."""
+    message = load_database().get_message_by_name("ADC_SAMPLE")
+    codes = [signal for signal in message.signals if signal.name.startswith("Code")]
+    return tuple(signal.name for signal in codes), codes[0].length

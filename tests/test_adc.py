@@ -13,7 +13,7 @@ from tests.conftest import ListHal
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
-from wsan_nav.ugv.adc import AdcSpec, ParamError
+from wsan_nav.ugv.adc import AdcSpec, ParamError, frames_per_set, sample_frames, sample_rows
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
 from wsan_nav.ugv.plant.deployment import random_deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
@@ -21,7 +21,7 @@ from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
 @given(
     value=st.floats(1e-9, 10.0),
-    bits=st.integers(4, 16),
+    bits=st.integers(4, 12),
     transfer=st.sampled_from(["log", "linear"]),
 )
 def test_codes_are_monotone_and_invert_within_one_lsb(value, bits, transfer):
@@ -127,19 +127,20 @@ def _moving_controller(listeners=4):
     return controller, codec, internal
 
 
-def _feed(controller, codec, internal, rows):
-    for listener, codes in enumerate(rows):
-        internal.inbox.append(
-            codec.encode(
-                "ADC_SAMPLE",
-                1,
-                Listener=listener,
-                Seq=controller.steps % 256,
-                Ch1=codes[0],
-                Ch2=codes[1],
-                Ch3=codes[2],
-            )
-        )
+def _packed(rows, seq):
+    """The ADC_SAMPLE signals of a set, laid out by hand as the DBC's comment says:
+    codes listener by listener, four to a frame, the last frame padded with 0."""
+    flat = [code for row in rows for code in row]
+    flat += [0] * (-len(flat) % 4)
+    return [
+        {"Seq": seq, "Part": part, **{f"Code{k + 1}": flat[4 * part + k] for k in range(4)}}
+        for part in range(len(flat) // 4)
+    ]
+
+
+def _feed(controller, codec, internal, rows, parts=None):
+    for signals in _packed(rows, controller.steps % 256)[:parts]:
+        internal.inbox.append(codec.encode("ADC_SAMPLE", 1, **signals))
     controller.loop()
 
 
@@ -179,3 +180,49 @@ def test_a_blind_adc_fails_loudly():
         deployment, resolve_bus_config(), "sched", 0, NavigationParams(adc=spec)
     )
     assert not result.reached and result.outcome in ("no_signal", "stuck")
+
+
+@given(
+    listeners=st.integers(3, 64),
+    data=st.data(),
+)
+def test_a_sample_set_packs_four_codes_to_a_frame_and_unpacks_exactly(listeners, data):
+    rows = data.draw(
+        st.lists(
+            st.tuples(*[st.integers(0, 4095)] * 3), min_size=listeners + 1, max_size=listeners + 1
+        )
+    )
+    seq = data.draw(st.integers(0, 255))
+    frames = sample_frames(seq, rows)
+    assert frames == _packed(rows, seq)
+    assert len(frames) == frames_per_set(listeners) == math.ceil(3 * (listeners + 1) / 4)
+    codec = Codec()
+    decoded = [codec.decode(codec.encode("ADC_SAMPLE", 1, **signals)) for signals in frames]
+    assert all(len(codec.encode("ADC_SAMPLE", 1, **signals).data) == 8 for signals in frames)
+    parts = {d.signals["Part"]: d.signals for d in reversed(decoded)}  # any order
+    assert sample_rows(parts, listeners) == [tuple(row) for row in rows]
+
+
+def test_nine_listeners_take_seven_frames_not_nine():
+    assert frames_per_set(8) == 7
+
+
+def test_codes_finer_than_the_dbc_carries_are_refused():
+    with pytest.raises(ParamError, match="bits must be an integer in 4..12"):
+        AdcSpec(bits=13)
+
+
+def test_an_incomplete_or_foreign_set_moves_nothing():
+    rows = [(100, 100, 100), (130, 100, 100), (100, 100, 90), (100, 100, 100), (100, 100, 100)]
+    controller, codec, internal = _moving_controller()
+    _feed(controller, codec, internal, rows, parts=frames_per_set(4) - 1)
+    assert controller.steps == 0 and controller.frames_handled > 0
+    beyond = {**_packed(rows, 0)[0], "Part": frames_per_set(4)}  # no such part of 4 listeners
+    internal.inbox.append(codec.encode("ADC_SAMPLE", 1, **beyond))
+    ignored = controller.frames_ignored
+    controller.loop()
+    assert controller.steps == 0 and controller.frames_ignored == ignored + 1
+    _feed(controller, codec, internal, rows)  # the whole set
+    assert controller.steps == 1
+    move = codec.decode(internal.sent[-1])
+    assert move.name == "MOVE_CMD" and move.signals["Direction"] == 1

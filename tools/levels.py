@@ -11,9 +11,10 @@ import networkx as nx
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import FaultInjector, NodeFault, attach, delivery_counters
-from wsan_nav.tools.network import Network, build_network, default_node_config
+from wsan_nav.tools.network import Network, bitrates_row, build_network, default_node_config
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
 
@@ -120,6 +121,7 @@ def field_network(
     trace_path: str | Path | None = None,
     node_config: NodeConfig | None = None,
     ugvs: tuple[int, ...] = (),
+    bitrates: Bitrates = UNTIMED,
 ) -> tuple[Network, FaultInjector]:
     """A mission's field on ``runtime``: a node per sinkhole added, every node flashed
     with the mode's configuration (unless ``node_config`` is given), the attackers
@@ -138,6 +140,7 @@ def field_network(
         ugvs=ugvs,
         trace_path=trace_path,
         faults=faults,
+        bitrates=bitrates,
     )
     try:
         arm(network, attacks, sinkholes)
@@ -159,6 +162,7 @@ def run_levels(
     hardened: bool = False,
     attacks: list[Attack] | None = None,
     auth: bool = False,
+    bitrates: Bitrates = UNTIMED,
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
     graph that survived, when nodes fail; attackers' nodes are not part of it)."""
@@ -175,6 +179,7 @@ def run_levels(
         auth=auth,
         trace_path=trace_path,
         node_config=node_config,
+        bitrates=bitrates,
     )
     try:
         finished, reason, wall_s = assign_levels(network)
@@ -246,6 +251,7 @@ def levels_result(
             "hardened": legit.hardened,
             "auth": legit.auth_key is not None,
             "delay_ms": list(getattr(network.runtime, "delay_ms", ())) or None,
+            **bitrates_row(network.runtime),
         },
         levels=levels,
         node_broadcasts=broadcasts,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.wire import BITRATE_RANGE, UNTIMED, Bitrates
 from wsan_nav.firmware.node import NodeConfig
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import InputError, read_json, write_json
@@ -55,6 +56,7 @@ class Mission:
     channel: ChannelFaults = field(default_factory=ChannelFaults)
     faults: tuple[NodeFault, ...] = ()
     attacks: tuple[Attack, ...] = ()
+    bitrates: Bitrates = UNTIMED
 
     @property
     def start(self) -> tuple[float, float]:
@@ -66,7 +68,13 @@ class Mission:
     def paper_mode(self) -> bool:
         """The paper's protocol on a perfect channel, nobody failing or attacking."""
         return self == replace(
-            self, hardened=False, auth=False, channel=ChannelFaults(), faults=(), attacks=()
+            self,
+            hardened=False,
+            auth=False,
+            channel=ChannelFaults(),
+            faults=(),
+            attacks=(),
+            bitrates=UNTIMED,
         )
 
 
@@ -91,6 +99,11 @@ def check_rehearsable(mission: Mission, source: str) -> None:
         raise ValueError(
             f"{source}: {mission.params.ugvs} UGVs, but a rehearsal runs one (its simulation "
             "frames SIM_RANGE and SIM_ACTUATOR name no UGV); run it with wsan navigate"
+        )
+    if mission.bitrates.timed:
+        raise ValueError(
+            f"{source}: bitrate {mission.bitrates}, but a rehearsal's buses (vcan, "
+            "python-can-remote) have no bit timing; bit-time a mission with wsan navigate"
         )
 
 
@@ -137,6 +150,7 @@ def _mode(mission: Mission) -> dict:
         "hardened": mission.hardened,
         "attacks": list(mission.attacks),
         "auth": mission.auth,
+        "bitrates": mission.bitrates,
     }
 
 
@@ -153,6 +167,8 @@ def write_mission(mission: Mission, path: str | Path) -> Path:
         "node_faults": [str(fault) for fault in mission.faults],
         "attacks": [str(attack) for attack in mission.attacks],
     }
+    if mission.bitrates.timed:  # files of untimed missions stay as they were
+        document["mission"]["bitrates"] = mission.bitrates.to_json()
     write_json(path, document)
     return Path(path)
 
@@ -173,7 +189,7 @@ def load_mission(path: str | Path) -> Mission:
         raise DeploymentError(f"{path}: {error}") from None
 
 
-_OPTIONAL = {"mode", "channel_faults", "node_faults", "attacks"}
+_OPTIONAL = {"mode", "channel_faults", "node_faults", "attacks", "bitrates"}
 
 
 def _mission(entry: dict, deployment: Deployment) -> Mission:
@@ -198,6 +214,7 @@ def _mission(entry: dict, deployment: Deployment) -> Mission:
             deployment,
             seed,
             params,
+            bitrates=_bitrates(entry.get("bitrates", {})),
             hardened=mode["hardened"],
             auth=mode["auth"],
             channel=faults,
@@ -206,6 +223,18 @@ def _mission(entry: dict, deployment: Deployment) -> Mission:
         )
     except ValueError as error:
         raise DeploymentError(f"'mission': {error}") from None
+
+
+def _bitrates(value: object) -> Bitrates:
+    rates = _object(value, "mission.bitrates")
+    _keys(rates, set(), {"net", "ugv"}, "mission.bitrates")
+    for channel, rate in rates.items():
+        low, high = BITRATE_RANGE
+        if rate is not None and not (type(rate) is int and low <= rate <= high):
+            raise DeploymentError(
+                f"'mission.bitrates.{channel}' must be null or bit/s in {low}..{high}, got {rate!r}"
+            )
+    return Bitrates(**rates)
 
 
 def _strings(entry: dict, key: str) -> list[str]:

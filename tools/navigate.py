@@ -16,14 +16,21 @@ from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.trace import INTERNAL
+from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.faults import FaultInjector, NodeFault, delivery_counters
 from wsan_nav.tools.levels import LevelsResult, assign_levels, field_network, levels_result
 from wsan_nav.tools.metrics import path_metrics, triplet_rows
-from wsan_nav.tools.network import Network
+from wsan_nav.tools.network import Network, wire_reports
 from wsan_nav.tools.security import Attack
 from wsan_nav.tools.timing import TIMING
-from wsan_nav.ugv.adc import AdcSpec, ParamError, check_finite, check_int, check_magnitude
+from wsan_nav.ugv.adc import (
+    AdcSpec,
+    ParamError,
+    check_finite,
+    check_int,
+    check_magnitude,
+)
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray, check_physics
@@ -46,7 +53,7 @@ class NavigationParams:
     a: float = 1.0
     ra: float | None = None  # default: 2 r_c
     adc: AdcSpec = field(default_factory=AdcSpec)
-    adc_period_ms: int = 10
+    adc_period_ms: int = 20  # a set of 9 listeners: 7 frames, 39 % of 125 kbit/s
     start: tuple[float, float] | None = None
     ugv_channel: str | None = None
     single_beacon: bool = False  # baseline of the prior work: only B actuates
@@ -144,6 +151,7 @@ class NavigationResult:
     end_ms: int = 0  # the emulated (or wall) clock when the run ended
     never_applied: list[str] = field(default_factory=list)  # planned faults: after the end
     ugvs: list[dict] = field(default_factory=list, repr=False)  # every UGV: ugv_row + path
+    bus: dict[str, dict] = field(default_factory=dict)  # bit-timed channels: load, queueing
 
     def summary(self) -> dict:
         """The JSON object of ``--json``."""
@@ -152,7 +160,7 @@ class NavigationResult:
             "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
             "frequency_conflicts "
             "actuators_on_at_end hijacked "
-            "zero_readings saturated_readings start end target wall_s mission_ms never_applied"
+            "zero_readings saturated_readings start end target wall_s mission_ms never_applied bus"
         ).split()
         data = {key: getattr(self, key) for key in keys}
         data["levels_match_bfs"] = self.levels.levels_match_bfs
@@ -256,13 +264,16 @@ def run_navigation(
     hardened: bool = False,
     attacks: list[Attack] | None = None,
     auth: bool = False,
+    bitrates: Bitrates = UNTIMED,
 ) -> NavigationResult:
     """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck), for
     every UGV of ``params`` at once.
 
     With ``trace_path``, every frame of both channels is recorded there; ``faults``
     and ``node_faults`` inject channel and node faults (``hardened``: the protocol
-    hardening of the nodes). Faults at a step count the first UGV's steps.
+    hardening of the nodes). Faults at a step count the first UGV's steps. With
+    ``bitrates``, those channels are bit-timed (``bus/wire.py``) and ``result.bus``
+    reports their load and queueing delays.
     """
     params = params or NavigationParams()
     if trace_path is not None and params.ugvs > 1:
@@ -283,6 +294,7 @@ def run_navigation(
         auth=auth,
         trace_path=trace_path,
         ugvs=ugv_ids()[: params.ugvs],
+        bitrates=bitrates,
     )
     internal = []
     try:
@@ -302,8 +314,8 @@ def run_navigation(
             time_limit_ms=network.runtime.clock() + 86_400_000,
         )
         wall_s = levels_wall + time.perf_counter() - began
-        network.runtime.stop()
         mission_ms = network.runtime.clock() - mission_start
+        network.runtime.stop()  # a bit-timed bus sends what it held: after the mission
         result = _result(network, levels, runs, params, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {
@@ -313,6 +325,7 @@ def run_navigation(
         }
         result.levels.faults = result.faults
         result.never_applied = [str(fault) for fault in injector.never_applied()]
+        result.bus = wire_reports(network.runtime, network.runtime.clock())
         network.finish()
         return result
     finally:
@@ -381,17 +394,18 @@ def _attach_ugv(
         network.trace.tap(internal.open(), INTERNAL)
     codec = network.codec
     net_hal = rt.hal(radio, f"ugv{suffix}", "network")
-    controller_hal = rt.hal(controller_bus, f"ugv{suffix}-internal", "internal")
+    group = f"internal{suffix}"  # a UGV's own channel: its own wire when bit-timed
+    controller_hal = rt.hal(controller_bus, f"ugv{suffix}-internal", group)
     legit = [network.nodes[n] for n in network.nodes if n not in network.hostile]
     hardened = any(n.config.hardened for n in legit)
     config = controller_config(params, runtime, seed, hardened, late_ms)
     config = replace(config, auth_key=legit[0].config.auth_key, ugv_id=ugv)
     controller = UgvController(net_hal, controller_hal, codec, config)
     rng = np.random.default_rng([seed, 0xADC] + ([index] if index else []))
-    adc_hal = rt.hal(adc_bus, f"adc{suffix}", "internal")
+    adc_hal = rt.hal(adc_bus, f"adc{suffix}", group)
     period = max(params.adc_period_ms, TIMING[runtime].adc_period_floor_ms)
     adc = AdcFrontEnd(adc_hal, codec, plant, params.adc, period, rng)
-    drive_hal = rt.hal(drive_bus, f"drive{suffix}", "internal")
+    drive_hal = rt.hal(drive_bus, f"drive{suffix}", group)
     drive = Drive(drive_hal, codec, plant)
     rt.add(controller, net_hal, controller_hal)
     rt.add(adc, adc_hal)
@@ -446,7 +460,7 @@ def _result(
     for run in runs:
         ugv_sent.update(run.controller.frames_sent)
     by_type.update(ugv_sent)
-    adc_frames = sum(run.adc.sets_published for run in runs) * (params.listeners + 1)
+    adc_frames = sum(run.adc.hal.frames_sent for run in runs)  # sets x frames, on the bus
     by_type["ADC_SAMPLE"] += adc_frames
     alg2 = [
         sum(image.algorithm2_frames for image in network.images(node))

@@ -4,16 +4,20 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import RadioMedium
 from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, Runtime, ThreadedRuntime
-from wsan_nav.bus.trace import NETWORK, TraceRecorder
+from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder
+from wsan_nav.bus.wire import UNTIMED, Bitrates, Wire
+from wsan_nav.dbc import TYPE_MASK, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 from wsan_nav.tools.timing import TIMING
+from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.ugv.plant.deployment import Deployment
 
 RUNTIMES = ("sched", "threads")
@@ -103,14 +107,52 @@ class Network:
 
 
 def make_runtime(
-    kind: str, seed: int, delay_ms: tuple[int, int] = (1, 10), faults: ChannelFaults | None = None
+    kind: str,
+    seed: int,
+    delay_ms: tuple[int, int] = (1, 10),
+    faults: ChannelFaults | None = None,
+    bitrates: Bitrates = UNTIMED,
 ) -> Runtime:
-    """The runtime named ``kind`` ("sched" or "threads")."""
+    """The runtime named ``kind`` ("sched" or "threads"); ``bitrates``: the channels
+    that are bit-timed (``bus/wire.py``), on the cooperative scheduler's clock only."""
     if kind == "sched":
-        return CooperativeScheduler(seed, delay_ms, faults)
+        wires = partial(_wire, bitrates) if bitrates.timed else None
+        return CooperativeScheduler(seed, delay_ms, faults, wires)
     if kind == "threads":
+        if bitrates.timed:
+            raise ValueError("bitrate: a bit-timed bus needs the emulated clock of --runtime sched")
         return ThreadedRuntime(seed=seed, faults=faults)
     raise ValueError(f"unknown runtime {kind!r}; choose from {', '.join(RUNTIMES)}")
+
+
+def _wire(bitrates: Bitrates, group: str) -> Wire | None:
+    bitrate = bitrates.of_group(group)
+    return None if bitrate is None else Wire(bitrate, frame_bits, lambda can_id: can_id & TYPE_MASK)
+
+
+def bitrates_row(runtime: Runtime) -> dict:
+    """``{"bitrates": {"net": ..., "ugv": ...}}`` for a run on a bit-timed bus, else ``{}``
+    (a scenario's mode: the verifier then knows frames waited for the bus)."""
+    if not runtime.wires:
+        return {}
+    rates = {
+        "net" if group == "network" else "ugv": wire.bitrate
+        for group, wire in runtime.wires.items()
+    }
+    return {"bitrates": {"net": rates.get("net"), "ugv": rates.get("ugv")}}
+
+
+def wire_reports(runtime: Runtime, end_ms: int) -> dict[str, dict]:
+    """Each bit-timed channel's load and queueing delays by message type, by the
+    trace's channel names (``net``, ``ugv``; ``ugv2`` for a second UGV)."""
+    database = load_database()
+    names = {"network": NETWORK, "internal": INTERNAL}
+    return {
+        names.get(group, group.replace("internal", INTERNAL)): wire.report(
+            end_ms, lambda kind: database.get_message_by_frame_id(kind).name
+        )
+        for group, wire in sorted(runtime.wires.items())
+    }
 
 
 def default_node_config(
@@ -147,13 +189,14 @@ def build_network(
     ugvs: tuple[int, ...] = (),
     trace_path: str | Path | None = None,
     faults: ChannelFaults | None = None,
+    bitrates: Bitrates = UNTIMED,
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware.
 
     With ``trace_path``, an unfiltered tap on the channel records every frame there
     (complete once ``Network.finish()`` is called).
     """
-    runtime = make_runtime(runtime_kind, seed, faults=faults)
+    runtime = make_runtime(runtime_kind, seed, faults=faults, bitrates=bitrates)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), ugvs)
     network = Network(deployment, medium, runtime, {}, {}, Codec(cache_size=1 << 16), None)

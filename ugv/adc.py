@@ -2,7 +2,10 @@
 
 The plant quantizes field values into codes (``to_code``); the controller, which
 knows its own ADC's calibration but nothing of geometry, turns codes back into field
-values (``from_code``). Codes are what travels in ``ADC_SAMPLE`` frames.
+values (``from_code``). Codes are what travels in ``ADC_SAMPLE`` frames, packed as the
+DBC lays them out (``sample_frames``, ``sample_rows``): a set of 9 listeners on three
+channels, 27 codes of 12 bits, fills 7 frames instead of one frame per listener, so the
+UGV channel of the default mission fits under half of 125 kbit/s.
 """
 
 from __future__ import annotations
@@ -10,9 +13,14 @@ from __future__ import annotations
 import math
 import numbers
 import sys
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
+from wsan_nav.dbc.protocol import adc_code_signals, frequency_set, ugv_ids
+
 TRANSFERS = ("log", "linear")
+CODE_SIGNALS, CODE_BITS = adc_code_signals()
+CHANNELS = len(frequency_set(ugv_ids()[0]))  # one per frequency of a triplet
 
 #: The magnitudes a length, amplitude or full scale may have: the squares, products
 #: and reciprocals of two of them are still normal floats (no overflow to infinity,
@@ -84,7 +92,7 @@ class AdcSpec:
     noise_lsb: float = 0.0
 
     def __post_init__(self) -> None:
-        check_int("bits", self.bits, 4, 16)
+        check_int("bits", self.bits, 4, CODE_BITS)  # what an ADC_SAMPLE code carries
         if self.transfer not in TRANSFERS:
             raise ParamError("transfer", f"must be one of {', '.join(TRANSFERS)}")
         check_magnitude("full_scale", self.full_scale)
@@ -145,3 +153,32 @@ class AdcSpec:
     def saturated(self, code: int) -> bool:
         """True for the top code."""
         return code >= self.max_code
+
+
+def frames_per_set(listeners: int) -> int:
+    """How many ``ADC_SAMPLE`` frames one sample set of ``listeners`` + 1 listeners takes."""
+    return -(-(listeners + 1) * CHANNELS // len(CODE_SIGNALS))
+
+
+def sample_frames(seq: int, rows: Sequence[Sequence[int]]) -> list[dict[str, int]]:
+    """The signals of each ``ADC_SAMPLE`` frame of one sample set: the codes listener by
+    listener (row ``j`` holds listener ``j``'s channels), ``len(CODE_SIGNALS)`` to a frame,
+    numbered by ``Part``; the slots after the last code are 0."""
+    flat = [code for row in rows for code in row]
+    width = len(CODE_SIGNALS)
+    flat += [0] * (-len(flat) % width)
+    return [
+        {
+            "Seq": seq,
+            "Part": start // width,
+            **dict(zip(CODE_SIGNALS, flat[start : start + width], strict=True)),
+        }
+        for start in range(0, len(flat), width)
+    ]
+
+
+def sample_rows(parts: Mapping[int, Mapping[str, int]], listeners: int) -> list[tuple[int, ...]]:
+    """The codes of a complete sample set, one row per listener, from its frames' signals
+    by ``Part`` (the inverse of ``sample_frames``)."""
+    flat = [parts[part][name] for part in range(frames_per_set(listeners)) for name in CODE_SIGNALS]
+    return [tuple(flat[j * CHANNELS : (j + 1) * CHANNELS]) for j in range(listeners + 1)]

@@ -44,7 +44,13 @@ def run(args: argparse.Namespace) -> int:
     deployment = deployment_from_args(args)
     check_faults_fit(args, deployment, navigation=False)
     bus_config = bus_config_from_args(args)
-    mission = Mission(deployment, seed_from_args(args), NavigationParams(), **mode_from_args(args))
+    mission = Mission(
+        deployment,
+        seed_from_args(args),
+        NavigationParams(),
+        bitrates=args.bitrate,
+        **mode_from_args(args),
+    )
     result = run_mission_levels(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))

@@ -25,7 +25,7 @@ from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.mission import Mission, run_mission
 from wsan_nav.tools.navigate import NavigationParams, NavigationResult
 from wsan_nav.tools.scenario import navigation_scenario
-from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
+from wsan_nav.ugv.adc import CODE_BITS, TRANSFERS, AdcSpec
 from wsan_nav.ugv.plant.deployment import Deployment
 
 #: The option of each ``NavigationParams`` field, and of each ``AdcSpec`` field.
@@ -107,7 +107,9 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
         help="triplet A, B, C (the paper, the default) or single B (the prior work's baseline)",
     )
     adc = parser.add_argument_group("listener ADC")
-    adc.add_argument("--adc-bits", type=int, help=f"resolution, 4..16 bits ({adc_spec.bits})")
+    adc.add_argument(
+        "--adc-bits", type=int, help=f"resolution, 4..{CODE_BITS} bits ({adc_spec.bits})"
+    )
     adc.add_argument(
         "--adc-transfer", choices=TRANSFERS, help=f"log (RSSI) or linear ({adc_spec.transfer})"
     )
@@ -175,7 +177,9 @@ def run(args: argparse.Namespace) -> int:
     bus_config = bus_config_from_args(args)
     if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
         raise ValueError(f"--ugv-channel {args.ugv_channel} is the network's channel too")
-    mission = Mission(deployment, seed_from_args(args), params, **mode_from_args(args))
+    mission = Mission(
+        deployment, seed_from_args(args), params, bitrates=args.bitrate, **mode_from_args(args)
+    )
     result = run_mission(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))

@@ -17,6 +17,7 @@ from pathlib import Path
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.trace import check_trace_path
+from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.network import RUNTIMES
@@ -90,6 +91,13 @@ def _probability(text: str) -> float:
     return value
 
 
+def _bitrates(text: str) -> Bitrates:
+    try:
+        return Bitrates.parse(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
 def _pair(text: str) -> tuple[float, float]:
     try:
         enter, leave = (_probability(part) for part in text.split(","))
@@ -144,13 +152,21 @@ def add_deployment_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_runtime_options(parser: argparse.ArgumentParser) -> None:
-    """--runtime, --interface, --channel, --trace."""
+    """--runtime, --interface, --channel, --bitrate, --trace."""
     group = parser.add_argument_group("runtime and bus")
     group.add_argument("--runtime", choices=RUNTIMES, default="sched", help="sched or threads")
     group.add_argument(
         "--interface", help="python-can interface (default: python-can config, else radio)"
     )
     group.add_argument("--channel", help="python-can channel (default: one private to the run)")
+    group.add_argument(
+        "--bitrate",
+        type=_bitrates,
+        default=UNTIMED,
+        metavar="RATE",
+        help="bit-time the channels: 500k for both, or net=500k,ugv=125k (default: frames "
+        "take no time on the bus)",
+    )
     group.add_argument(
         "--trace",
         type=Path,

@@ -16,6 +16,7 @@ from wsan_nav.tools.navigate import controller_limits
 from wsan_nav.tools.provenance import provenance
 from wsan_nav.tools.scenario import FORMAT
 from wsan_nav.tools.timing import WALL_CLOCK
+from wsan_nav.ugv.adc import frames_per_set
 
 SCENARIO_SUMMARY = (
     "reached",
@@ -74,7 +75,7 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
         "minima": summary["minima"],
         "triplets": summary["triplets"],
         "ugv_sent": reports["ugv"]["frames_sent"],
-        "adc_frames": reports["plant"]["adc_sets"] * (params.listeners + 1),
+        "adc_frames": reports["plant"]["adc_sets"] * frames_per_set(params.listeners),
     }
     return document
 
@@ -86,7 +87,7 @@ def _rehearsal_summary(mission: Mission, summary: dict, by_node: dict[int, dict]
     for entry in by_node.values():
         frames.update(entry["sent_by_type"])
     frames.update(reports["ugv"]["frames_sent"])
-    frames["ADC_SAMPLE"] += reports["plant"]["adc_sets"] * (params.listeners + 1)
+    frames["ADC_SAMPLE"] += reports["plant"]["adc_sets"] * frames_per_set(params.listeners)
     path, positions = summary["path"], mission.deployment.positions
     target = summary["target"]
     ends = (

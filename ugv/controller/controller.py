@@ -17,7 +17,7 @@ from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame, Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
-from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.adc import AdcSpec, frames_per_set, sample_rows
 from wsan_nav.ugv.controller.recovery import recovery_for
 
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
@@ -129,7 +129,7 @@ class UgvController:
         self._epoch = 0  # REFLOOD requests sent
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
-        self._samples: dict[int, tuple[int, int, int]] = {}
+        self._parts: dict[int, dict[str, int]] = {}  # the ADC_SAMPLE frames of a set, by Part
         self._best_centre = float("inf")
         self._stalled = 0
 
@@ -218,15 +218,15 @@ class UgvController:
             self.state is not State.MOVING  # not moving
             or self.net.millis() < self._deadline  # the actuators may not all be on yet
             or signals["Seq"] != self.steps % 256  # taken before the last move
-            or signals["Listener"] > self.config.listeners  # a listener we do not have
+            or signals["Part"] >= frames_per_set(self.config.listeners)  # not of our array
         ):
             self.frames_ignored += 1
             return
         self.frames_handled += 1
-        self._samples[signals["Listener"]] = (signals["Ch1"], signals["Ch2"], signals["Ch3"])
-        if len(self._samples) == self.config.listeners + 1:
-            samples, self._samples = self._samples, {}
-            self._step(samples)
+        self._parts[signals["Part"]] = signals
+        if len(self._parts) == frames_per_set(self.config.listeners):
+            parts, self._parts = self._parts, {}
+            self._step(sample_rows(parts, self.config.listeners))
 
     # -- Algorithm 2, UGV side -----------------------------------------------------------
     def _start_phase(self) -> None:
@@ -307,7 +307,7 @@ class UgvController:
         self._active = tuple(k for k, node in ((F1, a), (F2, self._b), (F3, c)) if node is not None)
         self.state = State.MOVING
         self._deadline = self.net.millis() + self.config.actuation_settle_ms
-        self._samples = {}
+        self._parts = {}
         self._best_centre = float("inf")
         self._stalled = 0
         self._recovery.on_triplet()
@@ -339,7 +339,7 @@ class UgvController:
         self._send_net("REFLOOD", Epoch=self._epoch % 256)
         self._epoch += 1
 
-    def _step(self, samples: dict[int, tuple[int, int, int]]) -> None:
+    def _step(self, samples: list[tuple[int, ...]]) -> None:
         """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
         listeners = range(self.config.listeners + 1)
         dark = any(all(samples[j][k] == 0 for j in listeners) for k in self._active)
@@ -372,7 +372,7 @@ class UgvController:
                 "MOVE_CMD", Seq=self.steps % 256, Direction=best, Directions=self.config.listeners
             )
 
-    def _potential(self, codes: tuple[int, int, int]) -> float:
+    def _potential(self, codes: tuple[int, ...]) -> float:
         """Eq. 3: U_j = sum over active frequencies of 1 / U_jk."""
         total = 0.0
         for k in self._active:

@@ -18,7 +18,7 @@ from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
 from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
-from wsan_nav.ugv.adc import AdcSpec
+from wsan_nav.ugv.adc import AdcSpec, sample_frames
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
@@ -157,22 +157,15 @@ class AdcFrontEnd:
         noise = (
             self.rng.normal(0.0, self.spec.noise_lsb, values.shape) if self.spec.noise_lsb else None
         )
-        seq = self.plant.moves % 256
-        for listener, row in enumerate(values):
-            codes = [
+        rows = [
+            [
                 self.spec.to_code(value, 0.0 if noise is None else noise[listener, k])
                 for k, value in enumerate(row)
             ]
-            frame = self.codec.encode(
-                "ADC_SAMPLE",
-                ADC_ID,
-                Listener=listener,
-                Seq=seq,
-                Ch1=codes[0],
-                Ch2=codes[1],
-                Ch3=codes[2],
-            )
-            self.hal.send(frame)
+            for listener, row in enumerate(values)
+        ]
+        for signals in sample_frames(self.plant.moves % 256, rows):
+            self.hal.send(self.codec.encode("ADC_SAMPLE", ADC_ID, **signals))
         self.sets_published += 1
 
 

@@ -58,9 +58,10 @@ def silent_when_down(events: list[Event], faults: Faults, scenario: Scenario) ->
     """A crashed or removed node sends nothing until it reboots (frames under its id
     from an attacker that claims it are not its own). On the wall clock (a rehearsal)
     a node goes down when its program hears the fault's ``SIM_EVENT``: what it sent
-    before that may reach the trace after it, within one trip."""
+    before that may reach the trace after it, within one trip; on a bit-timed bus, the
+    frame it had on the wire ends after it."""
     down: dict[int, float] = {}  # node -> when its fault was recorded (ms)
-    grace = WALL_CLOCK_TRIP_MS if scenario.mode.delay_ms is None else 0.0
+    grace = WALL_CLOCK_TRIP_MS if scenario.mode.delay_ms is None else scenario.mode.frame_ms
     pending = list(faults.events)
     bad = []
     for event in events:

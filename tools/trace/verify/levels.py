@@ -15,9 +15,9 @@ _TOLERANCE_MS = 0.5
 
 def delivery_window(scenario: Scenario) -> tuple[float, float] | None:
     """(soonest, latest) ms between a frame and the answers it causes, when the run's
-    clock is the scheduler's (None on the wall clock: no bound)."""
+    clock is the scheduler's and no bit-timed bus held frames back (else None: no bound)."""
     delay = scenario.mode.delay_ms
-    if delay is None:
+    if delay is None or not scenario.mode.bounded:
         return None
     return delay[0] - _TOLERANCE_MS, delay[1] + scenario.mode.late_ms + _TOLERANCE_MS
 
@@ -81,7 +81,7 @@ def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, 
     window: by then it must have advertised at most that level + 1."""
     window = delivery_window(scenario)
     if window is None:
-        return Check("levels heard in time", SKIP, "on the wall clock a delivery has no bound")
+        return Check("levels heard in time", SKIP, scenario.mode.unbounded_because)
     if not scenario.mode.timed:
         return Check("levels heard in time", SKIP, "frames may be lost in this mode")
     if scenario.mode.hardened:

@@ -119,6 +119,27 @@ class Mode:
     lossy: bool  # frames may be lost (loss or bursts)
     late_ms: int  # the most a delivery may be late beyond delay_ms (jitter, reorder, dup)
     node_faults: bool  # faults were applied (planned ones that never happened are not)
+    bitrate: int | None = None  # the slowest bit-timed channel's: frames waited for the bus
+
+    @property
+    def bounded(self) -> bool:
+        """A frame's answers follow it within the delivery window: on the scheduler's
+        clock, unless a bit-timed bus held them back for as long as it was busy (a
+        trace stamps each frame when it left the bus, not when it was sent)."""
+        return self.delay_ms is not None and self.bitrate is None
+
+    @property
+    def unbounded_because(self) -> str:
+        if self.delay_ms is None:
+            return "on the wall clock a delivery has no bound"
+        return "on a bit-timed bus a frame waits for the bus: its send time is not in the trace"
+
+    @property
+    def frame_ms(self) -> float:
+        """The longest a frame can take on the slowest bit-timed channel (160 bits: an
+        8-byte extended frame, stuffed): a frame on the wire when its sender went down
+        still ends."""
+        return 0.0 if self.bitrate is None else 160 / self.bitrate * 1000.0
 
     @property
     def lossless(self) -> bool:
@@ -128,9 +149,9 @@ class Mode:
 
     @property
     def timed(self) -> bool:
-        """Lossless, on the scheduler's clock: every frame is heard within the delivery
+        """Lossless, with bounded deliveries: every frame is heard within the delivery
         window, so every wait for answers (reply windows, B's query) hears them all."""
-        return self.lossless and self.delay_ms is not None
+        return self.lossless and self.bounded
 
 
 @dataclass
@@ -197,10 +218,16 @@ def load_scenario(document: object) -> Scenario:
         ugvs = (navigation or {}).get("params", {}).get("ugvs", 1)
         if type(ugvs) is not int or ugvs != 1:
             raise ScenarioError(f"a scenario of {ugvs!r} UGVs: verify checks missions of one UGV")
+        mode = _mode(document, faults)
+        if attackers and mode.bitrate is not None:
+            raise ScenarioError(
+                "attackers on a bit-timed bus: their frames are told from the field's by "
+                "when they were sent, which a bit-timed trace does not hold"
+            )
         return Scenario(
             document=document,
             geometry=geometry,
-            mode=_mode(document, faults),
+            mode=mode,
             attackers=attackers,
             faults_applied=list(faults.get("applied", [])),
             faults_pending=list(faults.get("pending", [])),
@@ -302,6 +329,7 @@ def _mode(document: dict, faults: dict) -> Mode:
     if (mode.get("runtime") == "sched") != bool(delay):
         raise ScenarioError("the scheduler's runs (and only they) give their delivery delays")
     return Mode(
+        bitrate=_slowest_bitrate(mode),
         hardened=_bool(mode, "hardened"),
         auth=_bool(mode, "auth"),
         delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
@@ -309,6 +337,18 @@ def _mode(document: dict, faults: dict) -> Mode:
         late_ms=late,
         node_faults=bool(applied),
     )
+
+
+def _slowest_bitrate(mode: dict) -> int | None:
+    rates = mode.get("bitrates")
+    if rates is None:
+        return None
+    if not isinstance(rates, dict) or not all(
+        rate is None or (type(rate) is int and rate > 0) for rate in rates.values()
+    ):
+        raise ScenarioError(f"mode.bitrates must map channels to bit/s or null, got {rates!r:.60}")
+    timed = [rate for rate in rates.values() if rate is not None]
+    return min(timed) if timed else None
 
 
 def _lost(faults: dict, channel: dict) -> bool:

@@ -10,15 +10,18 @@ too. With ADC noise the sets differ and nothing is claimed.
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 
-from wsan_nav.dbc.protocol import choices
+from wsan_nav.dbc.protocol import adc_code_signals, choices
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import SKIP, Check, check
 from wsan_nav.tools.trace.verify.navigation import Navigation, Phase
 from wsan_nav.ugv.adc import AdcSpec
 
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
+_CODES, _ = adc_code_signals()
+_CHANNELS = 3  # a listener reads A's, B's and C's frequency
 
 
 def steering(nav: Navigation) -> Check:
@@ -47,20 +50,22 @@ def steering(nav: Navigation) -> Check:
 
 
 def _sample_sets(records: list[Record], listeners: int) -> dict[int, list]:
-    """Complete sample sets by Seq: (first line, last line, codes per listener)."""
-    frames: dict[tuple[float, int], dict[int, tuple[int, int, int]]] = defaultdict(dict)
-    lines: dict[tuple[float, int], list[int]] = defaultdict(list)
+    """Complete sample sets by Seq: (first line, last line, codes per listener).
+
+    Unpacked here as the DBC's comment lays a set out, not with the ADC's own code:
+    the codes of ``Code1``.. of Part 0, 1, ... in turn, listener by listener."""
+    frames = math.ceil(_CHANNELS * (listeners + 1) / len(_CODES))
+    parts: dict[tuple[float, int], dict[int, Record]] = defaultdict(dict)
     for record in records:
         if record.name == "ADC_SAMPLE":
-            signals = record.signals
-            key = (record.timestamp, signals["Seq"])
-            frames[key][signals["Listener"]] = (signals["Ch1"], signals["Ch2"], signals["Ch3"])
-            lines[key].append(record.line)
+            parts[(record.timestamp, record.signals["Seq"])][record.signals["Part"]] = record
     sets: dict[int, list] = defaultdict(list)
-    for key, codes in frames.items():
-        if all(j in codes for j in range(listeners + 1)):
-            rows = [codes[j] for j in range(listeners + 1)]
-            sets[key[1]].append((min(lines[key]), max(lines[key]), rows))
+    for (_, seq), found in parts.items():
+        if all(part in found for part in range(frames)):
+            flat = [found[part].signals[name] for part in range(frames) for name in _CODES]
+            rows = [flat[j * _CHANNELS : (j + 1) * _CHANNELS] for j in range(listeners + 1)]
+            lines = [record.line for record in found.values()]
+            sets[seq].append((min(lines), max(lines), rows))
     return sets
 
 

@@ -1,0 +1,152 @@
+"""The bit-timed bus (``bus/wire.py``): CAN arbitration and serialisation, checked by
+their invariants on random traffic, and a whole mission at a bitrate, checked from its
+trace alone (frame lengths by ``frame_bits``, no overlap on a channel)."""
+
+from __future__ import annotations
+
+import json
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.conftest import run_main
+from wsan_nav.bus.trace import read_trace
+from wsan_nav.bus.wire import Bitrates, Wire, parse_bitrate
+from wsan_nav.tools.trace.busload import frame_bits
+
+SUBMITTED: dict[int, int] = {}  # id(message) -> the ms it was sent (python-can's slots)
+
+
+def _wire(bitrate=125_000) -> tuple[Wire, list[can.Message]]:
+    wire, out = Wire(bitrate, frame_bits, lambda can_id: can_id >> 15), []
+    return wire, out
+
+
+def _send(wire, out, can_id, at_ms, data=b"\x01\x02", owner="dev"):
+    message = can.Message(arbitration_id=can_id, is_extended_id=True, data=data)
+    SUBMITTED[id(message)] = at_ms
+    wire.submit(owner, out.append, message, at_ms)
+
+
+def _run(wire, until_ms=10_000):
+    now = 0
+    while (event := wire.next_event_ms()) is not None and event <= until_ms:
+        now = max(now, event)
+        wire.advance(now)
+
+
+def _length_s(message, bitrate):
+    return frame_bits(message.arbitration_id, True, bytes(message.data)) / bitrate
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.integers(0, 30), st.integers(1, 0x1FFFFFFF), st.binary(max_size=8)),
+        min_size=1,
+        max_size=40,
+    ),
+    st.sampled_from([10_000, 125_000, 500_000, 1_000_000]),
+)
+def test_frames_never_overlap_and_the_lowest_waiting_id_wins(sends, bitrate):
+    wire, out = _wire(bitrate)
+    for at_ms, can_id, data in sorted(sends, key=lambda s: s[0]):
+        _send(wire, out, can_id, at_ms, data)
+    _run(wire)
+    assert len(out) == len(sends) == wire.frames
+    spans = [(m.timestamp - _length_s(m, bitrate), m.timestamp, m) for m in out]
+    for (_, end, _), (start, _, _) in zip(spans, spans[1:], strict=False):
+        assert start >= end - 1e-9  # one frame at a time
+    for start, _, message in spans:
+        assert start >= SUBMITTED[id(message)] / 1000 - 1e-9  # not before it was sent
+        waiting = [m for s, _, m in spans if s > start and SUBMITTED[id(m)] / 1000 <= start + 1e-9]
+        assert all(m.arbitration_id >= message.arbitration_id for m in waiting), "priority"
+    for (_, end, _), (start, _, nxt) in zip(spans, spans[1:], strict=False):
+        idle_from = max(end, SUBMITTED[id(nxt)] / 1000)
+        assert start <= idle_from + 1e-6  # never idle while a frame waits
+
+
+def test_a_frame_on_the_wire_finishes_before_a_higher_priority_one():
+    wire, out = _wire()
+    _send(wire, out, 0x500, 0)
+    _send(wire, out, 0x100, 0)  # the same instant: arbitration, 0x100 first
+    _run(wire, 0)
+    _send(wire, out, 0x001, 1)  # while 0x500 is on the wire: it waits for its end
+    _run(wire)
+    assert [m.arbitration_id for m in out] == [0x100, 0x500, 0x001]
+    first = frame_bits(0x100, True, b"\x01\x02") / 125_000
+    assert out[0].timestamp == pytest.approx(first, abs=1e-9)
+    delays = wire.report(10, str)["queueing"]
+    assert delays[str(0x500 >> 15)]["worst_ms"] == pytest.approx(first * 1000, abs=1e-6)
+
+
+def test_frames_of_a_device_that_lost_power_are_dropped_but_the_one_on_the_wire_ends():
+    wire, out = _wire()
+    for can_id in (0x10, 0x20, 0x30):
+        _send(wire, out, can_id, 0, owner="crashed")
+    _run(wire, 0)
+    wire.cancel("crashed")
+    _run(wire)
+    assert [m.arbitration_id for m in out] == [0x10] and wire.dropped == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "rate"), [("500k", 500_000), ("1M", 1_000_000), ("83333", 83_333), ("12.5k", 12_500)]
+)
+def test_bitrates_are_read_as_can_tools_write_them(text, rate):
+    assert parse_bitrate(text) == rate
+    assert Bitrates.parse(f"net={text}") == Bitrates(net=rate)
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        "0",
+        "2M",
+        "fast",
+        "500kk",
+        "-1k",
+        "1.5",
+        "net=1M,net=1M",
+        "bus=1M",
+        "",
+        "nan",
+        "inf",
+        "1e400",
+    ],
+)
+def test_a_bad_bitrate_is_one_line_naming_the_option(bad, capsys):
+    status, out, err = run_main(["navigate", "--bitrate", bad], capsys)
+    assert status == 2 and "--bitrate" in err and "Traceback" not in err
+
+
+def test_threads_refuse_a_bit_timed_bus(capsys):
+    status, _, err = run_main(["navigate", "--bitrate", "500k", "--runtime", "threads"], capsys)
+    assert status == 2 and "bitrate" in err and "sched" in err
+
+
+def test_a_mission_at_500k_reaches_and_its_trace_never_overlaps_on_a_channel(tmp_path, capsys):
+    trace, scenario = tmp_path / "run.log", tmp_path / "run.json"
+    argv = ["navigate", "--nodes", "150", "--area", "500x400", "--resample", "--seed", "2"]
+    status, out, err = run_main(
+        [*argv, "--bitrate", "500k", "--trace", trace, "--scenario-out", scenario, "--json"],
+        capsys,
+    )
+    assert status == 0, err
+    result = json.loads(out)
+    assert result["reached"] and set(result["bus"]) == {"net", "ugv"}
+    assert 0 < result["bus"]["net"]["load"] < 1 and result["bus"]["ugv"]["peak_load_10ms"] <= 1
+    ends: dict[str, float] = {}
+    for frame in read_trace(trace):
+        if frame.channel == "sim" or getattr(frame, "can_id", None) is None:
+            continue
+        start = frame.timestamp - frame_bits(frame.can_id, frame.extended, frame.data) / 500_000
+        assert start >= ends.get(frame.channel, 0.0) - 1e-6, frame
+        ends[frame.channel] = frame.timestamp
+    status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
+    assert status == 0, out + err
+    assert "bit-timed bus" in out  # the delivery-time checks say why they skip
+    untimed = run_main([*argv, "--json"], capsys)
+    assert json.loads(untimed[1])["bus"] == {}
