@@ -148,5 +148,81 @@ def test_a_mission_at_500k_reaches_and_its_trace_never_overlaps_on_a_channel(tmp
     status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
     assert status == 0, out + err
     assert "bit-timed bus" in out  # the delivery-time checks say why they skip
+    status, out, err = run_main(["trace", "stats", trace, "--bitrate", "500k", "--json"], capsys)
+    assert status == 0, err
+    loads = json.loads(out)["bus_load"]
+    assert all(loads[channel]["500000"]["busy_peak"] <= 1 + 1e-9 for channel in ("net", "ugv"))
+    assert loads["net"]["500000"]["busy_peak"] > 0.99  # Algorithm 1's flood fills the bus
     untimed = run_main([*argv, "--json"], capsys)
     assert json.loads(untimed[1])["bus"] == {}
+
+
+def _mission(**mode):
+    from wsan_nav.tools.mission import make_mission
+    from wsan_nav.tools.navigate import NavigationParams
+    from wsan_nav.ugv.plant.deployment import random_deployment
+
+    deployment = random_deployment(nodes=100, width=400, height=300, seed=1, resample=True)
+    return make_mission(deployment, 1, NavigationParams(), **mode)
+
+
+def test_a_mission_file_keeps_its_bitrates_and_an_untimed_one_has_none(tmp_path):
+    from wsan_nav.tools.mission import load_mission, write_mission
+
+    timed = write_mission(_mission(bitrates=Bitrates(net=250_000)), tmp_path / "timed.json")
+    assert load_mission(timed).bitrates == Bitrates(net=250_000)
+    assert not load_mission(timed).paper_mode
+    plain = write_mission(_mission(), tmp_path / "plain.json")
+    assert "bitrates" not in json.loads(plain.read_text())["mission"]
+    assert load_mission(plain).bitrates == Bitrates() and load_mission(plain).paper_mode
+
+
+@pytest.mark.parametrize("bad", [{"net": 0}, {"net": 2_000_000}, {"net": 5e5}, {"bus": 1000}, [1]])
+def test_a_bad_bitrate_in_a_mission_file_is_one_line_naming_the_key(bad, tmp_path):
+    from wsan_nav.tools.mission import load_mission, write_mission
+    from wsan_nav.ugv.plant.deployment import DeploymentError
+
+    path = write_mission(_mission(), tmp_path / "m.json")
+    document = json.loads(path.read_text())
+    document["mission"]["bitrates"] = bad
+    path.write_text(json.dumps(document))
+    with pytest.raises(DeploymentError, match="mission.bitrates") as error:
+        load_mission(path)
+    assert str(path) in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_rehearsal_program_refuses_a_bit_timed_mission(tmp_path, capsys):
+    from wsan_nav.tools.mission import write_mission
+
+    path = write_mission(_mission(bitrates=Bitrates(ugv=125_000)), tmp_path / "m.json")
+    every = ("channel", "radio-channel", "ugv-channel")
+    programs = {
+        "node": ("--nodes", "0-99", "--channel=net"),
+        "plant": tuple(f"--{name}={name}" for name in every),
+        "ugv": tuple(f"--{name}={name}" for name in every[1:]),
+    }
+    for program, options in programs.items():
+        argv = [program, *options, "--mission", path, "--interface", "virtual"]
+        status, _, err = run_main(argv, capsys)
+        assert status == 2 and "no bit timing" in err and str(path) in err, err
+
+
+def test_verify_still_catches_a_forged_level_in_a_bit_timed_trace(tmp_path, capsys):
+    trace, scenario = tmp_path / "run.log", tmp_path / "run.json"
+    argv = ["navigate", "--nodes", "100", "--area", "400x300", "--resample", "--bitrate", "125k"]
+    status, _, err = run_main([*argv, "--trace", trace, "--scenario-out", scenario], capsys)
+    assert status == 0, err
+    lines = trace.read_text().splitlines()
+    index = next(i for i, line in enumerate(lines) if " net0 0012" in line and "#03" in line)
+    lines[index] = lines[index].replace("#03", "#01", 1)  # a level 3 claimed as 1
+    forged = tmp_path / "forged.log"
+    forged.write_text("\n".join(lines) + "\n")
+    status, out, _ = run_main(["trace", "verify", forged, "--scenario", scenario], capsys)
+    assert status == 1 and "FAIL  level frames explained" in out
+
+
+def test_levels_alone_on_a_bit_timed_network_still_equal_bfs(capsys):
+    argv = ["levels", "--nodes", "200", "--area", "500x400", "--resample", "--json"]
+    status, out, err = run_main([*argv, "--bitrate", "net=50k"], capsys)
+    assert status == 0, err
+    assert json.loads(out)["levels_match_bfs"]
