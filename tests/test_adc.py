@@ -127,19 +127,24 @@ def _moving_controller(listeners=4):
     return controller, codec, internal
 
 
-def _packed(rows, seq):
+def _packed(rows, seq, number=0):
     """The ADC_SAMPLE signals of a set, laid out by hand as the DBC's comment says:
     codes listener by listener, four to a frame, the last frame padded with 0."""
     flat = [code for row in rows for code in row]
     flat += [0] * (-len(flat) % 4)
     return [
-        {"Seq": seq, "Part": part, **{f"Code{k + 1}": flat[4 * part + k] for k in range(4)}}
+        {
+            "Seq": seq,
+            "Part": part,
+            "Set": number % 4,
+            **{f"Code{k + 1}": flat[4 * part + k] for k in range(4)},
+        }
         for part in range(len(flat) // 4)
     ]
 
 
-def _feed(controller, codec, internal, rows, parts=None):
-    for signals in _packed(rows, controller.steps % 256)[:parts]:
+def _feed(controller, codec, internal, rows, parts=None, number=0):
+    for signals in _packed(rows, controller.steps % 256, number)[:parts]:
         internal.inbox.append(codec.encode("ADC_SAMPLE", 1, **signals))
     controller.loop()
 
@@ -192,9 +197,9 @@ def test_a_sample_set_packs_four_codes_to_a_frame_and_unpacks_exactly(listeners,
             st.tuples(*[st.integers(0, 4095)] * 3), min_size=listeners + 1, max_size=listeners + 1
         )
     )
-    seq = data.draw(st.integers(0, 255))
-    frames = sample_frames(seq, rows)
-    assert frames == _packed(rows, seq)
+    seq, number = data.draw(st.integers(0, 255)), data.draw(st.integers(0, 10**6))
+    frames = sample_frames(seq, rows, number)
+    assert frames == _packed(rows, seq, number)
     assert len(frames) == frames_per_set(listeners) == math.ceil(3 * (listeners + 1) / 4)
     codec = Codec()
     decoded = [codec.decode(codec.encode("ADC_SAMPLE", 1, **signals)) for signals in frames]
@@ -226,3 +231,16 @@ def test_an_incomplete_or_foreign_set_moves_nothing():
     assert controller.steps == 1
     move = codec.decode(internal.sent[-1])
     assert move.name == "MOVE_CMD" and move.signals["Direction"] == 1
+
+
+def test_the_parts_of_two_sets_are_never_mixed():
+    """The first set's last parts, then the whole next set, which reads otherwise (an
+    actuator went off between them): the move follows the next set alone."""
+    before = [(100, 100, 100), (100, 100, 100), (100, 100, 100), (100, 100, 100), (200, 200, 200)]
+    after = [(100, 100, 100), (130, 130, 130), (100, 100, 100), (100, 100, 100), (100, 100, 100)]
+    controller, codec, internal = _moving_controller()
+    for signals in _packed(before, 0, number=5)[2:]:  # its first parts came too early
+        internal.inbox.append(codec.encode("ADC_SAMPLE", 1, **signals))
+    _feed(controller, codec, internal, after, number=6)
+    assert controller.steps == 1
+    assert codec.decode(internal.sent[-1]).signals["Direction"] == 1  # a mix would say 4

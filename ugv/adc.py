@@ -160,10 +160,11 @@ def frames_per_set(listeners: int) -> int:
     return -(-(listeners + 1) * CHANNELS // len(CODE_SIGNALS))
 
 
-def sample_frames(seq: int, rows: Sequence[Sequence[int]]) -> list[dict[str, int]]:
-    """The signals of each ``ADC_SAMPLE`` frame of one sample set: the codes listener by
-    listener (row ``j`` holds listener ``j``'s channels), ``len(CODE_SIGNALS)`` to a frame,
-    numbered by ``Part``; the slots after the last code are 0."""
+def sample_frames(seq: int, rows: Sequence[Sequence[int]], number: int = 0) -> list[dict[str, int]]:
+    """The signals of each ``ADC_SAMPLE`` frame of one sample set, the ``number``-th
+    published: the codes listener by listener (row ``j`` holds listener ``j``'s
+    channels), ``len(CODE_SIGNALS)`` to a frame, numbered by ``Part``; the slots after
+    the last code are 0; ``Set`` is ``number`` mod 4, to tell consecutive sets apart."""
     flat = [code for row in rows for code in row]
     width = len(CODE_SIGNALS)
     flat += [0] * (-len(flat) % width)
@@ -171,6 +172,7 @@ def sample_frames(seq: int, rows: Sequence[Sequence[int]]) -> list[dict[str, int
         {
             "Seq": seq,
             "Part": start // width,
+            "Set": number % 4,
             **dict(zip(CODE_SIGNALS, flat[start : start + width], strict=True)),
         }
         for start in range(0, len(flat), width)

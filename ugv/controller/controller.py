@@ -129,7 +129,7 @@ class UgvController:
         self._epoch = 0  # REFLOOD requests sent
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
-        self._parts: dict[int, dict[str, int]] = {}  # the ADC_SAMPLE frames of a set, by Part
+        self._parts: dict[int, dict[int, dict[str, int]]] = {}  # ADC_SAMPLE: Set -> Part -> signals
         self._best_centre = float("inf")
         self._stalled = 0
 
@@ -223,9 +223,10 @@ class UgvController:
             self.frames_ignored += 1
             return
         self.frames_handled += 1
-        self._parts[signals["Part"]] = signals
-        if len(self._parts) == frames_per_set(self.config.listeners):
-            parts, self._parts = self._parts, {}
+        parts = self._parts.setdefault(signals["Set"], {})  # never two sets' parts mixed
+        parts[signals["Part"]] = signals
+        if len(parts) == frames_per_set(self.config.listeners):
+            self._parts = {}
             self._step(sample_rows(parts, self.config.listeners))
 
     # -- Algorithm 2, UGV side -----------------------------------------------------------

@@ -164,7 +164,7 @@ class AdcFrontEnd:
             ]
             for listener, row in enumerate(values)
         ]
-        for signals in sample_frames(self.plant.moves % 256, rows):
+        for signals in sample_frames(self.plant.moves % 256, rows, self.sets_published):
             self.hal.send(self.codec.encode("ADC_SAMPLE", ADC_ID, **signals))
         self.sets_published += 1
 

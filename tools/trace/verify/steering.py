@@ -52,15 +52,19 @@ def steering(nav: Navigation) -> Check:
 def _sample_sets(records: list[Record], listeners: int) -> dict[int, list]:
     """Complete sample sets by Seq: (first line, last line, codes per listener).
 
-    Unpacked here as the DBC's comment lays a set out, not with the ADC's own code:
-    the codes of ``Code1``.. of Part 0, 1, ... in turn, listener by listener."""
+    A set is a run of ADC frames with one ``Seq`` and ``Set`` (one sender's frames keep
+    their order on its bus), unpacked here as the DBC's comment lays a set out, not
+    with the ADC's own code: ``Code1``.. of Part 0, 1, ... in turn, listener by listener."""
     frames = math.ceil(_CHANNELS * (listeners + 1) / len(_CODES))
-    parts: dict[tuple[float, int], dict[int, Record]] = defaultdict(dict)
+    runs: list[tuple[tuple[int, int], dict[int, Record]]] = []
     for record in records:
         if record.name == "ADC_SAMPLE":
-            parts[(record.timestamp, record.signals["Seq"])][record.signals["Part"]] = record
+            key = (record.signals["Seq"], record.signals["Set"])
+            if not runs or runs[-1][0] != key or record.signals["Part"] in runs[-1][1]:
+                runs.append((key, {}))
+            runs[-1][1][record.signals["Part"]] = record
     sets: dict[int, list] = defaultdict(list)
-    for (_, seq), found in parts.items():
+    for (seq, _), found in runs:
         if all(part in found for part in range(frames)):
             flat = [found[part].signals[name] for part in range(frames) for name in _CODES]
             rows = [flat[j * _CHANNELS : (j + 1) * _CHANNELS] for j in range(listeners + 1)]
