@@ -22,8 +22,9 @@ stays below the wall-clock profile's hop time (``tools/timing.py``: 40 ms), so o
 stalled send cannot by itself stretch a flood hop past its bound; a queue still full
 after that is not a burst but a bus that does not drain, and waiting longer would
 only stall the program's superloop. A frame given up is lost, like a frame the
-channel loses: the program's report counts it (``tx_dropped``) and ``wsan hil``
-treats a rehearsal with a dropped frame as not the mission it was asked to run.
+channel loses: the program's report counts it (``tx_dropped``), ``wsan hil``
+prints the count, and with ``--check`` a dropped frame fails the rehearsal (the
+in-process run sent that frame).
 """
 
 from __future__ import annotations
