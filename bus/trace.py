@@ -42,9 +42,9 @@ from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
 FORMATS = (".log", ".log.gz", ".asc", ".blf", ".csv", ".trc")  # recorded and read
-#: read only: python-can's MF4 writer keeps every frame in memory until it closes, so a
-#: killed run would leave no partial file (record .blf and convert with can.logconvert)
-READ_ONLY = (".mf4",)
+#: recorded as a partial ``.log`` and converted when complete: python-can's MF4 writer
+#: keeps every frame in memory until it closes, so a killed run would leave no partial file
+CONVERTED = (".mf4",)
 STDIN = "-"  # read_trace("-"): candump lines (``candump -L``) from standard input
 NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"
 CHANNELS = (NETWORK, INTERNAL, SIMULATION)
@@ -71,10 +71,10 @@ def trace_format(path: str | Path) -> str:
 
 
 def check_trace_path(path: str | Path, reading: bool = False) -> Path:
-    """The path, if its extension names a format recorded (or, ``reading``, read;
-    ``.mf4`` needs asammdf)."""
+    """The path, if its extension names a format recorded and read (``.mf4`` needs
+    asammdf); ``reading`` is kept for the callers' sake: every format is both."""
     path = Path(path)
-    fmt, known = trace_format(path), FORMATS + (READ_ONLY if reading else ())
+    fmt, known = trace_format(path), FORMATS + CONVERTED
     if fmt not in known:
         raise ValueError(f"{path}: trace format must be one of {', '.join(known)}")
     if fmt == ".mf4" and importlib.util.find_spec("asammdf") is None:
@@ -119,8 +119,9 @@ class TraceRecorder:
     ) -> None:
         self.path = check_trace_path(path)
         self._observe = observe
-        self.partial = partial_trace_path(self.path)
-        self._named = trace_format(self.path) in (".log", ".log.gz")
+        converted = trace_format(self.path) in CONVERTED
+        self.partial = partial_trace_path(self.path.with_suffix(".log") if converted else self.path)
+        self._named = trace_format(self.partial) in (".log", ".log.gz")
         self._clock = clock
         self._writer = _writer(self.partial)
         self._taps: list[tuple[str, can.BusABC]] = []
@@ -175,7 +176,10 @@ class TraceRecorder:
                 self._write(SIMULATION, _message(end.can_id, end.data), self._last)
                 self._writer.stop()
                 _sync(self.partial)
-                os.replace(self.partial, self.path)
+                if trace_format(self.path) in CONVERTED:
+                    self._convert()
+                else:
+                    os.replace(self.partial, self.path)
                 _sync(self.path.parent)
                 self._finished = self.path
                 self._shut_taps()
@@ -191,6 +195,17 @@ class TraceRecorder:
                 self._finished = self.partial
                 self._shut_taps()
             return self._finished
+
+    def _convert(self) -> None:
+        """The complete partial ``.log`` into the trace's format, through a partial file
+        of that format; the ``.log`` goes only once the trace is in place."""
+        staged = partial_trace_path(self.path)
+        with can.LogReader(str(self.partial)) as reader, can.Logger(str(staged)) as writer:
+            for message in reader:
+                writer.on_message_received(message)
+        _sync(staged)
+        os.replace(staged, self.path)
+        self.partial.unlink()
 
     def _write(self, label: str, message: can.Message, timestamp: float) -> None:
         if message.is_extended_id and message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:

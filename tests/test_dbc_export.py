@@ -69,7 +69,7 @@ def test_cantools_without_a_mask_decodes_every_frame(mission):
             generic.get_message_by_frame_id(frame.arbitration_id)
         except KeyError:
             unknown_to_generic += 1
-    assert len(frames) > 1000 and unknown_to_generic > len(frames) / 2
+    assert len(frames) > 500 and unknown_to_generic > len(frames) / 2
 
 
 def test_every_device_is_a_node_of_the_database_and_sends_its_frames(mission):

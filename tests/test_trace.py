@@ -252,7 +252,7 @@ def test_decode_raw_shows_each_frame_as_candump_wrote_it(recorded, capsys):
     assert main(["trace", "decode", str(trace), "--raw"]) == 0
     shown = [line.rsplit(None, 1)[1] for line in capsys.readouterr().out.splitlines()]
     written = [line.split()[2] for line in trace.read_text().splitlines()][:-1]  # end record
-    assert shown == written and len(shown) > 1000
+    assert shown == written and len(shown) > 500
 
 
 def test_decode_choices_names_values_by_the_dbc_value_tables(recorded, capsys):

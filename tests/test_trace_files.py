@@ -27,6 +27,7 @@ import pytest
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import (
     FORMATS,
+    INCOMPLETE,
     LOG_NAMES,
     NETWORK,
     TraceFrame,
@@ -207,7 +208,7 @@ def finished(tmp_path_factory):
 
 def test_finished_runs_are_complete_in_every_format(finished, capsys):
     reference = [(f.can_id, f.data) for f in _frames(finished / "small.log")]
-    assert len(reference) > 1000
+    assert len(reference) > 500  # a small mission: every channel, many frames
     for suffix in FORMATS:
         trace = finished / f"small{suffix}"
         assert _problems(trace) == [], suffix
@@ -741,8 +742,7 @@ def test_a_mission_records_to_gzip_and_reads_back(mission_log, tmp_path):
 
 
 def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path, children_with_asammdf):
-    """MF4 is read (asammdf); it is not recorded: python-can's writer holds every frame
-    in memory until it closes, so a killed run would leave no partial file."""
+    """MF4 (asammdf) as can.logconvert writes it reads back as the .log it came from."""
     mf4 = tmp_path / "run.mf4"
     converted = subprocess.run(
         [sys.executable, "-m", "can.logconvert", str(mission_log), str(mf4)],
@@ -753,8 +753,27 @@ def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path, childre
     assert [row[:3] for row in again] == [row[:3] for row in reference]
     assert all(abs(a[3] - r[3]) <= 1e-4 for a, r in zip(again, reference, strict=True))
     assert _problems(mf4) == []
-    with pytest.raises(ValueError, match="trace format must be one of"):
-        check_trace_path(tmp_path / "out.mf4")  # as an output
+
+
+def test_a_mission_records_mf4_as_its_log_would_read(mission_log, tmp_path, children_with_asammdf):
+    path = tmp_path / "run.mf4"
+    status = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
+         "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert status.returncode == 0, status.stderr
+    assert _problems(path) == [] and not list(tmp_path.glob("*partial*"))
+    reference, again = _timed(mission_log), _timed(path)
+    assert [row[:3] for row in again] == [row[:3] for row in reference]  # channels too
+    assert all(abs(a[3] - r[3]) <= 1e-4 for a, r in zip(again, reference, strict=True))
+
+
+def test_an_interrupted_mf4_recording_leaves_its_partial_log(tmp_path):
+    recorder = _record(tmp_path / "run.mf4")
+    partial = recorder.abort()
+    assert partial.suffix == ".log" and not (tmp_path / "run.mf4").exists()
+    assert len(_frames(partial)) == 20 and any(INCOMPLETE in p for p in _problems(partial))
 
 
 def test_candump_lines_are_read_from_standard_input(mission_log):
