@@ -15,7 +15,7 @@ same path), and COMMAND starts there with the host's environment, TMPDIR=/run/tm
 (a tmpfs) and no stdin. The guest console streams to stdout; the exit status is
 COMMAND's.
 
-  --setup-only   only install/cache what the VM needs (qemu, busybox-static, kernel)
+  --setup-only   only install/cache what the VM needs (qemu, busybox-static, can-utils, kernel)
   -h, --help     show this help
 
 Environment:
@@ -36,7 +36,7 @@ MEM=${WSAN_VCAN_MEM:-1024}
 SMP=${WSAN_VCAN_SMP:-2}
 KARGS="console=ttyS0 panic=-1"
 [ "${WSAN_VCAN_DEBUG:-0}" = 1 ] || KARGS+=" quiet loglevel=3"
-PKGS=(qemu-system-x86 busybox-static)
+PKGS=(qemu-system-x86 busybox-static can-utils)  # can-utils: canplayer, canbusload in the VM
 # Loaded in this order (Debian ships no modules.dep for a bare copy of the modules).
 MODULES=(virtio_ring virtio virtio_pci_legacy_dev virtio_pci_modern_dev virtio_pci
          netfs fscache 9pnet 9pnet_virtio 9p can can-raw can-dev vcan)
