@@ -137,7 +137,7 @@ def channel_load(
         busy = busy_windows(((t, b) for t, b, _ in bits), bitrate, window_s)
         busy_peak = max(busy, key=lambda w: w[1], default=(0, 0.0))
         loads[str(bitrate)] = {
-            "frames": float(len(bits)),
+            "frames": len(bits),
             "bits": float(total),
             "mean": total / bitrate / span,
             "peak": peak[2] / capacity,
