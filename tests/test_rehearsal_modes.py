@@ -272,7 +272,12 @@ def test_a_down_node_may_be_heard_within_one_trip_of_its_fault_on_the_wall_clock
         return Fake(line=line, ms=ms, sender=22, name="LEVEL_AUTH", hostile=False)
 
     late = [frame(11, 5000.0 + WALL_CLOCK_TRIP_MS - 1), frame(12, 5000.0 + WALL_CLOCK_TRIP_MS + 50)]
-    wall, emulated = (Fake(mode=Fake(delay_ms=delay)) for delay in (None, (1, 10)))
+    wall, emulated = (Fake(mode=Fake(delay_ms=d, frame_ms=0.0)) for d in (None, (1, 10)))
     assert silent_when_down(late[:1], faults, wall).status == "PASS"
     assert "line 12" in silent_when_down(late, faults, wall).detail
     assert "line 11" in silent_when_down(late[:1], faults, emulated).detail
+    # on a bit-timed bus the frame on the wire at the crash still ends, nothing later
+    bit_timed = Fake(mode=Fake(delay_ms=(1, 10), frame_ms=0.32))
+    ending = [frame(11, 5000.3), frame(12, 5001.0)]
+    assert silent_when_down(ending[:1], faults, bit_timed).status == "PASS"
+    assert "line 12" in silent_when_down(ending, faults, bit_timed).detail

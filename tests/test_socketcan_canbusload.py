@@ -1,5 +1,5 @@
 """On a real Linux kernel's vcan: can-utils' ``canbusload -e`` counts the frames and bits
-of a recorded mission's network channel exactly as ``wsan trace stats`` does.
+of a network channel's trace exactly as ``wsan trace stats`` does.
 
 canbusload's intervals are the wall clock's seconds, so what is compared is the totals
 over the run: its frames, its (exact, stuffed) bits and its payload bits summed over
@@ -52,20 +52,32 @@ def _wsan(*args, timeout: float = 600) -> subprocess.CompletedProcess:
 
 @pytest.fixture(scope="module")
 def mission(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("mission")
-    run = _wsan(
-        "navigate",
-        "--nodes",
-        "100",
-        "--area",
-        "400x300",
-        "--trace",
-        folder / "run.log",
-        "--scenario-out",
-        folder / "run.json",
-    )
-    assert run.returncode == 0, run.stderr[-2000:]
-    return folder / "run.log"
+    """A network channel's trace of 400 frames: every message type a node sends, many
+    senders, seeded random payloads (runs of equal bits: stuffing), and the end record.
+    Made here, not by a mission, which takes minutes under the VM's emulation."""
+    import random
+
+    from wsan_nav.dbc import SIM_SENDER
+    from wsan_nav.dbc.protocol import on_channel, sent_by
+    from wsan_nav.firmware.frames import Codec
+
+    codec, rng = Codec(), random.Random(13)
+    kinds = sorted(on_channel("radio") & sent_by("NODE"))  # a node may send them all
+    lines = []
+    for index in range(400):
+        kind = codec.database.get_message_by_name(rng.choice(kinds))
+        values = {  # each signal at an end of its range or between: long runs, stuffing
+            signal.name: rng.choice((low, high, rng.randint(low, high)))
+            for signal in kind.signals
+            for low, high in [(int(signal.minimum), int(signal.maximum))]
+        }
+        frame = codec.encode(kind.name, rng.randrange(400), **values)
+        lines.append(f"({index / 1000:.6f}) net0 {frame.can_id:08X}#{frame.data.hex().upper()}")
+    end = codec.encode("SIM_TRACE_END", SIM_SENDER, Frames=len(lines))
+    lines.append(f"(0.400000) sim2 {end.can_id:08X}#{end.data.hex().upper()}")
+    path = tmp_path_factory.mktemp("trace") / "run.log"
+    path.write_text("\n".join(lines) + "\n")
+    return path
 
 
 def _canbusload_totals(output: str, device: str) -> tuple[int, int, int]:

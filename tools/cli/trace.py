@@ -17,6 +17,7 @@ import can
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.trace import CHANNELS, END_RECORD, INTERNAL, TraceProblem
+from wsan_nav.bus.wire import parse_bitrate
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
@@ -33,19 +34,11 @@ CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
 MESSAGE_NAMES = tuple(m.name for m in load_database().messages if m.name != END_RECORD)
 
 
-#: CAN FD's fastest data phase; a classic CAN bus runs at most 1 Mbit/s.
-MAX_BITRATE = 8_000_000
-
-
-_SCALE = {"k": 1_000, "m": 1_000_000}
-
-
 def _one_bitrate(part: str) -> int:
-    part = part.strip().lower()
-    rate = int(float(part[:-1]) * _SCALE[part[-1]]) if part[-1] in _SCALE else int(part)
-    if not 0 < rate <= MAX_BITRATE:
-        raise argparse.ArgumentTypeError(f"bitrates must be 1..{MAX_BITRATE:,} bit/s")
-    return rate
+    try:
+        return parse_bitrate(part.strip())
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def _bitrates(text: str) -> dict[str | None, tuple[int, ...]]:
