@@ -35,6 +35,7 @@ NOT_RUN = {
     "wsan node ": "needs SocketCAN vcan0 (tests/test_socketcan.py)",
     "wsan plant ": "needs SocketCAN vcan0-2 (tests/test_socketcan.py)",
     "wsan ugv ": "needs SocketCAN vcan1-2 (tests/test_socketcan.py)",
+    "wsan trace replay run.log --interface socketcan": "needs SocketCAN (and loops until Ctrl-C)",
     "wsan sweep faults --workers 2": "360 missions, about 17 minutes",
     "wsan sweep fig4 --workers 2": "1,000 runs, minutes",
     "wsan sweep fig5 --workers 2": "5,000 missions, about 25 minutes",
