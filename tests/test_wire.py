@@ -226,3 +226,12 @@ def test_levels_alone_on_a_bit_timed_network_still_equal_bfs(capsys):
     status, out, err = run_main([*argv, "--bitrate", "net=50k"], capsys)
     assert status == 0, err
     assert json.loads(out)["levels_match_bfs"]
+
+
+def test_the_default_mission_uses_under_half_of_a_125k_ugv_channel(capsys):
+    status, out, err = run_main(["navigate", "--bitrate", "ugv=125k"], capsys)
+    assert status == 0, err
+    (line,) = [line for line in out.splitlines() if line.startswith("bus ugv")]
+    load = float(line.split("load ")[1].split("%")[0])
+    assert 0 < load < 50, line
+    assert "bus net" not in out  # the network not bit-timed: no report for it

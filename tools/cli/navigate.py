@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from wsan_nav.bus.wire import bitrate_text
 from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
@@ -245,7 +246,19 @@ def format_summary(result: NavigationResult) -> str:
             f"Lemma 1           {checked - violations}/{checked} local minima of all UGVs "
             f"within r_c of A, B, C ({violations} violations)",
         ]
+    lines.extend(_bus_line(channel, report) for channel, report in result.bus.items())
     return "\n".join(lines)
+
+
+def _bus_line(channel: str, report: dict) -> str:
+    """A bit-timed channel: its load and the frame type that waited longest for it."""
+    waits = report["queueing"]
+    worst = max(waits, key=lambda name: waits[name]["worst_ms"], default=None)
+    waited = f", worst wait {worst} {waits[worst]['worst_ms']:.1f} ms" if worst else ""
+    return (
+        f"bus {channel:<13} {bitrate_text(report['bitrate'])} bit/s: load "
+        f"{report['load']:.1%} (peak 10 ms {report['peak_load_10ms']:.1%}){waited}"
+    )
 
 
 def _ugv_line(row: dict) -> str:
