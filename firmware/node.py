@@ -263,6 +263,10 @@ class NodeFirmware:
         """Lines 23-25: choose C (lower level) and A (another neighbour), switch on
         (or, by the repairs strategy, ask the neighbours again)."""
         phase, replies = self.b_phase, self._b_replies
+        if self.level == INFINITE_LEVEL:  # soft state let it expire while B asked
+            self.b_phase, self._b_replies = None, {}
+            self.send("NB_IDS", Dest=self.serving, Phase=phase, NodeA=NONE_ID, NodeC=NONE_ID)
+            return
         lower = sorted(node for node, level in replies.items() if level < self.level)
         if self._repairs.ask_again(replies, lower):
             self._b_deadline = self.hal.millis() + self.config.query_window_ms

@@ -7,7 +7,7 @@ from __future__ import annotations
 import pytest
 
 from tests.conftest import ListHal
-from wsan_nav.dbc import UGV_ID
+from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
@@ -121,3 +121,19 @@ def test_a_frame_claiming_to_be_the_nodes_own_is_dropped_when_hardened(hardened)
     _hear(node, hal, ("NB_QUERY", B, {"Phase": 4, "Level": 1}))
     assert node.dropped["spoofed_self"] == int(hardened)
     assert _names(_sent(hal)) == ([] if hardened else ["NB_REPLY"])
+
+
+def test_b_whose_level_expired_while_it_asked_switches_nobody_on_and_does_not_crash():
+    """Soft state may expire B's level during its query window (a bit-timed bus held
+    the refreshes back): B then knows no lower neighbour; it must not ask again with
+    no level (``NB_QUERY.Level`` cannot carry one) but tell the UGV it has no triplet."""
+    from wsan_nav.firmware.upkeep import INFINITE_LEVEL
+
+    node, hal = _node(hardened=True)
+    _hear(node, hal, NB_ON)
+    hal.sent.clear()
+    node.level = INFINITE_LEVEL  # as the upkeep's expiry leaves it
+    _hear(node, hal, until_ms=hal.now + node.config.query_window_ms)
+    ((name, signals),) = _sent(hal)
+    assert name == "NB_IDS" and signals["NodeA"] == signals["NodeC"] == NONE_ID
+    assert node.act_phase is None  # nobody actuates, B neither
