@@ -306,7 +306,7 @@ class Runtime:
         """Take every frame sent so far off the buses now (before range changes)."""
 
     def stop(self) -> None:
-        """End the run's activity (threads); nothing to do for a cooperative runtime."""
+        """End the run's activity (threads; a bit-timed bus's waiting frames)."""
 
 
 @dataclass

@@ -3,11 +3,13 @@
 Without it a channel of the emulation carries any number of frames at once (the
 default mission's network peaks at 317 % of 1 Mbit/s). A ``Wire`` holds each frame a
 device sends until the bus is free and the frame wins arbitration, as ISO 11898-1 has
-it: when the bus frees, of the frames waiting then, the lowest identifier goes first
-(frames of one device keep their order); a frame occupies its exact stuffed length,
-interframe space included, at the channel's bitrate. The frame reaches the other
-devices, and the trace, when its time on the wire ends; the trace's timestamp is that
-end, so a recorded trace never asks more of its bus than the bitrate.
+it: when the bus frees, of the frames waiting then, the lowest identifier goes first.
+Each device sends from a FIFO (a controller in FIFO transmit mode), so only its oldest
+frame contends and its frames keep their order, as the trace's checks rely on. A frame
+occupies its exact stuffed length, interframe space included, at the channel's bitrate.
+The frame reaches the other devices, and the trace, when its time on the wire ends; the
+trace's timestamp is that end, so a recorded trace never asks more of its bus than the
+bitrate.
 
 The runtime drives it (``CooperativeScheduler``): ``submit`` when a device sends,
 ``advance`` when ``next_event_ms`` comes. Times are integer nanoseconds, so the
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -145,7 +148,9 @@ class Wire:
         self.frames = 0
         self.bits = 0
         self.busy_ns = 0
-        self.dropped = 0  # waiting when their sender lost power
+        self.unsent: Counter[int] = (
+            Counter()
+        )  # by id: waiting when the sender lost power or the run ended
         self.delays: dict[int, QueueingDelay] = {}
         self.window_busy_ns: dict[int, int] = {}
 
@@ -167,10 +172,10 @@ class Wire:
         heapq.heappush(self._waiting, entry)
 
     def cancel(self, owner: object) -> None:
-        """Drop the frames ``owner`` still has waiting (its controller lost power); the
-        frame already on the wire completes."""
+        """Drop the frames ``owner`` still has waiting (its controller lost power): they
+        count as ``unsent``. The frame already on the wire completes."""
         kept = [entry for entry in self._waiting if entry.owner is not owner]
-        self.dropped += len(self._waiting) - len(kept)
+        self.unsent.update(entry.can_id for entry in self._waiting if entry.owner is owner)
         heapq.heapify(kept)
         self._waiting = kept
 
@@ -209,7 +214,7 @@ class Wire:
             "bits": self.bits,
             "load": self.busy_ns / capacity,
             "peak_load_10ms": max(self.window_busy_ns.values(), default=0) / WINDOW_NS,
-            "dropped": self.dropped,
+            "unsent": sorted(self.unsent.items()),  # (frame id, frames)
             "queueing": {name(kind): d.to_json() for kind, d in sorted(self.delays.items())},
         }
 
@@ -217,14 +222,20 @@ class Wire:
         return min(entry.submitted_ns for entry in self._waiting)
 
     def _start_next(self, now_ns: int) -> bool:
-        """Arbitration: of the frames waiting when the bus frees, the lowest id wins."""
+        """Arbitration: of the devices with a frame waiting when the bus frees, the one whose
+        oldest frame has the lowest id sends it."""
         if not self._waiting:
             return False
         start_ns = max(self._free_ns, self._earliest_ns())
         if start_ns > now_ns:
             return False
-        contenders = [e for e in self._waiting if e.submitted_ns <= start_ns]
-        winner = min(contenders)
+        heads: dict[int, _Waiting] = {}  # each device's oldest frame: its TX FIFO's head
+        for entry in self._waiting:
+            if entry.submitted_ns <= start_ns:
+                head = heads.setdefault(id(entry.owner), entry)
+                if entry.order < head.order:
+                    heads[id(entry.owner)] = entry
+        winner = min(heads.values())
         self._waiting.remove(winner)
         heapq.heapify(self._waiting)
         message = winner.message

@@ -122,7 +122,7 @@ def test_every_bad_number_is_one_line_naming_the_option(command, option, value, 
         (["bench", "--navigate-nodes", "1"], ["--navigate-nodes"]),
         (["bench", "--navigate-nodes", "40000"], ["--navigate-nodes", str(MAX_NODES)]),
         (["bench", "--navigate-nodes", "-5"], ["--navigate-nodes"]),
-        (["trace", "stats", "none.log", "--bitrate", "20M"], ["--bitrate", "8,000,000"]),
+        (["trace", "stats", "none.log", "--bitrate", "20M"], ["--bitrate", "1000..1000000"]),
         (["trace", "stats", "none.log", "--bitrate", "125k,0"], ["--bitrate"]),
     ],
 )

@@ -53,16 +53,28 @@ def _length_s(message, bitrate):
 def test_frames_never_overlap_and_the_lowest_waiting_id_wins(sends, bitrate):
     wire, out = _wire(bitrate)
     for at_ms, can_id, data in sorted(sends, key=lambda s: s[0]):
-        _send(wire, out, can_id, at_ms, data)
+        _send(wire, out, can_id, at_ms, data, owner=can_id & 0xF)  # 16 devices
     _run(wire)
     assert len(out) == len(sends) == wire.frames
     spans = [(m.timestamp - _length_s(m, bitrate), m.timestamp, m) for m in out]
     for (_, end, _), (start, _, _) in zip(spans, spans[1:], strict=False):
         assert start >= end - 1e-9  # one frame at a time
-    for start, _, message in spans:
+    heads = {}  # each device's frames in the order it sent them
+    for _, can_id, _ in sorted(sends, key=lambda s: s[0]):
+        heads.setdefault(can_id & 0xF, []).append(can_id)
+    assert all(
+        [m.arbitration_id for m in out if m.arbitration_id & 0xF == dev] == sent
+        for dev, sent in heads.items()
+    ), "a device's frames keep their order"
+    for index, (start, _, message) in enumerate(spans):
         assert start >= SUBMITTED[id(message)] / 1000 - 1e-9  # not before it was sent
-        waiting = [m for s, _, m in spans if s > start and SUBMITTED[id(m)] / 1000 <= start + 1e-9]
-        assert all(m.arbitration_id >= message.arbitration_id for m in waiting), "priority"
+        later = [m for _, _, m in spans[index + 1 :]]
+        devices_first = {}  # each other device's oldest frame still waiting when it began
+        for m in later:
+            if SUBMITTED[id(m)] / 1000 <= start + 1e-9:
+                devices_first.setdefault(m.arbitration_id & 0xF, m)
+        rivals = [m for dev, m in devices_first.items() if dev != message.arbitration_id & 0xF]
+        assert all(m.arbitration_id >= message.arbitration_id for m in rivals), "priority"
     for (_, end, _), (start, _, nxt) in zip(spans, spans[1:], strict=False):
         idle_from = max(end, SUBMITTED[id(nxt)] / 1000)
         assert start <= idle_from + 1e-6  # never idle while a frame waits
@@ -70,16 +82,25 @@ def test_frames_never_overlap_and_the_lowest_waiting_id_wins(sends, bitrate):
 
 def test_a_frame_on_the_wire_finishes_before_a_higher_priority_one():
     wire, out = _wire()
-    _send(wire, out, 0x500, 0)
-    _send(wire, out, 0x100, 0)  # the same instant: arbitration, 0x100 first
+    _send(wire, out, 0x500, 0, owner="a")
+    _send(wire, out, 0x100, 0, owner="b")  # the same instant: arbitration, 0x100 first
     _run(wire, 0)
-    _send(wire, out, 0x001, 1)  # while 0x500 is on the wire: it waits for its end
+    _send(wire, out, 0x001, 1, owner="c")  # while 0x500 is on the wire: it waits for its end
     _run(wire)
     assert [m.arbitration_id for m in out] == [0x100, 0x500, 0x001]
     first = frame_bits(0x100, True, b"\x01\x02") / 125_000
     assert out[0].timestamp == pytest.approx(first, abs=1e-9)
     delays = wire.report(10, str)["queueing"]
     assert delays[str(0x500 >> 15)]["worst_ms"] == pytest.approx(first * 1000, abs=1e-6)
+
+
+def test_a_device_sends_its_frames_in_order_whatever_their_ids():
+    wire, out = _wire()
+    _send(wire, out, 0x700, 0, owner="a")
+    _send(wire, out, 0x100, 0, owner="a")  # behind its own 0x700, in its FIFO
+    _send(wire, out, 0x300, 0, owner="b")
+    _run(wire)
+    assert [m.arbitration_id for m in out] == [0x300, 0x700, 0x100]
 
 
 def test_frames_of_a_device_that_lost_power_are_dropped_but_the_one_on_the_wire_ends():
@@ -89,7 +110,7 @@ def test_frames_of_a_device_that_lost_power_are_dropped_but_the_one_on_the_wire_
     _run(wire, 0)
     wire.cancel("crashed")
     _run(wire)
-    assert [m.arbitration_id for m in out] == [0x10] and wire.dropped == 2
+    assert [m.arbitration_id for m in out] == [0x10] and wire.unsent == {0x20: 1, 0x30: 1}
 
 
 @pytest.mark.parametrize(

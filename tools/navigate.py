@@ -30,6 +30,7 @@ from wsan_nav.ugv.adc import (
     check_finite,
     check_int,
     check_magnitude,
+    frames_per_set,
 )
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
@@ -315,7 +316,7 @@ def run_navigation(
         )
         wall_s = levels_wall + time.perf_counter() - began
         mission_ms = network.runtime.clock() - mission_start
-        network.runtime.stop()  # a bit-timed bus sends what it held: after the mission
+        network.runtime.stop()
         result = _result(network, levels, runs, params, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
         result.faults = {
@@ -460,7 +461,7 @@ def _result(
     for run in runs:
         ugv_sent.update(run.controller.frames_sent)
     by_type.update(ugv_sent)
-    adc_frames = sum(run.adc.hal.frames_sent for run in runs)  # sets x frames, on the bus
+    adc_frames = sum(run.adc.sets_published for run in runs) * frames_per_set(params.listeners)
     by_type["ADC_SAMPLE"] += adc_frames
     alg2 = [
         sum(image.algorithm2_frames for image in network.images(node))

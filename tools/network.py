@@ -13,7 +13,7 @@ from wsan_nav.bus.medium import RadioMedium
 from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, Runtime, ThreadedRuntime
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder
 from wsan_nav.bus.wire import UNTIMED, Bitrates, Wire
-from wsan_nav.dbc import TYPE_MASK, load_database
+from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 from wsan_nav.tools.timing import TIMING
@@ -143,16 +143,23 @@ def bitrates_row(runtime: Runtime) -> dict:
 
 
 def wire_reports(runtime: Runtime, end_ms: int) -> dict[str, dict]:
-    """Each bit-timed channel's load and queueing delays by message type, by the
+    """Each bit-timed channel's load, queueing delays by message type and the frames it
+    never sent (by sender and message: they waited when their sender lost power), by the
     trace's channel names (``net``, ``ugv``; ``ugv2`` for a second UGV)."""
     database = load_database()
     names = {"network": NETWORK, "internal": INTERNAL}
-    return {
-        names.get(group, group.replace("internal", INTERNAL)): wire.report(
-            end_ms, lambda kind: database.get_message_by_frame_id(kind).name
-        )
-        for group, wire in sorted(runtime.wires.items())
-    }
+
+    def name(can_id: int) -> str:
+        return database.get_message_by_frame_id(can_id).name
+
+    reports = {}
+    for group, wire in sorted(runtime.wires.items()):
+        report = wire.report(end_ms, name)
+        unsent: dict[str, dict[str, int]] = {}
+        for can_id, count in report["unsent"]:
+            unsent.setdefault(str(can_id & SENDER_MASK), {})[name(can_id)] = count
+        reports[names.get(group, group.replace("internal", INTERNAL))] = report | {"unsent": unsent}
+    return reports
 
 
 def default_node_config(

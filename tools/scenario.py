@@ -73,4 +73,6 @@ def navigation_scenario(deployment: Deployment, result: NavigationResult) -> dic
         "ugv_sent": result.ugv_sent,
         "adc_frames": result.adc_frames,
     }
+    if result.bus:  # bit-timed: each channel's load, and the frames never sent
+        document["bus"] = result.bus
     return document

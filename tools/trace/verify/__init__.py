@@ -63,9 +63,11 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
 
 
 def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, scenario):
-    stage = next((e.line for e in network if e.name == "UGV_REQUEST"), math.inf)
+    request = next((e for e in network if e.name == "UGV_REQUEST"), None)
+    stage = math.inf if request is None else request.line
     down = node_faults.down_at(stage)
-    _, as_claimed = levels.stage_levels(advertised, scenario, stage, down)
+    stage_ms = math.inf if request is None else request.ms
+    _, as_claimed = levels.stage_levels(advertised, scenario, stage, down, stage_ms)
     claimed = [row["level"] for row in scenario.nodes]
     finished = bool(scenario.document.get("levels", {}).get("finished", True))
     return [
@@ -78,6 +80,24 @@ def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, s
         levels.against_bfs(claimed, scenario, down, finished),
         levels.summary_as_traced(advertised, scenario, stage, node_faults),
     ]
+
+
+def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
+    """Why Algorithm 2 cannot be rebuilt phase by phase: on a bit-timed bus, a frame of
+    it may have waited longer than the delivery window the protocol's waits allow for
+    (None: every one came in time, or the bus is not bit-timed)."""
+    window = scenario.mode.delay_ms
+    if scenario.mode.bitrate is None or window is None:
+        return None
+    stage = next((i for i, e in enumerate(network) if e.name == "UGV_REQUEST"), len(network))
+    waits = [event.ms - event.earliest_ms for event in network[stage:]]
+    worst, bound = max(waits, default=0.0), window[1] + scenario.mode.late_ms
+    if worst <= bound:
+        return None
+    return (
+        f"on a bit-timed bus a frame may have waited {worst:.0f} ms for it, beyond the "
+        f"{bound} ms the protocol's waits allow: a late answer's phase is not in the trace"
+    )
 
 
 def _navigation(records, network, advertised, node_faults, scenario) -> list[Check]:
@@ -95,6 +115,13 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         triplets=section["triplets"],
     )
     navigation.rebuild(nav)
+    late = _waited_too_long(network, scenario)
+    if late is not None:  # which phase a late answer is of is not in the trace
+        return [
+            navigation.path_follows_moves(nav),
+            steering.steering(nav),
+            Check("Algorithm 2, phase by phase", SKIP, late),
+        ]
     return [
         navigation.path_follows_moves(nav),
         *navigation.rule_checks(nav),

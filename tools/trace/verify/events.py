@@ -11,16 +11,20 @@ authenticated mode plain frames are refused, as the firmware refuses them.
 
 from __future__ import annotations
 
+import math
 from collections import Counter, deque
 from dataclasses import dataclass
 
-from wsan_nav.bus.trace import SIMULATION
+from wsan_nav.bus.trace import NETWORK, SIMULATION
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.dbc.protocol import FRESH, MAC, SecuredForm, plain_of, secured_forms
 from wsan_nav.firmware.secoc import CHALLENGES, Keys, ReplayWindow, restore, too_old_or_new
 from wsan_nav.tools.security import deployment_key
+from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 from wsan_nav.tools.trace.verify.model import TIME_SYNC_ERROR_MS, WALL_CLOCK_TRIP_MS, Scenario
+
+_MICROSECOND_MS = 0.001
 
 
 @dataclass(frozen=True)
@@ -32,6 +36,8 @@ class Event:
     signals: dict[str, int]  # ... and its signals (what a secured form leaves out, filled in)
     accepted: bool  # a receiver acts on it
     hostile: bool  # sent by an attacker (as far as the trace shows it)
+    stale: bool = False  # authentic when sent, but it waited for a bit-timed bus too long
+    busy_since: float | None = None  # bit-timed: the bus was busy from then (ms) until it began
 
     @property
     def sender(self) -> int:
@@ -46,6 +52,12 @@ class Event:
     def line(self) -> int:
         return self.record.line
 
+    @property
+    def earliest_ms(self) -> float:
+        """The earliest its sender can have sent it: when it began, or on a bit-timed bus
+        the start of the busy stretch it waited through."""
+        return self.ms if self.busy_since is None else self.busy_since
+
 
 def network_records(records: list[Record]) -> list[Record]:
     """The frames of the network channel (the radio), in trace order."""
@@ -54,13 +66,32 @@ def network_records(records: list[Record]) -> list[Record]:
 
 def events(records: list[Record], scenario: Scenario) -> list[Event]:
     """Every network frame with its meaning, acceptance and origin."""
-    classify = _Classifier(scenario)
-    return [classify(record) for record in network_records(records)]
+    network = network_records(records)
+    bitrate = scenario.mode.bitrates.get(NETWORK)
+    classify = _Classifier(scenario, None if bitrate is None else _busy_since(network, bitrate))
+    return [classify(record) for record in network]
+
+
+def _busy_since(records: list[Record], bitrate: int) -> dict[int, float]:
+    """Line -> since when (ms) the bus had been busy without a pause when the frame began:
+    the earliest its sender can have sent it (a frame waits only while the bus is busy).
+    Each frame ends at its timestamp and takes its stuffed length (``frame_bits``)."""
+    since, run, end = {}, 0.0, -math.inf
+    for record in records:
+        frame = record.frame
+        ms = record.timestamp * 1000.0
+        start = ms - frame_bits(frame.can_id, frame.extended, frame.data) / bitrate * 1000.0
+        if start > end + _MICROSECOND_MS:  # a .log stamps to the microsecond
+            run = start
+        since[record.line], end = run, ms
+    return since
 
 
 class _Classifier:
-    def __init__(self, scenario: Scenario) -> None:
+    def __init__(self, scenario: Scenario, busy_since: dict[int, float] | None) -> None:
         self.scenario = scenario
+        self._busy_since = busy_since
+        self._ever_issued: dict[tuple[str, int], set[int]] = {}  # for responses gone stale
         self.keys = Keys(deployment_key(scenario.seed)) if scenario.mode.auth else None
         self.forms, self.plain_of = secured_forms(), plain_of()
         self._replays = ReplayWindow()
@@ -77,15 +108,17 @@ class _Classifier:
             form = self.forms[plain]
             asker = self._asker(form, record) if self.keys and form.to_asker else UGV_ID
             accepted = self.keys is not None and self._authentic(record, form, asker)
+            stale = not accepted and self.keys is not None and self._went_stale(record, form, asker)
             signals = {**dict(form.constants), **dict.fromkeys(form.to_asker, asker), **signals}
             signals.pop(MAC)
             signals.pop(FRESH, None)
         else:
-            plain = name
+            plain, stale = name, False
             accepted = not (self.keys is not None and name in self.forms)
         hostile = record.sender >= self.field_nodes and record.sender != UGV_ID
         hostile = self._an_attackers(record) or hostile
-        return Event(record, plain, signals, accepted, hostile)
+        since = None if self._busy_since is None else self._busy_since.get(record.line)
+        return Event(record, plain, signals, accepted, hostile, stale, since)
 
     def _asker(self, form: SecuredForm, record: Record) -> int:
         """Whom a response without ``Dest`` answers: the device whose recent request
@@ -118,7 +151,31 @@ class _Classifier:
         ):
             return False
         self._issued.setdefault((form.plain, sender), deque(maxlen=CHALLENGES)).append(freshness)
+        self._ever_issued.setdefault((form.plain, sender), set()).add(freshness)
         return True
+
+    def _went_stale(self, record: Record, form: SecuredForm, asker: int) -> bool:
+        """On a bit-timed bus, a frame its receivers refuse may be the sender's own, sent
+        while the bus was busy before it and stale by the time it got through: its MAC
+        is good for a freshness value of that time (for a response, of any request the
+        requester made)."""
+        earliest = None if self._busy_since is None else self._busy_since.get(record.line)
+        if earliest is None:
+            return False
+        signals, sender = record.signals, record.sender
+        values = tuple(signals[name] for name in form.carried)
+        if form.answers is not None:
+            values += (asker,) * len(form.to_asker)
+            issued = self._ever_issued.get((form.answers, signals.get("Dest", asker)), ())
+            return any(self.keys.mac(form, sender, values, f) == signals[MAC] for f in issued)
+        step = 1 << max(form.fresh_bits - 1, 0)  # every value the low bits can stand for
+        when = record.timestamp * 1000.0
+        while when >= earliest - step:
+            freshness = restore(signals[FRESH], form.fresh_bits, round(when))
+            if self.keys.mac(form, sender, values, freshness) == signals[MAC]:
+                return True
+            when -= step
+        return False
 
     def _an_attackers(self, record: Record) -> bool:
         """True for a frame an attacker says it sent (at that time, that id, those

@@ -126,6 +126,10 @@ def expected_frames(scenario: Scenario) -> Counter:
         for name, count in navigation.get("ugv_sent", {}).items():
             expected[(CONTROLLER_ID if name in INTERNAL_NAMES else UGV_ID, name)] += int(count)
         expected[(ADC_ID, "ADC_SAMPLE")] = int(navigation.get("adc_frames", 0))
+    for report in scenario.document.get("bus", {}).values():  # sent, never on the bus
+        for sender, by_name in report.get("unsent", {}).items():
+            for name, count in by_name.items():
+                expected[(int(sender), name)] -= int(count)
     return +expected
 
 
@@ -144,7 +148,7 @@ def of_the_mode(events: list[Event], advertised: Advertised, scenario: Scenario,
             bad.append(f"{where} from {event.sender} in a run without --auth")
         elif name in secured_forms() and mode.auth:
             bad.append(f"{where} from {event.sender}, unauthenticated in an --auth run")
-        elif name in plain_of() and not event.accepted:
+        elif name in plain_of() and not event.accepted and not event.stale:
             bad.append(f"{where} from {event.sender}: bad MAC or stale, and no attacker's")
         elif event.name == "REFLOOD" and not mode.hardened:
             bad.append(f"{where} from {event.sender} in the paper's protocol")

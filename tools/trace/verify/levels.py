@@ -3,6 +3,7 @@ could hear, and the levels the run claims are the ones its frames carried."""
 
 from __future__ import annotations
 
+import math
 from collections import defaultdict
 
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check, check, listing
@@ -105,11 +106,17 @@ def responsive(events: list[Event], advertised: Advertised, scenario: Scenario, 
 
 
 def stage_levels(
-    advertised: Advertised, scenario: Scenario, stage_line: float, down: set[int]
+    advertised: Advertised,
+    scenario: Scenario,
+    stage_line: float,
+    down: set[int],
+    stage_ms: float = math.inf,
 ) -> tuple[list[int | None], Check]:
     """The levels the trace shows at the end of Algorithm 1 (before the UGV's first
     request), and whether they are those the scenario gives each node (a node down by
-    then is not asked: it may have died before it could advertise its last change)."""
+    then is not asked: it may have died before it could advertise its last change; on a
+    bit-timed bus its last change may still have been waiting for the bus at ``stage_ms``:
+    a later advertisement whose busy stretch began by then)."""
     derived = [advertised.at(node, stage_line) for node in range(scenario.field_nodes)]
     bad = []
     for node, row in enumerate(scenario.nodes):
@@ -119,6 +126,9 @@ def stage_levels(
         # soft state: a node may lose its level without saying so
         if claimed is None and scenario.mode.hardened:
             continue
+        if derived[node] != claimed and scenario.mode.bitrate is not None:
+            if claimed in advertised.waiting_at(node, stage_line, stage_ms):
+                derived[node] = claimed  # sent by then, still waiting for the bus
         if derived[node] != claimed:
             bad.append(f"node {node}: scenario {claimed}, trace {derived[node]}")
     return derived, check(
@@ -182,6 +192,8 @@ def no_promise(scenario: Scenario, finished: bool) -> str | None:
         return "the paper's protocol on a lossy channel"
     if not mode.hardened and mode.node_faults:
         return "the paper's protocol with failed nodes"
+    if mode.hardened and mode.bitrate is not None:
+        return "soft state on a bit-timed bus: a refresh may wait past its expiry"
     return None
 
 

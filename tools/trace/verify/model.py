@@ -119,7 +119,12 @@ class Mode:
     lossy: bool  # frames may be lost (loss or bursts)
     late_ms: int  # the most a delivery may be late beyond delay_ms (jitter, reorder, dup)
     node_faults: bool  # faults were applied (planned ones that never happened are not)
-    bitrate: int | None = None  # the slowest bit-timed channel's: frames waited for the bus
+    bitrates: dict[str, int] = field(default_factory=dict)  # bit-timed channels: bit/s
+
+    @property
+    def bitrate(self) -> int | None:
+        """The slowest bit-timed channel's bitrate (None: frames took no time on a bus)."""
+        return min(self.bitrates.values(), default=None)
 
     @property
     def bounded(self) -> bool:
@@ -243,7 +248,14 @@ def load_scenario(document: object) -> Scenario:
 
 
 #: what each section of a scenario must be, if present
-_SECTIONS = {"levels": dict, "faults": dict, "mode": dict, "attackers": list, "navigation": dict}
+_SECTIONS = {
+    "levels": dict,
+    "faults": dict,
+    "mode": dict,
+    "attackers": list,
+    "navigation": dict,
+    "bus": dict,
+}
 _NAVIGATION = {"params": dict, "summary": dict, "path": list, "minima": list, "triplets": list}
 
 
@@ -329,7 +341,7 @@ def _mode(document: dict, faults: dict) -> Mode:
     if (mode.get("runtime") == "sched") != bool(delay):
         raise ScenarioError("the scheduler's runs (and only they) give their delivery delays")
     return Mode(
-        bitrate=_slowest_bitrate(mode),
+        bitrates=_bitrates(mode),
         hardened=_bool(mode, "hardened"),
         auth=_bool(mode, "auth"),
         delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
@@ -339,16 +351,13 @@ def _mode(document: dict, faults: dict) -> Mode:
     )
 
 
-def _slowest_bitrate(mode: dict) -> int | None:
-    rates = mode.get("bitrates")
-    if rates is None:
-        return None
+def _bitrates(mode: dict) -> dict[str, int]:
+    rates = mode.get("bitrates", {})
     if not isinstance(rates, dict) or not all(
         rate is None or (type(rate) is int and rate > 0) for rate in rates.values()
     ):
         raise ScenarioError(f"mode.bitrates must map channels to bit/s or null, got {rates!r:.60}")
-    timed = [rate for rate in rates.values() if rate is not None]
-    return min(timed) if timed else None
+    return {channel: rate for channel, rate in rates.items() if rate is not None}
 
 
 def _lost(faults: dict, channel: dict) -> bool:

@@ -73,11 +73,13 @@ class Advertised:
         self._lines: dict[int, list[int]] = defaultdict(list)
         self._ms: dict[int, list[float]] = defaultdict(list)
         self._levels: dict[int, list[int]] = defaultdict(list)
+        self._earliest: dict[int, list[float]] = defaultdict(list)
         for event in events:
-            if event.name == "LEVEL" and event.accepted and not event.hostile:
+            if event.name == "LEVEL" and (event.accepted or event.stale) and not event.hostile:
                 self._lines[event.sender].append(event.line)
                 self._ms[event.sender].append(event.ms)
                 self._levels[event.sender].append(event.signals["Level"])
+                self._earliest[event.sender].append(event.earliest_ms)
         self._reboots = {node: faults.images_of(node) for node in faults.touched}
 
     def at(self, node: int, line: float) -> int | None:
@@ -91,6 +93,13 @@ class Advertised:
         if reboots and lines[index - 1] < reboots[-1]:
             return None
         return self._levels[node][index - 1]
+
+    def waiting_at(self, node: int, line: float, ms: float) -> set[int]:
+        """The levels of the node's advertisements after ``line`` that it may have sent
+        by ``ms`` (on a bit-timed bus, still waiting for the bus then)."""
+        index = bisect.bisect_right(self._lines.get(node, []), line)
+        pairs = zip(self._levels[node][index:], self._earliest[node][index:], strict=True)
+        return {level for level, earliest in pairs if earliest <= ms}
 
     def by_time(self, node: int, ms: float) -> int | None:
         """The level node ``node`` had last advertised at or before ``ms`` (any image)."""
