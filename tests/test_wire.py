@@ -256,3 +256,40 @@ def test_the_default_mission_uses_under_half_of_a_125k_ugv_channel(capsys):
     load = float(line.split("load ")[1].split("%")[0])
     assert 0 < load < 50, line
     assert "bus net" not in out  # the network not bit-timed: no report for it
+
+
+def _stale_run(tmp_path, capsys):
+    """An authenticated field on a bus far too slow for it: frames go stale waiting."""
+    trace, scenario = tmp_path / "run.log", tmp_path / "run.json"
+    argv = ["navigate", "--nodes", "60", "--area", "300x250", "--resample", "--auth"]
+    status, _, err = run_main(
+        [*argv, "--bitrate", "net=10k", "--trace", trace, "--scenario-out", scenario], capsys
+    )
+    assert status in (0, 1), err
+    return trace, scenario
+
+
+def test_verify_tells_honest_stale_frames_from_forged_ones_on_a_slow_bus(tmp_path, capsys):
+    import importlib
+
+    from wsan_nav.tools.trace.records import load
+
+    trace, scenario = _stale_run(tmp_path, capsys)
+    status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
+    assert status == 0, out + err
+    assert "SKIP  Algorithm 2, phase by phase: on a bit-timed bus" in out
+    model = importlib.import_module("wsan_nav.tools.trace.verify.model")
+    events = importlib.import_module("wsan_nav.tools.trace.verify.events")
+    records, _ = load(trace)
+    classified = events.events(records, model.load_scenario(json.loads(scenario.read_text())))
+    stale = [event for event in classified if event.stale]
+    assert stale and not any(event.accepted for event in stale)
+    lines = trace.read_text().splitlines()
+    index = stale[0].line - 1
+    ident, data = lines[index].split()[2].split("#")
+    forged = f"{data[:-2]}{int(data[-2:], 16) ^ 0x01:02X}"  # one bit of its MAC
+    lines[index] = lines[index].replace(f"{ident}#{data}", f"{ident}#{forged}")
+    tampered = tmp_path / "tampered.log"
+    tampered.write_text("\n".join(lines) + "\n")
+    status, out, _ = run_main(["trace", "verify", tampered, "--scenario", scenario], capsys)
+    assert status == 1 and "bad MAC or stale, and no attacker's" in out

@@ -194,6 +194,8 @@ def no_promise(scenario: Scenario, finished: bool) -> str | None:
         return "the paper's protocol with failed nodes"
     if mode.hardened and mode.bitrate is not None:
         return "soft state on a bit-timed bus: a refresh may wait past its expiry"
+    if mode.auth and mode.bitrate is not None:
+        return "a bit-timed bus: an authenticated frame that waited too long is stale, dropped"
     return None
 
 
