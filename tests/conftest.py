@@ -65,6 +65,35 @@ def rehearsal_beside_others(tmp_path_factory):
     yield from _rehearsal_lock(tmp_path_factory, fcntl.LOCK_SH)
 
 
+#: SocketCAN's vcan0-vcan2 (inside ``tools/vcan-vm.sh``); CI's VM run sets
+#: WSAN_REQUIRE_VCAN=1 so that a missing interface fails instead of skipping
+HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
+needs_vcan = pytest.mark.skipif(
+    not HAVE_VCAN, reason="needs SocketCAN vcan0-vcan2 (run inside tools/vcan-vm.sh)"
+)
+
+
+def require_vcan() -> None:
+    """Fail a SocketCAN test module at import where CI promised vcan and there is none."""
+    if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:
+        raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
+
+
+def rehearsal_programs_refuse(path: Path, capsys, why: str) -> None:
+    """Each rehearsal program (node, plant, UGV) refuses the mission file ``path``,
+    exit 2, naming it and ``why``."""
+    every = ("channel", "radio-channel", "ugv-channel")
+    programs = {
+        "node": ("--nodes", "0-99", "--channel=net"),
+        "plant": tuple(f"--{name}={name}" for name in every),
+        "ugv": tuple(f"--{name}={name}" for name in every[1:]),
+    }
+    for program, options in programs.items():
+        argv = [program, *options, "--mission", path, "--interface", "virtual"]
+        status, _, err = run_main(argv, capsys)
+        assert status == 2 and why in err and str(path) in err, err
+
+
 def geometric_graph(positions: np.ndarray, rc: float) -> nx.Graph:
     """Brute-force unit-disk graph: every pair compared (no grid, no project code)."""
     positions = np.asarray(positions, dtype=float)

@@ -7,24 +7,18 @@ tests/test_socketcan.py``); with ``WSAN_REQUIRE_VCAN=1`` they fail instead.
 
 from __future__ import annotations
 
-import os
 import time
-from pathlib import Path
 
 import can
-import pytest
 
+from tests.conftest import needs_vcan, require_vcan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 
-HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
-if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:  # CI's VM run must not skip
-    raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
-pytestmark = pytest.mark.skipif(
-    not HAVE_VCAN, reason="needs SocketCAN vcan0-vcan2 (run inside tools/vcan-vm.sh)"
-)
+require_vcan()
+pytestmark = needs_vcan
 CODEC = Codec()
 VCAN0 = resolve_bus_config("socketcan", "vcan0")
 

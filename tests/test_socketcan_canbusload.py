@@ -22,9 +22,9 @@ from pathlib import Path
 
 import pytest
 
-HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
-if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:  # CI's VM run must not skip
-    raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
+from tests.conftest import needs_vcan, require_vcan
+
+require_vcan()
 CAN_UTILS = {tool: shutil.which(tool) for tool in ("canbusload", "canplayer")}
 MISSING = [tool for tool, path in CAN_UTILS.items() if path is None]
 if os.environ.get("WSAN_REQUIRE_VCAN") and MISSING:
@@ -33,9 +33,7 @@ if os.environ.get("WSAN_REQUIRE_VCAN") and MISSING:
         "(apt-get install can-utils)"
     )
 pytestmark = [
-    pytest.mark.skipif(
-        not HAVE_VCAN, reason="needs SocketCAN vcan0-vcan2 (run inside tools/vcan-vm.sh)"
-    ),
+    needs_vcan,
     pytest.mark.skipif(
         bool(MISSING), reason=f"needs can-utils' {', '.join(MISSING)} (apt-get install can-utils)"
     ),

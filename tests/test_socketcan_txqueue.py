@@ -35,17 +35,14 @@ from pathlib import Path
 import can
 import pytest
 
+from tests.conftest import needs_vcan, require_vcan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.txretry import GIVE_UP_S, TxStats, retry_sends, send_with_retry
 from wsan_nav.firmware.frames import Codec
 
-HAVE_VCAN = all(Path(f"/sys/class/net/vcan{i}").exists() for i in range(3))
-if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:  # CI's VM run must not skip
-    raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
-pytestmark = pytest.mark.skipif(
-    not HAVE_VCAN, reason="needs SocketCAN vcan0-vcan2 (run inside tools/vcan-vm.sh)"
-)
+require_vcan()
+pytestmark = needs_vcan
 CODEC = Codec()
 DEVICE = "vcan0"
 VCAN0 = resolve_bus_config("socketcan", DEVICE)

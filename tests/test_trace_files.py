@@ -674,7 +674,11 @@ def test_decode_streams_a_million_lines_in_flat_memory(tmp_path):
 @pytest.fixture(scope="module")
 def mission_log(tmp_path_factory) -> Path:
     """A small mission's trace as ``.log``: frames on all three channels."""
-    path = tmp_path_factory.mktemp("convert") / "run.log"
+    return _small_mission(tmp_path_factory.mktemp("convert") / "run.log")
+
+
+def _small_mission(path: Path) -> Path:
+    """A 40-node mission recorded to ``path`` by ``wsan navigate`` in a child process."""
     status = subprocess.run(
         [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
          "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
@@ -730,13 +734,7 @@ def _timed(path: Path) -> list[tuple]:
 
 
 def test_a_mission_records_to_gzip_and_reads_back(mission_log, tmp_path):
-    path = tmp_path / "run.log.gz"
-    status = subprocess.run(
-        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
-         "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert status.returncode == 0, status.stderr
+    path = _small_mission(tmp_path / "run.log.gz")
     assert _problems(path) == [] and not list(tmp_path.glob("*partial*"))
     assert _timed(path) == _timed(mission_log)
 
@@ -756,13 +754,7 @@ def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path, childre
 
 
 def test_a_mission_records_mf4_as_its_log_would_read(mission_log, tmp_path, children_with_asammdf):
-    path = tmp_path / "run.mf4"
-    status = subprocess.run(
-        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "40",
-         "--area", "250x180", "--resample", "--seed", "2", "--trace", str(path)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
-    assert status.returncode == 0, status.stderr
+    path = _small_mission(tmp_path / "run.mf4")
     assert _problems(path) == [] and not list(tmp_path.glob("*partial*"))
     reference, again = _timed(mission_log), _timed(path)
     assert [row[:3] for row in again] == [row[:3] for row in reference]  # channels too

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import pytest
 
-from tests.conftest import ListHal, run_main
+from tests.conftest import ListHal, rehearsal_programs_refuse, run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.dbc.protocol import frequency_set, ugv_ids
@@ -324,16 +324,7 @@ def test_a_mission_file_keeps_every_start_and_an_old_one_has_one_ugv(tmp_path):
 def test_a_rehearsal_program_refuses_a_mission_of_two_ugvs(tmp_path, capsys):
     deployment = random_deployment(nodes=100, width=400, height=300, seed=1, resample=True)
     path = write_mission(make_mission(deployment, 1, NavigationParams(ugvs=2)), tmp_path / "m.json")
-    every = ("channel", "radio-channel", "ugv-channel")
-    programs = {
-        "node": ("--nodes", "0-99", "--channel=net"),
-        "plant": tuple(f"--{name}={name}" for name in every),
-        "ugv": tuple(f"--{name}={name}" for name in every[1:]),
-    }
-    for program, options in programs.items():
-        argv = [program, *options, "--mission", path, "--interface", "virtual"]
-        status, out, err = run_main(argv, capsys)
-        assert status == 2 and "a rehearsal runs one" in err and str(path) in err, err
+    rehearsal_programs_refuse(path, capsys, "a rehearsal runs one")
 
 
 def test_two_ugvs_reach_on_the_threaded_runtime():

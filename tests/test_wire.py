@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import run_main
+from tests.conftest import rehearsal_programs_refuse, run_main
 from wsan_nav.bus.trace import read_trace
 from wsan_nav.bus.wire import Bitrates, Wire, parse_bitrate
 from wsan_nav.tools.trace.busload import frame_bits
@@ -216,16 +216,7 @@ def test_a_rehearsal_program_refuses_a_bit_timed_mission(tmp_path, capsys):
     from wsan_nav.tools.mission import write_mission
 
     path = write_mission(_mission(bitrates=Bitrates(ugv=125_000)), tmp_path / "m.json")
-    every = ("channel", "radio-channel", "ugv-channel")
-    programs = {
-        "node": ("--nodes", "0-99", "--channel=net"),
-        "plant": tuple(f"--{name}={name}" for name in every),
-        "ugv": tuple(f"--{name}={name}" for name in every[1:]),
-    }
-    for program, options in programs.items():
-        argv = [program, *options, "--mission", path, "--interface", "virtual"]
-        status, _, err = run_main(argv, capsys)
-        assert status == 2 and "no bit timing" in err and str(path) in err, err
+    rehearsal_programs_refuse(path, capsys, "no bit timing")
 
 
 def test_verify_still_catches_a_forged_level_in_a_bit_timed_trace(tmp_path, capsys):
