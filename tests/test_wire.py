@@ -237,7 +237,9 @@ def test_levels_alone_on_a_bit_timed_network_still_equal_bfs(capsys):
     argv = ["levels", "--nodes", "200", "--area", "500x400", "--resample", "--json"]
     status, out, err = run_main([*argv, "--bitrate", "net=50k"], capsys)
     assert status == 0, err
-    assert json.loads(out)["levels_match_bfs"]
+    result = json.loads(out)
+    assert result["levels_match_bfs"] and result["bus"]["net"]["bitrate"] == 50_000
+    assert result["bus"]["net"]["queueing"]["LEVEL"]["worst_ms"] > 0
 
 
 def test_the_default_mission_uses_under_half_of_a_125k_ugv_channel(capsys):

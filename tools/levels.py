@@ -14,7 +14,13 @@ from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import FaultInjector, NodeFault, attach, delivery_counters
-from wsan_nav.tools.network import Network, bitrates_row, build_network, default_node_config
+from wsan_nav.tools.network import (
+    Network,
+    bitrates_row,
+    build_network,
+    default_node_config,
+    wire_reports,
+)
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
 
@@ -63,6 +69,7 @@ class LevelsResult:
     node_advertised: list[int | None] = field(repr=False)  # the last LEVEL each sent
     attackers: list[dict] = field(default_factory=list)  # kind, where, frames sent
     faults: dict = field(default_factory=dict)
+    bus: dict[str, dict] = field(default_factory=dict)  # bit-timed channels: load, queueing
 
     PER_NODE = ("levels", "node_broadcasts", "node_sent", "node_advertised")
 
@@ -258,6 +265,7 @@ def levels_result(
         node_sent=[dict(sorted(by_type.items())) for by_type in sent],
         node_advertised=[network.advertised(i) for i in field_nodes],
         attackers=attacker_rows(network),
+        bus=wire_reports(network.runtime, network.runtime.clock()),
     )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wsan_nav.tools.cli.navigate import bus_line
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -77,4 +78,5 @@ def format_summary(result: LevelsResult) -> str:
         f"levels_match_bfs  {str(result.levels_match_bfs).lower()}"
         + ("" if result.finished else f"  ({result.end_reason})"),
     ]
+    lines.extend(bus_line(channel, report) for channel, report in result.bus.items())
     return "\n".join(lines)

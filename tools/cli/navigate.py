@@ -246,11 +246,11 @@ def format_summary(result: NavigationResult) -> str:
             f"Lemma 1           {checked - violations}/{checked} local minima of all UGVs "
             f"within r_c of A, B, C ({violations} violations)",
         ]
-    lines.extend(_bus_line(channel, report) for channel, report in result.bus.items())
+    lines.extend(bus_line(channel, report) for channel, report in result.bus.items())
     return "\n".join(lines)
 
 
-def _bus_line(channel: str, report: dict) -> str:
+def bus_line(channel: str, report: dict) -> str:
     """A bit-timed channel: its load and the frame type that waited longest for it."""
     waits = report["queueing"]
     worst = max(waits, key=lambda name: waits[name]["worst_ms"], default=None)
