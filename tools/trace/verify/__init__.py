@@ -84,14 +84,18 @@ def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, s
 
 def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
     """Why Algorithm 2 cannot be rebuilt phase by phase: on a bit-timed bus, a frame of
-    it may have waited longer than the delivery window the protocol's waits allow for
-    (None: every one came in time, or the bus is not bit-timed)."""
+    it may have waited so long that, delivered late on top, it missed the window its
+    receiver waits for answers (B's query window, as long as the UGV's reply window; the
+    delivery window where the scenario does not give it). None: every one came in time,
+    or the bus is not bit-timed."""
     window = scenario.mode.delay_ms
     if scenario.mode.bitrate is None or window is None:
         return None
     stage = next((i for i, e in enumerate(network) if e.name == "UGV_REQUEST"), len(network))
     waits = [event.ms - event.earliest_ms for event in network[stage:]]
-    worst, bound = max(waits, default=0.0), window[1] + scenario.mode.late_ms
+    late = window[1] + scenario.mode.late_ms
+    answers = scenario.mode.answer_window_ms
+    worst, bound = max(waits, default=0.0), late if answers is None else answers - late
     if worst <= bound:
         return None
     return (

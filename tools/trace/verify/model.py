@@ -120,6 +120,7 @@ class Mode:
     late_ms: int  # the most a delivery may be late beyond delay_ms (jitter, reorder, dup)
     node_faults: bool  # faults were applied (planned ones that never happened are not)
     bitrates: dict[str, int] = field(default_factory=dict)  # bit-timed channels: bit/s
+    answer_window_ms: int | None = None  # how long B waits for answers (None: not given)
 
     @property
     def bitrate(self) -> int | None:
@@ -342,6 +343,7 @@ def _mode(document: dict, faults: dict) -> Mode:
         raise ScenarioError("the scheduler's runs (and only they) give their delivery delays")
     return Mode(
         bitrates=_bitrates(mode),
+        answer_window_ms=_optional_ms(mode, "query_window_ms"),
         hardened=_bool(mode, "hardened"),
         auth=_bool(mode, "auth"),
         delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
@@ -349,6 +351,13 @@ def _mode(document: dict, faults: dict) -> Mode:
         late_ms=late,
         node_faults=bool(applied),
     )
+
+
+def _optional_ms(mode: dict, key: str) -> int | None:
+    value = mode.get(key)
+    if value is not None and not (type(value) is int and value > 0):
+        raise ScenarioError(f"mode.{key} must be a positive number of ms, got {value!r:.40}")
+    return value
 
 
 def _bitrates(mode: dict) -> dict[str, int]:
