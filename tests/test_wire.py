@@ -169,6 +169,7 @@ def test_a_mission_at_500k_reaches_and_its_trace_never_overlaps_on_a_channel(tmp
     status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
     assert status == 0, out + err
     assert "bit-timed bus" in out  # the delivery-time checks say why they skip
+    assert "PASS  outcome as reported" in out and "phase by phase" not in out  # all rebuilt
     status, out, err = run_main(["trace", "stats", trace, "--bitrate", "500k", "--json"], capsys)
     assert status == 0, err
     loads = json.loads(out)["bus_load"]
