@@ -1,0 +1,179 @@
+"""Hostile tests of the bit-timed bus (``--bitrate``): bad input, tampered bit-timed
+traces, mission files and ``trace stats``. Failing tests mark real bugs (strict xfail)."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from wsan_nav.bus.wire import Bitrates, parse_bitrate
+
+WSAN = [sys.executable, "-m", "wsan_nav.tools.cli"]
+LINE = re.compile(r"\((\d+\.\d+)\) (\S+) ([0-9A-F]+)#([0-9A-F]*)(.*)")
+NB_IDS = 0x08
+
+
+def _wsan(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([*_entry(), *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+
+
+def _entry() -> list[str]:
+    exe = Path(sys.executable).with_name("wsan")
+    return [str(exe)] if exe.exists() else WSAN
+
+
+@pytest.fixture(scope="module")
+def run125(tmp_path_factory) -> tuple[Path, Path]:
+    """The default mission on a 125 kbit/s bus: its trace and scenario."""
+    folder = tmp_path_factory.mktemp("run125")
+    trace, scenario = folder / "run.log", folder / "run.json"
+    done = _wsan(
+        "navigate", "--bitrate", "125k", "--trace", str(trace), "--scenario-out", str(scenario)
+    )
+    assert done.returncode == 0, done.stderr
+    return trace, scenario
+
+
+def _verify(lines: list[str], scenario: Path, path: Path) -> subprocess.CompletedProcess:
+    path.write_text("\n".join(lines) + "\n")
+    return _wsan("trace", "verify", str(path), "--scenario", str(scenario))
+
+
+def _type(line: str) -> int | None:
+    match = LINE.match(line)
+    return (int(match.group(3), 16) >> 16) & 0xFF if match else None
+
+
+# --- attacks that hold -------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "text",
+    ["999", "1000001", "500K", "0x1F4", "net=", "=500k", "net=500k,", "nan", "inf", "", "k"]
+    + ["net=1k,net=2k", "ugv=1k,foo=2", "net=500k,,ugv=1M", "9" * 5000],
+)
+def test_bad_bitrate_refused_in_one_line(text):
+    done = _wsan("navigate", "--nodes", "30", f"--bitrate={text}")
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
+    assert "--bitrate" in done.stderr
+
+
+def test_threads_runtime_refuses_a_bit_timed_bus():
+    done = _wsan("navigate", "--nodes", "30", "--bitrate", "125k", "--runtime", "threads")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+
+
+def test_same_seed_and_bitrate_same_trace(tmp_path):
+    outputs = []
+    for name in ("a", "b"):
+        trace = tmp_path / f"{name}.log"
+        done = _wsan(
+            "navigate", "--nodes", "100", "--seed", "7", "--auth", "--json",
+            "--bitrate", "net=250k,ugv=125k", "--trace", str(trace),
+        )  # fmt: skip
+        assert done.returncode in (0, 1), done.stderr
+        result = json.loads(done.stdout)
+        result.pop("wall_time_s", None)
+        result.pop("levels_wall_time_s", None)
+        outputs.append((trace.read_bytes(), result))
+    assert outputs[0][0] == outputs[1][0]
+
+
+def test_deleted_frame_fails(run125, tmp_path):
+    trace, scenario = run125
+    lines = trace.read_text().splitlines()
+    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS)
+    del lines[index]
+    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+
+
+@pytest.mark.parametrize(
+    "value",
+    [{"net": "500k"}, {"net": 500000.0}, {"net": -5}, {"net": {"a": 1}}, {"net": 10**40}]
+    + [{"net": True}, {"can": 1}, [1, 2], "500k"],
+)
+def test_hostile_mission_bitrates_refused(tmp_path, value):
+    mission = tmp_path / "m.json"
+    made = _wsan("hil", "--nodes", "30", "--mission-out", str(mission))
+    assert made.returncode == 0, made.stderr
+    document = json.loads(mission.read_text())
+    document["mission"]["bitrates"] = value
+    mission.write_text(json.dumps(document))
+    done = _wsan("hil", "--mission", str(mission))
+    assert done.returncode == 2
+    assert "Traceback" not in done.stderr and "m.json" in done.stderr
+    assert "bitrates" in done.stderr
+
+
+def test_bit_timed_mission_refused_by_a_program(tmp_path):
+    mission = tmp_path / "m.json"
+    assert _wsan("hil", "--nodes", "30", "--mission-out", str(mission)).returncode == 0
+    document = json.loads(mission.read_text())
+    document["mission"]["bitrates"] = {"net": 125000, "ugv": None}
+    mission.write_text(json.dumps(document))
+    done = _wsan("node", "--mission", str(mission), "--nodes", "0", "--channel", "x")
+    assert done.returncode == 2 and "bit timing" in done.stderr
+
+
+def test_stats_below_the_recorded_bitrate_over_capacity(run125):
+    done = _wsan("trace", "stats", str(run125[0]), "--bitrate", "100k")
+    assert "OVER CAPACITY" in done.stdout
+
+
+# --- bugs found ----------------------------------------------------------------------
+
+
+@pytest.mark.xfail(strict=True, reason="parse_bitrate uses float(): '1e3', ' 500k', '1_000k'")
+@pytest.mark.parametrize("text", ["1e3", " 500k", "1_000k", "5e2k"])
+def test_bitrate_accepts_only_the_documented_forms(text):
+    with pytest.raises(ValueError):
+        parse_bitrate(text)
+    with pytest.raises(ValueError):
+        Bitrates.parse(f"net={text}")
+
+
+def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path):
+    """Missed on 82d1b7a (Algorithm 2 SKIPped at 125k); caught since f2dc7e1."""
+    trace, scenario = run125
+    lines = trace.read_text().splitlines()
+    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS)
+    match = LINE.match(lines[index])
+    data = bytearray(bytes.fromhex(match.group(4)))
+    data[-1] ^= 1  # NodeC 331 -> 75
+    lines[index] = f"({match.group(1)}) {match.group(2)} {match.group(3)}#{data.hex().upper()}"
+    lines[index] += match.group(5)
+    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="trace verify does not check that a bit-timed trace's frames fit its bitrate: "
+    "20 LEVEL frames stamped at one instant pass (trace stats: 211 %, OVER CAPACITY)",
+)
+def test_frames_overlapping_on_a_bit_timed_bus_fail(run125, tmp_path):
+    trace, scenario = run125
+    lines = trace.read_text().splitlines()
+    stamp = LINE.match(lines[20]).group(1)
+    for i in range(20, 40):
+        lines[i] = f"({stamp})" + lines[i].split(")", 1)[1]
+    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="busy_peak 1.000000000001 by float rounding: OVER CAPACITY at the recorded bitrate",
+)
+def test_stats_at_the_recorded_bitrate_never_over_capacity(tmp_path):
+    trace = tmp_path / "run.log"
+    done = _wsan("navigate", "--bitrate", "ugv=1k", "--trace", str(trace))
+    assert done.returncode == 1, done.stderr  # no_signal: the ADC's queue grows
+    stats = _wsan("trace", "stats", str(trace), "--bitrate", "ugv=1k", "--json")
+    load = json.loads(stats.stdout)["bus_load"]["ugv"]["1000"]
+    assert load["busy_peak"] <= 1 and load["mean"] <= 1
