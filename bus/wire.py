@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import heapq
 import math
-from collections import Counter
+import re
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import can
 
@@ -30,18 +32,18 @@ NS_PER_MS = 1_000_000
 WINDOW_NS = 10 * NS_PER_MS  # the windows peak load is reported over, as `trace stats`
 BITRATE_RANGE = (1_000, 1_000_000)  # classic CAN: at most 1 Mbit/s
 _SUFFIXES = {"": 1, "k": 1_000, "M": 1_000_000}
+_BITRATE = re.compile(r"(?P<number>[0-9]{1,7}(?:\.[0-9]{1,6})?)(?P<suffix>[kM]?)")
 
 
 def parse_bitrate(text: str) -> int:
     """Bit/s from ``500000``, ``500k`` or ``1M`` (within ``BITRATE_RANGE``)."""
-    number, suffix = (text[:-1], text[-1]) if text[-1:] in ("k", "M") else (text, "")
-    try:
-        value = float(number) * _SUFFIXES[suffix]
-    except ValueError:
-        raise ValueError(f"{text!r} is not a bitrate (e.g. 500000, 500k, 1M)") from None
+    form = _BITRATE.fullmatch(text)
+    if form is None:
+        raise ValueError(f"{text!r:.40} is not a bitrate (e.g. 500000, 500k, 83.3k, 1M)")
+    value = Fraction(form["number"]) * _SUFFIXES[form["suffix"]]
     low, high = BITRATE_RANGE
-    if not (low <= value <= high and value == int(value)):
-        raise ValueError(f"{text!r} is not a whole number of bit/s in {low}..{high}")
+    if not (low <= value <= high and value.denominator == 1):
+        raise ValueError(f"{text!r:.40} is not a whole number of bit/s in {low}..{high}")
     return int(value)
 
 
@@ -140,7 +142,8 @@ class Wire:
             raise ValueError(f"bitrate must be positive, got {bitrate}")
         self.bitrate = bitrate
         self._frame_bits, self._kind = frame_bits, kind
-        self._waiting: list[_Waiting] = []
+        self._fifos: dict[int, deque[_Waiting]] = {}  # each device's frames, oldest first
+        self._heads: list[_Waiting] = []  # heap of each device's oldest frame: the contenders
         self._on_wire: tuple[int, _Waiting] | None = None  # (end in ns, the frame)
         self._free_ns = 0
         self._order = 0
@@ -148,9 +151,7 @@ class Wire:
         self.frames = 0
         self.bits = 0
         self.busy_ns = 0
-        self.unsent: Counter[int] = (
-            Counter()
-        )  # by id: waiting when the sender lost power or the run ended
+        self.unsent: Counter[int] = Counter()  # by id: waiting when their sender lost power
         self.delays: dict[int, QueueingDelay] = {}
         self.window_busy_ns: dict[int, int] = {}
 
@@ -169,21 +170,24 @@ class Wire:
         entry = _Waiting(
             message.arbitration_id, self._order, now_ms * NS_PER_MS, transmit, message, owner
         )
-        heapq.heappush(self._waiting, entry)
+        fifo = self._fifos.setdefault(id(owner), deque())
+        if not fifo:
+            heapq.heappush(self._heads, entry)
+        fifo.append(entry)
 
     def cancel(self, owner: object) -> None:
         """Drop the frames ``owner`` still has waiting (its controller lost power): they
         count as ``unsent``. The frame already on the wire completes."""
-        kept = [entry for entry in self._waiting if entry.owner is not owner]
-        self.unsent.update(entry.can_id for entry in self._waiting if entry.owner is owner)
-        heapq.heapify(kept)
-        self._waiting = kept
+        dropped = self._fifos.pop(id(owner), deque())
+        self.unsent.update(entry.can_id for entry in dropped)
+        self._heads = [entry for entry in self._heads if entry.owner is not owner]
+        heapq.heapify(self._heads)
 
     def next_event_ms(self) -> int | None:
         """When the wire next has something to do: a frame's end, or arbitration."""
         if self._on_wire is not None:
             return -(-self._on_wire[0] // NS_PER_MS)
-        if self._waiting:
+        if self._heads:
             return -(-max(self._free_ns, self._earliest_ns()) // NS_PER_MS)
         return None
 
@@ -219,25 +223,26 @@ class Wire:
         }
 
     def _earliest_ns(self) -> int:
-        return min(entry.submitted_ns for entry in self._waiting)
+        """When the oldest waiting frame was sent (a device's oldest is its FIFO's head)."""
+        return min(entry.submitted_ns for entry in self._heads)
 
     def _start_next(self, now_ns: int) -> bool:
         """Arbitration: of the devices with a frame waiting when the bus frees, the one whose
         oldest frame has the lowest id sends it."""
-        if not self._waiting:
+        if not self._heads:
             return False
         start_ns = max(self._free_ns, self._earliest_ns())
         if start_ns > now_ns:
             return False
-        heads: dict[int, _Waiting] = {}  # each device's oldest frame: its TX FIFO's head
-        for entry in self._waiting:
-            if entry.submitted_ns <= start_ns:
-                head = heads.setdefault(id(entry.owner), entry)
-                if entry.order < head.order:
-                    heads[id(entry.owner)] = entry
-        winner = min(heads.values())
-        self._waiting.remove(winner)
-        heapq.heapify(self._waiting)
+        later = []  # heads sent after the bus freed: not in this arbitration
+        while (winner := heapq.heappop(self._heads)).submitted_ns > start_ns:
+            later.append(winner)
+        for entry in later:
+            heapq.heappush(self._heads, entry)
+        fifo = self._fifos[id(winner.owner)]
+        fifo.popleft()
+        if fifo:
+            heapq.heappush(self._heads, fifo[0])
         message = winner.message
         bits = self._frame_bits(message.arbitration_id, message.is_extended_id, bytes(message.data))
         length_ns = math.ceil(bits * 1e9 / self.bitrate)

@@ -407,8 +407,8 @@ def test_a_stopped_run_leaves_its_output_as_it_was(number, tmp_path):
     out = tmp_path / "X.json"
     out.write_text("previous")
     run = subprocess.Popen(
-        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "1600"]
-        + ["--area", "1600x1200", "--scenario-out", str(out)],
+        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "3600"]
+        + ["--area", "2400x1800", "--scenario-out", str(out)],  # 5 s: the signal comes first
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -1,5 +1,5 @@
 """Hostile tests of the bit-timed bus (``--bitrate``): bad input, tampered bit-timed
-traces, mission files and ``trace stats``. Failing tests mark real bugs (strict xfail)."""
+traces, mission files and ``trace stats``; the bugs it found are fixed, their tests below."""
 
 from __future__ import annotations
 
@@ -127,10 +127,9 @@ def test_stats_below_the_recorded_bitrate_over_capacity(run125):
     assert "OVER CAPACITY" in done.stdout
 
 
-# --- bugs found ----------------------------------------------------------------------
+# --- bugs found by the hostile pass, fixed since ------------------------------------
 
 
-@pytest.mark.xfail(strict=True, reason="parse_bitrate uses float(): '1e3', ' 500k', '1_000k'")
 @pytest.mark.parametrize("text", ["1e3", " 500k", "1_000k", "5e2k"])
 def test_bitrate_accepts_only_the_documented_forms(text):
     with pytest.raises(ValueError):
@@ -152,11 +151,6 @@ def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path):
     assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="trace verify does not check that a bit-timed trace's frames fit its bitrate: "
-    "20 LEVEL frames stamped at one instant pass (trace stats: 211 %, OVER CAPACITY)",
-)
 def test_frames_overlapping_on_a_bit_timed_bus_fail(run125, tmp_path):
     trace, scenario = run125
     lines = trace.read_text().splitlines()
@@ -166,10 +160,6 @@ def test_frames_overlapping_on_a_bit_timed_bus_fail(run125, tmp_path):
     assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="busy_peak 1.000000000001 by float rounding: OVER CAPACITY at the recorded bitrate",
-)
 def test_stats_at_the_recorded_bitrate_never_over_capacity(tmp_path):
     trace = tmp_path / "run.log"
     done = _wsan("navigate", "--bitrate", "ugv=1k", "--trace", str(trace))

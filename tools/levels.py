@@ -259,7 +259,7 @@ def levels_result(
             "auth": legit.auth_key is not None,
             "delay_ms": list(getattr(network.runtime, "delay_ms", ())) or None,
             "query_window_ms": legit.query_window_ms,  # how long B waits for answers
-            **bitrates_row(network.runtime),
+            **bitrates_row(network),
         },
         levels=levels,
         node_broadcasts=broadcasts,

@@ -209,12 +209,13 @@ def _mission(entry: dict, deployment: Deployment) -> Mission:
         faults = ChannelFaults(**channel)
     except (TypeError, ValueError) as error:
         raise DeploymentError(f"'mission.channel_faults': {error}") from None
+    bitrates = _bitrates(entry.get("bitrates", {}))
     try:
         return make_mission(
             deployment,
             seed,
             params,
-            bitrates=_bitrates(entry.get("bitrates", {})),
+            bitrates=bitrates,
             hardened=mode["hardened"],
             auth=mode["auth"],
             channel=faults,
@@ -232,7 +233,8 @@ def _bitrates(value: object) -> Bitrates:
         low, high = BITRATE_RANGE
         if rate is not None and not (type(rate) is int and low <= rate <= high):
             raise DeploymentError(
-                f"'mission.bitrates.{channel}' must be null or bit/s in {low}..{high}, got {rate!r}"
+                f"'mission.bitrates.{channel}' must be null or bit/s in {low}..{high}, "
+                f"got {rate!r:.40}"
             )
     return Bitrates(**rates)
 

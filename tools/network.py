@@ -42,6 +42,7 @@ class Network:
     extra_buses: list = field(default_factory=list)  # attackers' own radios
     last_fault_ms: int = 0  # when the last node fault planned at a time is due
     attackers: list[tuple] = field(default_factory=list)  # (attack, device, its node or None)
+    bitrates: Bitrates = UNTIMED  # the bit-timed channels (``bus/wire.py``)
     retired: dict[int, list[NodeFirmware]] = field(default_factory=dict)  # images a
     # reboot replaced, oldest first: what a node sent is what all its images sent
 
@@ -130,16 +131,10 @@ def _wire(bitrates: Bitrates, group: str) -> Wire | None:
     return None if bitrate is None else Wire(bitrate, frame_bits, lambda can_id: can_id & TYPE_MASK)
 
 
-def bitrates_row(runtime: Runtime) -> dict:
+def bitrates_row(network: Network) -> dict:
     """``{"bitrates": {"net": ..., "ugv": ...}}`` for a run on a bit-timed bus, else ``{}``
     (a scenario's mode: the verifier then knows frames waited for the bus)."""
-    if not runtime.wires:
-        return {}
-    rates = {
-        "net" if group == "network" else "ugv": wire.bitrate
-        for group, wire in runtime.wires.items()
-    }
-    return {"bitrates": {"net": rates.get("net"), "ugv": rates.get("ugv")}}
+    return {"bitrates": network.bitrates.to_json()} if network.bitrates.timed else {}
 
 
 def wire_reports(runtime: Runtime, end_ms: int) -> dict[str, dict]:
@@ -207,6 +202,7 @@ def build_network(
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), ugvs)
     network = Network(deployment, medium, runtime, {}, {}, Codec(cache_size=1 << 16), None)
+    network.bitrates = bitrates
     try:
         if trace_path is not None:
             network.trace = TraceRecorder(trace_path)

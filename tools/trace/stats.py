@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections import Counter, defaultdict
 from dataclasses import dataclass
 
@@ -53,7 +54,7 @@ class TraceStats:
 DEFAULT_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 #: Decimal places a busy fraction keeps: a window busy from end to end by frames back
 #: to back is 1.0, not 1.0000000000000002 from adding up the pieces.
-_BUSY_DIGITS = 12
+_BUSY_DIGITS = 9  # far below the microseconds a .log stamps
 
 
 def trace_stats(
@@ -113,8 +114,8 @@ def channel_load(
     (``BIT_COUNTING``):
 
     - ``frames``, ``bits``: totals (canbusload -e's counts, summed over its intervals);
-    - ``mean``: the bits' time on the wire over the windows from the first that holds
-      a frame to the last (so it never exceeds ``peak``);
+    - ``mean``: the bits' time on the wire over the windows from the one the first
+      frame began in to the last that holds a frame (so it never exceeds ``busy_peak``);
     - ``busy_peak`` (at ``busy_peak_at_s``, a window's start): the busiest window by
       the time frames were on the wire in it, each frame's time ending at its
       timestamp and shared out over the windows it crosses; above 1 only where frames
@@ -129,9 +130,12 @@ def channel_load(
     ]
     received = received_windows(((t, b, payload_bits(d)) for t, b, d in bits), window_s)
     total = sum(b for _, b, _ in bits)
-    span = (received[-1][0] - received[0][0] + 1) * window_s if received else window_s
+    end_s = (received[-1][0] + 1) * window_s if received else window_s
     loads = {}
     for bitrate in bitrates:
+        # from the window the first frame's time on the wire began in
+        began = min((t - b / bitrate for t, b, _ in bits), default=0.0)
+        span = end_s - math.floor(began / window_s) * window_s
         capacity = bitrate * window_s
         peak = max(received, key=lambda w: w[2], default=(0, 0, 0, 0))
         busy = busy_windows(((t, b) for t, b, _ in bits), bitrate, window_s)

@@ -49,6 +49,7 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
         integrity.canonical(records, Codec()),
         integrity.channels(records),
         integrity.time_order(records, scenario),
+        integrity.on_the_wire(records, scenario),
         integrity.accounted(records, scenario),
         integrity.of_the_mode(network, advertised, scenario, node_faults),
         faults.recorded(node_faults, scenario),

@@ -3,6 +3,7 @@ in time order, and every frame accounted for by the device that sent it."""
 
 from __future__ import annotations
 
+import math
 import re
 from collections import Counter
 
@@ -11,8 +12,9 @@ from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
 from wsan_nav.dbc.protocol import plain_of, secured_forms
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.firmware.frames import Codec
+from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, Check, check, listing
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised
@@ -79,6 +81,31 @@ def time_order(records: list[Record], scenario: Scenario) -> Check:
             faults.append(f"line {record.line}: {record.timestamp:.6f} s after the end ({end} ms)")
         last = max(last, ms)
     return check("time order", faults, "timestamps monotone, within the run")
+
+
+_STAMP_S = 1.5e-6  # a .log stamps to the microsecond: two ends may each be off by half
+
+
+def on_the_wire(records: list[Record], scenario: Scenario) -> Check:
+    """On a bit-timed channel one frame at a time: each takes its stuffed length at the
+    channel's bitrate and ends at its timestamp, so none begins before the previous one
+    ended (a frame moved in time, or one the bus never carried, breaks this)."""
+    rates = scenario.mode.bitrates
+    if not rates:
+        return Check("frames fit the bitrate", SKIP, "no channel was bit-timed")
+    bad, ended = [], {}
+    for record in records:
+        rate = rates.get(record.channel)
+        if rate is None:
+            continue
+        frame = record.frame
+        began = record.timestamp - frame_bits(frame.can_id, frame.extended, frame.data) / rate
+        if began < ended.get(record.channel, -math.inf) - _STAMP_S:
+            late = (ended[record.channel] - began) * 1e6
+            bad.append(f"line {record.line}: begins {late:.0f} us before the frame before it ends")
+        ended[record.channel] = max(ended.get(record.channel, -math.inf), record.timestamp)
+    named = ", ".join(f"{channel} {rate} bit/s" for channel, rate in sorted(rates.items()))
+    return check("frames fit the bitrate", bad, f"one frame at a time on {named}")
 
 
 def accounted(records: list[Record], scenario: Scenario) -> Check:
