@@ -487,8 +487,9 @@ def test_stats_mean_and_peak_from_the_frames(tmp_path, capsys):
         for sender, data in ((5, b"\x03\x00"), (6, b"\x04\x00"), (7, b"\x05\x00"))
     ]
     assert load["peak"] == pytest.approx((bits[0] + bits[1]) / (125_000 * 0.01))
-    # over the windows from the first that holds a frame to the last: 0.00 .. 5.01 s
-    assert load["mean"] == pytest.approx(sum(bits) / 125_000 / 5.01)
+    # over the windows from the one the first frame began in (0.72 ms on the wire before
+    # 0.1 ms: the window from -0.01 s) to the last that holds a frame: -0.01 .. 5.01 s
+    assert load["mean"] == pytest.approx(sum(bits) / 125_000 / 5.02)
     assert load["mean"] <= load["peak"]
 
 
