@@ -701,11 +701,7 @@ def test_can_logconvert_there_and_back_keeps_the_channel_split(mission_log, suff
     assert {channel for _, channel in original} == {"net", "ugv"}
     there, back = tmp_path / f"run{suffix}", tmp_path / "back.log"
     for source, target in ((mission_log, there), (there, back)):
-        converted = subprocess.run(
-            [sys.executable, "-m", "can.logconvert", str(source), str(target)],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        assert converted.returncode == 0, converted.stderr
+        _logconvert(source, target)
         assert _channels(target) == original, target.name
         assert _problems(target) == [], target.name
 
@@ -718,12 +714,17 @@ def test_can_logconvert_between_numbered_formats_keeps_the_split(
     from 1 and writes the others' from 0, one channel up; the README says so)."""
     first, second = tmp_path / f"run{source}", tmp_path / f"again{target}"
     for inp, out in ((mission_log, first), (first, second)):
-        converted = subprocess.run(
-            [sys.executable, "-m", "can.logconvert", str(inp), str(out)],
-            capture_output=True, text=True, timeout=120,
-        )  # fmt: skip
-        assert converted.returncode == 0, converted.stderr
+        _logconvert(inp, out)
     assert _channels(second) == _channels(mission_log)
+
+
+def _logconvert(source: Path, target: Path) -> None:
+    """``python -m can.logconvert source target`` in a child process, which must succeed."""
+    converted = subprocess.run(
+        [sys.executable, "-m", "can.logconvert", str(source), str(target)],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert converted.returncode == 0, converted.stderr
 
 
 def _timed(path: Path) -> list[tuple]:
@@ -743,11 +744,7 @@ def test_a_mission_records_to_gzip_and_reads_back(mission_log, tmp_path):
 def test_an_mf4_made_by_can_logconvert_reads_back(mission_log, tmp_path, children_with_asammdf):
     """MF4 (asammdf) as can.logconvert writes it reads back as the .log it came from."""
     mf4 = tmp_path / "run.mf4"
-    converted = subprocess.run(
-        [sys.executable, "-m", "can.logconvert", str(mission_log), str(mf4)],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert converted.returncode == 0, converted.stderr
+    _logconvert(mission_log, mf4)
     reference, again = _timed(mission_log), _timed(mf4)
     assert [row[:3] for row in again] == [row[:3] for row in reference]
     assert all(abs(a[3] - r[3]) <= 1e-4 for a, r in zip(again, reference, strict=True))
