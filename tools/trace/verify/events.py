@@ -72,15 +72,19 @@ def events(records: list[Record], scenario: Scenario) -> list[Event]:
     return [classify(record) for record in network]
 
 
+def began_s(record: Record, bitrate: int) -> float:
+    """When a frame began on a bit-timed bus (s): it ends at its timestamp and takes its
+    stuffed length (``frame_bits``) at ``bitrate``."""
+    frame = record.frame
+    return record.timestamp - frame_bits(frame.can_id, frame.extended, frame.data) / bitrate
+
+
 def _busy_since(records: list[Record], bitrate: int) -> dict[int, float]:
     """Line -> since when (ms) the bus had been busy without a pause when the frame began:
-    the earliest its sender can have sent it (a frame waits only while the bus is busy).
-    Each frame ends at its timestamp and takes its stuffed length (``frame_bits``)."""
+    the earliest its sender can have sent it (a frame waits only while the bus is busy)."""
     since, run, end = {}, 0.0, -math.inf
     for record in records:
-        frame = record.frame
-        ms = record.timestamp * 1000.0
-        start = ms - frame_bits(frame.can_id, frame.extended, frame.data) / bitrate * 1000.0
+        ms, start = record.timestamp * 1000.0, began_s(record, bitrate) * 1000.0
         if start > end + _MICROSECOND_MS:  # a .log stamps to the microsecond
             run = start
         since[record.line], end = run, ms

@@ -12,10 +12,9 @@ from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, UGV_ID
 from wsan_nav.dbc.protocol import plain_of, secured_forms
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.firmware.frames import Codec
-from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import INTERNAL_NAMES, Record
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, Check, check, listing
-from wsan_nav.tools.trace.verify.events import Event
+from wsan_nav.tools.trace.verify.events import Event, began_s
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised
 
@@ -98,8 +97,7 @@ def on_the_wire(records: list[Record], scenario: Scenario) -> Check:
         rate = rates.get(record.channel)
         if rate is None:
             continue
-        frame = record.frame
-        began = record.timestamp - frame_bits(frame.can_id, frame.extended, frame.data) / rate
+        began = began_s(record, rate)
         if began < ended.get(record.channel, -math.inf) - _STAMP_S:
             late = (ended[record.channel] - began) * 1e6
             bad.append(f"line {record.line}: begins {late:.0f} us before the frame before it ends")
