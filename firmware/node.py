@@ -11,7 +11,14 @@ from collections import Counter
 from dataclasses import dataclass
 
 from wsan_nav.dbc import MAX_NODE_ID, NONE_ID
-from wsan_nav.dbc.protocol import frequency_owner, frequency_set, secured_forms, sent_by, ugv_ids
+from wsan_nav.dbc.protocol import (
+    choices,
+    frequency_owner,
+    frequency_set,
+    secured_forms,
+    sent_by,
+    ugv_ids,
+)
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
@@ -20,6 +27,7 @@ from wsan_nav.firmware.secoc import link
 from wsan_nav.firmware.upkeep import IGNORED, INFINITE_LEVEL, upkeep_for
 
 ALGORITHM_1 = frozenset({"LEVEL", secured_forms()["LEVEL"].name})  # as on the wire
+_BEACON = choices("UGV_NB_ON", "Beacon")  # TRIPLET, SINGLE, HOP
 _FROM_UGV, _FROM_NODES = sent_by("UGV"), sent_by("NODE")  # the DBC's transmitters
 
 
@@ -109,6 +117,8 @@ class NodeFirmware:
         self.act_phase: int | None = None  # the phase the actuator was switched on for
         self.act_by: int | None = None  # ... and the B that switched it on
         self.served: tuple[int, int, int, int] | None = None  # as B: (UGV, phase, A, C)
+        self.b_beacon = _BEACON["TRIPLET"]  # as B: who actuates (the UGV_NB_ON's Beacon)
+        self._relayed: tuple[int, int] | None = None  # as B: the (UGV, phase) NB_OFF ended
         self.serving: int | None = None  # the UGV of the triplet this node was last part of
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
@@ -233,12 +243,12 @@ class NodeFirmware:
         if (repeated := self._repairs.repeated_nb_on(sender, signals["Phase"])) != NOT_REPEATED:
             return repeated
         self.serving = sender
-        if signals["Beacon"]:  # single-beacon baseline: B alone actuates
+        if signals["Beacon"] == _BEACON["SINGLE"]:  # a baseline: B alone actuates
             self.send("NB_IDS", Dest=sender, Phase=signals["Phase"], NodeA=NONE_ID, NodeC=NONE_ID)
             self.act_phase, self.act_by = signals["Phase"], self.node_id
             self.actuate(frequency_set(sender)[1])
             return None
-        self.b_phase = signals["Phase"]
+        self.b_phase, self.b_beacon = signals["Phase"], signals["Beacon"]
         self._b_deadline = self.hal.millis() + self.config.query_window_ms
         self._b_replies = {}
         self.b_rounds = 1
@@ -279,6 +289,8 @@ class NodeFirmware:
         node_c = self._lowest(lower, replies) if lower else NONE_ID
         others = sorted(node for node in replies if node != node_c)
         node_a = self._lowest(others, replies) if others else NONE_ID
+        if self.b_beacon == _BEACON["HOP"]:  # the next hop alone: no A
+            node_a = NONE_ID
         self.served = (self.serving, phase, node_a, node_c)
         self.announce(phase, node_a, node_c)
 
@@ -293,7 +305,8 @@ class NodeFirmware:
                 self.send("NB_ACTUATE", Dest=node_c, Frequency=f_c, Phase=phase)
         self.send("NB_IDS", Dest=self.serving, Phase=phase, NodeA=node_a, NodeC=node_c)
         self.act_phase, self.act_by = phase, self.node_id
-        self.actuate(f_b)
+        if self.b_beacon != _BEACON["HOP"]:  # a hop's B guides by its next hop alone
+            self.actuate(f_b)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""
@@ -314,11 +327,34 @@ class NodeFirmware:
 
     def _on_off(self, sender: int, signals: dict[str, int]) -> str | None:
         """The triplet of B for the phase is off: B, and whoever B switched on for it
-        (the authenticated UGV_OFF names B only), or a node it names."""
-        switched_on_by_b = (self.act_phase, self.act_by) == (signals["Phase"], signals["NodeB"])
-        named = self.node_id in (signals["NodeA"], signals["NodeB"], signals["NodeC"])
+        (the authenticated UGV_OFF names B only), or a node it names. B relays it
+        (``NB_OFF``) to the nodes it switched on: they may be out of the UGV's range."""
+        phase, b = signals["Phase"], signals["NodeB"]
+        switched_on_by_b = (self.act_phase, self.act_by) == (phase, b)
+        named = self.node_id in (signals["NodeA"], b, signals["NodeC"])
         if not (named or switched_on_by_b) or self._busy_for(sender):
             return IGNORED
+        self.actuate(None)
+        if b == self.node_id and self._relay_due(sender, phase):
+            self._relayed = (sender, phase)  # once per phase, however many UGV_OFF arrive
+            for _ in range(self._repairs.repeats):
+                self.send("NB_OFF", Phase=phase)
+        return None
+
+    def _relay_due(self, ugv: int, phase: int) -> bool:
+        """As B of ``ugv``'s ``phase``: it switched others on, and has not relayed yet."""
+        served = self.served
+        return (
+            served is not None
+            and served[:2] == (ugv, phase)
+            and served[2:] != (NONE_ID, NONE_ID)
+            and self._relayed != (ugv, phase)
+        )
+
+    def _on_nb_off(self, sender: int, signals: dict[str, int]) -> str | None:
+        """B relays the UGV's UGV_OFF: off, if B switched this node on for the phase."""
+        if self.actuating is None or (self.act_phase, self.act_by) != (signals["Phase"], sender):
+            return IGNORED  # not switched on by the sender for the phase, or already off
         self.actuate(None)
         return None
 
@@ -352,6 +388,7 @@ class NodeFirmware:
         "NB_REPLY": _on_nb_reply,
         "NB_ACTUATE": _on_nb_actuate,
         "UGV_OFF": _on_off,
+        "NB_OFF": _on_nb_off,
         "LEVEL_REPLY": _on_ugv_only,
         "NB_IDS": _on_ugv_only,
         "REFLOOD": _on_reflood,

@@ -15,6 +15,7 @@ from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
 from wsan_nav.ugv.adc import AdcSpec, ParamError, frames_per_set, sample_frames, sample_rows
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, State, UgvController
+from wsan_nav.ugv.move import toward_listener
 from wsan_nav.ugv.plant.deployment import random_deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
@@ -157,7 +158,7 @@ def test_zero_and_saturated_readings_give_a_finite_move():
     _feed(controller, codec, internal, rows)
     assert controller.saturated_readings == 2 and controller.zero_readings == 3
     move = codec.decode(internal.sent[-1])
-    assert move.name == "MOVE_CMD" and move.signals["Direction"] == 2
+    assert move.name == "MOVE_CMD" and move.signals["Heading"] == toward_listener(2, 4)
 
 
 def test_all_zero_readings_end_with_no_signal_not_a_nan_move():
@@ -230,7 +231,7 @@ def test_an_incomplete_or_foreign_set_moves_nothing():
     _feed(controller, codec, internal, rows)  # the whole set
     assert controller.steps == 1
     move = codec.decode(internal.sent[-1])
-    assert move.name == "MOVE_CMD" and move.signals["Direction"] == 1
+    assert move.name == "MOVE_CMD" and move.signals["Heading"] == toward_listener(1, 4)
 
 
 def test_the_parts_of_two_sets_are_never_mixed():
@@ -243,4 +244,5 @@ def test_the_parts_of_two_sets_are_never_mixed():
         internal.inbox.append(codec.encode("ADC_SAMPLE", 1, **signals))
     _feed(controller, codec, internal, after, number=6)
     assert controller.steps == 1
-    assert codec.decode(internal.sent[-1]).signals["Direction"] == 1  # a mix would say 4
+    heading = codec.decode(internal.sent[-1]).signals["Heading"]
+    assert heading == toward_listener(1, 4)  # a mix would say listener 4

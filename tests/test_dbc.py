@@ -27,6 +27,7 @@ DB = load_database()
 CODEC = Codec()
 NETWORK = {
     "UGV_OFF",
+    "NB_OFF",
     "NB_ACTUATE",
     "UGV_NB_ON",
     "NB_IDS",

@@ -134,7 +134,7 @@ def test_b_with_a_single_neighbour_at_the_start():
 
 def test_single_beacon_baseline_uses_b_alone():
     deployment = random_deployment(100, 400, 300, density=14, seed=3, resample=True)
-    result = _navigate(deployment, 3, single_beacon=True)
+    result = _navigate(deployment, 3, beacon="single")
     assert result.params["beacon"] == "single"
     assert all(t["A"] is None and t["C"] is None for t in result.triplets)
     assert "NB_ACTUATE" not in result.frames_by_type and "NB_QUERY" not in result.frames_by_type

@@ -3,7 +3,10 @@ change a single frame of it. The digest below was taken when the reliability wor
 and equals that of the earlier issues' code, with one exception: the listener ADC's frames
 (issue 13 packed its codes four to a frame and halved its rate to fit a 125 kbit/s bus).
 Their count is left out of the digest, which was re-taken without it before the packing
-and is unchanged after it: the path, the triplets, R and every other frame count."""
+and is unchanged after it: the path, the triplets, R and every other frame count.
+
+Issue 14 added B's relay of ``UGV_OFF`` (``NB_OFF``, one per phase): with its count
+left out, the run digests to the earlier pin, so the relay changed nothing else."""
 
 from __future__ import annotations
 
@@ -15,25 +18,28 @@ from wsan_nav.tools.levels import run_levels
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.ugv.plant.deployment import random_deployment
 
-PINNED = "24d567cdf0d1fb2e9000a8850abd7b255e04abf9dba4971abb1b84c78fd0eee8"
+PINNED = "fba3b5f954c8f8c2859114e1347f278edd1ac476c9678c33c1d1240c10cef291"
+BEFORE_THE_RELAY = "24d567cdf0d1fb2e9000a8850abd7b255e04abf9dba4971abb1b84c78fd0eee8"
 
 
 def test_paper_mode_reproduces_the_pinned_run_bit_for_bit():
     deployment = random_deployment(150, 500, 400, seed=2, resample=True)
     navigation = run_navigation(deployment, resolve_bus_config(), "sched", 2)
     levels = run_levels(deployment, resolve_bus_config(), "sched", 2)
-    digest = hashlib.sha256(
-        json.dumps(
-            [
-                navigation.path,
-                navigation.triplets,
-                {k: n for k, n in navigation.frames_by_type.items() if k != "ADC_SAMPLE"},
-                navigation.R,
-                navigation.levels.levels,
-                navigation.levels.node_broadcasts,
-                levels.node_broadcasts,
-                levels.deliveries,
-            ]
-        ).encode()
-    ).hexdigest()
-    assert digest == PINNED
+    def digest(left_out: tuple[str, ...]) -> str:
+        counts = {k: n for k, n in navigation.frames_by_type.items() if k not in left_out}
+        facts = [
+            navigation.path,
+            navigation.triplets,
+            counts,
+            navigation.R,
+            navigation.levels.levels,
+            navigation.levels.node_broadcasts,
+            levels.node_broadcasts,
+            levels.deliveries,
+        ]
+        return hashlib.sha256(json.dumps(facts).encode()).hexdigest()
+
+    assert navigation.frames_by_type["NB_OFF"] == navigation.phases  # one relay per phase
+    assert digest(("ADC_SAMPLE", "NB_OFF")) == BEFORE_THE_RELAY
+    assert digest(("ADC_SAMPLE",)) == PINNED

@@ -21,6 +21,7 @@ PLAIN = {
     "UGV_OFF": (UGV_ID, {"Phase": 3, "NodeA": NONE_ID, "NodeB": 9, "NodeC": NONE_ID, "Reason": 0}),
     "NB_QUERY": (7, {"Phase": 3, "Level": 4}),
     "NB_ACTUATE": (7, {"Dest": 9, "Frequency": 2, "Phase": 3}),
+    "NB_OFF": (7, {"Phase": 3}),
     "LEVEL": (7, {"Level": 4}),
     "REFLOOD": (7, {"Epoch": 1}),
 }

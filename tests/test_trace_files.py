@@ -344,7 +344,7 @@ def test_the_rehearsal_tap_writes_its_trace_the_same_way(tmp_path):
     network, internal = resolve_bus_config("virtual"), resolve_bus_config("virtual")
     range_frame = CODEC.encode("SIM_RANGE", 32767, Node=4, InRange=1)
     level = CODEC.encode("LEVEL", 4, Level=2)
-    move = CODEC.encode("MOVE_CMD", 0, Seq=0, Direction=1, Directions=8)
+    move = CODEC.encode("MOVE_CMD", 0, Seq=0, Heading=0, Distance=1024)
     for name, finish in (("closed.log", "close"), ("aborted.log", "abort")):
         path = tmp_path / name
         tap = _Tap(path, network, internal)

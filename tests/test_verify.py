@@ -32,7 +32,9 @@ F, A = parse_fault, parse_attack
 MODES = {
     "paper": {},
     "paper, 4 listeners": {"params": NavigationParams(listeners=4)},
-    "paper, single beacon": {"params": NavigationParams(single_beacon=True)},
+    "paper, single beacon": {"params": NavigationParams(beacon="single")},
+    "paper, next-hop beacon": {"params": NavigationParams(beacon="hop")},
+    "paper, adaptive step": {"params": NavigationParams(stepping="adaptive")},
     "paper, 10 % loss": {"faults": ChannelFaults(loss=0.1)},
     "paper, jitter, duplicates, reordering": {
         "faults": ChannelFaults(jitter_ms=20, duplicate=0.05, reorder=0.1)
@@ -382,7 +384,7 @@ def test_a_node_called_a_target_must_have_advertised_level_zero(paper):
 
 
 def test_swapped_moves_are_caught_by_the_listeners_readings(tmp_path, paper):
-    """Two moves' directions exchanged, and the scenario's path redrawn to match."""
+    """Two moves' headings exchanged, and the scenario's path redrawn to match."""
     import math
 
     trace, scenario = paper
@@ -391,18 +393,19 @@ def test_swapped_moves_are_caught_by_the_listeners_readings(tmp_path, paper):
     first, second = next(
         (a, b)
         for a, b in zip(moves, moves[1:], strict=False)
-        if _frame(lines[a])[1][1] != _frame(lines[b])[1][1]
+        if _frame(lines[a])[1][1:3] != _frame(lines[b])[1][1:3]
     )
     data_a, data_b = _frame(lines[first])[1], _frame(lines[second])[1]
-    lines[first] = _with(lines[first], data=data_a[:1] + data_b[1:2] + data_a[2:])
-    lines[second] = _with(lines[second], data=data_b[:1] + data_a[1:2] + data_b[2:])
+    lines[first] = _with(lines[first], data=data_a[:1] + data_b[1:3] + data_a[3:])
+    lines[second] = _with(lines[second], data=data_b[:1] + data_a[1:3] + data_b[3:])
     redrawn = json.loads(json.dumps(scenario))
     path, step = [redrawn["navigation"]["path"][0]], redrawn["navigation"]["params"]["step"]
     for index in moves:
-        direction, directions = _frame(lines[index])[1][1:3]
-        angle = 2 * math.pi * (direction - 1) / directions
+        data = _frame(lines[index])[1]
+        angle = 2 * math.pi * int.from_bytes(data[1:3], "little") / 65536  # Heading
+        length = step * int.from_bytes(data[3:5], "little") / 1024  # Distance
         x, y = path[-1]
-        path.append([x + step * math.cos(angle), y + step * math.sin(angle)])
+        path.append([x + length * math.cos(angle), y + length * math.sin(angle)])
     redrawn["navigation"]["path"] = path
     failed = _failed_names(_write(tmp_path, lines), redrawn)
     assert "steered by the listeners" in failed and "path follows MOVE_CMD" not in failed
@@ -433,3 +436,82 @@ def test_a_bad_mac_under_a_nodes_id_is_tampering(tmp_path):
     data = _frame(lines[index])[1]
     lines[index] = _with(lines[index], data=data[:-1] + bytes([data[-1] ^ 1]))
     assert "frames of the mode" in _failed_names(_write(tmp_path, lines), scenario)
+
+
+# --- issue 14: the adaptive step, B's relay, Lemma 1 at the field's minimum ------------
+
+
+@pytest.fixture(scope="module")
+def adaptive(tmp_path_factory) -> tuple[Path, dict]:
+    params = NavigationParams(stepping="adaptive")
+    return record_run(tmp_path_factory.mktemp("adaptive"), 3, params=params)
+
+
+def test_an_adaptive_move_made_longer_is_caught_by_the_listeners_readings(tmp_path, adaptive):
+    """One adaptive move's Distance doubled, and the scenario's path redrawn to match:
+    the path replays, but the readings asked for the shorter move."""
+    import math
+
+    trace, scenario = adaptive
+    lines = _lines(trace)
+    moves = [i for i, line in enumerate(lines) if _type_name(line) == "MOVE_CMD"]
+    index = moves[1]
+    data = _frame(lines[index])[1]
+    distance = int.from_bytes(data[3:5], "little")
+    lines[index] = _with(lines[index], data=data[:3] + (2 * distance).to_bytes(2, "little"))
+    redrawn = json.loads(json.dumps(scenario))
+    path, step = [redrawn["navigation"]["path"][0]], redrawn["navigation"]["params"]["step"]
+    for move in moves:
+        frame = _frame(lines[move])[1]
+        angle = 2 * math.pi * int.from_bytes(frame[1:3], "little") / 65536
+        length = step * int.from_bytes(frame[3:5], "little") / 1024
+        x, y = path[-1]
+        path.append([x + length * math.cos(angle), y + length * math.sin(angle)])
+    redrawn["navigation"]["path"] = path
+    failed = _failed_names(_write(tmp_path, lines), redrawn)
+    assert "steered by the listeners" in failed and "path follows MOVE_CMD" not in failed
+
+
+def test_the_adaptive_run_verifies_with_every_decision_checked(adaptive):
+    trace, scenario = adaptive
+    assert failures(trace, scenario) == []
+    steering = statuses(trace, scenario)["steered by the listeners"]
+    assert steering == "PASS"
+
+
+@pytest.mark.parametrize(
+    "key, value", [("fully_on", False), ("field_lemma1", False), ("field_minimum", [1.0, 2.0])]
+)
+def test_a_false_claim_about_the_field_s_minimum_fails(paper, key, value):
+    trace, scenario = paper
+
+    def edit(document):
+        minimum = document["navigation"]["minima"][0]
+        minimum[key] = value
+        if key == "fully_on":
+            minimum.update(field_minimum=None, field_lemma1=None)
+            minimum.pop("stop_to_minimum")
+
+    assert "summary as the trace gives it" in _failed_names(trace, _edited(scenario, edit))
+
+
+def test_a_relay_from_a_node_that_was_not_b_fails(tmp_path, paper):
+    """An NB_OFF re-attributed to another node, and the scenario's accounting made to
+    agree (node 0 says it sent one more): the phase had another B."""
+    trace, scenario = paper
+    lines = _lines(trace)
+    index = next(i for i, line in enumerate(lines) if _type_name(line) == "NB_OFF")
+    can_id, _ = _frame(lines[index])
+    sender = can_id & SENDER_MASK
+    other = next(n for n in range(100) if n != sender)
+    lines[index] = _with(lines[index], can_id=(can_id & ~SENDER_MASK) | other)
+
+    def edit(document):
+        for entry, delta in ((document["nodes"][sender], -1), (document["nodes"][other], 1)):
+            sent = entry["sent"]
+            sent["NB_OFF"] = sent.get("NB_OFF", 0) + delta
+            if not sent["NB_OFF"]:
+                del sent["NB_OFF"]
+
+    failed = _failed_names(_write(tmp_path, lines), _edited(scenario, edit))
+    assert "each phase ended with its own triplet" in failed

@@ -20,7 +20,7 @@ from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.faults import FaultInjector, NodeFault, delivery_counters
 from wsan_nav.tools.levels import LevelsResult, assign_levels, field_network, levels_result
-from wsan_nav.tools.metrics import path_metrics, triplet_rows
+from wsan_nav.tools.metrics import Field, path_metrics, triplet_rows
 from wsan_nav.tools.network import Network, wire_reports
 from wsan_nav.tools.security import Attack
 from wsan_nav.tools.timing import TIMING
@@ -32,7 +32,8 @@ from wsan_nav.ugv.adc import (
     check_magnitude,
     frames_per_set,
 )
-from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
+from wsan_nav.ugv.controller.controller import BEACONS, ControllerConfig, Outcome, UgvController
+from wsan_nav.ugv.controller.stepping import STEPPINGS
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray, check_physics
 from wsan_nav.ugv.plant.world import Actuators, AdcFrontEnd, Drive, Plant
@@ -57,7 +58,9 @@ class NavigationParams:
     adc_period_ms: int = 20  # a set of 9 listeners: 7 frames, 39 % of 125 kbit/s
     start: tuple[float, float] | None = None
     ugv_channel: str | None = None
-    single_beacon: bool = False  # baseline of the prior work: only B actuates
+    beacon: str = "triplet"  # the paper's; "single" (B alone) or "hop" (B's next hop)
+    stepping: str = "fixed"  # the paper's step, or "adaptive" (ugv/controller/stepping.py)
+    tolerance: float | None = None  # adaptive: stop within this of the minimum (rho / 100)
     ugvs: int = 1  # UGVs navigating at once, each with its id and frequencies in the DBC
     other_starts: tuple[tuple[float, float], ...] = ()  # UGVs 2...: default along the edge
 
@@ -86,8 +89,13 @@ class NavigationParams:
             _check_point("other_starts", point)
         if not (self.ugv_channel is None or isinstance(self.ugv_channel, str)):
             raise ParamError("ugv_channel", f"must be a channel name, got {self.ugv_channel!r}")
-        if not isinstance(self.single_beacon, bool):
-            raise ParamError("single_beacon", f"must be true or false, got {self.single_beacon!r}")
+        for name, allowed in (("beacon", tuple(BEACONS)), ("stepping", STEPPINGS)):
+            if getattr(self, name) not in allowed:
+                raise ParamError(
+                    name, f"must be one of {', '.join(allowed)}, got {getattr(self, name)!r:.40}"
+                )
+        if self.tolerance is not None:
+            check_magnitude("tolerance", self.tolerance)
 
     def check_against(self, deployment: Deployment) -> None:
         """What only the field can tell: the paper's r_a >= 2 r_c, a step and a listener
@@ -126,6 +134,9 @@ class NavigationResult:
     straight: float
     lemma1_violations: int
     lemma1_checked: int
+    lemma1_field_violations: int  # at the continuous minimum of the actuators really on
+    lemma1_field_checked: int  # minima whose triplet was exactly on
+    phases_not_fully_on: int  # minima with a member off or another actuator on
     frames: int
     deliveries: int
     frames_by_type: dict[str, int]
@@ -158,7 +169,8 @@ class NavigationResult:
         """The JSON object of ``--json``."""
         keys = (
             "reached outcome phases steps distance shortest R straight lemma1_violations "
-            "deliveries lemma1_checked frames frames_by_type alg2_messages_per_node "
+            "deliveries lemma1_checked lemma1_field_violations lemma1_field_checked "
+            "phases_not_fully_on frames frames_by_type alg2_messages_per_node "
             "frequency_conflicts "
             "actuators_on_at_end hijacked "
             "zero_readings saturated_readings start end target wall_s mission_ms never_applied bus"
@@ -243,7 +255,11 @@ def controller_config(
     return ControllerConfig(
         listeners=params.listeners,
         adc=params.adc,
-        single_beacon=params.single_beacon,
+        beacon=params.beacon,
+        stepping=params.stepping,
+        rho=params.rho,
+        step=params.step or params.rho,
+        tolerance=params.tolerance or params.rho / 100,
         ugvs=params.ugvs,
         seed=seed,
         hardened=hardened,
@@ -350,7 +366,7 @@ def _faults_follow(injector: FaultInjector, controller: UgvController) -> None:
 
 def _wire_actuators(network: Network) -> Actuators:
     """The field's actuators, kept up to date by every node's HAL."""
-    actuators = Actuators()
+    actuators = Actuators(network.runtime.clock)
     for node_id, hal in network.hals.items():
         hal.on_actuator = lambda frequency, node_id=node_id: actuators.changed(node_id, frequency)
         if hal.actuator is not None:
@@ -418,7 +434,9 @@ def _attach_ugv(
 def ugv_row(network: Network, run: UgvRun) -> dict:
     """One UGV's part of the result: how it ended, its path metrics, its target."""
     deployment, controller = network.deployment, run.controller
-    metrics = path_metrics(run.start, run.plant.path, controller.phases, deployment)
+    physics = run.plant.physics
+    field = Field(run.plant.field.log, run.plant.frequencies, physics.m, controller.config.beacon)
+    metrics = path_metrics(run.start, run.plant.path, controller.phases, deployment, field)
     target = controller.final_b
     outcome = mission_outcome(controller, run.plant, network)
     ends = [target] if target is not None else deployment.targets
@@ -434,6 +452,9 @@ def ugv_row(network: Network, run: UgvRun) -> dict:
         "straight": min(math.dist(run.start, deployment.positions[t]) for t in ends),
         "lemma1_violations": metrics.lemma1_violations,
         "lemma1_checked": len(metrics.minima),
+        "lemma1_field_violations": metrics.field_violations,
+        "lemma1_field_checked": metrics.field_checked,
+        "phases_not_fully_on": metrics.not_fully_on,
         "start": (float(run.start[0]), float(run.start[1])),
         "end": run.plant.path[-1],
         "target": target,
@@ -479,6 +500,9 @@ def _result(
         straight=row["straight"],
         lemma1_violations=row["lemma1_violations"],
         lemma1_checked=row["lemma1_checked"],
+        lemma1_field_violations=row["lemma1_field_violations"],
+        lemma1_field_checked=row["lemma1_field_checked"],
+        phases_not_fully_on=row["phases_not_fully_on"],
         frames=sum(by_type.values()),
         deliveries=sum(h.frames_delivered for h in [*network.hals.values(), *network.extra_hals]),
         frames_by_type=dict(sorted(by_type.items())),
@@ -526,14 +550,24 @@ def _params_row(
         "seed": levels.seed,
         "ugv_id": first.ugv_id,
         "ugvs": params.ugvs,
-        "beacon": "single" if params.single_beacon else "triplet",
+        "beacon": params.beacon,
+        "stepping": params.stepping,
+        "tolerance": params.tolerance or params.rho / 100,
         "controller": controller_limits(first.controller.config),
     }
 
 
 def controller_limits(config: ControllerConfig) -> dict:
     """The controller's retry and phase limits: what decides when a mission ends."""
-    keys = ("retries", "max_phases", "max_steps_per_phase", "max_stuck_phases", "repeats")
+    keys = (
+        "retries",
+        "max_phases",
+        "max_steps_per_phase",
+        "max_stuck_phases",
+        "repeats",
+        "max_step",
+        "refinements",
+    )
     return {key: getattr(config, key) for key in keys}
 
 

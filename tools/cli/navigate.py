@@ -27,6 +27,8 @@ from wsan_nav.tools.mission import Mission, run_mission
 from wsan_nav.tools.navigate import NavigationParams, NavigationResult
 from wsan_nav.tools.scenario import navigation_scenario
 from wsan_nav.ugv.adc import CODE_BITS, TRANSFERS, AdcSpec
+from wsan_nav.ugv.controller.controller import BEACONS
+from wsan_nav.ugv.controller.stepping import STEPPINGS
 from wsan_nav.ugv.plant.deployment import Deployment
 
 #: The option of each ``NavigationParams`` field, and of each ``AdcSpec`` field.
@@ -41,6 +43,9 @@ PARAM_OPTIONS = {
     "other_starts": "--start",
     "adc_period_ms": "--adc-period",
     "ugvs": "--ugvs",
+    "beacon": "--beacon",
+    "stepping": "--stepping",
+    "tolerance": "--tolerance",
 }
 ADC_OPTIONS = {
     "bits": "--adc-bits",
@@ -49,7 +54,7 @@ ADC_OPTIONS = {
     "dynamic_range_db": "--adc-range-db",
     "noise_lsb": "--adc-noise",
 }
-UGV_OPTIONS = {**PARAM_OPTIONS, **ADC_OPTIONS, "beacon": "--beacon"}
+UGV_OPTIONS = {**PARAM_OPTIONS, **ADC_OPTIONS}
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -104,8 +109,20 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     )
     ugv.add_argument(
         "--beacon",
-        choices=("triplet", "single"),
-        help="triplet A, B, C (the paper, the default) or single B (the prior work's baseline)",
+        choices=tuple(BEACONS),
+        help="who actuates: triplet A, B, C (the paper, the default); single: B alone; "
+        "hop: B's next hop alone (the prior work's node-to-node guidance)",
+    )
+    ugv.add_argument(
+        "--stepping",
+        choices=STEPPINGS,
+        help="fixed: the paper's step toward the lowest listener (the default); adaptive: "
+        "Newton's step to the minimum fitted from the ring, long where the field is far from it",
+    )
+    ugv.add_argument(
+        "--tolerance",
+        type=float,
+        help="adaptive stepping: a minimum once the step to it is shorter (default: rho/100)",
     )
     adc = parser.add_argument_group("listener ADC")
     adc.add_argument(
@@ -157,8 +174,6 @@ def params_from_args(
     if "start" in kwargs:  # --start once per UGV: the first UGV's, then the others'
         first, *others = kwargs["start"]
         kwargs.update(start=first, other_starts=tuple(others))
-    if args.beacon is not None:
-        kwargs["single_beacon"] = args.beacon == "single"
     with naming(PARAM_OPTIONS):
         params = NavigationParams(adc=adc, ugv_channel=ugv_channel, **kwargs)
         params.check_against(deployment)

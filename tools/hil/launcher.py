@@ -28,10 +28,11 @@ import can
 from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
 from wsan_nav.bus.timesync import TimeSlave
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder, check_trace_path
-from wsan_nav.dbc import UNASSIGNED_LEVEL
+from wsan_nav.dbc import UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.metrics import path_metrics, triplet_rows
+from wsan_nav.tools.metrics import Field, path_metrics, triplet_rows
 from wsan_nav.tools.mission import Mission, check_rehearsable, load_mission
 from wsan_nav.tools.processes import die_with_parent
 from wsan_nav.ugv.controller.controller import PhaseRecord
@@ -407,7 +408,10 @@ def _merge(
     levels = level_list("level")
     phases = [PhaseRecord(**entry) for entry in reports["ugv"]["phases"]]
     path = [tuple(point) for point in reports["plant"]["path"]]
-    metrics = path_metrics(mission.start, path, phases, deployment)
+    log = [tuple(entry) for entry in reports["plant"].get("actuator_log", [])]
+    params = mission.params
+    field = Field(log, frequency_set(UGV_ID), params.m, params.beacon)
+    metrics = path_metrics(mission.start, path, phases, deployment, field)
     master, plant_faults = reports["master"], reports["plant"]
     return {
         "outcome": reports["ugv"]["outcome"],
@@ -419,6 +423,9 @@ def _merge(
         "R": metrics.R,
         "target": reports["ugv"]["final_b"],
         "lemma1_violations": metrics.lemma1_violations,
+        "lemma1_field_violations": metrics.field_violations,
+        "lemma1_field_checked": metrics.field_checked,
+        "phases_not_fully_on": metrics.not_fully_on,
         "levels_match_bfs": all(levels[n] == reference.get(n) for n in range(deployment.n)),
         "node_programs": len(nodes),
         "faults_applied": sorted(

@@ -67,7 +67,7 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
             **asdict(params),
             "step": params.step or params.rho,
             "ra": params.ra or 2.0 * mission.deployment.rc,
-            "beacon": "single" if params.single_beacon else "triplet",
+            "tolerance": params.tolerance or params.rho / 100,
             "controller": controller_limits(controller),
         },
         "summary": _rehearsal_summary(mission, summary, by_node),

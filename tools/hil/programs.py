@@ -59,7 +59,7 @@ from wsan_nav.tools.timing import TIMING, WALL_CLOCK
 from wsan_nav.ugv.controller.controller import UgvController
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
-from wsan_nav.ugv.plant.world import AdcFrontEnd, Drive, Plant
+from wsan_nav.ugv.plant.world import Actuators, AdcFrontEnd, Drive, Plant
 
 Status = Callable[[str], None]
 _DB = load_database()
@@ -419,6 +419,7 @@ def run_plant(
                 mission.start,
                 params.step or params.rho,
                 link.set_ugv_in_range,
+                Actuators(steps.time.millis),  # switches logged on the rehearsal's time
             )
             rng = np.random.default_rng([mission.seed, 0xADC])
             period = max(params.adc_period_ms, TIMING[WALL_CLOCK].adc_period_floor_ms)
@@ -439,6 +440,7 @@ def run_plant(
                 "path": [list(point) for point in plant.path],
                 "frequency_conflicts": plant.frequency_conflicts,
                 "actuators_on_at_end": len(plant.actuators),
+                "actuator_log": [list(entry) for entry in plant.field.log],
                 "adc_sets": adc.sets_published,
                 "drive_dropped": dict(drive.dropped),
                 "radio": dict(link.counters),

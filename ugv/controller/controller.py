@@ -19,11 +19,15 @@ from wsan_nav.firmware.prng import XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
 from wsan_nav.ugv.adc import AdcSpec, frames_per_set, sample_rows
 from wsan_nav.ugv.controller.recovery import recovery_for
+from wsan_nav.ugv.controller.stepping import Move, stepping_for
 
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
 _SECURED = frozenset(plain_of())  # secured forms: unreadable without the key
 _ANSWERS = frozenset({"LEVEL_REPLY", "NB_IDS"})  # addressed to the UGV that asked
+#: who actuates for a phase (``UGV_NB_ON.Beacon``): the paper's triplet, B alone, or the
+#: next hop B names (the prior work's node-to-node guidance)
+BEACONS = {name.lower(): code for name, code in choices("UGV_NB_ON", "Beacon").items()}
 
 
 class State(Enum):
@@ -55,7 +59,13 @@ class ControllerConfig:
 
     listeners: int = 8
     adc: AdcSpec = field(default_factory=AdcSpec)
-    single_beacon: bool = False  # the prior work's baseline: only B actuates
+    beacon: str = "triplet"  # a key of BEACONS
+    stepping: str = "fixed"  # the paper's step, or "adaptive" (ugv/controller/stepping.py)
+    rho: float = 5.0  # the listener circle's radius (the UGV's own geometry)
+    step: float = 5.0  # the drive's step: MOVE_CMD distances are in its 1/1024ths
+    tolerance: float = 0.05  # adaptive: a minimum when Newton's step is shorter than this
+    max_step: float = 8.0  # adaptive: the longest move, in steps
+    refinements: int = 8  # adaptive: moves shorter than rho before it stops anyway
     reply_window_ms: int = 30
     ids_timeout_ms: int = 80
     actuation_settle_ms: int = 25
@@ -96,6 +106,7 @@ class PhaseRecord:
     steps: int = 0
     end: str = ""
     step_at_minimum: int | None = None
+    minimum_ms: int | None = None  # when the UGV decided it stood at the minimum
 
 
 class UgvController:
@@ -130,8 +141,7 @@ class UgvController:
         self._active: tuple[int, ...] = ()
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
         self._parts: dict[int, dict[int, dict[str, int]]] = {}  # ADC_SAMPLE: Set -> Part -> signals
-        self._best_centre = float("inf")
-        self._stalled = 0
+        self._stepping = stepping_for(config)  # the paper's fixed step, or adaptive
 
     @property
     def finished(self) -> bool:
@@ -291,7 +301,7 @@ class UgvController:
             "UGV_NB_ON",
             Dest=self._b,
             Phase=self._phase % 256,
-            Beacon=int(self.config.single_beacon),
+            Beacon=BEACONS[self.config.beacon],
         )
 
     def _on_triplet(self, node_a: int, node_c: int) -> None:
@@ -299,18 +309,20 @@ class UgvController:
         c = None if node_c == NONE_ID else node_c
         self.phases.append(PhaseRecord(self._phase, self._b, a, c, self._b_level))
         self._triplet = (node_a, self._b, node_c)
-        if c is None and not self.config.single_beacon:
+        beacon = self.config.beacon
+        if c is None and beacon != "single":
             if self._recovery.recover("jammed"):
                 return
             self._send_off()
             self._finish(Outcome.JAMMED)
             return
-        self._active = tuple(k for k, node in ((F1, a), (F2, self._b), (F3, c)) if node is not None)
+        members = {"triplet": ((F1, a), (F2, self._b), (F3, c)), "single": ((F2, self._b),)}
+        roles = members.get(beacon, ((F3, c),))  # hop: C alone, the next hop
+        self._active = tuple(k for k, node in roles if node is not None)
         self.state = State.MOVING
         self._deadline = self.net.millis() + self.config.actuation_settle_ms
         self._parts = {}
-        self._best_centre = float("inf")
-        self._stalled = 0
+        self._stepping.start()
         self._recovery.on_triplet()
 
     # -- what the recovery strategy does to the mission -------------------------------
@@ -341,36 +353,36 @@ class UgvController:
         self._epoch += 1
 
     def _step(self, samples: list[tuple[int, ...]]) -> None:
-        """Lines 8-11: Eq. 3 at every listener, Eq. 4 for the direction, or a minimum."""
+        """Lines 8-11: Eq. 3 at every listener, the stepping's move (the paper's: Eq. 4), or a
+        minimum."""
         listeners = range(self.config.listeners + 1)
         dark = any(all(samples[j][k] == 0 for j in listeners) for k in self._active)
         if self._recovery.triplet_lost(dark):
             return
-        potentials = [self._potential(samples[j]) for j in range(self.config.listeners + 1)]
+        potentials = [self._potential(samples[j]) for j in listeners]
         if min(potentials) == max(potentials):
             if self._recovery.recover("no_signal"):
                 return
             self._send_off()
             self._finish(Outcome.NO_SIGNAL)
             return
-        best = min(range(len(potentials)), key=lambda j: (potentials[j], j))
+        # a zero code reads as half the ADC's floor: the potential there is a plateau that
+        # no fit describes (a saturated one is off by at most the full scale's d^m)
+        readable = all(samples[j][k] > 0 for j in listeners for k in self._active)
+        decision = self._stepping.decide(potentials, readable)
         record = self.phases[-1]
-        centre = potentials[0]
-        if centre < self._best_centre:
-            self._best_centre, self._stalled = centre, 0
-        else:
-            self._stalled += 1
-        if best == 0:
-            self._local_minimum("minimum")
-        elif self._stalled >= self.config.stall_steps:
-            self._local_minimum("oscillation")
+        if not isinstance(decision, Move):
+            self._local_minimum(decision)
         elif record.steps >= self.config.max_steps_per_phase:
             self._local_minimum("step_limit")
         else:
             self.steps += 1
             record.steps += 1
             self._send_internal(
-                "MOVE_CMD", Seq=self.steps % 256, Direction=best, Directions=self.config.listeners
+                "MOVE_CMD",
+                Seq=self.steps % 256,
+                Heading=decision.heading,
+                Distance=decision.distance,
             )
 
     def _potential(self, codes: tuple[int, ...]) -> float:
@@ -389,6 +401,7 @@ class UgvController:
         """Line 12: the triplet off; next phase (line 13 decides at the next request)."""
         record = self.phases[-1]
         record.end, record.step_at_minimum = reason, self.steps
+        record.minimum_ms = self.net.millis()
         self._send_off(reason)
         if len(self.phases) >= self.config.max_phases:
             self._finish(Outcome.PHASE_LIMIT)

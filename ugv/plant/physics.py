@@ -68,3 +68,38 @@ class ListenerArray:
         """Unit vector toward listener ``index`` (1..count)."""
         angle = 2 * math.pi * (index - 1) / count
         return np.array([math.cos(angle), math.sin(angle)])
+
+
+def potential_minimum(sources: np.ndarray, m: float, iterations: int = 100) -> np.ndarray:
+    """The point where Eq. 3's potential sum_i d_i^m of ``sources`` (k x 2, one per
+    frequency) is least: the continuous minimum Lemma 1 speaks of.
+
+    The potential is convex for m >= 1, so Newton's method with a halving line search
+    from the centroid finds its one minimum (for m = 2 the centroid itself)."""
+    point = sources.mean(axis=0)
+    if m == 2 or len(sources) == 1:
+        return point
+
+    def potential(p: np.ndarray) -> float:
+        return float(np.sum(np.linalg.norm(sources - p, axis=1) ** m))
+
+    for _ in range(iterations):
+        offsets = point - sources
+        distance = np.maximum(np.linalg.norm(offsets, axis=1), 1e-12)
+        weight = m * distance ** (m - 2)
+        gradient = (weight[:, None] * offsets).sum(axis=0)
+        unit = offsets / distance[:, None]
+        hessian = sum(
+            w * (np.eye(2) + (m - 2) * np.outer(u, u)) for w, u in zip(weight, unit, strict=True)
+        )
+        try:
+            step = -np.linalg.solve(hessian + 1e-12 * np.eye(2), gradient)
+        except np.linalg.LinAlgError:
+            step = -gradient
+        here, scale = potential(point), 1.0
+        while scale > 1e-12 and potential(point + scale * step) > here:
+            scale /= 2
+        point = point + scale * step
+        if np.linalg.norm(scale * step) < 1e-12 * max(1.0, float(np.abs(point).max())):
+            break
+    return point

@@ -10,7 +10,7 @@ through ``ADC_SAMPLE`` and ``MOVE_CMD`` frames.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Iterable, Sequence
 
 import numpy as np
 
@@ -19,25 +19,48 @@ from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Hal
 from wsan_nav.ugv.adc import AdcSpec, sample_frames
+from wsan_nav.ugv.move import displacement
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 
 
 class Actuators:
-    """The actuators switched on in the field, shared by every UGV's plant."""
+    """The actuators switched on in the field, shared by every UGV's plant.
 
-    def __init__(self) -> None:
+    ``log`` keeps every switch with the time it happened (``clock``: the mission's ms),
+    so that a phase's field can be rebuilt as it really was when the UGV stopped in it
+    (``on_at``): whether A, B and C were all on, and nobody else at their frequencies.
+    """
+
+    def __init__(self, clock: Callable[[], int] | None = None) -> None:
         self.on: dict[int, int] = {}  # node -> frequency
         self.frequency_conflicts = 0  # switch-ons at a frequency another node used
+        self.log: list[tuple[int, int, int | None]] = []  # (ms, node, frequency or None)
+        self._clock = clock or (lambda: 0)
 
     def changed(self, node: int, frequency: int | None) -> None:
         """A node's actuator switched (called from its HAL)."""
+        self.log.append((self._clock(), node, frequency))
         if frequency is None:
             self.on.pop(node, None)
             return
         self.on[node] = frequency
         if sum(1 for f in self.on.values() if f == frequency) > 1:
             self.frequency_conflicts += 1
+
+
+def on_at(log: Iterable[Sequence], ms: int) -> dict[int, int]:
+    """The actuators on (node -> frequency) at time ``ms`` by a switch log of
+    (ms, node, frequency or None) entries in time order."""
+    on: dict[int, int] = {}
+    for when, node, frequency in log:
+        if when > ms:
+            break
+        if frequency is None:
+            on.pop(node, None)
+        else:
+            on[node] = frequency
+    return on
 
 
 class Plant:
@@ -109,9 +132,10 @@ class Plant:
             values[:, k] = self.physics.field(positions[sources], points)
         return values
 
-    def move(self, direction: int, directions: int) -> None:
-        """One step toward listener ``direction`` of ``directions``; re-range the radio."""
-        self.position = self.position + self.step * ListenerArray.direction(direction, directions)
+    def move(self, heading: int, distance: int) -> None:
+        """One ``MOVE_CMD``: ``distance`` (1/1024 steps) toward ``heading``; re-range the
+        radio."""
+        self.position = self.position + displacement(heading, distance, self.step)
         self.path.append((float(self.position[0]), float(self.position[1])))
         self.update_radio_range()
 
@@ -193,10 +217,10 @@ class Drive:
             if signals["Seq"] != (self.plant.moves + 1) % 256:
                 self.dropped["out_of_sequence"] += 1
                 continue
-            if signals["Direction"] > signals["Directions"]:
+            if signals["Distance"] < 1:
                 self.dropped["out_of_range"] += 1
                 continue
-            self.plant.move(signals["Direction"], signals["Directions"])
+            self.plant.move(signals["Heading"], signals["Distance"])
 
     def wake_at(self) -> int | None:
         return None

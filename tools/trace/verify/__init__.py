@@ -83,6 +83,11 @@ def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, s
     ]
 
 
+#: Algorithm 2 frames that neither answer within a window nor are answered: B's relay of
+#: UGV_OFF names its phase, and its rebuild finds that phase by number however late it is
+_OUTSIDE_WINDOWS = frozenset({"NB_OFF"})
+
+
 def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
     """Why Algorithm 2 cannot be rebuilt phase by phase: on a bit-timed bus, a frame of
     it may have waited so long that, delivered late on top, it missed the window its
@@ -93,7 +98,7 @@ def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
     if scenario.mode.bitrate is None or window is None:
         return None
     stage = next((i for i, e in enumerate(network) if e.name == "UGV_REQUEST"), len(network))
-    waits = [event.ms - event.earliest_ms for event in network[stage:]]
+    waits = [e.ms - e.earliest_ms for e in network[stage:] if e.name not in _OUTSIDE_WINDOWS]
     late = window[1] + scenario.mode.late_ms
     answers = scenario.mode.answer_window_ms
     worst, bound = max(waits, default=0.0), late if answers is None else answers - late

@@ -8,6 +8,8 @@ import math
 from collections import Counter
 from dataclasses import dataclass, field, replace
 
+import numpy as np
+
 from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.attacks import MALFORMED
@@ -21,8 +23,13 @@ from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
 _TOLERANCE = 1e-6
 
 
-F1, F3 = choices("NB_ACTUATE", "Frequency")["F1"], choices("NB_ACTUATE", "Frequency")["F3"]
+_FREQUENCY = choices("NB_ACTUATE", "Frequency")
+F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
 RECOVERY = choices("UGV_OFF", "Reason")["RECOVERY"]
+_BEACON = {name.lower(): code for name, code in choices("UGV_NB_ON", "Beacon").items()}
+#: MOVE_CMD, as the DBC's comments define it: Heading in 1/2^16 of a turn, Distance in
+#: 1/1024 of the drive's step
+_TURN, _ONE_STEP = 1 << 16, 1024
 
 
 class Pose:
@@ -77,6 +84,8 @@ class Phase:
     rounds: list[Round] = field(default_factory=lambda: [Round()])
     moves: int = 0
     offs: list[Event] = field(default_factory=list)
+    relayed: list[Event] = field(default_factory=list)  # B's NB_OFF for the phase
+    on_at_minimum: dict[int, int] | None = None  # the actuators on when the UGV stopped
 
     @property
     def round(self) -> Round:
@@ -102,6 +111,25 @@ def _id(value: int) -> int | None:
 
 
 @dataclass
+class ActuatorField:
+    """The actuators on, rebuilt from the commands of the trace: what a node heard is
+    what was in range of its sender (exact on a lossless channel with bounded deliveries
+    in the paper's mode; ``exact`` is False elsewhere, and the run's own claims are then
+    taken: on the wall clock an actuator may switch on after the UGV has decided)."""
+
+    exact: bool = False
+    on: dict[int, int] = field(default_factory=dict)  # node -> frequency
+    by: dict[int, tuple[int, int]] = field(default_factory=dict)  # node -> (B, phase)
+
+    def switch_on(self, node: int, frequency: int, b: int, phase: int) -> None:
+        self.on[node], self.by[node] = frequency, (b, phase)
+
+    def switch_off(self, nodes) -> None:
+        for node in list(nodes):
+            self.on.pop(node, None)
+
+
+@dataclass
 class Navigation:
     """Everything the navigation checks need."""
 
@@ -117,6 +145,7 @@ class Navigation:
     phases: list[Phase] = field(default_factory=list)
     problems: dict[str, list[str]] = field(default_factory=dict)
     obeyed: list[Event] = field(default_factory=list)  # forged commands the field took
+    actuators: ActuatorField = field(default_factory=ActuatorField)
 
     def fault(self, rule: str, text: str) -> None:
         self.problems.setdefault(rule, []).append(text)
@@ -143,6 +172,10 @@ _COMMANDS = frozenset({"UGV_NB_ON", "NB_ACTUATE", "UGV_OFF", "REFLOOD"})
 def rebuild(nav: Navigation) -> None:
     """Walk the trace once, phase by phase, noting every rule a frame breaks."""
     by_line = {event.line: event for event in nav.events}
+    mode = nav.scenario.mode
+    nav.actuators.exact = (
+        mode.timed and not mode.hardened and not nav.faults.touched and not nav.scenario.attackers
+    )
     phase: Phase | None = None
     for record in nav.records:
         if record.name == "MOVE_CMD":
@@ -212,8 +245,8 @@ def _on_reply(nav: Navigation, phase: Phase, event: Event) -> None:
 def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
     b, signals = event.signals["Dest"], event.signals
     where = f"line {event.line}: UGV_NB_ON to {b}"
-    single = nav.params.get("beacon") == "single"
-    if signals["Phase"] != phase.number or bool(signals["Beacon"]) != single:
+    beacon = _BEACON[nav.params.get("beacon", "triplet")]
+    if signals["Phase"] != phase.number or signals["Beacon"] != beacon:
         nav.fault("b", f"{where}: phase {signals['Phase']}, beacon {signals['Beacon']}")
     known = {n: e for n, e in phase.replies.items() if e.signals["Level"] != UNASSIGNED_LEVEL}
     reply = known.get(b)
@@ -303,6 +336,7 @@ def _on_actuate(nav: Navigation, phase: Phase, event: Event) -> None:
     elif not nav.scenario.geometry.neighbours(event.sender, dest) or frequency not in (F1, F3):
         nav.fault("triplet", f"{where}: not a neighbour of B, or frequency {frequency}")
     phase.round.actuated.setdefault(dest, set()).add(frequency)
+    nav.actuators.switch_on(dest, frequency, event.sender, event.signals["Phase"])
 
 
 def _on_ids(nav: Navigation, phase: Phase, event: Event) -> None:
@@ -320,14 +354,19 @@ def _on_ids(nav: Navigation, phase: Phase, event: Event) -> None:
         current.ids.append(event)
         return
     own = [e for e in current.ids if not e.hostile]
+    if not own and nav.params.get("beacon", "triplet") != "hop":  # B's own actuator on
+        nav.actuators.switch_on(event.sender, F2, event.sender, signals["Phase"])
     first = own[0].signals if own else signals
     if (a, c) != (_id(first["NodeA"]), _id(first["NodeC"])):
         nav.fault("triplet", f"{where}: another triplet than the round's first")
     current.ids.append(event)
-    if nav.params.get("beacon") == "single":
+    beacon = nav.params.get("beacon", "triplet")
+    if beacon == "single":
         if a is not None or c is not None or current.actuated or current.queries:
             nav.fault("triplet", f"{where}: a single beacon recruited A or C")
         return
+    if beacon == "hop" and a is not None:
+        nav.fault("triplet", f"{where}: a hop's B recruited A {a}")
     _check_triplet(nav, current, a, c, where)
 
 
@@ -354,6 +393,8 @@ def _check_triplet(nav: Navigation, rnd: Round, a: int | None, c: int | None, wh
     if lower and (c is None or lower.get(c) != min(lower.values())):
         nav.fault("triplet", f"{where}: C {c} is not a lowest lower neighbour")
     others = {node: level for node, level in levels.items() if node != c}
+    if nav.params.get("beacon") == "hop":
+        return  # no A: the next hop alone
     if (a is None) != (not others) or (a is not None and others.get(a) != min(others.values())):
         nav.fault("triplet", f"{where}: A {a} is not a lowest other neighbour")
 
@@ -387,7 +428,39 @@ def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
         nav.fault("ends", f"{where}: not a triplet B announced in the phase ({announced})")
     if phase.offs and phase.offs[0].signals != signals:
         nav.fault("ends", f"{where}: differs from the phase's first UGV_OFF")
+    if not phase.offs:
+        phase.on_at_minimum = dict(nav.actuators.on)
     phase.offs.append(event)
+    point, geometry = nav.pose.at(event.line), nav.scenario.geometry
+    named = {signals["NodeA"], signals["NodeB"], signals["NodeC"]}
+    nav.actuators.switch_off(
+        node
+        for node in nav.actuators.on
+        if (node in named or nav.actuators.by[node] == (signals["NodeB"], signals["Phase"]))
+        and point is not None
+        and geometry.near(node, point)
+    )
+
+
+def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
+    """B relays the UGV's UGV_OFF of its phase (the phase may already be the next one:
+    the UGV asks again as soon as it has sent UGV_OFF)."""
+    number, where = event.signals["Phase"], f"line {event.line}: NB_OFF from {event.sender}"
+    ended = next((p for p in reversed(nav.phases) if p.number == number and p.offs), None)
+    if ended is None or ended.b != event.sender:
+        nav.fault("ends", f"{where}: not the B of an ended phase {number}")
+    elif ended.triplet is not None and ended.triplet[0] is None and ended.triplet[2] is None:
+        nav.fault("ends", f"{where}: B switched nobody on in phase {number}")
+    elif ended.relayed and not nav.scenario.mode.hardened:
+        nav.fault("ends", f"{where}: phase {number}'s off relayed twice")
+    if ended is not None:
+        ended.relayed.append(event)
+    geometry, by = nav.scenario.geometry, (event.sender, number)
+    nav.actuators.switch_off(
+        node
+        for node in nav.actuators.on
+        if nav.actuators.by[node] == by and geometry.neighbours(event.sender, node)
+    )
 
 
 def _with_announced_triplet(event: Event, announced: list[tuple[int, int, int]]) -> Event:
@@ -407,9 +480,11 @@ def _on_move(nav: Navigation, phase: Phase | None, record: Record) -> None:
         nav.fault("moves", f"{where}: outside a phase with a triplet")
     if signals["Seq"] != (steps + 1) % 256:
         nav.fault("moves", f"{where}: Seq {signals['Seq']} after {steps} moves")
-    listeners = nav.params.get("listeners")
-    if signals["Directions"] != listeners or not 1 <= signals["Direction"] <= listeners:
-        nav.fault("moves", f"{where}: direction {signals['Direction']}/{signals['Directions']}")
+    listeners = int(nav.params.get("listeners", 0))
+    if nav.params.get("stepping", "fixed") == "fixed" and (
+        signals["Distance"] != _ONE_STEP or listener_of(signals["Heading"], listeners) is None
+    ):
+        nav.fault("moves", f"{where}: heading {signals['Heading']}, distance {signals['Distance']}")
     if phase is not None:
         phase.moves += 1
 
@@ -422,6 +497,7 @@ _HANDLERS = {
     "NB_ACTUATE": _on_actuate,
     "NB_IDS": _on_ids,
     "UGV_OFF": _on_off,
+    "NB_OFF": _on_nb_off,
 }
 
 
@@ -451,11 +527,21 @@ def path_follows_moves(nav: Navigation) -> Check:
         )
     bad = []
     for index, (move, here, there) in enumerate(zip(moves, path, path[1:], strict=False)):
-        angle = 2 * math.pi * (move.signals["Direction"] - 1) / move.signals["Directions"]
-        expected = (here[0] + step * math.cos(angle), here[1] + step * math.sin(angle))
+        angle = 2 * math.pi * move.signals["Heading"] / _TURN
+        length = step * move.signals["Distance"] / _ONE_STEP
+        expected = (here[0] + length * math.cos(angle), here[1] + length * math.sin(angle))
         if math.dist(expected, there) > _TOLERANCE * max(1.0, step):
             bad.append(f"step {index + 1} (line {move.line})")
     return check("path follows MOVE_CMD", bad, f"{len(moves)} steps replayed")
+
+
+def listener_of(heading: int, listeners: int) -> int | None:
+    """The listener (1..N) a heading points at exactly, as the paper's step moves, or
+    None (the nearest 1/2^16 of a turn to (j - 1) / N)."""
+    if listeners < 1:
+        return None
+    index = round(heading * listeners / _TURN) % listeners
+    return index + 1 if round(index * _TURN / listeners) % _TURN == heading else None
 
 
 def triplets_as_reported(nav: Navigation) -> Check:
@@ -580,11 +666,19 @@ def summary_as_traced(nav: Navigation) -> Check:
         for key, value in derived.items()
         if not _same(value, summary.get(key))
     ]
+    claims = nav.scenario.navigation.get("minima") or []
     minima_rows = [
-        _minimum_row(nav, index, phase, point) for index, phase, point in _indexed_minima(nav)
+        _minimum_row(nav, index, phase, point, claims[n] if n < len(claims) else None)
+        for n, (index, phase, point) in enumerate(_indexed_minima(nav))
     ]
-    if not _same(minima_rows, nav.scenario.navigation.get("minima")):
-        wrong.append("minima: not the trace's (step, place, distances, Lemma 1, reason)")
+    differ = [
+        f"phase {row['phase']}: {key}"
+        for row, claim in zip(minima_rows, claims, strict=False)
+        for key in row.keys() | claim.keys()
+        if not _same_in_minimum(key, row.get(key), claim.get(key), geometry.rc)
+    ]
+    if len(minima_rows) != len(claims) or differ:
+        wrong.append(f"minima: not the trace's ({listing(differ) or 'their number'})")
     rows = [_triplet_row(nav, index, phase) for index, phase in enumerate(nav.phases)]
     rows = [row for row in rows if row is not None]
     fields = ("phase", "A", "B", "C", "b_level", "steps")
@@ -598,6 +692,16 @@ def summary_as_traced(nav: Navigation) -> Check:
     if not all(ends_ok):
         wrong.append("triplets: how a phase ended is not the trace's")
     return check("summary as the trace gives it", wrong, f"{len(derived) + 2} figures and lists")
+
+
+def _same_in_minimum(key: str, one, other, rc: float) -> bool:
+    """A minimum's figure as the run gives it: the continuous minimum (and the stop's
+    distance to it) to 1e-6 r_c, where a flat potential leaves a search no finer; the
+    rest exactly, numbers within rounding."""
+    if key in ("field_minimum", "stop_to_minimum") and one is not None and other is not None:
+        ones, others = np.atleast_1d(one), np.atleast_1d(other)
+        return ones.shape == others.shape and bool(np.all(np.abs(ones - others) <= 1e-6 * rc))
+    return _same(one, other)
 
 
 def _same(one, other) -> bool:
@@ -622,7 +726,7 @@ def _indexed_minima(nav: Navigation):
             yield index, phase, nav.pose.at(phase.offs[0].line)
 
 
-def _minimum_row(nav: Navigation, index: int, phase: Phase, point) -> dict:
+def _minimum_row(nav: Navigation, index: int, phase: Phase, point, claimed: dict | None) -> dict:
     """A minimum as the run reports it."""
     geometry = nav.scenario.geometry
     a, b, c = phase.triplet
@@ -631,7 +735,7 @@ def _minimum_row(nav: Navigation, index: int, phase: Phase, point) -> dict:
         for role, node in (("A", a), ("B", b), ("C", c))
         if node is not None
     }
-    return {
+    row = {
         "phase": index,
         "step": nav.pose.moves_at(phase.offs[0].line),
         "x": point[0],
@@ -640,6 +744,54 @@ def _minimum_row(nav: Navigation, index: int, phase: Phase, point) -> dict:
         "distances": distances,
         "lemma1": all(d <= geometry.rc * (1 + 1e-9) for d in distances.values()),
     }
+    return row | _field_row(nav, phase, point, claimed)
+
+
+def _members(nav: Navigation, phase: Phase) -> dict[int, int]:
+    """node -> frequency of the actuators the phase's beacon mode switches on."""
+    a, b, c = phase.triplet
+    roles = {"triplet": ((a, F1), (b, F2), (c, F3)), "single": ((b, F2),), "hop": ((c, F3),)}
+    chosen = roles[nav.params.get("beacon", "triplet")]
+    return {node: frequency for node, frequency in chosen if node is not None}
+
+
+def _field_row(nav: Navigation, phase: Phase, point, claimed: dict | None) -> dict:
+    """Lemma 1 at the continuous minimum of the actuators on when the UGV stopped: which
+    were on is rebuilt from the trace where it can be (``ActuatorField.exact``), else
+    the run's claim is taken; the minimum is found here by a shrinking grid search."""
+    members = _members(nav, phase)
+    if nav.actuators.exact:
+        ours = {n: f for n, f in (phase.on_at_minimum or {}).items() if f in (F1, F2, F3)}
+        fully_on = ours == members
+    else:
+        fully_on = bool((claimed or {}).get("fully_on"))
+    if not fully_on:
+        return {"fully_on": False, "field_minimum": None, "field_lemma1": None}
+    geometry = nav.scenario.geometry
+    sources = np.array([geometry.positions[node] for node in sorted(members)], dtype=float)
+    minimum = _grid_minimum(sources, float(nav.params.get("m", 2.0)))
+    reach = [math.dist(source, minimum) for source in sources]
+    return {
+        "fully_on": True,
+        "field_minimum": [float(minimum[0]), float(minimum[1])],
+        "field_lemma1": all(d <= geometry.rc * (1 + 1e-9) for d in reach),
+        "stop_to_minimum": math.dist(point, minimum),
+    }
+
+
+def _grid_minimum(sources: np.ndarray, m: float) -> np.ndarray:
+    """Where sum_i d_i^m is least: a 21 x 21 grid over the sources' box, re-centred on its
+    best point and shrunk by 5 until finer than 1e-9 of the box (the potential is convex,
+    so the best grid point stays next to the minimum)."""
+    centre = sources.mean(axis=0)
+    half = max(float(np.ptp(sources, axis=0).max()), 1.0)
+    offsets = np.linspace(-1.0, 1.0, 21)
+    while half > 1e-10 * max(1.0, float(np.abs(centre).max())):
+        xs, ys = np.meshgrid(centre[0] + half * offsets, centre[1] + half * offsets)
+        grid = np.column_stack((xs.ravel(), ys.ravel()))
+        potential = (np.linalg.norm(grid[:, None] - sources[None], axis=2) ** m).sum(axis=1)
+        centre, half = grid[np.argmin(potential)], half / 5
+    return centre
 
 
 def _triplet_row(nav: Navigation, index: int, phase: Phase) -> dict | None:

@@ -1,6 +1,10 @@
-"""The UGV steered by what its listeners read: each ``MOVE_CMD`` goes toward the
-listener that Eq. 3 puts lowest, and each phase that ended at a minimum ended with the
-centre lowest, computed here from the ``ADC_SAMPLE`` codes of the trace.
+"""The UGV steered by what its listeners read, computed here from the ``ADC_SAMPLE``
+codes of the trace: with the paper's step, each ``MOVE_CMD`` goes toward the listener
+that Eq. 3 puts lowest, and each phase that ended at a minimum ended with the centre
+lowest; with the adaptive step, each move is Newton's step to the minimum of the
+quadratic that least squares fit to the listeners' potentials (numpy's, not the
+controller's Fourier closed form), and a minimum is where that step is shorter than the
+tolerance.
 
 Which sample set the controller used is not in the trace (its deliveries take 1..10
 ms), but all sets published between the triplet's announcement (or the previous move)
@@ -13,10 +17,12 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 
+import numpy as np
+
 from wsan_nav.dbc.protocol import adc_code_signals, choices
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import SKIP, Check, check
-from wsan_nav.tools.trace.verify.navigation import Navigation, Phase
+from wsan_nav.tools.trace.verify.navigation import Navigation, Phase, listener_of
 from wsan_nav.ugv.adc import AdcSpec
 
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
@@ -29,24 +35,102 @@ def steering(nav: Navigation) -> Check:
     adc = AdcSpec(**nav.params["adc"])
     if adc.noise_lsb:
         return Check("steered by the listeners", SKIP, "ADC noise: sample sets differ")
-    sets = _sample_sets(nav.records, int(nav.params["listeners"]))
+    listeners = int(nav.params["listeners"])
+    sets = _sample_sets(nav.records, listeners)
+    decide = _adaptive(nav, adc) if nav.params.get("stepping") == "adaptive" else _fixed(adc)
     bad, checked = [], 0
     for phase, decisions in _decisions(nav):
         channels = tuple(k for k, node in enumerate(phase.triplet) if node is not None)
         for since, seq, decision in decisions:
-            best = {
-                _lowest(codes, channels, adc)
+            wanted = {
+                decide(codes, channels)
                 for first, last, codes in sets.get(seq, ())
                 if since < first and last < decision.line
             }
-            if len(best) != 1:
-                continue  # no set, or sets that disagree (actuators switching)
+            if len(wanted) != 1 or None in wanted:
+                continue  # no set, sets that disagree (actuators switching), a close call
             checked += 1
-            (wanted,) = best
-            got = decision.signals["Direction"] if decision.name == "MOVE_CMD" else 0
-            if got != wanted:
-                bad.append(f"line {decision.line}: {decision.name} {got}, listeners say {wanted}")
-    return check("steered by the listeners", bad, f"{checked} decisions follow Eqs. 3 and 4")
+            (expected,) = wanted
+            got = _decision(decision, nav.params.get("stepping"), listeners)
+            if not _agrees(got, expected):
+                bad.append(f"line {decision.line}: {decision.name} {got}, listeners say {expected}")
+    return check("steered by the listeners", bad, f"{checked} decisions follow the readings")
+
+
+def _decision(record: Record, stepping: str | None, listeners: int):
+    """What the UGV decided: 0 (a minimum), the listener it stepped toward (the paper's
+    step), or its move (heading, distance)."""
+    if record.name != "MOVE_CMD":
+        return 0
+    if stepping == "adaptive":
+        return record.signals["Heading"], record.signals["Distance"]
+    return listener_of(record.signals["Heading"], listeners)
+
+
+def _agrees(got, expected) -> bool:
+    """Equal, a move's heading and distance within one unit (rounding of floats that two
+    ways of fitting compute a little differently)."""
+    if isinstance(got, tuple) and isinstance(expected, tuple):
+        turn = 1 << 16
+        heading = min((got[0] - expected[0]) % turn, (expected[0] - got[0]) % turn)
+        return heading <= 1 and abs(got[1] - expected[1]) <= 1
+    return got == expected
+
+
+def _fixed(adc: AdcSpec):
+    def decide(codes, channels):
+        return _lowest(codes, channels, adc)
+
+    return decide
+
+
+def _adaptive(nav: Navigation, adc: AdcSpec):
+    """The adaptive step's decision from one sample set: where readings of zero leave
+    no bowl to fit, the paper's rule; else 0 (a minimum) or (heading, distance)."""
+    params = nav.params
+    rho, step, tolerance = float(params["rho"]), float(params["step"]), float(params["tolerance"])
+    longest = round(float(params.get("controller", {}).get("max_step", 8.0)) * 1024)
+
+    def decide(codes, channels):
+        if any(row[k] == 0 for row in codes for k in channels):
+            return _lowest(codes, channels, adc)
+        potentials = [sum(1.0 / adc.from_code(row[k]) for k in channels) for row in codes]
+        newton = _fitted_newton(potentials)
+        if newton is None:
+            return _lowest(codes, channels, adc)
+        length = float(np.hypot(*newton)) * rho
+        if abs(length - tolerance) <= 1e-6 * tolerance:
+            return None  # a close call: the two fits may round it either way
+        if length <= tolerance:
+            return 0
+        distance = min(longest, round(length / step * 1024))
+        if distance < 1:
+            return 0  # shorter than the drive can go: the UGV stands at the minimum
+        heading = round(math.atan2(newton[1], newton[0]) / (2 * math.pi) * (1 << 16)) % (1 << 16)
+        return heading, distance
+
+    return decide
+
+
+def _fitted_newton(potentials: list[float]):
+    """Newton's step (in ring radii) to the minimum of the least-squares quadratic
+    through the centre and the ring, isotropic for fewer than 5 ring listeners; None if
+    it is not a bowl."""
+    n = len(potentials) - 1
+    angles = 2 * np.pi * np.arange(n) / n
+    x = np.concatenate(([0.0], np.cos(angles)))
+    y = np.concatenate(([0.0], np.sin(angles)))
+    if n >= 5:
+        design = np.column_stack((np.ones_like(x), x, y, x * x / 2, x * y, y * y / 2))
+        c, gx, gy, hxx, hxy, hyy = np.linalg.lstsq(design, potentials, rcond=None)[0]
+    else:
+        design = np.column_stack((np.ones_like(x), x, y, (x * x + y * y) / 2))
+        c, gx, gy, hxx = np.linalg.lstsq(design, potentials, rcond=None)[0]
+        hyy, hxy = hxx, 0.0
+    hessian = np.array([[hxx, hxy], [hxy, hyy]])
+    if not (hxx > 0 and np.linalg.det(hessian) > 0):
+        return None
+    return -np.linalg.solve(hessian, [gx, gy])
 
 
 def _sample_sets(records: list[Record], listeners: int) -> dict[int, list]:
