@@ -338,6 +338,35 @@ class _Entry:
         return min(times) if times else None
 
 
+DEFAULT_DELAYS = (1, 10)  # the scheduler's delivery delays, ms (what TIMING["sched"] expects)
+MAX_DELAY_MS = 60_000  # a delivery later than a minute is a lost frame, not a delay
+
+
+def check_delays(delays: object) -> tuple[int, int]:
+    """The scheduler's delivery delays (MIN, MAX ms: each delivery takes a whole number
+    of ms drawn uniformly from MIN..MAX), or ValueError saying what they must be."""
+    pair = isinstance(delays, tuple) and len(delays) == 2 and all(type(ms) is int for ms in delays)
+    if not (pair and 1 <= delays[0] <= delays[1] <= MAX_DELAY_MS):  # type: ignore[index]
+        shown = delays_text(delays) if pair else repr(delays)  # type: ignore[arg-type]
+        raise ValueError(
+            f"delays must be MIN-MAX ms with 1 <= MIN <= MAX <= {MAX_DELAY_MS}, got {shown:.40}"
+        )
+    return delays
+
+
+def parse_delays(text: str) -> tuple[int, int]:
+    """Delivery delays written ``MIN-MAX`` (ms), e.g. ``1-10``, or ``1-1`` for equal ones."""
+    low, dash, high = text.strip().partition("-")
+    if not (dash and low.isdecimal() and high.isdecimal() and len(text) <= 40):
+        raise ValueError(f"delays must be MIN-MAX ms like 1-10, got {text!r:.40}")
+    return check_delays((int(low), int(high)))
+
+
+def delays_text(delays: tuple[int, int]) -> str:
+    """Delivery delays as ``parse_delays`` reads them."""
+    return f"{delays[0]}-{delays[1]}"
+
+
 class CooperativeScheduler(Runtime):
     """Single-threaded, seeded, discrete-event runtime on an emulated ms clock.
 
@@ -350,16 +379,14 @@ class CooperativeScheduler(Runtime):
     def __init__(
         self,
         seed: int,
-        delay_ms: tuple[int, int] = (1, 10),
+        delay_ms: tuple[int, int] = DEFAULT_DELAYS,
         faults: ChannelFaults | None = None,
         wires: Callable[[str], Wire | None] | None = None,
     ) -> None:
-        if not 1 <= delay_ms[0] <= delay_ms[1]:
-            raise ValueError("delivery delays must satisfy 1 <= min <= max")
         self.seed = seed
         self._make_wire = wires
         self.wires: dict[str, Wire] = {}  # by channel group, when bit-timed
-        self.delay_ms = delay_ms
+        self.delay_ms = check_delays(delay_ms)
         self.faults = faults if faults is not None and faults.active else None
         self.now = 0
         self._rng = random.Random(f"{seed}:loop-order")

@@ -11,6 +11,7 @@ import networkx as nx
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.runtime import DEFAULT_DELAYS
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import FaultInjector, NodeFault, attach, delivery_counters
@@ -19,6 +20,7 @@ from wsan_nav.tools.network import (
     bitrates_row,
     build_network,
     default_node_config,
+    late_ms,
     wire_reports,
 )
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
@@ -129,14 +131,16 @@ def field_network(
     node_config: NodeConfig | None = None,
     ugvs: tuple[int, ...] = (),
     bitrates: Bitrates = UNTIMED,
+    delays: tuple[int, int] = DEFAULT_DELAYS,
 ) -> tuple[Network, FaultInjector]:
     """A mission's field on ``runtime``: a node per sinkhole added, every node flashed
-    with the mode's configuration (unless ``node_config`` is given), the attackers
-    armed and the node faults planned. The caller shuts the network down."""
+    with the mode's configuration (unless ``node_config`` is given; its waits cover the
+    channel's and the delays' lateness), the attackers armed and the node faults
+    planned. The caller shuts the network down."""
     deployment, sinkholes = with_sinkholes(deployment, attacks)
     key = deployment_key(seed) if auth else None
     node_config = node_config or default_node_config(
-        deployment, runtime, seed, hardened, key, faults.extra_delay_ms, max(1, len(ugvs))
+        deployment, runtime, seed, hardened, key, late_ms(faults, delays), max(1, len(ugvs))
     )
     network = build_network(
         deployment,
@@ -148,6 +152,7 @@ def field_network(
         trace_path=trace_path,
         faults=faults,
         bitrates=bitrates,
+        delays=delays,
     )
     try:
         arm(network, attacks, sinkholes)
@@ -170,9 +175,11 @@ def run_levels(
     attacks: list[Attack] | None = None,
     auth: bool = False,
     bitrates: Bitrates = UNTIMED,
+    delays: tuple[int, int] = DEFAULT_DELAYS,
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
-    graph that survived, when nodes fail; attackers' nodes are not part of it)."""
+    graph that survived, when nodes fail; attackers' nodes are not part of it);
+    ``delays``: the scheduler's delivery delays (MIN, MAX ms)."""
     faults = faults or ChannelFaults()
     network, injector = field_network(
         deployment,
@@ -187,6 +194,7 @@ def run_levels(
         trace_path=trace_path,
         node_config=node_config,
         bitrates=bitrates,
+        delays=delays,
     )
     try:
         finished, reason, wall_s = assign_levels(network)

@@ -1,7 +1,8 @@
 """The one mission model: what a run is, whichever way it runs.
 
 A ``Mission`` is frozen and serialisable: the field, the seed, the UGV and its ADC,
-the protocol mode (hardening, authentication), channel and node faults and attacks.
+the protocol mode (hardening, authentication), channel and node faults and attacks,
+and the scheduler's delivery delays.
 ``wsan navigate`` builds one from its options, a rehearsal's mission file holds one
 (``write_mission``/``load_mission``), and ``run_mission`` runs one in-process; every
 program of a rehearsal reads the same file, so all of them agree on all of it.
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.runtime import DEFAULT_DELAYS, MAX_DELAY_MS, check_delays, delays_text
 from wsan_nav.bus.wire import BITRATE_RANGE, UNTIMED, Bitrates
 from wsan_nav.firmware.node import NodeConfig
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
@@ -57,6 +59,10 @@ class Mission:
     faults: tuple[NodeFault, ...] = ()
     attacks: tuple[Attack, ...] = ()
     bitrates: Bitrates = UNTIMED
+    delays: tuple[int, int] = DEFAULT_DELAYS  # the scheduler's delivery delays, MIN..MAX ms
+
+    def __post_init__(self) -> None:
+        check_delays(self.delays)
 
     @property
     def start(self) -> tuple[float, float]:
@@ -105,6 +111,11 @@ def check_rehearsable(mission: Mission, source: str) -> None:
             f"{source}: bitrate {mission.bitrates}, but a rehearsal's buses (vcan, "
             "python-can-remote) have no bit timing; bit-time a mission with wsan navigate"
         )
+    if mission.delays != DEFAULT_DELAYS:
+        raise ValueError(
+            f"{source}: delays {delays_text(mission.delays)} ms, but a rehearsal delivers on "
+            "real time, with no delay model; give delays to wsan levels --delays"
+        )
 
 
 def run_mission(
@@ -113,7 +124,14 @@ def run_mission(
     runtime: str = "sched",
     trace_path: str | Path | None = None,
 ) -> NavigationResult:
-    """Run ``mission`` in one process on ``runtime`` over ``bus_config``."""
+    """Run ``mission`` in one process on ``runtime`` over ``bus_config`` (so far on the
+    default delivery delays only: Algorithm 2's run takes no others)."""
+    if mission.delays != DEFAULT_DELAYS:
+        raise ValueError(
+            f"--delays {delays_text(mission.delays)}: a mission with Algorithm 2 runs on the "
+            f"default {delays_text(DEFAULT_DELAYS)} ms so far; run Algorithm 1 alone with "
+            "other delays: wsan levels --delays"
+        )
     return run_navigation(
         mission.deployment,
         bus_config,
@@ -138,6 +156,7 @@ def run_mission_levels(
         runtime,
         mission.seed,
         trace_path=trace_path,
+        delays=mission.delays,
         **_mode(mission),
     )
 
@@ -169,6 +188,8 @@ def write_mission(mission: Mission, path: str | Path) -> Path:
     }
     if mission.bitrates.timed:  # files of untimed missions stay as they were
         document["mission"]["bitrates"] = mission.bitrates.to_json()
+    if mission.delays != DEFAULT_DELAYS:  # ... and of missions on the default delays
+        document["mission"]["delays"] = list(mission.delays)
     write_json(path, document)
     return Path(path)
 
@@ -189,7 +210,7 @@ def load_mission(path: str | Path) -> Mission:
         raise DeploymentError(f"{path}: {error}") from None
 
 
-_OPTIONAL = {"mode", "channel_faults", "node_faults", "attacks", "bitrates"}
+_OPTIONAL = {"mode", "channel_faults", "node_faults", "attacks", "bitrates", "delays"}
 
 
 def _mission(entry: dict, deployment: Deployment) -> Mission:
@@ -210,12 +231,14 @@ def _mission(entry: dict, deployment: Deployment) -> Mission:
     except (TypeError, ValueError) as error:
         raise DeploymentError(f"'mission.channel_faults': {error}") from None
     bitrates = _bitrates(entry.get("bitrates", {}))
+    delays = _delays(entry.get("delays", list(DEFAULT_DELAYS)))
     try:
         return make_mission(
             deployment,
             seed,
             params,
             bitrates=bitrates,
+            delays=delays,
             hardened=mode["hardened"],
             auth=mode["auth"],
             channel=faults,
@@ -237,6 +260,16 @@ def _bitrates(value: object) -> Bitrates:
                 f"got {rate!r:.40}"
             )
     return Bitrates(**rates)
+
+
+def _delays(value: object) -> tuple[int, int]:
+    try:
+        return check_delays(tuple(value) if isinstance(value, list) else value)
+    except ValueError:
+        raise DeploymentError(
+            f"'mission.delays' must be [MIN, MAX] ms with 1 <= MIN <= MAX <= {MAX_DELAY_MS}, "
+            f"got {value!r:.40}"
+        ) from None
 
 
 def _strings(entry: dict, key: str) -> list[str]:

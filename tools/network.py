@@ -10,7 +10,14 @@ from pathlib import Path
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import RadioMedium
-from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, Runtime, ThreadedRuntime
+from wsan_nav.bus.runtime import (
+    DEFAULT_DELAYS,
+    BusHal,
+    CooperativeScheduler,
+    Runtime,
+    ThreadedRuntime,
+    delays_text,
+)
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder
 from wsan_nav.bus.wire import UNTIMED, Bitrates, Wire
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
@@ -110,18 +117,24 @@ class Network:
 def make_runtime(
     kind: str,
     seed: int,
-    delay_ms: tuple[int, int] = (1, 10),
+    delay_ms: tuple[int, int] = DEFAULT_DELAYS,
     faults: ChannelFaults | None = None,
     bitrates: Bitrates = UNTIMED,
 ) -> Runtime:
-    """The runtime named ``kind`` ("sched" or "threads"); ``bitrates``: the channels
-    that are bit-timed (``bus/wire.py``), on the cooperative scheduler's clock only."""
+    """The runtime named ``kind`` ("sched" or "threads"); ``delay_ms`` (MIN, MAX) and
+    ``bitrates`` (the channels that are bit-timed, ``bus/wire.py``) model delivery on
+    the cooperative scheduler's clock only: the threaded runtime's is the wall clock's."""
     if kind == "sched":
         wires = partial(_wire, bitrates) if bitrates.timed else None
         return CooperativeScheduler(seed, delay_ms, faults, wires)
     if kind == "threads":
         if bitrates.timed:
             raise ValueError("bitrate: a bit-timed bus needs the emulated clock of --runtime sched")
+        if delay_ms != DEFAULT_DELAYS:
+            raise ValueError(
+                f"--delays {delays_text(delay_ms)}: --runtime threads delivers on the wall "
+                "clock, with no delay model; delays are --runtime sched's"
+            )
         return ThreadedRuntime(seed=seed, faults=faults)
     raise ValueError(f"unknown runtime {kind!r}; choose from {', '.join(RUNTIMES)}")
 
@@ -155,6 +168,13 @@ def wire_reports(runtime: Runtime, end_ms: int) -> dict[str, dict]:
             unsent.setdefault(str(can_id & SENDER_MASK), {})[name(can_id)] = count
         reports[names.get(group, group.replace("internal", INTERNAL))] = report | {"unsent": unsent}
     return reports
+
+
+def late_ms(faults: ChannelFaults, delays: tuple[int, int] = DEFAULT_DELAYS) -> int:
+    """How much later than the clock's ``TIMING`` allows for (a hop of the default
+    delays) a delivery may come: the channel's jitter, reordering and duplicates, and
+    delivery delays longer than the default ones."""
+    return faults.extra_delay_ms + max(0, delays[1] - DEFAULT_DELAYS[1])
 
 
 def default_node_config(
@@ -192,13 +212,15 @@ def build_network(
     trace_path: str | Path | None = None,
     faults: ChannelFaults | None = None,
     bitrates: Bitrates = UNTIMED,
+    delays: tuple[int, int] = DEFAULT_DELAYS,
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware.
 
     With ``trace_path``, an unfiltered tap on the channel records every frame there
-    (complete once ``Network.finish()`` is called).
+    (complete once ``Network.finish()`` is called); ``delays``: the scheduler's
+    delivery delays (``make_runtime``).
     """
-    runtime = make_runtime(runtime_kind, seed, faults=faults, bitrates=bitrates)
+    runtime = make_runtime(runtime_kind, seed, delays, faults, bitrates)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
     medium = RadioMedium(bus_config, deployment.neighbours(), ugvs)
     network = Network(deployment, medium, runtime, {}, {}, Codec(cache_size=1 << 16), None)

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
+from wsan_nav.bus.runtime import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.bus.trace import check_trace_path
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
@@ -152,9 +153,17 @@ def add_deployment_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_runtime_options(parser: argparse.ArgumentParser) -> None:
-    """--runtime, --interface, --channel, --bitrate, --trace."""
+    """--runtime, --delays, --interface, --channel, --bitrate, --trace."""
     group = parser.add_argument_group("runtime and bus")
     group.add_argument("--runtime", choices=RUNTIMES, default="sched", help="sched or threads")
+    group.add_argument(
+        "--delays",
+        type=_argument_type(parse_delays),
+        metavar="MIN-MAX",
+        help="sched's delivery delays: each frame reaches each receiver MIN..MAX ms after it "
+        f"was sent, drawn from the seed ({delays_text(DEFAULT_DELAYS)}; 1-1: all equal, so "
+        "Algorithm 1 floods as synchronous BFS); threads deliver on the wall clock",
+    )
     group.add_argument(
         "--interface", help="python-can interface (default: python-can config, else radio)"
     )
@@ -217,15 +226,19 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
 
 def mode_from_args(args: argparse.Namespace) -> dict:
     """The fields of a ``Mission`` (beyond field, seed and UGV) that the fault,
-    hardening, authentication and attack options describe."""
+    hardening, authentication and attack options describe, and --delays where the
+    command has the runtime options (a rehearsal's programs have not: real time)."""
     channel, node_faults = faults_from_args(args)
-    return {
+    mode = {
         "hardened": args.hardened,
         "auth": args.auth,
         "channel": channel,
         "faults": tuple(node_faults),
         "attacks": tuple(args.attack),
     }
+    if "delays" in args:
+        mode["delays"] = args.delays or DEFAULT_DELAYS
+    return mode
 
 
 #: option destination -> the ``Mission`` field it sets, and the ``ChannelFaults``
