@@ -190,6 +190,8 @@ def no_promise(scenario: Scenario, finished: bool) -> str | None:
         return "a replayed dead node"
     if not mode.hardened and mode.lossy:
         return "the paper's protocol on a lossy channel"
+    if mode.stale:
+        return "authenticated frames delivered later than SecOC accepts are dropped as stale"
     if not mode.hardened and mode.node_faults:
         return "the paper's protocol with failed nodes"
     if mode.hardened and mode.bitrate is not None:

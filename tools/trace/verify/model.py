@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from wsan_nav.dbc.protocol import choices
+from wsan_nav.firmware.secoc import REPLAY_SPAN, WINDOW_MS
 from wsan_nav.tools.scenario import FORMAT
 from wsan_nav.tools.security import KINDS
 
@@ -148,10 +149,20 @@ class Mode:
         return 0.0 if self.bitrate is None else 160 / self.bitrate * 1000.0
 
     @property
+    def stale(self) -> bool:
+        """Authenticated frames may reach a receiver too late for SecOC, which drops them:
+        a delivery older than its acceptance window, or one that follows a later frame of
+        its sender by a replay window or more (the latest delivery less the soonest)."""
+        if not self.auth or self.delay_ms is None:
+            return False
+        soonest, latest = self.delay_ms[0], self.delay_ms[1] + self.late_ms
+        return latest > WINDOW_MS or latest - soonest >= REPLAY_SPAN
+
+    @property
     def lossless(self) -> bool:
         """Every frame reaches every device in range (late, perhaps): whoever must answer
         does, so a missing answer is a missing frame."""
-        return not self.lossy
+        return not self.lossy and not self.stale
 
     @property
     def timed(self) -> bool:
@@ -346,11 +357,26 @@ def _mode(document: dict, faults: dict) -> Mode:
         answer_window_ms=_optional_ms(mode, "query_window_ms"),
         hardened=_bool(mode, "hardened"),
         auth=_bool(mode, "auth"),
-        delay_ms=(int(delay[0]), int(delay[1])) if delay else None,
+        delay_ms=_delays(delay) if delay else None,
         lossy=_lost(faults, channel),
         late_ms=late,
         node_faults=bool(applied),
     )
+
+
+def _delays(delay: object) -> tuple[int, int]:
+    """The run's delivery delays (MIN, MAX ms): every window of the checks is cut from
+    them, so a scenario that gives none that a run could have had is refused."""
+    if not (
+        isinstance(delay, list)
+        and len(delay) == 2
+        and all(type(ms) is int for ms in delay)
+        and 1 <= delay[0] <= delay[1]
+    ):
+        raise ScenarioError(
+            f"mode.delay_ms must be [MIN, MAX] ms, 1 <= MIN <= MAX, got {delay!r:.40}"
+        )
+    return delay[0], delay[1]
 
 
 def _optional_ms(mode: dict, key: str) -> int | None:
