@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 from collections.abc import Callable, Iterable
 
 from wsan_nav.ugv.plant.deployment import MAX_SEED, resolve_rc
@@ -66,6 +67,47 @@ def fits(runs: int, trials: int) -> None:
     """A plan small enough to hold in memory (and to finish)."""
     if runs > MAX_RUNS:
         raise ValueError(f"trials: {trials} per point make {runs:,} runs, over {MAX_RUNS:,}")
+
+
+def mean_ci(values: Iterable[float], confidence: float = 0.95) -> tuple[float, float, float]:
+    """The mean of independent trials and its ``confidence`` interval from Student's t
+    (the trials' spread, not the model's: ``nan`` bounds for a single trial)."""
+    values = [float(value) for value in values]
+    mean = statistics.fmean(values)
+    if len(values) < 2:
+        return mean, math.nan, math.nan
+    half = t_quantile(confidence, len(values) - 1) * statistics.stdev(values, mean)
+    half /= math.sqrt(len(values))
+    return mean, mean - half, mean + half
+
+
+def t_quantile(confidence: float, df: int) -> float:
+    """The t with P(|T| <= t) = ``confidence`` for Student's T of ``df`` degrees of
+    freedom: bisection on the closed form of that probability (Abramowitz and Stegun
+    26.7.3-4), to 1e-9 (no scipy for one number)."""
+    if not (0.0 < confidence < 1.0 and df >= 1):
+        raise ValueError(f"confidence must be in (0, 1) and df >= 1, got {confidence}, {df}")
+    low, high = 0.0, 1.0
+    while _t_central(high, df) < confidence:
+        high *= 2.0
+    while high - low > 1e-9:
+        middle = (low + high) / 2.0
+        low, high = (middle, high) if _t_central(middle, df) < confidence else (low, middle)
+    return (low + high) / 2.0
+
+
+def _t_central(t: float, df: int) -> float:
+    """P(|T| <= t) for Student's T of ``df`` degrees of freedom."""
+    theta = math.atan(t / math.sqrt(df))
+    cos2, term, total = math.cos(theta) ** 2, 1.0, 1.0
+    for k in range(2 if df % 2 else 1, df - 1, 2):  # odd df: 2/3 c^2, 2*4/(3*5) c^4 ...
+        term *= cos2 * k / (k + 1)
+        total += term
+    if df % 2 == 0:
+        return math.sin(theta) * total
+    if df == 1:
+        return 2.0 * theta / math.pi
+    return 2.0 / math.pi * (theta + math.sin(theta) * math.cos(theta) * total)
 
 
 def listed(values: Iterable) -> str:
