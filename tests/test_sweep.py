@@ -25,12 +25,13 @@ from wsan_nav.tools.provenance import commit
 
 CLI = [sys.executable, "-m", "wsan_nav.tools.cli"]
 # fig4 at every density, 100 trials each: minutes of work, to be stopped after a few rows
-LONG_FIG4 = ["sweep", "fig4", "--trials", "100", "--workers", "2", "--no-progress"]
+LONG_FIG4 = ["sweep", "fig4", "--trials", "100", "--delays", "1-10", "--workers", "2"]
+LONG_FIG4 += ["--no-progress"]
 INTERRUPTED = re.compile(
     r"^wsan sweep: interrupted; (\d+) of 1000 trials saved, rerun the same command to resume$"
 )
 TINY = {  # the smallest sweep of each experiment: one trial
-    "fig4": ["--densities", "8"],
+    "fig4": ["--densities", "8", "--delays", "1-10"],
     "fig5": ["--densities", "8", "--listeners", "8", "--no-baseline"],
     "faults": ["--losses", "0", "--fails", "0", "--attacks", "none", "--modes", "paper"],
 }
@@ -108,6 +109,8 @@ def test_tiny_sweep_end_to_end(tmp_path, experiment, capsys):
     ]
     if experiment == "fig5":
         args += ["--listeners", "4,16"]
+    else:
+        args += ["--delays", "1-10"]
     assert main(args) == 0
     rows = _rows(out / "results.csv")
     expected = 4 if experiment == "fig4" else 2 * 2 * 2 + 2 * 2  # + single-beacon baseline
@@ -129,7 +132,7 @@ def test_tiny_sweep_end_to_end(tmp_path, experiment, capsys):
 
 
 def test_resume_reruns_only_the_trial_of_a_torn_last_line(tmp_path, monkeypatch):
-    trials = fig4.plan((8.0, 10.0), trials=2)
+    trials = fig4.plan((8.0, 10.0), trials=2, series=("1-10",))
     sweep.run_sweep(trials, tmp_path, progress=False)
     path = tmp_path / "results.csv"
     before = _rows(path)
@@ -188,7 +191,7 @@ def test_a_stopped_parallel_sweep_leaves_no_worker_and_a_whole_csv(tmp_path, num
     again = _rows(out / "results.csv")
     keys = [row["key"] for row in again]
     assert len(set(keys)) == len(keys)
-    assert {trial.key for trial in fig4.plan((6.0,), trials=3)} <= set(keys)
+    assert {trial.key for trial in fig4.plan((6.0,), trials=3, series=("1-10",))} <= set(keys)
     assert _but_wall(rows).items() <= _but_wall(again).items()
 
 
@@ -304,7 +307,7 @@ def test_an_unreachable_dask_scheduler_is_a_one_line_error(tmp_path, capsys):
 
 def test_keys_name_everything_that_defines_a_trial():
     """A resume skips a trial by its key: two different trials must never share one."""
-    close = fig4.plan((6.0, 6.0000001), trials=1)
+    close = fig4.plan((6.0, 6.0000001), trials=1, series=("1-10",))
     assert len({trial.key for trial in close}) == 2
     # at density 12, fig5's field and start come from the sparsest density planned
     sparse, dense = (
@@ -318,7 +321,7 @@ def test_rows_of_a_worker_running_other_code_are_refused(tmp_path, monkeypatch):
     real = sweep.run_trial
     monkeypatch.setattr(sweep, "run_trial", lambda trial: {**real(trial), "commit": "elsewhere"})
     with pytest.raises(sweep.SweepError, match="a worker runs other code [(]elsewhere; this is"):
-        sweep.run_sweep(fig4.plan((8.0,), trials=1), tmp_path, progress=False)
+        sweep.run_sweep(fig4.plan((8.0,), trials=1, series=("1-10",)), tmp_path, progress=False)
     assert _rows(tmp_path / "results.csv") == []
     assert read_json(tmp_path / "manifest.json")["runs"][0]["status"].startswith("failed: ")
 
@@ -369,7 +372,7 @@ def test_manifest_rows_and_summary_trace_the_code(tmp_path, capsys):
 @pytest.mark.parametrize(
     "damage, message",
     [
-        (lambda text: text + "garbage\n", "results.csv line 3: 1 values, not 15"),
+        (lambda text: text + "garbage\n", "results.csv line 3: 1 values, not 18"),
         (lambda text: text + text.splitlines(True)[1], "csv line 3: the trial of line 2 again"),
         (lambda text: text.replace(",fig4,", ",fig5,"), "results.csv line 2: not a fig4 row"),
         (lambda text: "\n" + text, "results.csv: its columns are not those of a fig4 sweep"),
@@ -389,7 +392,7 @@ def test_a_damaged_results_csv_is_refused_and_left_alone(tmp_path, capsys, damag
 @pytest.mark.parametrize("content", ["", "key,experi"])
 def test_an_empty_or_torn_header_starts_afresh(tmp_path, content):
     (tmp_path / "results.csv").write_text(content)
-    rows = sweep.run_sweep(fig4.plan((8.0,), trials=1), tmp_path, progress=False)
+    rows = sweep.run_sweep(fig4.plan((8.0,), trials=1, series=("1-10",)), tmp_path, progress=False)
     assert len(rows) == 1 and _rows(tmp_path / "results.csv") == rows
 
 
