@@ -1,10 +1,10 @@
 """How a node serves Algorithm 2 when frames go missing: the strategies behind the one
 node superloop, as ``upkeep.py``'s are for Algorithm 1.
 
-``AsThePaper`` takes every request as it comes and sends everything once. ``Repairing``
-is the hardened mode's: frames from a sender beyond its rate are dropped, and so is a
-frame claiming to be this node's own; a new phase switches off an actuator whose
-``UGV_OFF`` was lost; a repeated ``UGV_NB_ON`` is answered with the triplet already
+``AsThePaper`` takes every request as it comes and sends everything once; a new phase
+switches off an actuator whose ``UGV_OFF`` was lost (in both). ``Repairing`` is the
+hardened mode's: frames from a sender beyond its rate are dropped, and so is a frame
+claiming to be this node's own; a repeated ``UGV_NB_ON`` is answered with the triplet already
 formed (its ``NB_IDS`` was lost) or ignored while B still asks; B asks its neighbours
 again while no lower one answered; ``NB_ACTUATE`` (idempotent) goes out more than once.
 The node's configuration chooses one (``repairs_for``).
@@ -36,7 +36,12 @@ class AsThePaper:
         return None
 
     def phase_began(self, phase: int) -> None:
-        """A ``UGV_REQUEST``: the paper's actuators are switched off by ``UGV_OFF`` only."""
+        """A ``UGV_REQUEST`` of another phase while still actuating for an earlier one: its
+        ``UGV_OFF`` and B's ``NB_OFF`` were lost, off it goes (a deviation from the paper,
+        whose actuators go off by ``UGV_OFF`` only: a stale source breaks Eq. 3's premise)."""
+        node = self.node
+        if node.actuating is not None and phase != node.act_phase:
+            node.actuate(None)
 
     def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Every ``UGV_NB_ON`` starts B's work afresh."""
@@ -71,12 +76,6 @@ class Repairing(AsThePaper):
             return "rate_limited"
         self._buckets[sender] = (tokens - 1.0, now)
         return None
-
-    def phase_began(self, phase: int) -> None:
-        """Still actuating for an earlier phase: its ``UGV_OFF`` must have been lost."""
-        node = self.node
-        if node.actuating is not None and phase != node.act_phase:
-            node.actuate(None)
 
     def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Ignored while B still asks its neighbours for this phase; the triplet formed

@@ -39,6 +39,7 @@ NOT_RUN = {
     "wsan sweep faults --workers 2": "360 missions, about 17 minutes",
     "wsan sweep fig4 --workers 2": "1,000 runs, minutes",
     "wsan sweep fig5 --workers 2": "5,000 missions, about 25 minutes",
+    "wsan sweep fig5 --densities 6 --trials 400": "3,200 missions, about half an hour",
 }
 #: command -> why it is not run (whole commands)
 NOT_RUN_EXACTLY = {

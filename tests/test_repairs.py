@@ -105,14 +105,15 @@ def test_b_asks_again_while_no_lower_neighbour_answered_when_hardened(hardened):
 
 
 @pytest.mark.parametrize("hardened", [False, True])
-def test_a_new_phase_switches_off_an_actuator_whose_ugv_off_was_lost_when_hardened(hardened):
+def test_a_new_phase_switches_off_an_actuator_whose_ugv_off_was_lost(hardened):
+    """In both modes since issue 14 (the paper's own left it on for good)."""
     node, hal = _node(hardened)
     _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
     assert node.actuating == F1
     _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 4}))  # the same phase: stays on
     assert node.actuating == F1
     _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 5}))
-    assert node.actuating == (None if hardened else F1)
+    assert node.actuating is None
 
 
 @pytest.mark.parametrize("hardened", [False, True])

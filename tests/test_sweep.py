@@ -113,7 +113,7 @@ def test_tiny_sweep_end_to_end(tmp_path, experiment, capsys):
         args += ["--delays", "1-10"]
     assert main(args) == 0
     rows = _rows(out / "results.csv")
-    expected = 4 if experiment == "fig4" else 2 * 2 * 2 + 2 * 2  # + single-beacon baseline
+    expected = 4 if experiment == "fig4" else 2 * 2 * 2 + 2 * 2 * 2  # + the two baselines
     assert len(rows) == expected and len({r["key"] for r in rows}) == expected
     assert (out / f"{experiment}.png").read_bytes()[:4] == b"\x89PNG"
     summary = _rows(out / "summary.csv")

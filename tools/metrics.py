@@ -97,6 +97,7 @@ def phase_minima(
             for role, node in (("A", record.a), ("B", record.b), ("C", record.c))
             if node is not None
         }
+        roles = _ACTUATING[field.beacon if field else "triplet"]  # the lemma's members
         row = {
             "phase": record.phase,
             "step": record.step_at_minimum,
@@ -104,12 +105,16 @@ def phase_minima(
             "y": float(point[1]),
             "reason": record.end,
             "distances": distances,
-            "lemma1": all(d <= rc * (1 + 1e-9) for d in distances.values()),
+            "lemma1": all(d <= rc * (1 + 1e-9) for r, d in distances.items() if r in roles),
         }
         if field is not None:
             row.update(_field_minimum(record, point, deployment, field))
         minima.append(row)
     return minima
+
+
+#: the roles that actuate in each beacon mode (Lemma 1 at a stop is about them)
+_ACTUATING = {"triplet": "ABC", "single": "B", "hop": "C"}
 
 
 def actuating_members(record: PhaseRecord, frequencies: tuple[int, int, int], beacon: str):

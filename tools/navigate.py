@@ -96,6 +96,12 @@ class NavigationParams:
                 )
         if self.tolerance is not None:
             check_magnitude("tolerance", self.tolerance)
+            if self.stepping != "adaptive":
+                raise ParamError("tolerance", "is the adaptive stepping's: give stepping adaptive")
+            if self.tolerance > self.rho:
+                raise ParamError(
+                    "tolerance", f"must be at most rho = {self.rho:g}, got {self.tolerance:g}"
+                )
 
     def check_against(self, deployment: Deployment) -> None:
         """What only the field can tell: the paper's r_a >= 2 r_c, a step and a listener
@@ -332,6 +338,7 @@ def run_navigation(
         )
         wall_s = levels_wall + time.perf_counter() - began
         mission_ms = network.runtime.clock() - mission_start
+        _deliver_in_flight(network, runs, TIMING[runtime].hop_ms + late_ms)
         network.runtime.stop()
         result = _result(network, levels, runs, params, wall_s, mission_ms)
         result.final_levels = levels_result(network, True, "end", 0.0, runtime, seed)
@@ -349,6 +356,14 @@ def run_navigation(
         network.shutdown()
         for bus in internal:
             bus.shutdown()
+
+
+def _deliver_in_flight(network: Network, runs: list[UgvRun], hop_ms: int) -> None:
+    """After the last decision, the field hears what is still on its way (a jammed or
+    blind end's UGV_OFF) and B relays it: two hops; the ADCs sample no more."""
+    for run in runs:
+        run.adc.halt()
+    network.runtime.run(lambda: False, time_limit_ms=network.runtime.clock() + 2 * hop_ms)
 
 
 def _faults_follow(injector: FaultInjector, controller: UgvController) -> None:

@@ -61,6 +61,9 @@ FIELDS = [
     "levels_match_bfs",
     "levels_ms",
     "lemma1_violations",
+    "lemma1_field_checked",
+    "lemma1_field_violations",
+    "phases_not_fully_on",
     "recoveries",
     "reachable",
     "frequency_conflicts",
@@ -164,6 +167,9 @@ def run(trial: Trial) -> dict:
         "levels_match_bfs": result.levels.levels_match_bfs,
         "levels_ms": result.levels.clock_ms,
         "lemma1_violations": result.lemma1_violations,
+        "lemma1_field_checked": result.lemma1_field_checked,
+        "lemma1_field_violations": result.lemma1_field_violations,
+        "phases_not_fully_on": result.phases_not_fully_on,  # a member's NB_ACTUATE lost, ...
         "recoveries": sum(1 for t in result.triplets if t["end"].startswith("recovery")),
         "reachable": _still_reachable(deployment, result),
         "frequency_conflicts": result.frequency_conflicts,
@@ -262,6 +268,9 @@ def summarize(rows: list[dict]) -> list[dict]:
                 "levels_ms": statistics.mean(float(r["levels_ms"]) for r in group),
                 "levels_bfs": sum(r["levels_match_bfs"] == "True" for r in group) / len(group),
                 "conflicts_mean": statistics.mean(int(r["frequency_conflicts"]) for r in group),
+                "left_on": sum(int(r["actuators_on_at_end"]) for r in group),
+                "not_fully_on": sum(int(r["phases_not_fully_on"]) for r in group),
+                "lemma1_field_violations": sum(int(r["lemma1_field_violations"]) for r in group),
             }
         )
     return summary

@@ -1,15 +1,23 @@
-"""Fig. 5: the path ratio R and the shares p_i against density, per listener count,
-with the single-beacon baseline."""
+"""Fig. 5: the path ratio R, the shares p_i and the reach rate against density, per
+listener count and stepping, beside the single-beacon baselines (B alone; the next hop).
+
+p_i is the paper's: the total distance travelled at density i over all densities'
+totals, for the same seeds (topology and start) at every density. The paper assumes
+fixed start and end points; a mission ends within r_c of the target, and r_c grows with
+the density, so each distance here runs to the target's position: the path, then the
+straight line from where it ended to the target (``distance_to_target``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
-import statistics
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import ClassVar
+
+import numpy as np
 
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.tools.experiments.planning import (
@@ -17,24 +25,30 @@ from wsan_nav.tools.experiments.planning import (
     HEIGHT,
     NODES,
     WIDTH,
+    choices,
     field_densities,
     fits,
     g,
     ints,
     listed,
+    mean_ci,
     number,
     seeds,
+    words,
 )
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.mission import Mission, run_mission
 from wsan_nav.tools.navigate import NavigationParams, default_start
+from wsan_nav.ugv.controller.stepping import STEPPINGS
 from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
 
-HELP = "R and p_i vs density per listener count, with the baseline"
+HELP = "R, p_i and reach rate vs density per listener count, with the baselines"
 DEFAULT_DENSITIES = FIGURE_DENSITIES
 DEFAULT_TRIALS = 100
 DEFAULT_LISTENERS = (4, 8, 16, 32)
+BASELINES = ("single", "hop")  # only B actuates; B's next hop actuates (the prior work)
 BASELINE_LISTENERS = 8
+BOOTSTRAP = 1000  # resamples of the seeds for p_i's confidence interval
 FIELDS = [
     "key",
     "experiment",
@@ -42,16 +56,25 @@ FIELDS = [
     "seed",
     "listeners",
     "beacon",
+    "stepping",
     "base_density",
     "reached",
     "outcome",
     "phases",
     "steps",
     "distance",
+    "end_to_target",
+    "distance_to_target",
     "shortest",
     "R",
     "straight",
+    "lemma1_checked",
     "lemma1_violations",
+    "lemma1_field_checked",
+    "lemma1_field_violations",
+    "phases_not_fully_on",
+    "frequency_conflicts",
+    "actuators_on_at_end",
     "frames",
     "wall_s",
     "commit",
@@ -66,8 +89,9 @@ class Trial:
     density: float
     seed: int
     listeners: int
-    beacon: str  # "triplet" (Algorithm 2) or "single" (the baseline)
+    beacon: str  # "triplet" (Algorithm 2), "single" or "hop" (the baselines)
     base_density: float  # the sparsest density, fixing topology and start
+    stepping: str = "fixed"  # the paper's step, or "adaptive"
 
     @property
     def key(self) -> str:
@@ -75,7 +99,7 @@ class Trial:
         and start): the resume key."""
         return (
             f"fig5|d={g(self.density)}|s={self.seed}|L={self.listeners}|b={self.beacon}"
-            f"|base={g(self.base_density)}"
+            f"|base={g(self.base_density)}|step={self.stepping}"
         )
 
 
@@ -84,37 +108,68 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--listeners", type=ints, default=DEFAULT_LISTENERS, help="listener counts (4,8,16,32)"
     )
     parser.add_argument(
-        "--no-baseline", action="store_true", help="skip the single-beacon baseline"
+        "--stepping",
+        type=words,
+        default=("fixed",),
+        help=f"steppings of the triplet runs, from {','.join(STEPPINGS)} (fixed: the paper's)",
     )
+    parser.add_argument(
+        "--baselines",
+        type=words,
+        help=f"baselines at {BASELINE_LISTENERS} listeners, fixed step, from "
+        f"{','.join(BASELINES)} (single,hop)",
+    )
+    parser.add_argument("--no-baseline", action="store_true", help="run no baseline")
 
 
 def plan_from_args(args: argparse.Namespace) -> list[Trial]:
-    return plan(args.densities, args.trials, args.listeners, not args.no_baseline, args.seed)
+    if args.no_baseline and args.baselines is not None:
+        raise ValueError("baselines: --no-baseline runs none, --baselines names some: give one")
+    baselines = () if args.no_baseline else args.baselines or BASELINES
+    return plan(args.densities, args.trials, args.listeners, baselines, args.seed, args.stepping)
 
 
 def plan(
     densities: Iterable[float] = DEFAULT_DENSITIES,
     trials: int = DEFAULT_TRIALS,
     listeners: Iterable[int] = DEFAULT_LISTENERS,
-    baseline: bool = True,
+    baselines: Sequence[str] = BASELINES,
     seed: int = 0,
+    steppings: Sequence[str] = ("fixed",),
 ) -> list[Trial]:
     """Every trial, in a fixed order; ValueError on any bad value."""
     densities = field_densities(densities)
     runs = seeds(trials, seed)
     counts = sorted(set(listeners))
-    fits(len(densities) * len(runs) * (len(counts) + baseline), trials)
+    baselines = choices("baselines", baselines, BASELINES) if baselines else []
+    steppings = choices("stepping", steppings, STEPPINGS)
+    fits(len(densities) * len(runs) * (len(counts) * len(steppings) + len(baselines)), trials)
     if not counts or not all(isinstance(n, int) and 3 <= n <= 64 for n in counts):
         raise ValueError(f"listeners must be integers 3..64, got {listed(counts)}")
     base = densities[0]
-    plan = [Trial(d, s, n, "triplet", base) for n in counts for d in densities for s in runs]
-    if baseline:
-        plan += [Trial(d, s, BASELINE_LISTENERS, "single", base) for d in densities for s in runs]
+    plan = [
+        Trial(d, s, n, "triplet", base, stepping)
+        for stepping in steppings
+        for n in counts
+        for d in densities
+        for s in runs
+    ]
+    plan += [
+        Trial(d, s, BASELINE_LISTENERS, beacon, base)
+        for beacon in baselines
+        for d in densities
+        for s in runs
+    ]
     return plan
 
 
 def run(trial: Trial) -> dict:
-    result = run_mission(_mission(trial), resolve_bus_config("radio"))
+    mission = _mission(trial)
+    result = run_mission(mission, resolve_bus_config("radio"))
+    target = mission.deployment.positions[
+        result.target if result.reached else mission.deployment.targets[0]
+    ]
+    end_to_target = math.dist(result.end, target)
     return {
         "key": trial.key,
         "experiment": "fig5",
@@ -122,99 +177,180 @@ def run(trial: Trial) -> dict:
         "seed": trial.seed,
         "listeners": trial.listeners,
         "beacon": trial.beacon,
+        "stepping": trial.stepping,
         "base_density": trial.base_density,
         "reached": result.reached,
         "outcome": result.outcome,
         "phases": result.phases,
         "steps": result.steps,
         "distance": result.distance,
+        "end_to_target": end_to_target,
+        "distance_to_target": result.distance + end_to_target,
         "shortest": result.shortest,
         "R": result.R,
         "straight": result.straight,
+        "lemma1_checked": result.lemma1_checked,
         "lemma1_violations": result.lemma1_violations,
+        "lemma1_field_checked": result.lemma1_field_checked,
+        "lemma1_field_violations": result.lemma1_field_violations,
+        "phases_not_fully_on": result.phases_not_fully_on,
+        "frequency_conflicts": result.frequency_conflicts,
+        "actuators_on_at_end": result.actuators_on_at_end,
         "frames": result.frames,
         "wall_s": result.wall_s,
     }
 
 
 def _mission(trial: Trial) -> Mission:
-    """One topology per seed and the same start at every density: near the edge, in the
-    target's component at the sparsest density (so at every denser one too)."""
+    """One topology per seed and the same start at every density: near the edge, next
+    to a node with a level at the sparsest density (so at every denser one too). The
+    topology is never resampled: a seed whose target is cut off stays in the plan."""
     base = random_deployment(NODES, WIDTH, HEIGHT, density=trial.base_density, seed=trial.seed)
     reached = bfs_levels(base)
     start = default_start(base, [reached.get(node) for node in range(base.n)])
     rc = math.sqrt(trial.density * WIDTH * HEIGHT / (NODES * math.pi))
     deployment = Deployment(base.positions, rc, base.targets, WIDTH, HEIGHT, "random", trial.seed)
     params = NavigationParams(
-        listeners=trial.listeners, start=start, single_beacon=trial.beacon == "single"
+        listeners=trial.listeners, start=start, beacon=trial.beacon, stepping=trial.stepping
     )
     return Mission(deployment, trial.seed, params)
 
 
+def _series(row: dict) -> tuple[str, str, int]:
+    return row["beacon"], row["stepping"], int(row["listeners"])
+
+
 def summarize(rows: list[dict]) -> list[dict]:
-    """Per beacon, listener count and density: success, R, distance and p_i (per seed,
-    the share of the distance travelled at each density)."""
-    by_run: dict[tuple, list[dict]] = defaultdict(list)
+    """Per series (beacon, stepping, listener count) and density: the reach rate with
+    its Wilson interval, R with its t interval, p_i with its bootstrap interval over the
+    seeds, Lemma 1 at stops and at the field's minima, conflicts and actuators left on."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
     for row in rows:
-        by_run[(row["beacon"], int(row["listeners"]), float(row["density"]))].append(row)
+        groups[(*_series(row), float(row["density"]))].append(row)
     shares = _shares(rows)
     summary = []
-    for (beacon, listeners, density), group in sorted(by_run.items()):
-        ratios = [number(r["R"]) for r in group if r["reached"] == "True" and number(r["R"])]
-        share = shares.get((beacon, listeners, density), [])
+    for (beacon, stepping, listeners, density), group in sorted(groups.items()):
+        reached = [r for r in group if r["reached"] == "True"]
+        ratios = [number(r["R"]) for r in reached if number(r["R"])]
+        r_mean, r_low, r_high = mean_ci(ratios) if ratios else (None, None, None)
+        rate, rate_low, rate_high = wilson(len(reached), len(group))
+        share = shares.get((beacon, stepping, listeners, density), (None, None, None, 0))
         summary.append(
             {
                 "beacon": beacon,
+                "stepping": stepping,
                 "listeners": listeners,
                 "density": density,
                 "trials": len(group),
-                "reached": sum(r["reached"] == "True" for r in group) / len(group),
-                "R_mean": statistics.mean(ratios) if ratios else None,
-                "R_std": statistics.pstdev(ratios) if ratios else None,
-                "distance_mean": statistics.mean(float(r["distance"]) for r in group),
-                "p_i": statistics.mean(share) if share else None,
-                "lemma1_violations": sum(int(r["lemma1_violations"]) for r in group),
+                "reached": rate,
+                "reached_low": rate_low,
+                "reached_high": rate_high,
+                "R_mean": r_mean,
+                "R_low": r_low,
+                "R_high": r_high,
+                "distance_to_target_mean": _mean(r["distance_to_target"] for r in reached),
+                "end_to_target_mean": _mean(r["end_to_target"] for r in reached),
+                "p_i": share[0],
+                "p_i_low": share[1],
+                "p_i_high": share[2],
+                "p_i_seeds": share[3],
+                "steps_mean": _mean(r["steps"] for r in group),
+                "lemma1_minima": _total(group, "lemma1_checked"),
+                "lemma1_violations": _total(group, "lemma1_violations"),
+                "lemma1_field_checked": _total(group, "lemma1_field_checked"),
+                "lemma1_field_violations": _total(group, "lemma1_field_violations"),
+                "phases_not_fully_on": _total(group, "phases_not_fully_on"),
+                "frequency_conflicts": _total(group, "frequency_conflicts"),
+                "actuators_on_at_end": _total(group, "actuators_on_at_end"),
             }
         )
     return summary
 
 
-def _shares(rows: list[dict]) -> dict[tuple, list[float]]:
-    """Per (beacon, listeners, density), each seed's share of its distance over all
-    densities (seeds that reached the target at every density)."""
-    densities = {float(row["density"]) for row in rows}
-    per_seed: dict[tuple, dict[float, float]] = defaultdict(dict)
+def _mean(values: Iterable) -> float | None:
+    values = [float(v) for v in values]
+    return sum(values) / len(values) if values else None
+
+
+def _total(group: list[dict], column: str) -> int:
+    return sum(int(row[column]) for row in group)
+
+
+def wilson(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float, float]:
+    """A proportion and its Wilson score interval (95 %): honest at 0 and 1."""
+    rate = successes / trials
+    centre = (rate + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(rate * (1 - rate) / trials + z * z / (4 * trials * trials))
+    half /= 1 + z * z / trials
+    return rate, max(0.0, centre - half), min(1.0, centre + half)
+
+
+def _shares(rows: list[dict]) -> dict[tuple, tuple[float, float, float, int]]:
+    """p_i per series and density: the total distance to the target at density i over
+    the totals of all densities, for the seeds that reached the target at every density;
+    its 95 % interval from resampling those seeds (seeded: the same rows give the same
+    interval)."""
+    densities = sorted({float(row["density"]) for row in rows})
+    per_seed: dict[tuple, dict[int, dict[float, float]]] = defaultdict(lambda: defaultdict(dict))
     for row in rows:
         if row["reached"] == "True":
-            run = (row["beacon"], int(row["listeners"]), int(row["seed"]))
-            per_seed[run][float(row["density"])] = float(row["distance"])
-    shares: dict[tuple, list[float]] = defaultdict(list)
-    for (beacon, listeners, _), by_density in per_seed.items():
-        total = sum(by_density.values())
-        if len(by_density) == len(densities) and total > 0:  # (0: started at the target)
-            for density, distance in by_density.items():
-                shares[(beacon, listeners, density)].append(distance / total)
+            runs = per_seed[_series(row)][int(row["seed"])]
+            runs[float(row["density"])] = float(row["distance_to_target"])
+    shares = {}
+    for series, by_seed in per_seed.items():
+        complete = [
+            s for s, by_density in sorted(by_seed.items()) if len(by_density) == len(densities)
+        ]
+        if not complete:
+            continue
+        table = np.array([[by_seed[s][d] for d in densities] for s in complete])  # seed x density
+        point = table.sum(axis=0) / table.sum()
+        rng = np.random.default_rng(0)
+        picks = rng.integers(0, len(complete), size=(BOOTSTRAP, len(complete)))
+        totals = table[picks].sum(axis=1)  # resample x density
+        resampled = totals / totals.sum(axis=1, keepdims=True)
+        low, high = np.percentile(resampled, [2.5, 97.5], axis=0)
+        for index, density in enumerate(densities):
+            shares[(*series, density)] = (
+                float(point[index]),
+                float(low[index]),
+                float(high[index]),
+                len(complete),
+            )
     return shares
 
 
 def plot(summary: list[dict], plt):
-    """The paper's Fig. 5: p_i above, R below, one line per listener count."""
-    figure, (upper, lower) = plt.subplots(2, 1, figsize=(7, 8), dpi=110, sharex=True)
+    """The paper's Fig. 5 (p_i above, R below) and the reach rate, one line per series,
+    95 % intervals as error bars."""
+    figure, axes = plt.subplots(3, 1, figsize=(7, 11), dpi=110, sharex=True)
     series: dict[tuple, list[dict]] = defaultdict(list)
     for row in summary:
-        series[(row["beacon"], row["listeners"])].append(row)
-    for (beacon, listeners), rows in sorted(series.items()):
-        style = "--" if beacon == "single" else "-"
-        label = f"{listeners} listeners" + (" (single beacon)" if beacon == "single" else "")
+        series[(row["beacon"], row["stepping"], row["listeners"])].append(row)
+    for (beacon, stepping, listeners), rows in sorted(series.items()):
+        style = "-" if beacon == "triplet" else "--"
+        label = f"{listeners} listeners, {stepping} step" + (
+            "" if beacon == "triplet" else f" ({beacon} beacon)"
+        )
         xs = [r["density"] for r in rows]
-        for axes, column in ((upper, "p_i"), (lower, "R_mean")):
-            ys = [math.nan if r[column] is None else r[column] for r in rows]
-            axes.plot(xs, ys, style, marker="o", label=label)
-    upper.set_ylabel("p_i (share of distance)")
-    upper.set_title("UGV control (cf. the paper's Fig. 5)")
-    lower.set_ylabel("R = d / d*")
-    lower.set_xlabel("network density σ")
-    for axes in (upper, lower):
-        axes.grid(alpha=0.3)
-        axes.legend(fontsize=8)
+        for axis, column in zip(axes, ("p_i", "R", "reached"), strict=True):
+            key = "R_mean" if column == "R" else column
+            ys = [_nan(r[key]) for r in rows]
+            errors = [
+                [_nan(r[key]) - _nan(r[f"{column}_low"]) for r in rows],
+                [_nan(r[f"{column}_high"]) - _nan(r[key]) for r in rows],
+            ]
+            axis.errorbar(xs, ys, yerr=errors, fmt=style, marker="o", capsize=2, label=label)
+    axes[0].set_ylabel("p_i (share of distance to the target)")
+    axes[0].set_title("UGV control (cf. the paper's Fig. 5), 95 % intervals")
+    axes[1].set_ylabel("R = d / d*")
+    axes[2].set_ylabel("reach rate")
+    axes[2].set_xlabel("network density σ")
+    for axis in axes:
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=7)
     return figure
+
+
+def _nan(value) -> float:
+    return math.nan if value is None else float(value)

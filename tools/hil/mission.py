@@ -28,6 +28,9 @@ SCENARIO_SUMMARY = (
     "R",
     "target",
     "lemma1_violations",
+    "lemma1_field_violations",
+    "lemma1_field_checked",
+    "phases_not_fully_on",
 )
 
 

@@ -70,19 +70,46 @@ class ListenerArray:
         return np.array([math.cos(angle), math.sin(angle)])
 
 
-def potential_minimum(sources: np.ndarray, m: float, iterations: int = 100) -> np.ndarray:
+def potential_minimum(sources: np.ndarray, m: float, iterations: int = 10_000) -> np.ndarray:
     """The point where Eq. 3's potential sum_i d_i^m of ``sources`` (k x 2, one per
     frequency) is least: the continuous minimum Lemma 1 speaks of.
 
-    The potential is convex for m >= 1, so Newton's method with a halving line search
-    from the centroid finds its one minimum (for m = 2 the centroid itself)."""
+    The potential is convex for m >= 1. For m = 2 its minimum is the centroid; for
+    1 <= m < 2 Weiszfeld's iteration (re-weighted centroids, weights d^(m-2): each step
+    lowers the potential, and a source is the minimum only if the others pull less than
+    one unit toward them, Kuhn's test, for m = 1); for m > 2 Newton's method with a
+    halving line search, its Hessian positive definite away from the sources."""
     point = sources.mean(axis=0)
     if m == 2 or len(sources) == 1:
         return point
+    if m < 2:
+        return _weiszfeld(sources, m, point, iterations)
+    return _newton(sources, m, point, iterations)
 
-    def potential(p: np.ndarray) -> float:
-        return float(np.sum(np.linalg.norm(sources - p, axis=1) ** m))
 
+def _potential(sources: np.ndarray, point: np.ndarray, m: float) -> float:
+    return float(np.sum(np.linalg.norm(sources - point, axis=1) ** m))
+
+
+def _weiszfeld(sources: np.ndarray, m: float, point: np.ndarray, iterations: int) -> np.ndarray:
+    scale = max(1.0, float(np.abs(sources).max()))
+    for source in sources:  # m = 1: a vertex that the others cannot pull away
+        others = sources[np.any(sources != source, axis=1)]
+        pull = others - source
+        lengths = np.linalg.norm(pull, axis=1)
+        if m == 1 and np.linalg.norm((pull / lengths[:, None]).sum(axis=0)) <= 1:
+            return source.astype(float)
+    for _ in range(iterations):
+        distance = np.maximum(np.linalg.norm(sources - point, axis=1), 1e-12 * scale)
+        weight = distance ** (m - 2)
+        moved = (weight[:, None] * sources).sum(axis=0) / weight.sum()
+        if np.linalg.norm(moved - point) <= 1e-13 * scale:
+            return moved
+        point = moved
+    return point
+
+
+def _newton(sources: np.ndarray, m: float, point: np.ndarray, iterations: int) -> np.ndarray:
     for _ in range(iterations):
         offsets = point - sources
         distance = np.maximum(np.linalg.norm(offsets, axis=1), 1e-12)
@@ -92,12 +119,9 @@ def potential_minimum(sources: np.ndarray, m: float, iterations: int = 100) -> n
         hessian = sum(
             w * (np.eye(2) + (m - 2) * np.outer(u, u)) for w, u in zip(weight, unit, strict=True)
         )
-        try:
-            step = -np.linalg.solve(hessian + 1e-12 * np.eye(2), gradient)
-        except np.linalg.LinAlgError:
-            step = -gradient
-        here, scale = potential(point), 1.0
-        while scale > 1e-12 and potential(point + scale * step) > here:
+        step = -np.linalg.solve(hessian, gradient)
+        here, scale = _potential(sources, point, m), 1.0
+        while scale > 1e-12 and _potential(sources, point + scale * step, m) > here:
             scale /= 2
         point = point + scale * step
         if np.linalg.norm(scale * step) < 1e-12 * max(1.0, float(np.abs(point).max())):

@@ -161,7 +161,7 @@ class AdcFrontEnd:
         self.rng = rng
         self.sets_published = 0
         self.frames_ignored = 0
-        self._next_sample = 0
+        self._next_sample: int | None = 0
 
     def setup(self) -> None:
         self._next_sample = self.hal.millis()
@@ -169,12 +169,16 @@ class AdcFrontEnd:
     def loop(self) -> None:
         while self.hal.recv() is not None:  # nothing is addressed to the ADC
             self.frames_ignored += 1
-        if self.hal.millis() >= self._next_sample:
+        if self._next_sample is not None and self.hal.millis() >= self._next_sample:
             self._publish()
             self._next_sample = self.hal.millis() + self.period_ms
 
     def wake_at(self) -> int | None:
         return self._next_sample
+
+    def halt(self) -> None:
+        """The mission is over: sample no more."""
+        self._next_sample = None
 
     def _publish(self) -> None:
         values = self.plant.field_values()

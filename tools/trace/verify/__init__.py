@@ -124,6 +124,9 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         summary=section["summary"],
         triplets=section["triplets"],
     )
+    unknown = navigation.unknown_modes(nav.params)
+    if unknown:  # nothing can be replayed by rules the verifier does not know
+        return [Check("navigation modes known", FAIL, unknown)]
     navigation.rebuild(nav)
     late = _waited_too_long(network, scenario)
     if late is not None:  # which phase a late answer is of is not in the trace

@@ -19,6 +19,7 @@ from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, l
 from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
+from wsan_nav.ugv.controller.stepping import STEPPINGS
 
 _TOLERANCE = 1e-6
 
@@ -26,6 +27,8 @@ _TOLERANCE = 1e-6
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
 F1, F2, F3 = _FREQUENCY["F1"], _FREQUENCY["F2"], _FREQUENCY["F3"]
 RECOVERY = choices("UGV_OFF", "Reason")["RECOVERY"]
+_STEP_LIMIT = choices("UGV_OFF", "Reason")["STEP_LIMIT"]
+_OSCILLATION = choices("UGV_OFF", "Reason")["OSCILLATION"]
 _BEACON = {name.lower(): code for name, code in choices("UGV_NB_ON", "Beacon").items()}
 #: MOVE_CMD, as the DBC's comments define it: Heading in 1/2^16 of a turn, Distance in
 #: 1/1024 of the drive's step
@@ -85,6 +88,7 @@ class Phase:
     moves: int = 0
     offs: list[Event] = field(default_factory=list)
     relayed: list[Event] = field(default_factory=list)  # B's NB_OFF for the phase
+    short_moves: int = 0  # moves no longer than rho (the adaptive step's refinements)
     on_at_minimum: dict[int, int] | None = None  # the actuators on when the UGV stopped
 
     @property
@@ -121,8 +125,11 @@ class ActuatorField:
     on: dict[int, int] = field(default_factory=dict)  # node -> frequency
     by: dict[int, tuple[int, int]] = field(default_factory=dict)  # node -> (B, phase)
 
+    conflicts: int = 0  # switch-ons at a frequency another node held, as the plant counts
+
     def switch_on(self, node: int, frequency: int, b: int, phase: int) -> None:
         self.on[node], self.by[node] = frequency, (b, phase)
+        self.conflicts += sum(1 for f in self.on.values() if f == frequency) > 1
 
     def switch_off(self, nodes) -> None:
         for node in list(nodes):
@@ -174,7 +181,11 @@ def rebuild(nav: Navigation) -> None:
     by_line = {event.line: event for event in nav.events}
     mode = nav.scenario.mode
     nav.actuators.exact = (
-        mode.timed and not mode.hardened and not nav.faults.touched and not nav.scenario.attackers
+        mode.timed
+        and not mode.late_ms  # a command delivered late may land after the UGV decided
+        and not mode.hardened
+        and not nav.faults.touched
+        and not nav.scenario.attackers
     )
     phase: Phase | None = None
     for record in nav.records:
@@ -194,6 +205,11 @@ def rebuild(nav: Navigation) -> None:
             _on_frame(nav, phase, event)
     if phase is not None and phase.b is None and nav.scenario.mode.lossless:
         _everyone_replied(nav, phase)
+    for ended in nav.phases:
+        if ended.offs:
+            _check_end(nav, ended, ended is nav.phases[-1])
+            if nav.actuators.exact:
+                _check_relay(nav, ended)
 
 
 def _on_request(nav: Navigation, phase: Phase | None, event: Event) -> Phase:
@@ -214,6 +230,12 @@ def _on_request(nav: Navigation, phase: Phase | None, event: Event) -> Phase:
         nav.fault("requests", f"line {event.line}: a new request in phase {number} after B")
     phase.requests.append(event)
     phase.replies = {}
+    point, geometry, field = nav.pose.at(event.line), nav.scenario.geometry, nav.actuators
+    field.switch_off(  # a node still on for an earlier phase goes off when it hears one
+        node
+        for node in field.on
+        if field.by[node][1] != number and point is not None and geometry.near(node, point)
+    )
     return phase
 
 
@@ -463,6 +485,49 @@ def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
     )
 
 
+def _check_end(nav: Navigation, phase: Phase, last: bool) -> None:
+    """The reason a phase ended with is one its moves allow: the step limit after that
+    many moves; the oscillation guard of the adaptive step after more refinements than
+    it makes, never for the paper's step without ADC noise (each move lowers the centre:
+    its new reading is the old lowest ring reading); a recovery only where there is one
+    (the hardened mode; in the paper's, the switch-off of a mission's jammed or blind end).
+    The paper's step trips the guard only where the field changes under it (a fault, an
+    attack, a late command): it is checked where the actuators are rebuilt exactly."""
+    off = phase.offs[0]
+    reason, where = off.signals["Reason"], f"line {off.line}: UGV_OFF"
+    controller = nav.params.get("controller", {})
+    stepping = nav.params.get("stepping", "fixed")
+    noisy = nav.params.get("adc", {}).get("noise_lsb")
+    if reason == _STEP_LIMIT and phase.moves != int(controller.get("max_steps_per_phase", 2000)):
+        nav.fault("ends", f"{where}: the step limit after {phase.moves} moves")
+    if reason == _OSCILLATION:
+        refinements = int(controller.get("refinements", 8))
+        if stepping == "adaptive" and phase.short_moves < refinements:
+            nav.fault("ends", f"{where}: oscillation after {phase.short_moves} refinements")
+        if stepping == "fixed" and not noisy and nav.actuators.exact:  # a constant field
+            nav.fault("ends", f"{where}: oscillation, which the paper's step never trips")
+    if reason == RECOVERY and not (nav.scenario.mode.hardened or last):
+        nav.fault("ends", f"{where}: a recovery in the middle of a mission of the paper's mode")
+
+
+def _check_relay(nav: Navigation, phase: Phase) -> None:
+    """The paper's mode on a lossless channel: a B that heard the UGV's UGV_OFF relays it
+    once, when it hears it (within the delivery window), if it switched anyone on."""
+    off, triplet = phase.offs[0], phase.triplet
+    point = nav.pose.at(off.line)
+    heard = point is not None and nav.scenario.geometry.near(phase.b, point)
+    due = heard and triplet is not None and (triplet[0], triplet[2]) != (None, None)
+    where = f"line {off.line}: UGV_OFF of phase {phase.number}"
+    if due and len(phase.relayed) != 1:
+        nav.fault("ends", f"{where}: B {phase.b} relayed it {len(phase.relayed)} times, not once")
+    elif not due and phase.relayed:
+        nav.fault("ends", f"{where}: relayed by B {phase.b}, which did not hear it")
+    low, high = nav.scenario.mode.delay_ms or (0, math.inf)
+    for relay in phase.relayed:
+        if not low <= round(relay.ms - off.ms, 3) <= high:
+            nav.fault("ends", f"line {relay.line}: NB_OFF {relay.ms - off.ms:.3f} ms after UGV_OFF")
+
+
 def _with_announced_triplet(event: Event, announced: list[tuple[int, int, int]]) -> Event:
     """A secured UGV_OFF with the A and C that its B announced last in the phase (it
     ends the triplet of B: B and the nodes B switched on)."""
@@ -480,11 +545,15 @@ def _on_move(nav: Navigation, phase: Phase | None, record: Record) -> None:
         nav.fault("moves", f"{where}: outside a phase with a triplet")
     if signals["Seq"] != (steps + 1) % 256:
         nav.fault("moves", f"{where}: Seq {signals['Seq']} after {steps} moves")
-    listeners = int(nav.params.get("listeners", 0))
-    if nav.params.get("stepping", "fixed") == "fixed" and (
+    listeners, stepping = int(nav.params.get("listeners", 0)), nav.params.get("stepping", "fixed")
+    if stepping == "fixed" and (
         signals["Distance"] != _ONE_STEP or listener_of(signals["Heading"], listeners) is None
     ):
         nav.fault("moves", f"{where}: heading {signals['Heading']}, distance {signals['Distance']}")
+    if phase is not None and signals["Distance"] * float(nav.params.get("step", 1.0)) <= (
+        _ONE_STEP * float(nav.params.get("rho", 0.0)) + float(nav.params.get("step", 1.0))
+    ):
+        phase.short_moves += 1  # no longer than rho (to a unit): the adaptive step refining
     if phase is not None:
         phase.moves += 1
 
@@ -578,7 +647,7 @@ def lemma1(nav: Navigation) -> Check:
         checked += 1
         down = nav.faults.down_at(phase.offs[0].line)
         for role, node in zip("ABC", phase.triplet or (), strict=False):
-            if node is None or node in down:
+            if node is None or node in down or role not in _roles(nav):
                 continue
             if point is None or not geometry.near(node, point):
                 far = math.inf if point is None else math.dist(point, geometry.positions[node])
@@ -675,10 +744,25 @@ def summary_as_traced(nav: Navigation) -> Check:
         f"phase {row['phase']}: {key}"
         for row, claim in zip(minima_rows, claims, strict=False)
         for key in row.keys() | claim.keys()
-        if not _same_in_minimum(key, row.get(key), claim.get(key), geometry.rc)
+        if not _same(row.get(key), claim.get(key))
     ]
     if len(minima_rows) != len(claims) or differ:
         wrong.append(f"minima: not the trace's ({listing(differ) or 'their number'})")
+    counts = {
+        "lemma1_field_checked": sum(bool(row["fully_on"]) for row in minima_rows),
+        "lemma1_field_violations": sum(row["field_lemma1"] is False for row in minima_rows),
+        "phases_not_fully_on": sum(row["fully_on"] is False for row in minima_rows),
+    }
+    if nav.actuators.exact:  # the actuators rebuilt from the trace: what the plant saw
+        counts |= {
+            "frequency_conflicts": nav.actuators.conflicts,
+            "actuators_on_at_end": len(nav.actuators.on),
+        }
+    wrong += [
+        f"{key}: trace {value}, reported {summary.get(key)}"
+        for key, value in counts.items()
+        if not _same(value, summary.get(key))
+    ]
     rows = [_triplet_row(nav, index, phase) for index, phase in enumerate(nav.phases)]
     rows = [row for row in rows if row is not None]
     fields = ("phase", "A", "B", "C", "b_level", "steps")
@@ -692,16 +776,6 @@ def summary_as_traced(nav: Navigation) -> Check:
     if not all(ends_ok):
         wrong.append("triplets: how a phase ended is not the trace's")
     return check("summary as the trace gives it", wrong, f"{len(derived) + 2} figures and lists")
-
-
-def _same_in_minimum(key: str, one, other, rc: float) -> bool:
-    """A minimum's figure as the run gives it: the continuous minimum (and the stop's
-    distance to it) to 1e-6 r_c, where a flat potential leaves a search no finer; the
-    rest exactly, numbers within rounding."""
-    if key in ("field_minimum", "stop_to_minimum") and one is not None and other is not None:
-        ones, others = np.atleast_1d(one), np.atleast_1d(other)
-        return ones.shape == others.shape and bool(np.all(np.abs(ones - others) <= 1e-6 * rc))
-    return _same(one, other)
 
 
 def _same(one, other) -> bool:
@@ -742,12 +816,29 @@ def _minimum_row(nav: Navigation, index: int, phase: Phase, point, claimed: dict
         "y": point[1],
         "reason": _REASON_NAMES[phase.offs[0].signals["Reason"]],
         "distances": distances,
-        "lemma1": all(d <= geometry.rc * (1 + 1e-9) for d in distances.values()),
+        "lemma1": all(
+            d <= geometry.rc * (1 + 1e-9) for r, d in distances.items() if r in _roles(nav)
+        ),
     }
     return row | _field_row(nav, phase, point, claimed)
 
 
-def _members(nav: Navigation, phase: Phase) -> dict[int, int]:
+def unknown_modes(params: dict) -> str | None:
+    """What in the scenario's beacon mode and stepping the verifier has no rules for."""
+    beacon, stepping = params.get("beacon", "triplet"), params.get("stepping", "fixed")
+    if beacon not in _BEACON:
+        return f"beacon {beacon!r:.40} is none of {', '.join(_BEACON)}"
+    if stepping not in STEPPINGS:
+        return f"stepping {stepping!r:.40} is none of {', '.join(STEPPINGS)}"
+    return None
+
+
+def _roles(nav: Navigation) -> str:
+    """The roles that actuate in the scenario's beacon mode: Lemma 1's members."""
+    return {"triplet": "ABC", "single": "B", "hop": "C"}[nav.params.get("beacon", "triplet")]
+
+
+def members_of(nav: Navigation, phase: Phase) -> dict[int, int]:
     """node -> frequency of the actuators the phase's beacon mode switches on."""
     a, b, c = phase.triplet
     roles = {"triplet": ((a, F1), (b, F2), (c, F3)), "single": ((b, F2),), "hop": ((c, F3),)}
@@ -759,7 +850,7 @@ def _field_row(nav: Navigation, phase: Phase, point, claimed: dict | None) -> di
     """Lemma 1 at the continuous minimum of the actuators on when the UGV stopped: which
     were on is rebuilt from the trace where it can be (``ActuatorField.exact``), else
     the run's claim is taken; the minimum is found here by a shrinking grid search."""
-    members = _members(nav, phase)
+    members = members_of(nav, phase)
     if nav.actuators.exact:
         ours = {n: f for n, f in (phase.on_at_minimum or {}).items() if f in (F1, F2, F3)}
         fully_on = ours == members
@@ -769,7 +860,13 @@ def _field_row(nav: Navigation, phase: Phase, point, claimed: dict | None) -> di
         return {"fully_on": False, "field_minimum": None, "field_lemma1": None}
     geometry = nav.scenario.geometry
     sources = np.array([geometry.positions[node] for node in sorted(members)], dtype=float)
-    minimum = _grid_minimum(sources, float(nav.params.get("m", 2.0)))
+    m = float(nav.params.get("m", 2.0))
+    minimum = _grid_minimum(sources, m)
+    claim = (claimed or {}).get("field_minimum")
+    if _is_point(claim) and _potential(sources, claim, m) <= _potential(sources, minimum, m) * (
+        1 + 1e-9
+    ):
+        minimum = np.array(claim, dtype=float)  # as low: another point of a flat minimum
     reach = [math.dist(source, minimum) for source in sources]
     return {
         "fully_on": True,
@@ -777,6 +874,18 @@ def _field_row(nav: Navigation, phase: Phase, point, claimed: dict | None) -> di
         "field_lemma1": all(d <= geometry.rc * (1 + 1e-9) for d in reach),
         "stop_to_minimum": math.dist(point, minimum),
     }
+
+
+def _is_point(value) -> bool:
+    return (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, int | float) and math.isfinite(v) for v in value)
+    )
+
+
+def _potential(sources: np.ndarray, point, m: float) -> float:
+    return float((np.linalg.norm(sources - np.asarray(point, dtype=float), axis=1) ** m).sum())
 
 
 def _grid_minimum(sources: np.ndarray, m: float) -> np.ndarray:

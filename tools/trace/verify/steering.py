@@ -22,12 +22,21 @@ import numpy as np
 from wsan_nav.dbc.protocol import adc_code_signals, choices
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import SKIP, Check, check
-from wsan_nav.tools.trace.verify.navigation import Navigation, Phase, listener_of
+from wsan_nav.tools.trace.verify.navigation import (
+    F1,
+    F2,
+    F3,
+    Navigation,
+    Phase,
+    listener_of,
+    members_of,
+)
 from wsan_nav.ugv.adc import AdcSpec
 
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
 _CODES, _ = adc_code_signals()
 _CHANNELS = 3  # a listener reads A's, B's and C's frequency
+_CHANNEL = {F1: 0, F2: 1, F3: 2}  # the ADC channel of each of the UGV's frequencies
 
 
 def steering(nav: Navigation) -> Check:
@@ -37,18 +46,24 @@ def steering(nav: Navigation) -> Check:
         return Check("steered by the listeners", SKIP, "ADC noise: sample sets differ")
     listeners = int(nav.params["listeners"])
     sets = _sample_sets(nav.records, listeners)
-    decide = _adaptive(nav, adc) if nav.params.get("stepping") == "adaptive" else _fixed(adc)
+    stepping = nav.params.get("stepping", "fixed")  # a known one (unknown_modes)
+    decide = _adaptive(nav, adc) if stepping == "adaptive" else _fixed(adc)
     bad, checked = [], 0
+    ordered = nav.scenario.mode.delay_ms is not None  # one emulated clock for every channel
     for phase, decisions in _decisions(nav):
-        channels = tuple(k for k, node in enumerate(phase.triplet) if node is not None)
+        channels = tuple(_CHANNEL[f] for f in members_of(nav, phase).values())
         for since, seq, decision in decisions:
             wanted = {
                 decide(codes, channels)
                 for first, last, codes in sets.get(seq, ())
                 if since < first and last < decision.line
             }
+            if not wanted:  # the controller decides on a complete set taken after its move
+                if ordered:  # (on the wall clock the channels' taps may lag each other)
+                    bad.append(f"line {decision.line}: {decision.name} without a sample set")
+                continue
             if len(wanted) != 1 or None in wanted:
-                continue  # no set, sets that disagree (actuators switching), a close call
+                continue  # sets that disagree (actuators switching), a close call
             checked += 1
             (expected,) = wanted
             got = _decision(decision, nav.params.get("stepping"), listeners)
@@ -91,13 +106,17 @@ def _adaptive(nav: Navigation, adc: AdcSpec):
     rho, step, tolerance = float(params["rho"]), float(params["step"]), float(params["tolerance"])
     longest = round(float(params.get("controller", {}).get("max_step", 8.0)) * 1024)
 
+    def paper(codes, channels):  # where no bowl is fitted: the paper's step, as a move
+        lowest = _lowest(codes, channels, adc)
+        return 0 if lowest == 0 else (round((lowest - 1) * (1 << 16) / (len(codes) - 1)), 1024)
+
     def decide(codes, channels):
         if any(row[k] == 0 for row in codes for k in channels):
-            return _lowest(codes, channels, adc)
+            return paper(codes, channels)
         potentials = [sum(1.0 / adc.from_code(row[k]) for k in channels) for row in codes]
         newton = _fitted_newton(potentials)
         if newton is None:
-            return _lowest(codes, channels, adc)
+            return paper(codes, channels)
         length = float(np.hypot(*newton)) * rho
         if abs(length - tolerance) <= 1e-6 * tolerance:
             return None  # a close call: the two fits may round it either way
