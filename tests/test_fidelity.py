@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from tests.conftest import ListHal
+from tests.test_repairs import _hear
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import frequency_set
@@ -145,15 +146,6 @@ def _b_serving(beacon: int = 0) -> tuple[NodeFirmware, ListHal]:
     return node, hal
 
 
-def _hear(node, hal, *frames, until_ms=None) -> None:
-    hal.inbox += [CODEC.encode(name, sender, **signals) for name, sender, signals in frames]
-    while hal.inbox:
-        node.loop()
-    if until_ms is not None:
-        hal.now = until_ms
-        node.loop()
-
-
 OFF = ("UGV_OFF", UGV_ID, {"Phase": 4, "NodeA": 9, "NodeB": 5, "NodeC": 1, "Reason": 0})
 
 
@@ -219,18 +211,7 @@ def _rows(distances: dict[tuple[int, float], float], reached=lambda seed, d: Tru
                 "distance_to_target": str(distance),
                 "end_to_target": "1.0",
                 "steps": "10",
-                **dict.fromkeys(
-                    [
-                        "lemma1_checked",
-                        "lemma1_violations",
-                        "lemma1_field_checked",
-                        "lemma1_field_violations",
-                        "phases_not_fully_on",
-                        "frequency_conflicts",
-                        "actuators_on_at_end",
-                    ],
-                    "0",
-                ),
+                **dict.fromkeys(fig5.FIELDS[fig5.FIELDS.index("lemma1_checked") : -3], "0"),
             }
         )
     return rows
