@@ -244,8 +244,13 @@ def format_summary(result: NavigationResult) -> str:
         f"shortest d*       {result.shortest:.1f}   R = d/d* = {r_text}",
         f"straight line     {result.straight:.1f}",
         f"Lemma 1           {result.lemma1_checked - result.lemma1_violations}/"
-        f"{result.lemma1_checked} local minima within r_c of A, B, C "
+        f"{result.lemma1_checked} stops within r_c of the actuating members "
         f"({result.lemma1_violations} violations)",
+        f"  at the field    {result.lemma1_field_checked - result.lemma1_field_violations}/"
+        f"{result.lemma1_field_checked} continuous minima within r_c "
+        f"({result.phases_not_fully_on} phases not exactly on)",
+        f"actuators         {result.frequency_conflicts} frequency conflicts, "
+        f"{result.actuators_on_at_end} on at the end",
         f"frames            {result.frames}: {by_type}",
         f"Alg. 2 msgs/node  mean {alg2['mean']:.3f}, max {alg2['max']:.0f}",
         f"ADC readings      {result.zero_readings} zero, {result.saturated_readings} saturated",
