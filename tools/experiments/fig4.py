@@ -249,7 +249,8 @@ def label(series: str, trials: set[int]) -> str:
     """The legend's name of a series: its model, and how many trials each point has."""
     counts = f"n = {'/'.join(map(str, sorted(trials)))} per density"
     if series == THREADS:
-        return f"threads, a thread per node: closest to the paper's testbed ({counts})"
+        model = "threads, a thread per node: closest to the paper's testbed"
+        return f"{model} ({counts}, not reproducible)"
     low, high = parse_delays(series)
     model = f"equal delays, {low} ms" if low == high else f"delays {series} ms"
     default = ", the default" if series == DEFAULT_MODEL else ""
@@ -259,7 +260,7 @@ def label(series: str, trials: set[int]) -> str:
 def plot(summary: list[dict], plt):
     """One line per series, its 95 % intervals as error bars (each series shifted a
     little along the density axis, so that no bar hides another), over the BFS floor."""
-    figure, axes = plt.subplots(figsize=(8, 5), dpi=110)
+    figure, axes = plt.subplots(figsize=(8, 6.5), dpi=110)
     axes.axhline(
         BFS_FLOOR, color="black", linestyle=":", label="synchronous BFS floor: 1 message per node"
     )
@@ -284,7 +285,8 @@ def plot(summary: list[dict], plt):
     axes.set_xlabel("network density σ = n π r_c² / area")
     axes.set_ylabel("messages sent per node (mean, 95 % CI)")
     axes.set_title("Algorithm 1: messages per node by delivery model (cf. the paper's Fig. 4)")
+    axes.set_xticks(sorted({row["density"] for row in summary}))
     axes.set_ylim(bottom=0)
-    axes.legend(fontsize="small")
+    axes.legend(fontsize="small", loc="upper center", bbox_to_anchor=(0.5, -0.12))
     axes.grid(alpha=0.3)
     return figure
