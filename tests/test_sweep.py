@@ -462,9 +462,24 @@ def test_two_runs_of_the_same_trials_give_the_same_rows(tmp_path, experiment):
     assert main([*here, "--out", str(tmp_path / "here")]) == 0
     pool = wsan(*here, "--workers", "2", "--out", str(tmp_path / "pool"))
     assert pool.returncode == 0, pool.stderr
-    assert _but_wall(_rows(tmp_path / "here" / "results.csv")) == _but_wall(
-        _rows(tmp_path / "pool" / "results.csv")
-    )
+    here_rows, pool_rows = (_rows(tmp_path / run / "results.csv") for run in ("here", "pool"))
+    assert _reproducible(here_rows) == _reproducible(pool_rows)
+
+
+_RACED = ("broadcasts", "messages_per_node", "messages_per_node_all", "messages_max")
+
+
+def _reproducible(rows):
+    """Every column but wall_s, and, of a row that says it is not reproducible (the
+    threaded runtime's: the OS schedules its threads), all but the counts the race decides;
+    its levels must still match BFS."""
+    kept = _but_wall(rows)
+    for row in kept.values():
+        if row.get("reproducible") == "False":
+            assert row["levels_match_bfs"] == "True", row
+            for column in _RACED:
+                row.pop(column)
+    return kept
 
 
 def test_a_dask_executor_runs_a_sweep(tmp_path):
