@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import subprocess
 import sys
@@ -77,6 +78,23 @@ def require_vcan() -> None:
     """Fail a SocketCAN test module at import where CI promised vcan and there is none."""
     if os.environ.get("WSAN_REQUIRE_VCAN") and not HAVE_VCAN:
         raise RuntimeError("WSAN_REQUIRE_VCAN is set but vcan0-vcan2 do not exist")
+
+
+def mission_file_refusal(mission, path: Path, key: str, value) -> str:
+    """Write ``mission`` to ``path`` with its ``mission.<key>`` set to ``value``; loading
+    it must be refused in one line naming the file. Returns the message."""
+    from wsan_nav.tools.mission import load_mission, write_mission
+    from wsan_nav.ugv.plant.deployment import DeploymentError
+
+    write_mission(mission, path)
+    document = json.loads(path.read_text())
+    document["mission"][key] = value
+    path.write_text(json.dumps(document))
+    with pytest.raises(DeploymentError) as error:
+        load_mission(path)
+    message = str(error.value)
+    assert str(path) in message and "\n" not in message, message
+    return message
 
 
 def rehearsal_programs_refuse(path: Path, capsys, why: str) -> None:

@@ -11,7 +11,12 @@ from dataclasses import replace
 
 import pytest
 
-from tests.conftest import reference_levels, rehearsal_programs_refuse, run_main
+from tests.conftest import (
+    mission_file_refusal,
+    reference_levels,
+    rehearsal_programs_refuse,
+    run_main,
+)
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.runtime import DEFAULT_DELAYS, check_delays, parse_delays
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
@@ -28,7 +33,7 @@ from wsan_nav.tools.mission import (
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.tools.trace.records import load
 from wsan_nav.tools.trace.verify import FAIL, verify
-from wsan_nav.ugv.plant.deployment import DeploymentError, random_deployment
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 SMALL = ["--nodes", "100", "--area", "400x300", "--interface", "radio"]
 BAD_DELAYS = ["0-5", "5-1", "a-b", "1-", "-5", "1-99999999999", "1-" + "9" * 5000, "-3-5", ""]
@@ -147,13 +152,8 @@ def test_the_mission_file_keeps_the_delays_and_a_default_one_says_none(tmp_path)
     "bad", [[0, 5], [5, 1], [1, 60_001], "1-10", [1], [1.5, 3], [True, 2], None, {"min": 1}]
 )
 def test_bad_delays_in_a_mission_file_are_one_line_naming_the_key(bad, tmp_path):
-    path = write_mission(_mission(), tmp_path / "m.json")
-    document = json.loads(path.read_text())
-    document["mission"]["delays"] = bad
-    path.write_text(json.dumps(document))
-    with pytest.raises(DeploymentError, match="'mission.delays' must be") as error:
-        load_mission(path)
-    assert str(path) in str(error.value) and "\n" not in str(error.value)
+    message = mission_file_refusal(_mission(), tmp_path / "m.json", "delays", bad)
+    assert "'mission.delays' must be" in message
 
 
 def test_a_rehearsal_refuses_a_mission_of_other_delays(tmp_path, capsys):

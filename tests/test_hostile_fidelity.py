@@ -290,44 +290,38 @@ def _moved(line: str, heading: int | None = None, distance: int | None = None) -
     )
 
 
-def test_a_move_of_distance_zero_is_no_frame_of_the_dbc(tmp_path, adaptive):
-    """Distance 0 is outside the DBC's range (the drive would drop it): unreadable."""
-    trace, scenario = adaptive
+def _failed_with_third_move(tmp_path, run, distance=None, turn=0):
+    """The checks that fail once the run's third MOVE_CMD goes ``distance`` units or turns
+    ``turn`` 1/65536 of a turn more (the scenario's path redrawn to match the trace, so
+    only the steering can be blamed)."""
+    trace, scenario = run
     lines = _lines(trace)
     index = _indices(lines, "MOVE_CMD")[2]
-    lines[index] = _moved(lines[index], distance=0)
-    failed = _failed_names(_write(tmp_path, lines), _edited(scenario, lambda s: _redrawn(s, lines)))
-    assert "trace readable" in failed
+    heading = (int.from_bytes(_frame(lines[index])[1][1:3], "little") + turn) % 65536
+    lines[index] = _moved(lines[index], heading=heading, distance=distance)
+    return _failed_names(_write(tmp_path, lines), _edited(scenario, lambda s: _redrawn(s, lines)))
+
+
+def test_a_move_of_distance_zero_is_no_frame_of_the_dbc(tmp_path, adaptive):
+    """Distance 0 is outside the DBC's range (the drive would drop it): unreadable."""
+    assert "trace readable" in _failed_with_third_move(tmp_path, adaptive, distance=0)
 
 
 @pytest.mark.parametrize("distance", [1, 65535], ids=["one unit", "huge"])
 def test_an_adaptive_move_s_distance_changed_fails(tmp_path, adaptive, distance):
-    trace, scenario = adaptive
-    lines = _lines(trace)
-    index = _indices(lines, "MOVE_CMD")[2]
-    lines[index] = _moved(lines[index], distance=distance)
-    failed = _failed_names(_write(tmp_path, lines), _edited(scenario, lambda s: _redrawn(s, lines)))
+    failed = _failed_with_third_move(tmp_path, adaptive, distance=distance)
     assert "steered by the listeners" in failed and "path follows MOVE_CMD" not in failed
 
 
 @pytest.mark.parametrize("distance", [1023, 2048], ids=["a unit short", "two steps"])
 def test_a_fixed_step_of_another_length_fails(tmp_path, paper, distance):
-    trace, scenario = paper
-    lines = _lines(trace)
-    index = _indices(lines, "MOVE_CMD")[2]
-    lines[index] = _moved(lines[index], distance=distance)
-    failed = _failed_names(_write(tmp_path, lines), _edited(scenario, lambda s: _redrawn(s, lines)))
+    failed = _failed_with_third_move(tmp_path, paper, distance=distance)
     assert "moves in sequence, inside a phase" in failed and "path follows MOVE_CMD" not in failed
 
 
 def test_a_fixed_step_s_heading_off_a_listener_fails(tmp_path, paper):
-    trace, scenario = paper
-    lines = _lines(trace)
-    index = _indices(lines, "MOVE_CMD")[2]
-    heading = int.from_bytes(_frame(lines[index])[1][1:3], "little")
-    lines[index] = _moved(lines[index], heading=(heading + 1) % 65536)
-    failed = _failed_names(_write(tmp_path, lines), _edited(scenario, lambda s: _redrawn(s, lines)))
-    assert "moves in sequence, inside a phase" in failed
+    """One 1/65536 of a turn off the listener's heading."""
+    assert "moves in sequence, inside a phase" in _failed_with_third_move(tmp_path, paper, turn=1)
 
 
 def _swapped_without_their_samples(lines: list[str]) -> tuple[list[str], int]:

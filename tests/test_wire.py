@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tests.conftest import rehearsal_programs_refuse, run_main
+from tests.conftest import mission_file_refusal, rehearsal_programs_refuse, run_main
 from wsan_nav.bus.trace import read_trace
 from wsan_nav.bus.wire import Bitrates, Wire, parse_bitrate
 from wsan_nav.tools.trace.busload import frame_bits
@@ -201,16 +201,8 @@ def test_a_mission_file_keeps_its_bitrates_and_an_untimed_one_has_none(tmp_path)
 
 @pytest.mark.parametrize("bad", [{"net": 0}, {"net": 2_000_000}, {"net": 5e5}, {"bus": 1000}, [1]])
 def test_a_bad_bitrate_in_a_mission_file_is_one_line_naming_the_key(bad, tmp_path):
-    from wsan_nav.tools.mission import load_mission, write_mission
-    from wsan_nav.ugv.plant.deployment import DeploymentError
-
-    path = write_mission(_mission(), tmp_path / "m.json")
-    document = json.loads(path.read_text())
-    document["mission"]["bitrates"] = bad
-    path.write_text(json.dumps(document))
-    with pytest.raises(DeploymentError, match="mission.bitrates") as error:
-        load_mission(path)
-    assert str(path) in str(error.value) and "\n" not in str(error.value)
+    message = mission_file_refusal(_mission(), tmp_path / "m.json", "bitrates", bad)
+    assert "mission.bitrates" in message
 
 
 def test_a_rehearsal_program_refuses_a_bit_timed_mission(tmp_path, capsys):
