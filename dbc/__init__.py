@@ -12,8 +12,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import cantools
+if TYPE_CHECKING:
+    import cantools
 
 DBC_PATH = Path(__file__).with_name("wsan.dbc")
 
@@ -34,5 +36,8 @@ DRIVE_ID = 2
 
 @lru_cache(maxsize=1)
 def load_database() -> cantools.database.can.Database:
-    """Load ``wsan.dbc`` with the type mask applied to frame-id lookups."""
+    """Load ``wsan.dbc`` with the type mask applied to frame-id lookups (cantools is
+    imported here, when the DBC is first needed: the id layout above needs none)."""
+    import cantools
+
     return cantools.database.load_file(str(DBC_PATH), frame_id_mask=TYPE_MASK, strict=True)

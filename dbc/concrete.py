@@ -8,15 +8,16 @@ CANoe- and SavvyCAN-style tools, cantools without a mask) need one message per i
 sent by nodes becomes ``LEVEL_N17`` at ``LEVEL``'s type | 17, one ``BU_`` node per
 device (``N17``, ``UGV``, ``UGV2``, ``ADC``, ...), the signals, value tables, comments
 and attributes as in ``wsan.dbc``. A message with a single sender keeps its name.
+
+cantools is imported where a database is built or read, so that ``FORMATS`` (the
+choices of ``wsan dbc export --format``) costs nothing to import.
 """
 
 from __future__ import annotations
 
 import copy
 from collections.abc import Collection
-
-import cantools
-from cantools.database.can import Database, Message, Node
+from typing import TYPE_CHECKING
 
 from wsan_nav.dbc import (
     ADC_ID,
@@ -28,6 +29,9 @@ from wsan_nav.dbc import (
     load_database,
 )
 from wsan_nav.dbc.protocol import channels, choices, ugv_ids
+
+if TYPE_CHECKING:
+    from cantools.database.can import Database, Message
 
 #: the sender id of each device on the UGV's internal channel (the DBC's comments)
 INTERNAL_IDS = {"UGV": CONTROLLER_ID, "ADC": ADC_ID, "DRIVE": DRIVE_ID}
@@ -48,6 +52,8 @@ def device_name(sender: int) -> str:
 def concrete_database(nodes: Collection[int], ugvs: int = 1) -> Database:
     """The database of a deployment whose radio devices are ``nodes`` (their ids,
     attackers' included) and the first ``ugvs`` UGVs."""
+    from cantools.database.can import Database, Node
+
     generic = load_database()
     bad = [node for node in nodes if not 0 <= node <= MAX_NODE_ID]
     if bad:
@@ -94,6 +100,8 @@ def _signals(message: Message) -> list:
 
 def _at(message: Message, signals: list, sender: int, name: str, device: str) -> Message:
     """``message`` at one sender's exact id, sent by ``device``."""
+    from cantools.database.can import Message
+
     return Message(
         frame_id=message.frame_id | (sender & SENDER_MASK),
         name=name,
@@ -117,4 +125,6 @@ def dump(database: Database, format: str) -> str:
 
 def load_concrete(path: str) -> Database:
     """Read an exported database as tools without a mask do (exact ids)."""
+    import cantools
+
     return cantools.database.load_file(path, strict=True)

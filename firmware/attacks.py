@@ -159,10 +159,6 @@ class Spoofer(_Attacker):
         return self._next if self._next < self.until_ms else None
 
 
-_F2 = choices("NB_ACTUATE", "Frequency")["F2"]
-_MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
-
-
 class _Forger(_Attacker):
     """A radio next to ``victim`` without the key: it hears what the victim hears and
     sends each forged command twice, plain and in its secured form with a made-up MAC
@@ -224,7 +220,8 @@ class ForgeActuate(_PeriodicForger):
         self.claimed = claimed
 
     def _send_forgery(self) -> None:
-        self._forge("NB_ACTUATE", self.claimed, Dest=self.victim, Frequency=_F2, Phase=0)
+        f2 = choices("NB_ACTUATE", "Frequency")["F2"]
+        self._forge("NB_ACTUATE", self.claimed, Dest=self.victim, Frequency=f2, Phase=0)
 
 
 class ForgeNbOn(_PeriodicForger):
@@ -260,7 +257,8 @@ class ForgeOff(_Forger):
             if decoded.name == "NB_IDS":
                 signals = decoded.signals
                 off = {"Phase": signals["Phase"], "NodeA": signals["NodeA"]}
-                off.update(NodeB=decoded.sender, NodeC=signals["NodeC"], Reason=_MINIMUM)
+                minimum = choices("UGV_OFF", "Reason")["MINIMUM"]
+                off.update(NodeB=decoded.sender, NodeC=signals["NodeC"], Reason=minimum)
                 self._due.append((now + self.delay_ms, off))
         while self._due and self._due[0][0] <= now:
             self._forge("UGV_OFF", UGV_ID, **self._due.pop(0)[1])

@@ -6,12 +6,13 @@ This is the firmware's only view of the wire format; no byte is packed by hand.
 from __future__ import annotations
 
 from enum import Enum
-from typing import NamedTuple
-
-import cantools
+from typing import TYPE_CHECKING, NamedTuple
 
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
 from wsan_nav.firmware.hal import Frame
+
+if TYPE_CHECKING:
+    import cantools
 
 
 class DropReason(str, Enum):

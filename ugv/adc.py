@@ -5,7 +5,8 @@ knows its own ADC's calibration but nothing of geometry, turns codes back into f
 values (``from_code``). Codes are what travels in ``ADC_SAMPLE`` frames, packed as the
 DBC lays them out (``sample_frames``, ``sample_rows``): a set of 9 listeners on three
 channels, 27 codes of 12 bits, fills 7 frames instead of one frame per listener, so the
-UGV channel of the default mission fits under half of 125 kbit/s.
+UGV channel of the default mission fits under half of 125 kbit/s. The layout is the
+DBC's, read when first needed (not on import: the command line's help reads this module).
 """
 
 from __future__ import annotations
@@ -15,12 +16,11 @@ import numbers
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cache
 
 from wsan_nav.dbc.protocol import adc_code_signals, frequency_set, ugv_ids
 
 TRANSFERS = ("log", "linear")
-CODE_SIGNALS, CODE_BITS = adc_code_signals()
-CHANNELS = len(frequency_set(ugv_ids()[0]))  # one per frequency of a triplet
 
 #: The magnitudes a length, amplitude or full scale may have: the squares, products
 #: and reciprocals of two of them are still normal floats (no overflow to infinity,
@@ -92,7 +92,8 @@ class AdcSpec:
     noise_lsb: float = 0.0
 
     def __post_init__(self) -> None:
-        check_int("bits", self.bits, 4, CODE_BITS)  # what an ADC_SAMPLE code carries
+        _, code_bits = adc_code_signals()  # what an ADC_SAMPLE code carries
+        check_int("bits", self.bits, 4, code_bits)
         if self.transfer not in TRANSFERS:
             raise ParamError("transfer", f"must be one of {', '.join(TRANSFERS)}")
         check_magnitude("full_scale", self.full_scale)
@@ -155,25 +156,33 @@ class AdcSpec:
         return code >= self.max_code
 
 
+@cache
+def _channels() -> int:
+    """A listener's channels: one per frequency of a triplet (the DBC's)."""
+    return len(frequency_set(ugv_ids()[0]))
+
+
 def frames_per_set(listeners: int) -> int:
     """How many ``ADC_SAMPLE`` frames one sample set of ``listeners`` + 1 listeners takes."""
-    return -(-(listeners + 1) * CHANNELS // len(CODE_SIGNALS))
+    signals, _ = adc_code_signals()
+    return -(-(listeners + 1) * _channels() // len(signals))
 
 
 def sample_frames(seq: int, rows: Sequence[Sequence[int]], number: int = 0) -> list[dict[str, int]]:
     """The signals of each ``ADC_SAMPLE`` frame of one sample set, the ``number``-th
     published: the codes listener by listener (row ``j`` holds listener ``j``'s
-    channels), ``len(CODE_SIGNALS)`` to a frame, numbered by ``Part``; the slots after
-    the last code are 0; ``Set`` is ``number`` mod 4, to tell consecutive sets apart."""
+    channels), as many as the frame has code signals, numbered by ``Part``; the slots
+    after the last code are 0; ``Set`` is ``number`` mod 4, to tell consecutive sets apart."""
+    signals, _ = adc_code_signals()
     flat = [code for row in rows for code in row]
-    width = len(CODE_SIGNALS)
+    width = len(signals)
     flat += [0] * (-len(flat) % width)
     return [
         {
             "Seq": seq,
             "Part": start // width,
             "Set": number % 4,
-            **dict(zip(CODE_SIGNALS, flat[start : start + width], strict=True)),
+            **dict(zip(signals, flat[start : start + width], strict=True)),
         }
         for start in range(0, len(flat), width)
     ]
@@ -182,5 +191,7 @@ def sample_frames(seq: int, rows: Sequence[Sequence[int]], number: int = 0) -> l
 def sample_rows(parts: Mapping[int, Mapping[str, int]], listeners: int) -> list[tuple[int, ...]]:
     """The codes of a complete sample set, one row per listener, from its frames' signals
     by ``Part`` (the inverse of ``sample_frames``)."""
-    flat = [parts[part][name] for part in range(frames_per_set(listeners)) for name in CODE_SIGNALS]
-    return [tuple(flat[j * CHANNELS : (j + 1) * CHANNELS]) for j in range(listeners + 1)]
+    signals, _ = adc_code_signals()
+    flat = [parts[part][name] for part in range(frames_per_set(listeners)) for name in signals]
+    channels = _channels()
+    return [tuple(flat[j * channels : (j + 1) * channels]) for j in range(listeners + 1)]

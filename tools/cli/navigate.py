@@ -26,7 +26,7 @@ from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.mission import Mission, run_mission
 from wsan_nav.tools.navigate import NavigationParams, NavigationResult
 from wsan_nav.tools.scenario import navigation_scenario
-from wsan_nav.ugv.adc import CODE_BITS, TRANSFERS, AdcSpec
+from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 from wsan_nav.ugv.controller.controller import BEACONS
 from wsan_nav.ugv.controller.stepping import STEPPINGS
 from wsan_nav.ugv.plant.deployment import Deployment
@@ -126,7 +126,9 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     )
     adc = parser.add_argument_group("listener ADC")
     adc.add_argument(
-        "--adc-bits", type=int, help=f"resolution, 4..{CODE_BITS} bits ({adc_spec.bits})"
+        "--adc-bits",
+        type=int,
+        help=f"resolution, 4 bits up to the width of the DBC's ADC_SAMPLE codes ({adc_spec.bits})",
     )
     adc.add_argument(
         "--adc-transfer", choices=TRANSFERS, help=f"log (RSSI) or linear ({adc_spec.transfer})"
