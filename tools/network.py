@@ -23,11 +23,9 @@ from wsan_nav.bus.wire import UNTIMED, Bitrates, Wire
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
-from wsan_nav.tools.timing import TIMING
+from wsan_nav.tools.timing import RUNTIMES, TIMING
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.ugv.plant.deployment import Deployment
-
-RUNTIMES = ("sched", "threads")
 
 
 @dataclass

@@ -11,10 +11,8 @@ import math
 import re
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from wsan_nav.bus.medium import sender_filters
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.attacks import (
     Babbler,
@@ -29,8 +27,11 @@ from wsan_nav.firmware.attacks import (
 )
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Hal
-from wsan_nav.tools.network import Network
-from wsan_nav.ugv.plant.deployment import MAX_NODES, Deployment
+from wsan_nav.ugv.plant.limits import MAX_NODES
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.network import Network
+    from wsan_nav.ugv.plant.deployment import Deployment
 
 _SPEC = re.compile(r"^(?P<kind>[a-z-]+)(@(?P<x>[^,]+),(?P<y>.+)|:(?P<node>\d+))$")
 
@@ -148,6 +149,10 @@ def deployment_key(seed: int | None, secret: str = "") -> bytes:
 
 def with_sinkholes(deployment: Deployment, attacks: list[Attack]) -> tuple[Deployment, list[int]]:
     """The deployment with one extra (hostile) node per sinkhole, and their ids."""
+    import numpy as np
+
+    from wsan_nav.ugv.plant.deployment import Deployment
+
     spots = [(a.x, a.y) for a in attacks if a.kind == "sinkhole"]
     if not spots:
         return deployment, []
@@ -182,6 +187,8 @@ def attacker_name(attack: Attack) -> str:
 def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> list:
     """Flash the attackers' firmware: a sinkhole in its own node, any other attack on
     its own radio next to its victim."""
+    from wsan_nav.bus.medium import sender_filters
+
     devices: list = []
     if not attacks:
         return devices

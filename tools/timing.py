@@ -28,3 +28,4 @@ TIMING = {
     "threads": Timing(40, 250, 250, 1000, 150, 20),
 }
 WALL_CLOCK = "threads"  # the profile of every runtime on the wall clock
+RUNTIMES = tuple(TIMING)  # the runtimes a mission runs on (``tools/network.py`` makes them)

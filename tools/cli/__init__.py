@@ -1,7 +1,10 @@
 """The ``wsan`` command line: one subcommand per module, like cantools' CLI.
 
 Each module is imported on its own (``importlib``): one that cannot be imported (a
-broken optional piece) leaves the others working, and its command says why.
+broken optional piece) leaves the others working, and its command says why. A module
+and its ``add_subparser`` import only light modules (no python-can, cantools, numpy,
+networkx or matplotlib): what a command runs on is imported when it runs, so that
+``--help`` answers at once.
 """
 
 from __future__ import annotations
@@ -11,10 +14,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-import can
-
 from wsan_nav.tools.processes import exit_status, stop_on_signals
-from wsan_nav.ugv.plant.deployment import DeploymentError
 
 SUBCOMMANDS = (
     "levels",
@@ -86,7 +86,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with stop_on_signals():
             return args.func(args)
-    except (DeploymentError, ValueError, OSError, can.CanError) as error:
+    except ImportError as error:  # a piece the command runs on is missing, or broken
+        print(f"wsan {args.command}: error: unavailable: {_one_line(error)}", file=sys.stderr)
+        return 2
+    except _refused() as error:
         print(f"wsan {args.command}: error: {_one_line(error)}", file=sys.stderr)
         return 2
     except MemoryError:
@@ -95,3 +98,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as interrupt:
         print(f"wsan {args.command}: interrupted", file=sys.stderr)
         return exit_status(interrupt)
+
+
+def _refused() -> tuple[type[Exception], ...]:
+    """The errors a command reports in one line: bad input (``ValueError``, which
+    ``DeploymentError`` and ``ParamError`` are), the system's refusals, and python-can's
+    (looked up only when a command imported python-can: none is raised otherwise)."""
+    can = sys.modules.get("can")
+    return (ValueError, OSError) + ((can.CanError,) if can is not None else ())

@@ -14,7 +14,6 @@ from wsan_nav.tools.cli.rehearsal import (
     mission_from_args,
     status,
 )
-from wsan_nav.tools.hil.programs import run_attackers
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -27,6 +26,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.programs import run_attackers
+
     mission = mission_from_args(args)
     if not mission.attacks:
         raise ValueError(f"--mission: {args.mission} has no attacks")

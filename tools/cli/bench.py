@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-from wsan_nav.tools.bench import SCALING_SIZES, BenchResult, run_bench
 from wsan_nav.tools.files import dumps_json
-from wsan_nav.ugv.plant.deployment import MAX_NODES
+from wsan_nav.ugv.plant.limits import MAX_NODES
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.bench import BenchResult
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -36,7 +39,6 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--sizes",
         type=_sizes,
-        default=SCALING_SIZES,
         help="scaling sizes (100,400,1600,6400,10000)",
     )
     parser.add_argument("--repeat", type=int, default=3, help="best of N for the short runs (3)")
@@ -52,10 +54,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.bench import SCALING_SIZES, run_bench
+
     if args.repeat < 1:
         raise ValueError("--repeat must be at least 1")
     progress = None if args.json else (lambda text: print(text, file=sys.stderr, flush=True))
-    bench = run_bench(args.sizes, args.repeat, args.seed, args.navigate_nodes or None, progress)
+    sizes = args.sizes or SCALING_SIZES
+    bench = run_bench(sizes, args.repeat, args.seed, args.navigate_nodes or None, progress)
     if args.json:
         targets = [target.to_json() for target in bench.targets]
         print(dumps_json({"rows": bench.rows, "targets": targets, "met": bench.met}))

@@ -8,6 +8,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
 from wsan_nav.tools.cli.options import (
@@ -24,19 +25,9 @@ from wsan_nav.tools.cli.options import (
     seed_from_args,
 )
 from wsan_nav.tools.files import OutputError, dumps_json, holding, write_json
-from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
-from wsan_nav.tools.hil.mission import (
-    compare_in_process,
-    expected_differences,
-    rehearsal_scenario,
-)
-from wsan_nav.tools.mission import (
-    Mission,
-    check_rehearsable,
-    load_mission,
-    make_mission,
-    write_mission,
-)
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.mission import Mission
 
 _RUN_OPTIONS = {
     "trace": "--trace",
@@ -176,6 +167,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
 
 def _mission(args: argparse.Namespace) -> Mission:
     """The mission a file or the options describe, checked alike (and one UGV)."""
+    from wsan_nav.tools.mission import check_rehearsable, load_mission, make_mission
+
     if args.mission is None:
         deployment = deployment_from_args(args)
         params = params_from_args(args, deployment)
@@ -191,6 +184,14 @@ def _mission(args: argparse.Namespace) -> Mission:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.launcher import HilError, node_ranges, run_hil
+    from wsan_nav.tools.hil.mission import (
+        compare_in_process,
+        expected_differences,
+        rehearsal_scenario,
+    )
+    from wsan_nav.tools.mission import write_mission
+
     channels = _channels(args)
     _check_outputs(args)
     mission = _mission(args)

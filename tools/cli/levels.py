@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli.navigate import bus_line
 from wsan_nav.tools.cli.options import (
@@ -19,10 +20,10 @@ from wsan_nav.tools.cli.options import (
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
-from wsan_nav.tools.levels import LevelsResult
-from wsan_nav.tools.mission import Mission, run_mission_levels
-from wsan_nav.tools.navigate import NavigationParams
-from wsan_nav.tools.scenario import levels_scenario
+from wsan_nav.tools.params import NavigationParams
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.levels import LevelsResult
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -38,6 +39,9 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.mission import Mission, run_mission_levels
+    from wsan_nav.tools.scenario import levels_scenario
+
     check_run_outputs(
         {"--trace": args.trace, "--scenario-out": args.scenario_out},
         {"--deployment": deployment_file(args)},

@@ -14,7 +14,6 @@ from wsan_nav.tools.cli.rehearsal import (
     mission_from_args,
     status,
 )
-from wsan_nav.tools.hil.programs import run_master
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -29,6 +28,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.programs import run_master
+
     mission = mission_from_args(args)
     network, radio, internal = (bus(args, c) for c in ("channel", "radio_channel", "ugv_channel"))
     hold = hold_from_args(args)

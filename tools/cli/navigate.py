@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.bus.wire import bitrate_text
-from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -23,13 +23,13 @@ from wsan_nav.tools.cli.options import (
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
-from wsan_nav.tools.mission import Mission, run_mission
-from wsan_nav.tools.navigate import NavigationParams, NavigationResult
-from wsan_nav.tools.scenario import navigation_scenario
+from wsan_nav.tools.params import NavigationParams
 from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
-from wsan_nav.ugv.controller.controller import BEACONS
 from wsan_nav.ugv.controller.stepping import STEPPINGS
-from wsan_nav.ugv.plant.deployment import Deployment
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.navigate import NavigationResult
+    from wsan_nav.ugv.plant.deployment import Deployment
 
 #: The option of each ``NavigationParams`` field, and of each ``AdcSpec`` field.
 PARAM_OPTIONS = {
@@ -65,6 +65,16 @@ def _point(text: str) -> tuple[float, float]:
     return x, y
 
 
+def _beacon(text: str) -> str:
+    """A beacon mode of the DBC's ``Beacon`` table (read when a value is given)."""
+    from wsan_nav.ugv.controller.controller import BEACONS
+
+    if text not in BEACONS:
+        choices = ", ".join(map(repr, BEACONS))
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {choices})")
+    return text
+
+
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("navigate", help="Algorithm 2: drive the UGV to a target")
     add_deployment_options(parser)
@@ -97,8 +107,8 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     ugv.add_argument(
         "--ugvs",
         type=int,
-        help=f"UGVs navigating at once, 1..{len(ugv_ids())}: each its own id and "
-        "frequencies in the DBC (UGV F1-F3, UGV2 F4-F6) (1)",
+        help="UGVs navigating at once, up to one per UGV of the DBC, each with its own id "
+        "and frequencies there (UGV F1-F3, UGV2 F4-F6) (1)",
     )
     ugv.add_argument(
         "--start",
@@ -109,7 +119,7 @@ def add_ugv_options(parser: argparse.ArgumentParser) -> None:
     )
     ugv.add_argument(
         "--beacon",
-        choices=tuple(BEACONS),
+        type=_beacon,
         help="who actuates: triplet A, B, C (the paper, the default); single: B alone; "
         "hop: B's next hop alone (the prior work's node-to-node guidance)",
     )
@@ -183,6 +193,9 @@ def params_from_args(
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.mission import Mission, run_mission
+    from wsan_nav.tools.scenario import navigation_scenario
+
     check_run_outputs(
         {"--trace": args.trace, "--scenario-out": args.scenario_out, "--plot": args.plot},
         {"--deployment": deployment_file(args)},

@@ -14,7 +14,6 @@ from wsan_nav.tools.cli.rehearsal import (
     mission_from_args,
     status,
 )
-from wsan_nav.tools.hil.programs import run_nodes
 
 
 def _id_range(text: str) -> range:
@@ -41,6 +40,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.programs import run_nodes
+
     mission = mission_from_args(args)
     if args.nodes.stop > mission.deployment.n:
         raise ValueError(f"--nodes: the mission has nodes 0-{mission.deployment.n - 1}")

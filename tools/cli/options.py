@@ -3,7 +3,9 @@
 Every option is checked before anything starts: its value by the library's own
 checks (a ``ParamError`` is renamed to the option that set it), combinations that
 would silently ignore an option are refused, and every output is checked (and
-never two on one path) before the run spends its time.
+never two on one path) before the run spends its time. Adding the options imports
+only light modules; what builds a field, a bus or a fault plan is imported when the
+options are used.
 """
 
 from __future__ import annotations
@@ -13,26 +15,21 @@ import contextlib
 import math
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.runtime import DEFAULT_DELAYS, delays_text, parse_delays
-from wsan_nav.bus.trace import check_trace_path
 from wsan_nav.bus.wire import UNTIMED, Bitrates
-from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault
 from wsan_nav.tools.files import check_outputs, check_regular_file
-from wsan_nav.tools.network import RUNTIMES
 from wsan_nav.tools.security import SPECS, check_attacks, parse_attack
+from wsan_nav.tools.timing import RUNTIMES
 from wsan_nav.ugv.adc import ParamError
-from wsan_nav.ugv.plant.deployment import (
-    DEFAULT_AREA,
-    DEFAULT_NODES,
-    Deployment,
-    check_seed,
-    lattice_deployment,
-    load_deployment,
-    random_deployment,
-)
+from wsan_nav.ugv.plant.limits import DEFAULT_AREA, DEFAULT_NODES, check_seed
+
+if TYPE_CHECKING:
+    from wsan_nav.bus.factory import BusConfig
+    from wsan_nav.tools.faults import NodeFault
+    from wsan_nav.ugv.plant.deployment import Deployment
 
 DEFAULT_SEED = 1
 MAX_JITTER_MS = 60_000  # a delay beyond a minute is a lost frame, not jitter
@@ -90,6 +87,13 @@ def _probability(text: str) -> float:
     if not 0.0 <= value <= 1.0:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
     return value
+
+
+def _fault(text: str) -> NodeFault:
+    """A node fault, ``KIND:NODE@WHEN`` (as ``tools.faults`` reads it)."""
+    from wsan_nav.tools.faults import parse_fault
+
+    return parse_fault(text)
 
 
 def _bitrates(text: str) -> Bitrates:
@@ -200,7 +204,7 @@ def add_fault_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--fail",
         action="append",
-        type=_argument_type(parse_fault),
+        type=_argument_type(_fault),
         default=[],
         metavar="KIND:NODE@WHEN",
         help="node fault, e.g. crash:17@500ms, remove:B@step40, "
@@ -287,6 +291,8 @@ def faults_from_args(args: argparse.Namespace) -> tuple[ChannelFaults, list[Node
 def check_faults_fit(args: argparse.Namespace, deployment: Deployment, navigation: bool) -> None:
     """Refuse faults that could never apply: --fail and --attack on nodes not in this
     field, and (without ``navigation``) faults on the triplet or at a UGV step."""
+    from wsan_nav.tools.faults import check_faults
+
     faults_from_args(args)  # the channel faults' own checks
     with _prefixed("--fail"):
         check_faults(args.fail, deployment.n, navigation)
@@ -343,6 +349,8 @@ def deployment_file(args: argparse.Namespace) -> str | None:
 
 def _random(args: argparse.Namespace, shape: dict) -> Deployment:
     """Uniform random positions (``--resample``: until every node reaches a target)."""
+    from wsan_nav.ugv.plant.deployment import random_deployment
+
     return random_deployment(
         shape["nodes"],
         shape["width"],
@@ -357,6 +365,8 @@ def _random(args: argparse.Namespace, shape: dict) -> Deployment:
 
 def _lattice(args: argparse.Namespace, shape: dict) -> Deployment:
     """The triangle lattice of Fig. 3 (its edge is --rc, or set by --nodes)."""
+    from wsan_nav.ugv.plant.deployment import lattice_deployment
+
     refuse_ignored(options_given(args, {"density": "--density"}), "on the lattice: give --rc")
     refuse_ignored(options_given(args, {"resample": "--resample"}), "on the lattice")
     if args.rc is not None:
@@ -378,6 +388,8 @@ DEPLOYMENTS: dict[str, tuple[Callable[[argparse.Namespace, dict], Deployment], s
 
 def deployment_from_args(args: argparse.Namespace) -> Deployment:
     """Build the deployment the options describe (refusing options it would ignore)."""
+    from wsan_nav.ugv.plant.deployment import load_deployment
+
     width, height = args.area or DEFAULT_AREA
     shape = {
         "nodes": DEFAULT_NODES if args.nodes is None else args.nodes,
@@ -399,6 +411,8 @@ def deployment_from_args(args: argparse.Namespace) -> Deployment:
 
 def bus_config_from_args(args: argparse.Namespace) -> BusConfig:
     """The bus configuration the options (and python-can's config) describe."""
+    from wsan_nav.bus.factory import resolve_bus_config
+
     return resolve_bus_config(args.interface, args.channel)
 
 
@@ -418,6 +432,8 @@ def check_run_outputs(
     """Before a run: every output can be written (``tools.files.check_outputs``),
     no two on one path, none over an input file, a trace's suffix is a trace format
     and a plot's one matplotlib writes."""
+    from wsan_nav.bus.trace import check_trace_path
+
     for option in traces:
         if outputs.get(option) is not None:
             with _prefixed(f"{option}:"):

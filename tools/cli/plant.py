@@ -12,7 +12,6 @@ from wsan_nav.tools.cli.rehearsal import (
     mission_from_args,
     status,
 )
-from wsan_nav.tools.hil.programs import run_plant
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +23,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.programs import run_plant
+
     mission = mission_from_args(args)
     network, radio, internal = (bus(args, c) for c in ("channel", "radio_channel", "ugv_channel"))
     run_plant(mission, network, radio, internal, args.report, status)

@@ -6,8 +6,8 @@ import argparse
 import sys
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, BusConfig, resolve_bus_config
 from wsan_nav.tools.cli.options import (
     MODE_OPTIONS,
     add_fault_options,
@@ -15,7 +15,10 @@ from wsan_nav.tools.cli.options import (
     mode_from_args,
     mode_options_given,
 )
-from wsan_nav.tools.mission import Mission, check_rehearsable, load_mission
+
+if TYPE_CHECKING:
+    from wsan_nav.bus.factory import BusConfig
+    from wsan_nav.tools.mission import Mission
 
 
 def add_mission_option(parser: argparse.ArgumentParser) -> None:
@@ -58,6 +61,8 @@ def hold_from_args(args: argparse.Namespace) -> Callable[[], object] | None:
 def mission_from_args(args: argparse.Namespace) -> Mission:
     """The mission file the options name, checked as ``wsan hil`` checks it, after
     --report (before anything starts)."""
+    from wsan_nav.tools.mission import check_rehearsable, load_mission
+
     check_run_outputs({"--report": args.report}, {"--mission": args.mission})
     mission = load_mission(args.mission)
     check_rehearsable(mission, str(args.mission))
@@ -96,6 +101,8 @@ def _shown(value: object) -> str:
 def bus(args: argparse.Namespace, channel: str) -> BusConfig:
     """The bus of one channel option (e.g. ``"radio_channel"``): one that other
     programs can share (not ``virtual`` or ``radio``, which live in one process)."""
+    from wsan_nav.bus.factory import IN_PROCESS_INTERFACES, resolve_bus_config
+
     config = resolve_bus_config(args.interface, getattr(args, channel))
     if config.interface in IN_PROCESS_INTERFACES:
         raise ValueError(

@@ -17,16 +17,6 @@ from wsan_nav.tools.cli import unavailable
 from wsan_nav.tools.experiments import experiment, names
 from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
-from wsan_nav.tools.sweep import (
-    RESULTS,
-    SweepError,
-    check_folder,
-    check_workers,
-    read_results,
-    run_sweep,
-    summarize,
-    write_outputs,
-)
 
 DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
 
@@ -86,6 +76,16 @@ def _add_common_arguments(sub: argparse.ArgumentParser, name: str, module) -> No
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.sweep import (
+        RESULTS,
+        SweepError,
+        check_folder,
+        read_results,
+        run_sweep,
+        summarize,
+        write_outputs,
+    )
+
     trials = _plan(args)  # every value checked: nothing is made for a refused command
     _check_executor(args)
     started = time.perf_counter()
@@ -132,6 +132,8 @@ def _plan(args: argparse.Namespace) -> list:
 
 
 def _check_executor(args: argparse.Namespace) -> None:
+    from wsan_nav.tools.sweep import check_workers
+
     if args.workers is not None:
         check_workers(args.workers, "--workers")
     if args.dask is None or args.dask == "local":

@@ -12,26 +12,39 @@ import sys
 from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import can
-
-from wsan_nav.bus.factory import BusConfig, resolve_bus_config
-from wsan_nav.bus.trace import CHANNELS, END_RECORD, INTERNAL, TraceProblem
+from wsan_nav.bus.trace import CHANNELS, INTERNAL
 from wsan_nav.bus.wire import parse_bitrate
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.files import dumps_json, read_json
-from wsan_nav.tools.trace.busload import frame_bits, payload_bits, received_windows
-from wsan_nav.tools.trace.records import Record, decoded_records
-from wsan_nav.tools.trace.replay import Replay, channel_numbering, play
-from wsan_nav.tools.trace.stats import DEFAULT_BITRATES, trace_stats
-from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
+from wsan_nav.tools.trace.busload import (
+    DEFAULT_BITRATES,
+    frame_bits,
+    payload_bits,
+    received_windows,
+)
+
+if TYPE_CHECKING:
+    import can
+
+    from wsan_nav.bus.factory import BusConfig
+    from wsan_nav.bus.trace import TraceProblem
+    from wsan_nav.tools.trace.records import Record
+    from wsan_nav.tools.trace.replay import Replay
 
 #: What a command killed by SIGPIPE exits with in a shell: 128 + the signal's number.
 CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
-#: Names a decoded record can have: every message of the DBC but the end record.
-MESSAGE_NAMES = tuple(m.name for m in load_database().messages if m.name != END_RECORD)
+
+
+@functools.cache
+def message_names() -> tuple[str, ...]:
+    """Names a decoded record can have: every message of the DBC but the end record."""
+    from wsan_nav.bus.trace import END_RECORD
+
+    return tuple(m.name for m in load_database().messages if m.name != END_RECORD)
 
 
 def _one_bitrate(part: str) -> int:
@@ -144,9 +157,9 @@ def _sender(text: str) -> int:
 
 
 def _message_name(text: str) -> str:
-    if text not in MESSAGE_NAMES:
+    if text not in message_names():
         raise argparse.ArgumentTypeError(
-            f"unknown message {text!r}; the DBC's are {', '.join(MESSAGE_NAMES)}"
+            f"unknown message {text!r}; the DBC's are {', '.join(message_names())}"
         )
     return text
 
@@ -291,6 +304,9 @@ def _none_matched(filters: list[str]) -> None:
 
 def _records(args: argparse.Namespace) -> Iterator[Record | TraceProblem]:
     """The trace's records and problems, channels renumbered by ``--channels``."""
+    from wsan_nav.tools.trace.records import Record, decoded_records
+    from wsan_nav.tools.trace.replay import channel_numbering
+
     numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
     for item in decoded_records(args.file):
         if numbering is not None and isinstance(item, Record):
@@ -300,6 +316,8 @@ def _records(args: argparse.Namespace) -> Iterator[Record | TraceProblem]:
 
 
 def _load(args: argparse.Namespace) -> tuple[list[Record], list[TraceProblem]]:
+    from wsan_nav.bus.trace import TraceProblem
+
     records: list[Record] = []
     problems: list[TraceProblem] = []
     for item in _records(args):
@@ -363,6 +381,8 @@ def _decode_filters(
 
 
 def run_decode(args: argparse.Namespace) -> int:
+    from wsan_nav.bus.trace import TraceProblem
+
     given, wanted = _decode_filters(args)
     matched = Counter[str]()
     problems = shown = 0
@@ -386,6 +406,8 @@ def run_decode(args: argparse.Namespace) -> int:
 
 
 def run_stats(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.trace.stats import trace_stats
+
     fastest = max(rate for rates in args.bitrate.values() for rate in rates)
     bit_s = 1 / fastest
     if args.window < bit_s:
@@ -503,6 +525,8 @@ def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s
 
 
 def run_verify(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
+
     scenario = read_json(args.scenario, "scenario")
     records, problems = _load(args)
     checks = verify(records, problems, scenario)
@@ -516,6 +540,9 @@ def run_verify(args: argparse.Namespace) -> int:
 
 
 def run_replay(args: argparse.Namespace) -> int:
+    from wsan_nav.bus.factory import resolve_bus_config
+    from wsan_nav.tools.trace.replay import Replay, channel_numbering, play
+
     numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
     loops = args.loop or None  # --loop alone: for ever
     if args.map is None:

@@ -12,7 +12,6 @@ from wsan_nav.tools.cli.rehearsal import (
     mission_from_args,
     status,
 )
-from wsan_nav.tools.hil.programs import run_ugv
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -24,6 +23,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.hil.programs import run_ugv
+
     mission = mission_from_args(args)
     radio, internal = bus(args, "radio_channel"), bus(args, "ugv_channel")
     report = run_ugv(mission, radio, internal, args.report, status)

@@ -8,11 +8,8 @@ import statistics
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import numpy as np
-
-from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.tools.experiments.planning import (
     HEIGHT,
@@ -27,12 +24,12 @@ from wsan_nav.tools.experiments.planning import (
     seeds,
     words,
 )
-from wsan_nav.tools.faults import NodeFault
-from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.mission import Mission, run_mission
-from wsan_nav.tools.navigate import NavigationParams, default_start
+from wsan_nav.tools.params import NavigationParams
 from wsan_nav.tools.security import KINDS, Attack
-from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.mission import Mission
+    from wsan_nav.ugv.plant.deployment import Deployment
 
 HELP = "loss x failed nodes x attack x protocol mode, 400 nodes at each density"
 DEFAULT_DENSITIES = (10.0,)
@@ -144,6 +141,10 @@ def plan(
 
 
 def run(trial: Trial) -> dict:
+    from wsan_nav.bus.factory import resolve_bus_config
+    from wsan_nav.tools.mission import run_mission
+    from wsan_nav.ugv.plant.deployment import random_deployment
+
     deployment = random_deployment(
         NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed, resample=True
     )
@@ -179,6 +180,9 @@ def run(trial: Trial) -> dict:
 
 
 def _mission(trial: Trial, deployment: Deployment) -> Mission:
+    from wsan_nav.tools.faults import NodeFault
+    from wsan_nav.tools.mission import Mission
+
     node_faults = ()
     if trial.fail:  # B and a share of the others crash at step 20
         node_faults = (
@@ -209,6 +213,11 @@ def _attacks(kind: str, deployment: Deployment) -> list[Attack]:
 
 def first_b(deployment: Deployment) -> int:
     """The node of lowest BFS level within r_c of the default start (lowest id on ties)."""
+    import numpy as np
+
+    from wsan_nav.tools.levels import bfs_levels
+    from wsan_nav.tools.navigate import default_start
+
     levels = bfs_levels(deployment)
     start = default_start(deployment, [levels.get(n) for n in range(deployment.n)])
     near = np.flatnonzero(
@@ -220,6 +229,10 @@ def first_b(deployment: Deployment) -> int:
 
 def _still_reachable(deployment: Deployment, result) -> bool:
     """Could the UGV, where it ended, still reach a target through surviving nodes?"""
+    import numpy as np
+
+    from wsan_nav.tools.levels import bfs_levels
+
     graph = deployment.graph.copy()
     graph.remove_nodes_from(
         {event["node"] for event in result.faults.get("applied", []) if event["kind"] != "reboot"}

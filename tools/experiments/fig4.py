@@ -19,7 +19,6 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import ClassVar
 
-from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.runtime import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.tools.experiments.planning import (
     FIGURE_DENSITIES,
@@ -34,9 +33,6 @@ from wsan_nav.tools.experiments.planning import (
     seeds,
     words,
 )
-from wsan_nav.tools.mission import Mission, run_mission_levels
-from wsan_nav.tools.navigate import NavigationParams
-from wsan_nav.ugv.plant.deployment import random_deployment
 
 HELP = "Algorithm 1 messages per node vs density, per delivery model"
 DEFAULT_DENSITIES = FIGURE_DENSITIES
@@ -165,6 +161,11 @@ def _threads_seeds(trials: int, seed: int, models: list[str], densities: int) ->
 
 
 def run(trial: Trial) -> dict:
+    from wsan_nav.bus.factory import resolve_bus_config
+    from wsan_nav.tools.mission import Mission, run_mission_levels
+    from wsan_nav.tools.params import NavigationParams
+    from wsan_nav.ugv.plant.deployment import random_deployment
+
     # sparse random fields are rarely connected: count the nodes that can reach a target
     deployment = random_deployment(NODES, WIDTH, HEIGHT, density=trial.density, seed=trial.seed)
     delays = DEFAULT_DELAYS if trial.series == THREADS else parse_delays(trial.series)

@@ -15,11 +15,8 @@ import math
 from collections import defaultdict
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
-import numpy as np
-
-from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.tools.experiments.planning import (
     FIGURE_DENSITIES,
     HEIGHT,
@@ -36,11 +33,10 @@ from wsan_nav.tools.experiments.planning import (
     seeds,
     words,
 )
-from wsan_nav.tools.levels import bfs_levels
-from wsan_nav.tools.mission import Mission, run_mission
-from wsan_nav.tools.navigate import NavigationParams, default_start
 from wsan_nav.ugv.controller.stepping import STEPPINGS
-from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.mission import Mission
 
 HELP = "R, p_i and reach rate vs density per listener count, with the baselines"
 DEFAULT_DENSITIES = FIGURE_DENSITIES
@@ -164,6 +160,9 @@ def plan(
 
 
 def run(trial: Trial) -> dict:
+    from wsan_nav.bus.factory import resolve_bus_config
+    from wsan_nav.tools.mission import run_mission
+
     mission = _mission(trial)
     result = run_mission(mission, resolve_bus_config("radio"))
     target = mission.deployment.positions[
@@ -205,6 +204,12 @@ def _mission(trial: Trial) -> Mission:
     """One topology per seed and the same start at every density: near the edge, next
     to a node with a level at the sparsest density (so at every denser one too). The
     topology is never resampled: a seed whose target is cut off stays in the plan."""
+    from wsan_nav.tools.levels import bfs_levels
+    from wsan_nav.tools.mission import Mission
+    from wsan_nav.tools.navigate import default_start
+    from wsan_nav.tools.params import NavigationParams
+    from wsan_nav.ugv.plant.deployment import Deployment, random_deployment
+
     base = random_deployment(NODES, WIDTH, HEIGHT, density=trial.base_density, seed=trial.seed)
     reached = bfs_levels(base)
     start = default_start(base, [reached.get(node) for node in range(base.n)])
@@ -290,6 +295,8 @@ def _shares(rows: list[dict]) -> dict[tuple, tuple[float, float, float, int]]:
     the totals of all densities, for the seeds that reached the target at every density;
     its 95 % interval from resampling those seeds (seeded: the same rows give the same
     interval)."""
+    import numpy as np
+
     densities = sorted({float(row["density"]) for row in rows})
     per_seed: dict[tuple, dict[int, dict[float, float]]] = defaultdict(lambda: defaultdict(dict))
     for row in rows:

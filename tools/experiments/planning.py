@@ -9,7 +9,7 @@ import math
 import statistics
 from collections.abc import Callable, Iterable
 
-from wsan_nav.ugv.plant.deployment import MAX_SEED, resolve_rc
+from wsan_nav.ugv.plant.limits import MAX_SEED
 
 NODES, WIDTH, HEIGHT = 400, 800.0, 600.0  # the paper's field
 FIGURE_DENSITIES = (6.0, 8.0, 10.0, 12.0, 14.0, 16.0, 18.0, 20.0, 22.0, 24.0)  # Figs. 4 and 5
@@ -45,6 +45,8 @@ def choices(name: str, values: Iterable[str], allowed: tuple[str, ...]) -> list[
 
 def field_densities(densities: Iterable[float]) -> list[float]:
     """Densities the paper's field can have (checked as a run would check them)."""
+    from wsan_nav.ugv.plant.deployment import resolve_rc
+
     densities = numbers("densities", densities, lambda d: d > 0, "finite and > 0")
     for density in densities:
         try:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 
+#: The bitrates the bus load is given at when none are asked for.
+DEFAULT_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 _CRC15_POLY = 0x4599
 #: CRC delimiter, ACK slot, ACK delimiter, end of frame (7), interframe space (3).
 _UNSTUFFED_TAIL = 1 + 1 + 1 + 7 + 3

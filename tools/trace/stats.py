@@ -11,6 +11,7 @@ from wsan_nav.dbc import UGV_ID
 from wsan_nav.dbc.protocol import meaning
 from wsan_nav.tools.trace.busload import (
     BIT_COUNTING,
+    DEFAULT_BITRATES,
     busy_windows,
     frame_bits,
     payload_bits,
@@ -50,8 +51,6 @@ class TraceStats:
     window_s: float = 0.01
 
 
-#: The bitrates the bus load is given at when none are asked for.
-DEFAULT_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
 #: Decimal places a busy fraction keeps: a window busy from end to end by frames back
 #: to back is 1.0, not 1.0000000000000002 from adding up the pieces.
 _BUSY_DIGITS = 9  # far below the microseconds a .log stamps

@@ -13,17 +13,17 @@ from pathlib import Path
 import networkx as nx
 import numpy as np
 
-from wsan_nav.dbc import MAX_NODE_ID, UNASSIGNED_LEVEL
 from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.ugv.adc import HUGE, ParamError, check_int, check_magnitude
-
-DEFAULT_NODES = 400
-DEFAULT_AREA = (800.0, 600.0)
-DEFAULT_DENSITY = 10.0
-MAX_NODES = MAX_NODE_ID + 1  # node ids fit the frame id's sender bits
-MAX_HOPS = UNASSIGNED_LEVEL - 1  # the highest level a LEVEL frame can carry
-MAX_SEED = 2**32 - 1  # the firmware's PRNG (XorShift32) takes 32-bit seeds
-MAX_EDGES = 2_000_000  # a unit-disk graph larger than this would not fit in memory
+from wsan_nav.ugv.plant.limits import (
+    DEFAULT_AREA,
+    DEFAULT_DENSITY,
+    DEFAULT_NODES,
+    MAX_EDGES,
+    MAX_HOPS,
+    MAX_NODES,
+    check_seed,
+)
 
 
 class DeploymentError(ValueError):
@@ -55,11 +55,6 @@ def check_geometry(nodes: int, width: float, height: float, rc: float) -> None:
             f"{rc:g} makes every node hear about {min(density, nodes - 1):.0f} others: "
             f"{edges:.3g} links, more than the {MAX_EDGES:,} the graph may hold",
         )
-
-
-def check_seed(seed: object) -> int:
-    """A seed that numpy and the firmware's 32-bit PRNG both take as it is."""
-    return check_int("seed", seed, 0, MAX_SEED)
 
 
 def rc_for_density(nodes: int, width: float, height: float, density: float) -> float:
