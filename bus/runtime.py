@@ -18,6 +18,7 @@ Java testbed.
 
 from __future__ import annotations
 
+import gc
 import heapq
 import random
 import threading
@@ -391,7 +392,11 @@ class CooperativeScheduler(Runtime):
         self.now = 0
         self._rng = random.Random(f"{seed}:loop-order")
         self._entries: list[_Entry] = []
-        self._timeline: list[tuple[int, int]] = []
+        # the devices' plans: a bucket of entry indices per ms (an index may be in
+        # several, only the one equal to its ``planned`` counts) and a heap of the
+        # buckets' times, so that planning costs O(1) however many devices there are
+        self._timeline: dict[int, list[int]] = {}
+        self._times: list[int] = []
         self._dirty: set[str] = set()
         self._polled: list[tuple[int, ScheduledHal]] = []  # buses without an RX signal
         self._signalled: dict[int, None] = {}  # entries whose buses raised RX
@@ -467,7 +472,22 @@ class CooperativeScheduler(Runtime):
         """Set up new devices, then step until ``until()`` holds or nothing can happen.
 
         With ``until=None`` the run's goal is quiescence: no frame in flight, no timer.
+
+        While it runs, the objects that existed before it (the field: buses, HALs,
+        firmware, the deployment's graph) are frozen out of Python's garbage collector
+        (``gc.freeze``): otherwise each full collection, which the frames in flight
+        trigger, walks all of them, a cost per delivery that grows with the field.
         """
+        frozen = gc.get_freeze_count() == 0  # (someone else's freeze is left alone)
+        if frozen:
+            gc.freeze()
+        try:
+            return self._run(until, time_limit_ms)
+        finally:
+            if frozen:
+                gc.unfreeze()
+
+    def _run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         fresh = [index for index, entry in enumerate(self._entries) if not entry.started]
         self._rng.shuffle(fresh)
         for index in fresh:
@@ -540,8 +560,17 @@ class CooperativeScheduler(Runtime):
         if when is not None and when < self.now:
             when = self.now
         if when is not None and when != entry.planned:
-            heapq.heappush(self._timeline, (when, index))
+            self._at(when, index)
         entry.planned = when
+
+    def _at(self, when: int, index: int) -> None:
+        """Put entry ``index`` in the bucket of ``when``."""
+        bucket = self._timeline.get(when)
+        if bucket is None:
+            self._timeline[when] = [index]
+            heapq.heappush(self._times, when)
+        else:
+            bucket.append(index)
 
     def _defer(self, index: int) -> None:
         entry = self._entries[index]
@@ -553,19 +582,18 @@ class CooperativeScheduler(Runtime):
             and (timer is None or timer > self.now)
         ):
             entry.planned = self.now + 1
-            heapq.heappush(self._timeline, (entry.planned, index))
+            self._at(entry.planned, index)
 
     def _pop_ready(self, time_limit_ms: int) -> list[int] | None:
-        """Advance the clock to the next event; the devices due then (None: no events).
-        A bit-timed wire's events (a frame's end, arbitration) are handled on the way."""
-        timeline = self._timeline
+        """Advance the clock to the next event; the devices due then (None: no events),
+        in the order of their indices. A bit-timed wire's events (a frame's end,
+        arbitration) are handled on the way."""
         while True:
-            while timeline and self._entries[timeline[0][1]].planned != timeline[0][0]:
-                heapq.heappop(timeline)
+            planned, ready = self._next_planned()
             events = [t for wire in self.wires.values() if (t := wire.next_event_ms()) is not None]
             wire_when = min(events, default=None)
-            if timeline:
-                events.append(timeline[0][0])
+            if planned is not None:
+                events.append(planned)
             if not events:
                 return None
             when = min(events)
@@ -577,14 +605,25 @@ class CooperativeScheduler(Runtime):
             for wire in self.wires.values():
                 wire.advance(self.now)
             self._collect()
-        ready = []
-        while self._timeline and self._timeline[0][0] <= self.now:
-            when, index = heapq.heappop(self._timeline)
-            entry = self._entries[index]
-            if entry.planned == when:
-                entry.planned = None
-                ready.append(index)
+        # the wires' events are later: the devices' plans are the next event, now
+        del self._timeline[heapq.heappop(self._times)]
+        entries = self._entries
+        for index in ready:
+            entries[index].planned = None
         return ready
+
+    def _next_planned(self) -> tuple[int | None, list[int]]:
+        """The earliest time some device is planned at, and those devices (each once,
+        by index); buckets left with no device planned there are dropped."""
+        timeline, times, entries = self._timeline, self._times, self._entries
+        while times:
+            when = times[0]
+            ready = sorted({i for i in timeline[when] if entries[i].planned == when})
+            if ready:
+                timeline[when] = ready
+                return when, ready
+            del timeline[heapq.heappop(times)]
+        return None, []
 
     def _collect(self) -> None:
         """Read the buses that may hold frames; re-plan the devices that got any.
