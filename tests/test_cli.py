@@ -6,12 +6,8 @@ import json
 
 import pytest
 
-from tests.conftest import run_main, wsan
+from tests.conftest import run_main
 from wsan_nav.tools.cli import main
-
-
-def _wsan(*args, env=None):
-    return wsan(*args, env=env, timeout=120)
 
 
 def test_levels_json_has_the_documented_keys(capsys):

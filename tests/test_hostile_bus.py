@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import run_main
 from wsan_nav.bus.wire import Bitrates, parse_bitrate
 
 WSAN = [sys.executable, "-m", "wsan_nav.tools.cli"]
@@ -57,17 +58,17 @@ def _type(line: str) -> int | None:
     ["999", "1000001", "500K", "0x1F4", "net=", "=500k", "net=500k,", "nan", "inf", "", "k"]
     + ["net=1k,net=2k", "ugv=1k,foo=2", "net=500k,,ugv=1M", "9" * 5000],
 )
-def test_bad_bitrate_refused_in_one_line(text):
-    done = _wsan("navigate", "--nodes", "30", f"--bitrate={text}")
-    assert done.returncode == 2
-    assert "Traceback" not in done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1
-    assert "--bitrate" in done.stderr
+def test_bad_bitrate_refused_in_one_line(text, capsys):
+    status, _, err = run_main(["navigate", "--nodes", "30", f"--bitrate={text}"], capsys)
+    assert status == 2
+    assert len(err.strip().splitlines()) == 1
+    assert "--bitrate" in err
 
 
-def test_threads_runtime_refuses_a_bit_timed_bus():
-    done = _wsan("navigate", "--nodes", "30", "--bitrate", "125k", "--runtime", "threads")
-    assert done.returncode == 2 and "Traceback" not in done.stderr
+def test_threads_runtime_refuses_a_bit_timed_bus(capsys):
+    argv = ["navigate", "--nodes", "30", "--bitrate", "125k", "--runtime", "threads"]
+    status, _, err = run_main(argv, capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
 
 
 def test_same_seed_and_bitrate_same_trace(tmp_path):
@@ -94,32 +95,34 @@ def test_deleted_frame_fails(run125, tmp_path):
     assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
 
 
+def _mission_with_bitrates(path: Path, value: object, capsys) -> Path:
+    """A mission file made by ``wsan hil --mission-out``, its bitrates set to ``value``."""
+    status, _, err = run_main(["hil", "--nodes", "30", "--mission-out", path], capsys)
+    assert status == 0, err
+    document = json.loads(path.read_text())
+    document["mission"]["bitrates"] = value
+    path.write_text(json.dumps(document))
+    return path
+
+
 @pytest.mark.parametrize(
     "value",
     [{"net": "500k"}, {"net": 500000.0}, {"net": -5}, {"net": {"a": 1}}, {"net": 10**40}]
     + [{"net": True}, {"can": 1}, [1, 2], "500k"],
 )
-def test_hostile_mission_bitrates_refused(tmp_path, value):
-    mission = tmp_path / "m.json"
-    made = _wsan("hil", "--nodes", "30", "--mission-out", str(mission))
-    assert made.returncode == 0, made.stderr
-    document = json.loads(mission.read_text())
-    document["mission"]["bitrates"] = value
-    mission.write_text(json.dumps(document))
-    done = _wsan("hil", "--mission", str(mission))
-    assert done.returncode == 2
-    assert "Traceback" not in done.stderr and "m.json" in done.stderr
-    assert "bitrates" in done.stderr
+def test_hostile_mission_bitrates_refused(tmp_path, value, capsys):
+    mission = _mission_with_bitrates(tmp_path / "m.json", value, capsys)
+    status, _, err = run_main(["hil", "--mission", mission], capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
+    assert "m.json" in err and "bitrates" in err
 
 
-def test_bit_timed_mission_refused_by_a_program(tmp_path):
-    mission = tmp_path / "m.json"
-    assert _wsan("hil", "--nodes", "30", "--mission-out", str(mission)).returncode == 0
-    document = json.loads(mission.read_text())
-    document["mission"]["bitrates"] = {"net": 125000, "ugv": None}
-    mission.write_text(json.dumps(document))
-    done = _wsan("node", "--mission", str(mission), "--nodes", "0", "--channel", "x")
-    assert done.returncode == 2 and "bit timing" in done.stderr
+def test_bit_timed_mission_refused_by_a_program(tmp_path, capsys):
+    bit_timed = {"net": 125000, "ugv": None}
+    mission = _mission_with_bitrates(tmp_path / "m.json", bit_timed, capsys)
+    argv = ["node", "--mission", mission, "--nodes", "0", "--channel", "x"]
+    status, _, err = run_main(argv, capsys)
+    assert status == 2 and "bit timing" in err
 
 
 def test_stats_below_the_recorded_bitrate_over_capacity(run125):

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import LOG_NAMES, TraceFrame, TraceProblem, read_trace
 from wsan_nav.tools.cli import main
@@ -217,12 +218,9 @@ def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
         ["trace", "replay", "/no/such.log", "--interface", "nope"],
     ],
 )
-def test_trace_cli_bad_input(args):
-    result = subprocess.run(
-        [sys.executable, "-m", "wsan_nav.tools.cli", *args], capture_output=True, text=True
-    )
-    assert result.returncode == 2 and "Traceback" not in result.stderr
-    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+def test_trace_cli_bad_input(args, capsys):
+    status, _, err = run_main(args, capsys)
+    assert status == 2 and len(err.strip().splitlines()) == 1, err
 
 
 def test_verify_cli_passes_and_fails_clearly(tmp_path, recorded, capsys):
