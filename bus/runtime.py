@@ -473,19 +473,20 @@ class CooperativeScheduler(Runtime):
 
         With ``until=None`` the run's goal is quiescence: no frame in flight, no timer.
 
-        While it runs, the objects that existed before it (the field: buses, HALs,
-        firmware, the deployment's graph) are frozen out of Python's garbage collector
-        (``gc.freeze``): otherwise each full collection, which the frames in flight
-        trigger, walks all of them, a cost per delivery that grows with the field.
+        Python's cycle collector is off while it runs: a run makes no reference cycles
+        (reference counting frees what it drops; ``tests/test_scheduler_scale.py``
+        checks every mode), yet the collector, triggered by the frames in flight, would
+        walk them and, in its full collections, every bus, HAL and firmware of the
+        field: a cost per delivery that grows with the field (2 s of 14.5 s at 10,000
+        nodes). It is on again, as it was, when the run returns.
         """
-        frozen = gc.get_freeze_count() == 0  # (someone else's freeze is left alone)
-        if frozen:
-            gc.freeze()
+        collecting = gc.isenabled()
+        gc.disable()
         try:
             return self._run(until, time_limit_ms)
         finally:
-            if frozen:
-                gc.unfreeze()
+            if collecting:
+                gc.enable()
 
     def _run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         fresh = [index for index, entry in enumerate(self._entries) if not entry.started]

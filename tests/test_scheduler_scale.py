@@ -10,11 +10,19 @@ from __future__ import annotations
 
 import gc
 
+import pytest
+
 from tests.conftest import geometric_graph, reference_levels
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.runtime import CooperativeScheduler
+from wsan_nav.bus.wire import Bitrates
+from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.levels import run_levels
+from wsan_nav.tools.mission import Mission, run_mission
+from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.security import parse_attack
 from wsan_nav.ugv.plant.deployment import random_deployment
 
 
@@ -32,25 +40,69 @@ def test_equal_delays_flood_a_large_field_as_synchronous_bfs():
     assert result.clock_ms == max(reference.values()) + settle
 
 
-def test_a_run_leaves_the_garbage_collector_as_it_found_it():
+@pytest.fixture
+def cycles_per_run(monkeypatch):
+    """Wrap the scheduler's ``run``: the collector's state during it, and the reference
+    cycles left unreachable by it (found by a collection just before and just after)."""
+    seen: dict[str, list] = {"during": [], "cycles": []}
+    run, pop_ready = CooperativeScheduler.run, CooperativeScheduler._pop_ready
+
+    def spied_run(self, until, time_limit_ms):
+        gc.collect()
+        try:
+            return run(self, until, time_limit_ms)
+        finally:
+            seen["cycles"].append(gc.collect())
+
+    def spied_pop_ready(self, time_limit_ms):
+        seen["during"].append(gc.isenabled())
+        return pop_ready(self, time_limit_ms)
+
+    monkeypatch.setattr(CooperativeScheduler, "run", spied_run)
+    monkeypatch.setattr(CooperativeScheduler, "_pop_ready", spied_pop_ready)
+    return seen
+
+
+def test_a_run_makes_no_reference_cycles_in_any_mode(cycles_per_run, tmp_path):
+    """The collector is off during a run: that loses nothing only while runs make no
+    cycles, in every mode (faults, hardening, SecOC, attacks, traces, bit timing, UGVs)."""
+    deployment = random_deployment(150, 500, 375, density=10, seed=4, resample=True)
+    small = random_deployment(60, 300, 220, density=10, seed=4, resample=True)
+    radio = resolve_bus_config("radio")
+    run_levels(deployment, radio, "sched", 4, trace_path=tmp_path / "levels.log")
+    run_levels(deployment, radio, "sched", 4, bitrates=Bitrates.parse("500k"))
+    run_levels(
+        small,
+        radio,
+        "sched",
+        4,
+        faults=ChannelFaults(loss=0.05, jitter_ms=3, duplicate=0.05, reorder=0.05),
+        node_faults=[parse_fault("crash:17@300ms"), parse_fault("reboot:30@500ms")],
+        hardened=True,
+        auth=True,
+        attacks=[parse_attack("replay:5"), parse_attack("babble:9")],
+    )
+    mission = Mission(
+        deployment,
+        5,
+        NavigationParams(ugvs=2),
+        auth=True,
+        faults=(parse_fault("crash:B@step3"),),
+        attacks=(parse_attack("forge-off:40"),),
+    )
+    run_mission(mission, radio)
+    assert len(cycles_per_run["cycles"]) >= 5
+    assert cycles_per_run["cycles"] == [0] * len(cycles_per_run["cycles"])
+    assert cycles_per_run["during"] and not any(cycles_per_run["during"])
+    assert gc.isenabled(), "the collector is on again after a run"
+
+
+def test_a_run_leaves_a_disabled_collector_disabled():
     deployment = random_deployment(60, 300, 200, density=10, seed=3)
-    seen = []
-    original = CooperativeScheduler._pop_ready
-
-    def spy(self, limit):
-        seen.append(gc.get_freeze_count())
-        return original(self, limit)
-
-    CooperativeScheduler._pop_ready = spy
+    gc.disable()
     try:
-        assert gc.get_freeze_count() == 0
         result = run_levels(deployment, resolve_bus_config("radio"), "sched", 3)
-        assert gc.get_freeze_count() == 0, "nothing left frozen after the run"
-        assert seen and min(seen) > 0, "the field was out of the collector's reach"
-        gc.freeze()
-        again = run_levels(deployment, resolve_bus_config("radio"), "sched", 3)
-        assert gc.get_freeze_count() > 0, "someone else's freeze is kept"
+        assert not gc.isenabled()
     finally:
-        CooperativeScheduler._pop_ready = original
-        gc.unfreeze()
-    assert result.levels == again.levels and result.deliveries == again.deliveries
+        gc.enable()
+    assert result.levels_match_bfs
