@@ -16,6 +16,11 @@ applies to frames already queued, ``receive_own_messages``, ``preserve_timestamp
 rejected is never queued, as with a controller's hardware filters, so filters widened
 later do not bring it back (on ``virtual`` they do).
 
+A receiver may instead take its frames as they are sent (``hand_over``: an RX
+interrupt that reads the frame out of the controller's mailbox): the bus then queues
+nothing for it and makes no copy; ``routing_generation`` and ``accepts`` let it
+check later, as ``recv`` would, frames routed by filters changed since.
+
 Registered as the python-can interface ``radio`` (entry point ``can.interface``), so
 ``can.Bus(interface="radio", channel=...)`` and python-can's CLIs open it.
 """
@@ -166,6 +171,7 @@ class RadioBus(VirtualBus):
             queue.Queue(rx_queue_size) if rx_queue_size > 0 else queue.SimpleQueue()
         )
         self.rx_callback: Callable[[], None] | None = None
+        self.rx_handler: Callable[[Message], None] | None = None  # see hand_over
         self._indexed: list[tuple[bool, int, int]] = []
         self._generation = 0
         self._software_filtered = False
@@ -209,6 +215,29 @@ class RadioBus(VirtualBus):
                 taken.append(message)
         return taken
 
+    def hand_over(self, handler: Callable[[Message], None] | None) -> bool:
+        """From now on, give each frame that the filters in force at its send accept
+        to ``handler`` at once, in the sender's thread, instead of queueing a copy of
+        it (None: queue again). The message is the sender's own: the handler reads
+        what it needs before it returns and changes nothing. Frames queued before
+        stay queued. With a bounded rx queue (a full one is an error the sender
+        sees) nothing changes: False."""
+        if handler is not None and not isinstance(self.queue, queue.SimpleQueue):
+            return False
+        self.rx_handler = handler
+        return True
+
+    def routing_generation(self) -> int | None:
+        """A number that changes whenever the filters do, or None if the index cannot
+        hold them (every frame then reaches this bus, to be checked by ``accepts``)."""
+        return None if self._software_filtered else self._generation
+
+    def accepts(self, can_id: int, extended: bool) -> bool:
+        """Whether the filters in force now pass a frame with this id (python-can's
+        own check, as at ``recv``)."""
+        probe = Message(arbitration_id=can_id, is_extended_id=extended, check=False)
+        return self._matches_filters(probe)
+
     def send(self, msg: Message, timeout: float | None = None) -> None:
         self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
@@ -218,6 +247,9 @@ class RadioBus(VirtualBus):
         all_sent = True
         for bus in receivers:
             if bus is self and not self.receive_own_messages:
+                continue
+            if bus.rx_handler is not None:
+                bus.rx_handler(msg)
                 continue
             copy = _copy(msg, timestamp, self.channel_id, is_rx=bus is not self)
             try:

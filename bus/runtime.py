@@ -24,11 +24,11 @@ import random
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from functools import partial
 from types import MappingProxyType
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import can
 
@@ -103,6 +103,13 @@ class BusHal:
         return frames
 
 
+class _NonData(NamedTuple):
+    """An error or remote frame a bus handed over: counted, never given to firmware."""
+
+    can_id: int
+    extended: bool
+
+
 class ScheduledHal(BusHal):
     """HAL of the cooperative scheduler: frames become visible after a random delay."""
 
@@ -128,14 +135,89 @@ class ScheduledHal(BusHal):
         self._delay_ms = delay_ms
         self._pending: list[tuple[int, int, Frame]] = []
         self._arrivals = 0
+        # frames the bus handed over as they were sent (``listen``), not yet collected
+        self._rx: list[Frame | _NonData] | None = None
+        self._signal: Callable[[], None] | None = None
+        self._generation: int | None = None  # the bus's filters when last collected
+        self._backlog = False  # frames the bus may have queued before ``listen``
+
+    def listen(self, signal: Callable[[], None]) -> bool:
+        """Take each frame as the bus delivers it, and ``signal()`` (an RX interrupt
+        that reads the frame out of the mailbox), if the bus can hand frames over
+        (``radio``); the delay line still takes them in at ``collect``, as if read
+        from the bus then. False if it cannot: then it is read at ``collect``."""
+        hand_over = getattr(self.bus, "hand_over", None)
+        if hand_over is None or not hand_over(self._arrived):
+            return False
+        self._rx, self._signal = [], signal
+        self._generation = self.bus.routing_generation()
+        self._backlog = True
+        return True
+
+    def _arrived(self, message: can.Message) -> None:
+        """A frame the bus hands over: its firmware form, kept until ``collect``."""
+        if message.is_error_frame or message.is_remote_frame:
+            self._rx.append(_NonData(message.arbitration_id, message.is_extended_id))
+        else:
+            # every receiver of a send is handed the same message: convert it once
+            # and share the firmware frame, an immutable value
+            frames = self._frames
+            frame = frames.get(message.arbitration_id)
+            if (
+                frame is None
+                or frame.data != message.data
+                or frame.extended != message.is_extended_id
+            ):
+                frame = to_frame(message)
+                frames[message.arbitration_id] = frame
+            self._rx.append(frame)
+        self._signal()
 
     def collect(self) -> bool:
         """Move frames off the bus into the delay line; True if any arrived."""
+        if self._rx is None:
+            return self._take_in(drain(self.bus))
+        backlog = self._backlog and self._take_in(drain(self.bus))
+        self._backlog = False
+        if not self._rx:
+            return backlog
+        handed, self._rx = self._rx, []
+        # frames routed by filters changed since are checked as ``recv`` would
+        generation = self.bus.routing_generation()
+        check = None
+        if generation is None or generation != self._generation:
+            check, self._generation = self.bus.accepts, generation
+        now = self._clock()
+        low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
+        draw, pending, push = self._rng.random, self._pending, heapq.heappush
+        arrivals, link = self._arrivals, self.link
+        for frame in handed:
+            if check is not None and not check(frame.can_id, frame.extended):
+                continue
+            if not self.powered:
+                self.frames_missed += 1
+                continue
+            if type(frame) is _NonData:
+                self.non_data_frames += 1
+                continue
+            arrivals += 1
+            due = now + low + int(draw() * span)
+            if link is None:
+                push(pending, (due, arrivals, frame))
+            else:
+                for when in link.deliveries(due, frame.can_id):
+                    push(pending, (when, arrivals, frame))
+        arrived = arrivals != self._arrivals
+        self._arrivals = arrivals
+        return arrived or backlog
+
+    def _take_in(self, messages: Iterable[can.Message]) -> bool:
+        """Read ``messages`` (off the bus) into the delay line; True if any arrived."""
         now = self._clock()
         low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
         draw, pending, push = self._rng.random, self._pending, heapq.heappush
         arrivals, frames, link = self._arrivals, self._frames, self.link
-        for message in drain(self.bus):
+        for message in messages:
             if not self.powered:
                 self.frames_missed += 1
                 continue
@@ -433,8 +515,11 @@ class CooperativeScheduler(Runtime):
         index = len(self._entries)
         for hal in hals:
             hal.on_send = lambda group=hal.group: self._dirty.add(group)
+            signal = partial(self._signalled.__setitem__, index, None)
+            if hal.listen(signal):
+                continue
             if hasattr(hal.bus, "rx_callback"):
-                hal.bus.rx_callback = partial(self._signalled.__setitem__, index, None)
+                hal.bus.rx_callback = signal
             else:
                 self._polled.append((index, hal))
         self._entries.append(_Entry(device, hals))
