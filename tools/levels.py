@@ -223,8 +223,12 @@ def levels_result(
     (attackers' nodes are reported apart, in ``attackers``)."""
     deployment = network.deployment
     field_nodes = range(network.field_nodes)
-    reference = bfs_levels(deployment, network.surviving_graph())
-    field_graph = deployment.graph.subgraph(field_nodes)
+    surviving = network.surviving_graph()
+    reference = bfs_levels(deployment, surviving)
+    # the field's own graph: a view only when attackers' nodes are to be left out
+    field_graph = deployment.graph
+    if network.hostile:
+        field_graph = field_graph.subgraph(field_nodes)
     firmware = [network.nodes[i] for i in field_nodes]
     levels = [None if fw.level == INFINITE_LEVEL else fw.level for fw in firmware]
     alive = [i for i in field_nodes if i not in network.down]
@@ -248,7 +252,8 @@ def levels_result(
         finished=finished,
         end_reason=reason,
         max_level=max(finite) if finite else None,
-        unreachable=network.field_nodes - len(bfs_levels(deployment, field_graph)),
+        unreachable=network.field_nodes
+        - len(reference if surviving is field_graph else bfs_levels(deployment, field_graph)),
         broadcasts=sum(broadcasts),
         messages_per_node={
             "mean": sum(broadcasts) / network.field_nodes,

@@ -87,9 +87,13 @@ class Network:
         self.runtime.power_on(self.entries[node], fresh)
 
     def surviving_graph(self):
-        """The unit-disk graph without the nodes that are down."""
+        """The unit-disk graph without the nodes that are down (or the attackers'):
+        the deployment's own graph when there are none, which callers do not change."""
+        gone = self.down | self.hostile
+        if not gone:
+            return self.deployment.graph
         graph = self.deployment.graph.copy()
-        graph.remove_nodes_from(self.down | self.hostile)
+        graph.remove_nodes_from(gone)
         return graph
 
     def finish(self) -> None:
