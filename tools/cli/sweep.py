@@ -10,13 +10,16 @@ import signal
 import sys
 import time
 from collections.abc import Iterator
-from concurrent.futures import Executor
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli import unavailable
 from wsan_nav.tools.experiments import experiment, names
 from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
+
+if TYPE_CHECKING:
+    from concurrent.futures import Executor
 
 DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5}$")
 
