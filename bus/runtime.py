@@ -32,6 +32,7 @@ from typing import NamedTuple, Protocol
 
 import can
 
+from wsan_nav.bus.delays import DEFAULT_DELAYS, check_delays
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.frames import to_frame, to_message
 from wsan_nav.bus.medium import drain
@@ -421,35 +422,6 @@ class _Entry:
         return min(times) if times else None
 
 
-DEFAULT_DELAYS = (1, 10)  # the scheduler's delivery delays, ms (what TIMING["sched"] expects)
-MAX_DELAY_MS = 60_000  # a delivery later than a minute is a lost frame, not a delay
-
-
-def check_delays(delays: object) -> tuple[int, int]:
-    """The scheduler's delivery delays (MIN, MAX ms: each delivery takes a whole number
-    of ms drawn uniformly from MIN..MAX), or ValueError saying what they must be."""
-    pair = isinstance(delays, tuple) and len(delays) == 2 and all(type(ms) is int for ms in delays)
-    if not (pair and 1 <= delays[0] <= delays[1] <= MAX_DELAY_MS):  # type: ignore[index]
-        shown = delays_text(delays) if pair else repr(delays)  # type: ignore[arg-type]
-        raise ValueError(
-            f"delays must be MIN-MAX ms with 1 <= MIN <= MAX <= {MAX_DELAY_MS}, got {shown:.40}"
-        )
-    return delays
-
-
-def parse_delays(text: str) -> tuple[int, int]:
-    """Delivery delays written ``MIN-MAX`` (ms), e.g. ``1-10``, or ``1-1`` for equal ones."""
-    low, dash, high = text.strip().partition("-")
-    if not (dash and low.isdecimal() and high.isdecimal() and len(text) <= 40):
-        raise ValueError(f"delays must be MIN-MAX ms like 1-10, got {text!r:.40}")
-    return check_delays((int(low), int(high)))
-
-
-def delays_text(delays: tuple[int, int]) -> str:
-    """Delivery delays as ``parse_delays`` reads them."""
-    return f"{delays[0]}-{delays[1]}"
-
-
 class CooperativeScheduler(Runtime):
     """Single-threaded, seeded, discrete-event runtime on an emulated ms clock.
 
@@ -509,8 +481,10 @@ class CooperativeScheduler(Runtime):
     def add(self, device: Device, *hals: ScheduledHal) -> int:
         """Register a device and the HAL(s) it was built with.
 
-        A bus with an ``rx_callback`` (the ``radio`` interface) signals each arrival,
-        like an RX interrupt; other buses are polled after a send on their group.
+        A bus that hands frames over as they are sent (the ``radio`` interface:
+        ``RadioBus.hand_over``) gives each to its HAL and signals the arrival, like an
+        RX interrupt; a bus with only an ``rx_callback`` signals and is read; other
+        buses are polled after a send on their group.
         """
         index = len(self._entries)
         for hal in hals:
