@@ -34,6 +34,7 @@ from typing import TextIO
 
 import can
 
+from wsan_nav.bus.channels import CHANNELS, INTERNAL, NETWORK, SIMULATION
 from wsan_nav.bus.frames import to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
@@ -46,8 +47,6 @@ FORMATS = (".log", ".log.gz", ".asc", ".blf", ".csv", ".trc")  # recorded and re
 #: keeps every frame in memory until it closes, so a killed run would leave no partial file
 CONVERTED = (".mf4",)
 STDIN = "-"  # read_trace("-"): candump lines (``candump -L``) from standard input
-NETWORK, INTERNAL, SIMULATION = "net", "ugv", "sim"
-CHANNELS = (NETWORK, INTERNAL, SIMULATION)
 END_RECORD = "SIM_TRACE_END"
 INCOMPLETE = "incomplete trace"
 #: Longest text line read: a frame takes under 200 characters in every text format.

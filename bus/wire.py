@@ -25,8 +25,10 @@ from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from fractions import Fraction
+from typing import TYPE_CHECKING
 
-import can
+if TYPE_CHECKING:
+    import can
 
 NS_PER_MS = 1_000_000
 WINDOW_NS = 10 * NS_PER_MS  # the windows peak load is reported over, as `trace stats`

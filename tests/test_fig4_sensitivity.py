@@ -17,8 +17,8 @@ from tests.conftest import (
     rehearsal_programs_refuse,
     run_main,
 )
+from wsan_nav.bus.delays import DEFAULT_DELAYS, check_delays, parse_delays
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.bus.runtime import DEFAULT_DELAYS, check_delays, parse_delays
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.experiments import fig4

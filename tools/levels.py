@@ -9,9 +9,9 @@ from pathlib import Path
 
 import networkx as nx
 
+from wsan_nav.bus.delays import DEFAULT_DELAYS
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.bus.runtime import DEFAULT_DELAYS
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.firmware.node import ALGORITHM_1, INFINITE_LEVEL, NodeConfig
 from wsan_nav.tools.faults import FaultInjector, NodeFault, attach, delivery_counters

@@ -13,9 +13,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
+from wsan_nav.bus.delays import DEFAULT_DELAYS, MAX_DELAY_MS, check_delays, delays_text
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.bus.runtime import DEFAULT_DELAYS, MAX_DELAY_MS, check_delays, delays_text
 from wsan_nav.bus.wire import BITRATE_RANGE, UNTIMED, Bitrates
 from wsan_nav.firmware.node import NodeConfig
 from wsan_nav.tools.faults import NodeFault, check_faults, parse_fault

@@ -7,17 +7,11 @@ from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
 
+from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text
 from wsan_nav.bus.factory import BusConfig
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.medium import RadioMedium
-from wsan_nav.bus.runtime import (
-    DEFAULT_DELAYS,
-    BusHal,
-    CooperativeScheduler,
-    Runtime,
-    ThreadedRuntime,
-    delays_text,
-)
+from wsan_nav.bus.runtime import BusHal, CooperativeScheduler, Runtime, ThreadedRuntime
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder
 from wsan_nav.bus.wire import UNTIMED, Bitrates, Wire
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, load_database

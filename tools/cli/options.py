@@ -17,8 +17,8 @@ from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.bus.runtime import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.security import SPECS, check_attacks, parse_attack

@@ -14,7 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from wsan_nav.bus.trace import CHANNELS, INTERNAL
+from wsan_nav.bus.channels import CHANNELS, INTERNAL
 from wsan_nav.bus.wire import parse_bitrate
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names

@@ -19,7 +19,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import ClassVar
 
-from wsan_nav.bus.runtime import DEFAULT_DELAYS, delays_text, parse_delays
+from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.tools.experiments.planning import (
     FIGURE_DENSITIES,
     HEIGHT,
