@@ -3,50 +3,99 @@
 from __future__ import annotations
 
 import json
+import sys
 
-from wsan_nav.tools.bench import floor_row
+import pytest
+
+from wsan_nav.tools import bench
+from wsan_nav.tools.bench import BenchResult, Target, floor_row, run_process
 from wsan_nav.tools.cli import main
 
 
-def test_bench_prints_rows_and_targets_and_exits_by_them(capsys):
+@pytest.fixture
+def processes(monkeypatch):
+    """Whole processes not started: a runner that records each argv and takes 0.05 s."""
+    seen: list[list[str]] = []
+
+    def runner(argv):
+        seen.append(list(argv))
+        return 0.05, 0
+
+    monkeypatch.setattr(bench, "run_process", runner)
+    return seen
+
+
+def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     status = main(
         ["bench", "--sizes", "120,60", "--repeat", "1", "--navigate-nodes", "0", "--json"]
     )
     report = json.loads(capsys.readouterr().out)
     benches = [row["bench"] for row in report["rows"]]
     assert benches.count("alg1-400") == 2 and "navigate-400" in benches and "floor" in benches
+    assert {"help", "navigate-help", "navigate-process", "navigate-1M"} <= set(benches)
     assert [row["nodes"] for row in report["rows"] if row["bench"] == "alg1-scaling"] == [120, 60]
     assert all(row["ok"] for row in report["rows"])
     targets = report["targets"]
-    assert len(targets) == 7 and targets[-1]["value"] == 1.0  # every run was correct
+    assert len(targets) == 10 and targets[-1]["value"] == 1.0  # every run was correct
     for target in targets:  # numbers, and MET exactly when the number meets the goal
-        assert isinstance(target["value"], float) and isinstance(target["goal"], float)
+        for key in ("value", "goal", "ratio"):
+            assert isinstance(target[key], float)
+        assert target["ratio"] == pytest.approx(target["value"] / target["goal"])
         wanted = (
             target["value"] <= target["goal"]
             if target["at_most"]
             else (target["value"] >= target["goal"])
         )
         assert target["met"] == wanted
-    # labels follow the sizes measured, whatever the order given
+    # labels follow the sizes measured, whatever the order given; goals scale with them
     names = " | ".join(target["target"] for target in targets)
     assert "from 60 to 120 nodes" in names and "120-node level assignment" in names
-    assert "10,000" not in names
+    assert "60 s × 120/100,000" in names and "10,000" not in names
+    by_name = {target["target"]: target for target in targets}
+    wall = next(t for n, t in by_name.items() if n.startswith("120-node level assignment, wall"))
+    assert wall["goal"] == pytest.approx(60.0 * 120 / 100_000)
+    # the emulation speed is the emulated end of the 1 Mbit/s mission over its wall time
+    timed = next(row for row in report["rows"] if row["bench"] == "navigate-1M")
+    speed = next(t for n, t in by_name.items() if "--bitrate 1M" in n)
+    assert timed["emulated_s"] > 0 and speed["value"] == timed["emulated_s"] / timed["wall_s"]
+    assert report["notes"] == [
+        "100,000 nodes: not measurable, node ids hold 32,765; the level assignment's goals "
+        "are scaled to 120 nodes"
+    ]
     # the exit status is the verdict: non-zero on any MISS
     assert report["met"] == all(target["met"] for target in targets)
     assert status == (0 if report["met"] else 1)
 
 
-def test_a_missed_target_exits_non_zero(monkeypatch, capsys):
-    from wsan_nav.tools.bench import BenchResult, Target
-    from wsan_nav.tools.cli import bench as bench_cli
+def test_startup_runs_the_help_and_the_default_mission_as_whole_processes(processes):
+    rows = [bench.process_row("help", ("--help",), 3), bench.process_row("nav", ("navigate",), 1)]
+    wsan = [sys.executable, "-m", "wsan_nav.tools.cli"]
+    assert processes == [[*wsan, "--help"]] * 3 + [[*wsan, "navigate"]]
+    assert rows[0]["wall_s"] == 0.05 and rows[0]["ok"] and rows[0]["argv"] == "wsan --help"
 
-    missed = BenchResult(targets=[Target("t", 2.0, 1.0, "s"), Target("u", 1.0, 1.0, "s")])
-    monkeypatch.setattr(bench_cli, "run_bench", lambda *args: missed)
+
+def test_the_runner_times_a_real_process_and_reports_its_status():
+    wall, status = run_process([sys.executable, "-c", "raise SystemExit(3)"])
+    assert wall > 0 and status == 3
+
+
+def test_a_missed_target_exits_non_zero(monkeypatch, capsys):
+    missed = BenchResult(
+        targets=[Target("t", 2.0, 1.0, "s"), Target("u", 1.0, 1.0, "s")], notes=["n"]
+    )
+    monkeypatch.setattr(bench, "run_bench", lambda *args: missed)
     assert main(["bench", "--repeat", "1"]) == 1
     out = capsys.readouterr().out
-    assert (
-        "MISS  t: 2 s (at most 1 s)" in out and "MET   u: 1 s" in out and "1 met, 1 missed" in out
-    )
+    assert "MISS  t: 2 s (at most 1 s; value/goal 2.000)" in out
+    assert "MET   u: 1 s (at most 1 s; value/goal 1.000)" in out
+    assert "1 met, 1 missed" in out and "note: n" in out
+
+
+def test_memory_per_node_is_the_growth_between_the_two_largest_sizes():
+    rows = [{"nodes": 100, "peak_rss_mib": 100.0}, {"nodes": 1_100, "peak_rss_mib": 101.0}]
+    bench.memory_per_node(rows)
+    assert rows[1]["kib_per_node"] == pytest.approx(1024 / 1_000)
+    assert rows[1]["kib_per_node_from"] == 100
 
 
 def test_floor_does_the_per_frame_work():

@@ -1,7 +1,10 @@
-"""Benchmarks: figures measured side by side in one process, reported as ratios.
+"""Benchmarks: figures measured side by side, each target reported as a ratio to its goal.
 
+0. Whole processes: ``wsan --help``, ``wsan navigate --help`` and the default mission
+   (``wsan navigate``), the median wall time of ``repeat`` runs each.
 1. Algorithm 1, 400 nodes, sigma = 10: stock ``virtual`` against ``radio``.
-2. The default navigation end to end (levels + UGV, one process).
+2. The default navigation end to end (levels + UGV, one process), and the default
+   mission on a bit-timed 1 Mbit/s bus: emulated bus time against wall time.
 3. Scaling at sigma = 10 from 100 to 10,000 nodes, and a navigation on 6,400.
 4. The floor: cantools encode per frame sent, decode and one queue hand-off per
    delivery, with no emulation around them.
@@ -12,19 +15,37 @@ from __future__ import annotations
 import math
 import queue
 import resource
+import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.mission import Mission, run_mission, run_mission_levels
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
+from wsan_nav.ugv.plant.limits import MAX_NODES
 
 SCALING_SIZES = (100, 400, 1_600, 6_400, 10_000)
 DENSITY = 10.0
+
+# The goals of issue 15 (radio vs virtual is the earlier 50x). Every target reads its goal
+# here; the level assignment's goals hold at GOAL_NODES and are scaled to the size run.
+HELP_S = 0.1  # wsan --help, any subcommand's --help: whole process, wall
+DEFAULT_MISSION_S = 0.5  # wsan navigate, the default mission: whole process, wall
+FLOOR_RATIO = 1.5  # cost per delivery, Alg. 1 at 400 nodes, over the floor's
+GROWTH = 1.3  # cost per delivery, largest scaling size over smallest
+GOAL_NODES = 100_000
+LEVELS_S = 60.0  # level assignment at GOAL_NODES, wall
+LEVELS_MIB = 4096.0  # level assignment at GOAL_NODES, peak RSS
+EMULATION_SPEED = 10.0  # emulated bus time / wall time, default mission on BUS_BITRATE
+BUS_BITRATE = "1M"
+RADIO_VS_VIRTUAL = 50.0
+
+WSAN = (sys.executable, "-m", "wsan_nav.tools.cli")  # a whole ``wsan`` process
 
 
 def field_for(nodes: int) -> tuple[float, float]:
@@ -61,6 +82,7 @@ class Target:
             "goal": self.goal,
             "unit": self.unit,
             "at_most": self.at_most,
+            "ratio": self.value / self.goal,
             "met": self.met,
         }
 
@@ -71,6 +93,7 @@ class BenchResult:
 
     rows: list[dict] = field(default_factory=list)
     targets: list[Target] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  # what could not be measured, and why
 
     def add(self, **row) -> dict:
         self.rows.append(row)
@@ -123,6 +146,64 @@ def _navigation_row(name: str, nodes: int, seed: int) -> dict:
     }
 
 
+def run_process(argv: list[str]) -> tuple[float, int]:
+    """Wall seconds and exit status of one whole process, its output discarded."""
+    start = time.perf_counter()
+    done = subprocess.run(argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start, done.returncode
+
+
+def process_row(name: str, args: tuple[str, ...], repeat: int) -> dict:
+    """The median wall time of ``repeat`` whole ``wsan ARGS`` processes."""
+    runs = [run_process([*WSAN, *args]) for _ in range(repeat)]
+    return {
+        "bench": name,
+        "nodes": None,
+        "interface": "process",
+        "wall_s": statistics.median(wall for wall, _ in runs),
+        "ok": all(status == 0 for _, status in runs),
+        "argv": " ".join(["wsan", *args]),
+    }
+
+
+def default_mission(argv: list[str]) -> tuple[Mission, BusConfig]:
+    """The mission and bus ``wsan navigate ARGV`` runs, built by its own options."""
+    from wsan_nav.tools.cli import build_parser
+    from wsan_nav.tools.cli.navigate import params_from_args
+    from wsan_nav.tools.cli.options import (
+        bus_config_from_args,
+        deployment_from_args,
+        mode_from_args,
+        seed_from_args,
+    )
+
+    args = build_parser().parse_args(["navigate", *argv])
+    deployment = deployment_from_args(args)
+    params = params_from_args(args, deployment, args.ugv_channel)
+    mission = Mission(
+        deployment, seed_from_args(args), params, bitrates=args.bitrate, **mode_from_args(args)
+    )
+    return mission, bus_config_from_args(args)
+
+
+def bitrate_row() -> dict:
+    """The default mission on a bit-timed bus: the emulated clock at its end against the
+    emulation's wall time."""
+    mission, bus_config = default_mission(["--bitrate", BUS_BITRATE])
+    result = run_mission(mission, bus_config)
+    return {
+        "bench": f"navigate-{BUS_BITRATE}",
+        "nodes": len(mission.deployment.positions),
+        "interface": bus_config.interface,
+        "wall_s": result.wall_s,
+        "emulated_s": result.end_ms / 1000,
+        "frames": result.frames,
+        "deliveries": result.deliveries,
+        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+        "ok": result.reached,
+    }
+
+
 def floor_row(frames: int, deliveries: int) -> dict:
     """The per-frame work alone: encode each frame, decode and hand off each delivery."""
     codec = Codec()
@@ -156,21 +237,31 @@ def run_bench(
     navigate_nodes: int | None = 6_400,
     progress: Callable[[str], None] | None = None,
 ) -> BenchResult:
-    """All four benchmarks; the best of ``repeat`` runs for the short ones."""
+    """Every benchmark; the best (in process) or median (whole process) of ``repeat``."""
     say = progress or (lambda text: None)
     bench = BenchResult()
+    say("0. whole processes: wsan --help, wsan navigate --help, wsan navigate")
+    processes = [
+        bench.add(**process_row(name, args, repeat))
+        for name, args in (
+            ("help", ("--help",)),
+            ("navigate-help", ("navigate", "--help")),
+            ("navigate-process", ("navigate",)),
+        )
+    ]
     say("1. Algorithm 1, 400 nodes: virtual vs radio")
     best = {}
     for interface in ("virtual", "radio"):
         runs = [_levels_row("alg1-400", 400, interface, seed) for _ in range(repeat)]
         best[interface] = min(runs, key=lambda row: row["wall_s"])
         bench.add(**best[interface])
-    say("2. default navigation")
+    say("2. default navigation, in process and on a bit-timed bus")
     nav = min(
         (_navigation_row("navigate-400", 400, seed) for _ in range(repeat)),
         key=lambda row: row["wall_s"],
     )
     bench.add(**nav)
+    timed = bench.add(**min((bitrate_row() for _ in range(repeat)), key=_wall))
     say("4. floor")
     floor = floor_row(best["radio"]["frames"], best["radio"]["deliveries"])
     bench.add(**floor)
@@ -179,15 +270,27 @@ def run_bench(
     for nodes in sizes:
         say(f"   Algorithm 1, {nodes} nodes")
         scaling.append(bench.add(**_levels_row("alg1-scaling", nodes, "radio", seed)))
+    memory_per_node(scaling)
     big = None
     if navigate_nodes:
         say(f"   navigation, {navigate_nodes} nodes")
         big = bench.add(**_navigation_row(f"navigate-{navigate_nodes}", navigate_nodes, seed))
-    bench.targets = _targets(best, nav, floor, scaling, big)
+    bench.targets = [
+        *_process_targets(processes),
+        *_targets(best, floor, scaling, big),
+        _speed_target(timed),
+    ]
     correct = sum(row["ok"] for row in bench.rows) / len(bench.rows)
     bench.targets.append(
-        Target("every run correct (levels equal BFS, target reached)", correct, 1.0, "", False)
+        Target(
+            "every run correct (levels equal BFS, target reached, processes exit 0)",
+            correct,
+            1.0,
+            "",
+            False,
+        )
     )
+    bench.notes = _notes(scaling)
     return bench
 
 
@@ -195,30 +298,93 @@ def _nodes(row: dict) -> int:
     return row["nodes"]
 
 
-def _targets(best: dict, nav: dict, floor: dict, scaling: list[dict], big: dict | None):
-    """The goals, worded from the sizes this run measured."""
+def _wall(row: dict) -> float:
+    return row["wall_s"]
+
+
+def memory_per_node(scaling: list[dict]) -> None:
+    """Put on the largest scaling row its memory per node, in KiB: the growth of peak RSS
+    between the two largest sizes over their node difference (one size: peak over nodes).
+    Peak RSS only grows, so sizes run in falling order show no growth."""
+    ordered = sorted(scaling, key=_nodes)
+    largest = ordered[-1]
+    if len(ordered) > 1 and ordered[-2]["nodes"] < largest["nodes"]:
+        below = ordered[-2]
+        growth = largest["peak_rss_mib"] - below["peak_rss_mib"]
+        largest["kib_per_node"] = 1024 * growth / (largest["nodes"] - below["nodes"])
+        largest["kib_per_node_from"] = below["nodes"]
+    else:
+        largest["kib_per_node"] = 1024 * largest["peak_rss_mib"] / largest["nodes"]
+        largest["kib_per_node_from"] = 0
+
+
+def _process_targets(processes: list[dict]) -> list[Target]:
+    """Whole-process wall times, median of the runs."""
+    goals = {"help": HELP_S, "navigate-help": HELP_S, "navigate-process": DEFAULT_MISSION_S}
+    return [
+        Target(
+            f"`{row['argv']}`, whole process, median wall", row["wall_s"], goals[row["bench"]], "s"
+        )
+        for row in processes
+    ]
+
+
+def _speed_target(timed: dict) -> Target:
+    return Target(
+        f"default mission, --bitrate {BUS_BITRATE}, emulated bus time "
+        f"({timed['emulated_s']:.3g} s) / emulation wall time ({timed['wall_s']:.3g} s)",
+        timed["emulated_s"] / timed["wall_s"],
+        EMULATION_SPEED,
+        "x",
+        at_most=False,
+    )
+
+
+def _notes(scaling: list[dict]) -> list[str]:
+    largest = max(scaling, key=_nodes)["nodes"]
+    if largest >= GOAL_NODES:
+        return []
+    return [
+        f"{GOAL_NODES:,} nodes: not measurable, node ids hold {MAX_NODES:,}; the level "
+        f"assignment's goals are scaled to {largest:,} nodes"
+    ]
+
+
+def _targets(best: dict, floor: dict, scaling: list[dict], big: dict | None) -> list[Target]:
+    """The in-process goals, worded from the sizes this run measured."""
     speedup = best["virtual"]["wall_s"] / best["radio"]["wall_s"]
     costs = [row["us_per_delivery"] for row in scaling]
     smallest, largest = min(scaling, key=_nodes), max(scaling, key=_nodes)
-    big_levels = f"{largest['nodes']:,}-node level assignment"
+    nodes = largest["nodes"]
+    big_levels = f"{nodes:,}-node level assignment"
+    scale = nodes / GOAL_NODES
+    scaled = f"× {nodes:,}/{GOAL_NODES:,})"
     targets = [
-        Target("radio vs virtual, Alg. 1 at 400 nodes", speedup, 50.0, "x", at_most=False),
-        Target("default navigation, levels + UGV, wall time", nav["wall_s"], 1.0, "s"),
+        Target("radio vs virtual, Alg. 1 at 400 nodes", speedup, RADIO_VS_VIRTUAL, "x", False),
         Target(
-            f"growth of the cost per delivery from {smallest['nodes']:,} to "
-            f"{largest['nodes']:,} nodes",
+            f"growth of the cost per delivery from {smallest['nodes']:,} to {nodes:,} nodes",
             max(costs) / min(costs),
-            2.0,
+            GROWTH,
             "x",
         ),
         Target(
             "cost per delivery vs the floor, Alg. 1 at 400 nodes",
             best["radio"]["us_per_delivery"] / floor["us_per_delivery"],
-            2.0,
+            FLOOR_RATIO,
             "x",
         ),
-        Target(f"{big_levels}, wall time", largest["wall_s"], 30.0, "s"),
-        Target(f"{big_levels}, peak memory", largest["peak_rss_mib"], 2048.0, "MiB"),
+        Target(
+            f"{big_levels}, wall time (goal {LEVELS_S:g} s {scaled}",
+            largest["wall_s"],
+            LEVELS_S * scale,
+            "s",
+        ),
+        Target(
+            f"{big_levels}, peak RSS of the bench process (goal {LEVELS_MIB:g} MiB {scaled}",
+            largest["peak_rss_mib"],
+            LEVELS_MIB * scale,
+            "MiB",
+        ),
     ]
     if big is not None:
         reached = 1.0 if big["ok"] else 0.0

@@ -63,7 +63,8 @@ def run(args: argparse.Namespace) -> int:
     bench = run_bench(sizes, args.repeat, args.seed, args.navigate_nodes or None, progress)
     if args.json:
         targets = [target.to_json() for target in bench.targets]
-        print(dumps_json({"rows": bench.rows, "targets": targets, "met": bench.met}))
+        report = {"rows": bench.rows, "targets": targets, "notes": bench.notes, "met": bench.met}
+        print(dumps_json(report))
     else:
         print(format_table(bench))
     return 0 if bench.met else 1
@@ -73,33 +74,52 @@ def _amount(value: float, unit: str) -> str:
     return f"{value:.3g} {unit}".rstrip()
 
 
+def _cell(row: dict, key: str, width: int, spec: str) -> str:
+    """``row[key]`` formatted, or blank where the row has no such figure."""
+    value = row.get(key)
+    return f"{'' if value is None else format(value, spec):>{width}}"
+
+
+def _row_lines(row: dict) -> list[str]:
+    nodes = "" if row["nodes"] is None else row["nodes"]
+    lines = [
+        f"{row['bench']:<16} {nodes:>6} {row['interface']:>7} {row['wall_s']:>8.3f} "
+        f"{_cell(row, 'frames', 8, 'd')} {_cell(row, 'deliveries', 9, 'd')} "
+        f"{_cell(row, 'us_per_delivery', 9, '.2f')} {_cell(row, 'peak_rss_mib', 6, '.0f')}  "
+        f"{'yes' if row['ok'] else 'NO'}"
+    ]
+    if "frames_per_s" in row:
+        lines.append(
+            f"{'':<16} {'':>6} {'':>7} {'':>8} {row['frames_per_s']:>8.0f}/s "
+            f"{row['deliveries_per_s']:>7.0f}/s  (end to end)"
+        )
+    if "kib_per_node" in row:
+        since = row["kib_per_node_from"]
+        how = f"peak RSS growth from {since:,} nodes" if since else "peak RSS over nodes"
+        lines.append(f"{'':<16} memory per node: {row['kib_per_node']:.3g} KiB ({how})")
+    if "emulated_s" in row and "frames_per_s" not in row:
+        lines.append(f"{'':<16} emulated bus time: {row['emulated_s']:.3f} s")
+    return lines
+
+
 def format_table(bench: BenchResult) -> str:
-    """The rows, then every target with its value and goal."""
+    """The rows, then every target with its value, goal and their ratio, then the notes."""
     header = (
-        f"{'bench':<15} {'nodes':>6} {'iface':>7} {'wall s':>8} {'frames':>8} "
+        f"{'bench':<16} {'nodes':>6} {'iface':>7} {'wall s':>8} {'frames':>8} "
         f"{'deliv.':>9} {'us/deliv':>9} {'MiB':>6}  ok"
     )
     lines = [header, "-" * len(header)]
     for row in bench.rows:
-        nodes = "" if row["nodes"] is None else row["nodes"]
-        rss = row.get("peak_rss_mib")
-        lines.append(
-            f"{row['bench']:<15} {nodes:>6} {row['interface']:>7} {row['wall_s']:>8.3f} "
-            f"{row['frames']:>8} {row['deliveries']:>9} {row['us_per_delivery']:>9.2f} "
-            f"{'' if rss is None else f'{rss:.0f}':>6}  {'yes' if row['ok'] else 'NO'}"
-        )
-        if "frames_per_s" in row:
-            lines.append(
-                f"{'':<15} {'':>6} {'':>7} {'':>8} {row['frames_per_s']:>8.0f}/s "
-                f"{row['deliveries_per_s']:>7.0f}/s  (end to end)"
-            )
+        lines.extend(_row_lines(row))
     lines.append("")
     for target in bench.targets:
         goal = "at most" if target.at_most else "at least"
         value, wanted = _amount(target.value, target.unit), _amount(target.goal, target.unit)
         lines.append(
-            f"{'MET ' if target.met else 'MISS'}  {target.name}: {value} ({goal} {wanted})"
+            f"{'MET ' if target.met else 'MISS'}  {target.name}: {value} "
+            f"({goal} {wanted}; value/goal {target.value / target.goal:.3f})"
         )
     missed = sum(not target.met for target in bench.targets)
     lines.append(f"{len(bench.targets) - missed} met, {missed} missed")
+    lines.extend(f"note: {note}" for note in bench.notes)
     return "\n".join(lines)
