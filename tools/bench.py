@@ -230,6 +230,13 @@ def floor_row(frames: int, deliveries: int) -> dict:
     }
 
 
+PROCESSES = (  # bench name, the arguments of ``wsan``, the goal in seconds
+    ("help", ("--help",), HELP_S),
+    ("navigate-help", ("navigate", "--help"), HELP_S),
+    ("navigate-process", ("navigate",), DEFAULT_MISSION_S),
+)
+
+
 def run_bench(
     sizes: tuple[int, ...] = SCALING_SIZES,
     repeat: int = 3,
@@ -241,36 +248,19 @@ def run_bench(
     say = progress or (lambda text: None)
     bench = BenchResult()
     say("0. whole processes: wsan --help, wsan navigate --help, wsan navigate")
-    processes = [
-        bench.add(**process_row(name, args, repeat))
-        for name, args in (
-            ("help", ("--help",)),
-            ("navigate-help", ("navigate", "--help")),
-            ("navigate-process", ("navigate",)),
-        )
-    ]
+    processes = [bench.add(**process_row(name, args, repeat)) for name, args, _ in PROCESSES]
     say("1. Algorithm 1, 400 nodes: virtual vs radio")
     best = {}
     for interface in ("virtual", "radio"):
         runs = [_levels_row("alg1-400", 400, interface, seed) for _ in range(repeat)]
-        best[interface] = min(runs, key=lambda row: row["wall_s"])
-        bench.add(**best[interface])
+        best[interface] = bench.add(**min(runs, key=_wall))
     say("2. default navigation, in process and on a bit-timed bus")
-    nav = min(
-        (_navigation_row("navigate-400", 400, seed) for _ in range(repeat)),
-        key=lambda row: row["wall_s"],
-    )
-    bench.add(**nav)
+    bench.add(**min((_navigation_row("navigate-400", 400, seed) for _ in range(repeat)), key=_wall))
     timed = bench.add(**min((bitrate_row() for _ in range(repeat)), key=_wall))
     say("4. floor")
-    floor = floor_row(best["radio"]["frames"], best["radio"]["deliveries"])
-    bench.add(**floor)
+    floor = bench.add(**floor_row(best["radio"]["frames"], best["radio"]["deliveries"]))
     say("3. scaling")
-    scaling = []
-    for nodes in sizes:
-        say(f"   Algorithm 1, {nodes} nodes")
-        scaling.append(bench.add(**_levels_row("alg1-scaling", nodes, "radio", seed)))
-    memory_per_node(scaling)
+    scaling = _scaling_rows(bench, sizes, seed, say)
     big = None
     if navigate_nodes:
         say(f"   navigation, {navigate_nodes} nodes")
@@ -279,19 +269,30 @@ def run_bench(
         *_process_targets(processes),
         *_targets(best, floor, scaling, big),
         _speed_target(timed),
+        _correct_target(bench.rows),
     ]
-    correct = sum(row["ok"] for row in bench.rows) / len(bench.rows)
-    bench.targets.append(
-        Target(
-            "every run correct (levels equal BFS, target reached, processes exit 0)",
-            correct,
-            1.0,
-            "",
-            False,
-        )
-    )
     bench.notes = _notes(scaling)
     return bench
+
+
+def _scaling_rows(bench: BenchResult, sizes, seed: int, say) -> list[dict]:
+    scaling = []
+    for nodes in sizes:
+        say(f"   Algorithm 1, {nodes} nodes")
+        scaling.append(bench.add(**_levels_row("alg1-scaling", nodes, "radio", seed)))
+    memory_per_node(scaling)
+    return scaling
+
+
+def _correct_target(rows: list[dict]) -> Target:
+    correct = sum(row["ok"] for row in rows) / len(rows)
+    return Target(
+        "every run correct (levels equal BFS, target reached, processes exit 0)",
+        correct,
+        1.0,
+        "",
+        at_most=False,
+    )
 
 
 def _nodes(row: dict) -> int:
@@ -320,7 +321,7 @@ def memory_per_node(scaling: list[dict]) -> None:
 
 def _process_targets(processes: list[dict]) -> list[Target]:
     """Whole-process wall times, median of the runs."""
-    goals = {"help": HELP_S, "navigate-help": HELP_S, "navigate-process": DEFAULT_MISSION_S}
+    goals = {name: goal for name, _, goal in PROCESSES}
     return [
         Target(
             f"`{row['argv']}`, whole process, median wall", row["wall_s"], goals[row["bench"]], "s"
