@@ -35,13 +35,21 @@ def _navigate_nodes(text: str) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("bench", help="benchmarks: radio vs virtual, scaling, floor")
+    parser = subparsers.add_parser(
+        "bench",
+        help="benchmarks against issue 15's goals: startup, radio vs virtual, scaling, floor",
+    )
     parser.add_argument(
         "--sizes",
         type=_sizes,
         help="scaling sizes (100,400,1600,6400,10000)",
     )
-    parser.add_argument("--repeat", type=int, default=3, help="best of N for the short runs (3)")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="runs of each short benchmark: best of N in process, median of N whole processes (3)",
+    )
     parser.add_argument(
         "--navigate-nodes",
         type=_navigate_nodes,
