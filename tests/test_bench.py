@@ -54,6 +54,13 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     by_name = {target["target"]: target for target in targets}
     wall = next(t for n, t in by_name.items() if n.startswith("120-node level assignment, wall"))
     assert wall["goal"] == pytest.approx(60.0 * 120 / 100_000)
+    # memory per node: the peak RSS growth between the two largest sizes, against 4 GiB
+    # over 100,000 nodes
+    memory = next(t for n, t in by_name.items() if n.startswith("memory per node"))
+    largest = next(row for row in report["rows"] if row.get("nodes") == 120)
+    assert "from 60 to 120 nodes" in next(n for n in by_name if n.startswith("memory"))
+    assert memory["value"] == largest["kib_per_node"] and memory["unit"] == "KiB"
+    assert memory["goal"] == pytest.approx(4096 * 1024 / 100_000)
     # the emulation speed is the emulated end of the 1 Mbit/s mission over its wall time
     timed = next(row for row in report["rows"] if row["bench"] == "navigate-1M")
     speed = next(t for n, t in by_name.items() if "--bitrate 1M" in n)

@@ -169,21 +169,9 @@ def process_row(name: str, args: tuple[str, ...], repeat: int) -> dict:
 def default_mission(argv: list[str]) -> tuple[Mission, BusConfig]:
     """The mission and bus ``wsan navigate ARGV`` runs, built by its own options."""
     from wsan_nav.tools.cli import build_parser
-    from wsan_nav.tools.cli.navigate import params_from_args
-    from wsan_nav.tools.cli.options import (
-        bus_config_from_args,
-        deployment_from_args,
-        mode_from_args,
-        seed_from_args,
-    )
+    from wsan_nav.tools.cli.navigate import mission_from_args
 
-    args = build_parser().parse_args(["navigate", *argv])
-    deployment = deployment_from_args(args)
-    params = params_from_args(args, deployment, args.ugv_channel)
-    mission = Mission(
-        deployment, seed_from_args(args), params, bitrates=args.bitrate, **mode_from_args(args)
-    )
-    return mission, bus_config_from_args(args)
+    return mission_from_args(build_parser().parse_args(["navigate", *argv]))
 
 
 def bitrate_row() -> dict:
@@ -359,7 +347,7 @@ def _targets(best: dict, floor: dict, scaling: list[dict], big: dict | None) -> 
     nodes = largest["nodes"]
     big_levels = f"{nodes:,}-node level assignment"
     scale = nodes / GOAL_NODES
-    scaled = f"× {nodes:,}/{GOAL_NODES:,})"
+    scaled = f"× {nodes:,}/{GOAL_NODES:,}: linear, lenient as deliveries per node grow)"
     targets = [
         Target("radio vs virtual, Alg. 1 at 400 nodes", speedup, RADIO_VS_VIRTUAL, "x", False),
         Target(
@@ -381,10 +369,11 @@ def _targets(best: dict, floor: dict, scaling: list[dict], big: dict | None) -> 
             "s",
         ),
         Target(
-            f"{big_levels}, peak RSS of the bench process (goal {LEVELS_MIB:g} MiB {scaled}",
-            largest["peak_rss_mib"],
-            LEVELS_MIB * scale,
-            "MiB",
+            f"memory per node, peak RSS growth from {largest['kib_per_node_from']:,} to "
+            f"{nodes:,} nodes (goal {LEVELS_MIB:g} MiB / {GOAL_NODES:,})",
+            largest["kib_per_node"],
+            LEVELS_MIB * 1024 / GOAL_NODES,
+            "KiB",
         ),
     ]
     if big is not None:

@@ -28,6 +28,8 @@ from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 from wsan_nav.ugv.controller.stepping import STEPPINGS
 
 if TYPE_CHECKING:
+    from wsan_nav.bus.factory import BusConfig
+    from wsan_nav.tools.mission import Mission
     from wsan_nav.tools.navigate import NavigationResult
     from wsan_nav.ugv.plant.deployment import Deployment
 
@@ -193,24 +195,15 @@ def params_from_args(
 
 
 def run(args: argparse.Namespace) -> int:
-    from wsan_nav.tools.mission import Mission, run_mission
+    from wsan_nav.tools.mission import run_mission
     from wsan_nav.tools.scenario import navigation_scenario
 
     check_run_outputs(
         {"--trace": args.trace, "--scenario-out": args.scenario_out, "--plot": args.plot},
         {"--deployment": deployment_file(args)},
     )
-    deployment = deployment_from_args(args)
-    params = params_from_args(args, deployment, args.ugv_channel)
-    if args.trace is not None and params.ugvs > 1:
-        raise ValueError("--trace records one UGV's internal channel: trace with --ugvs 1")
-    check_faults_fit(args, deployment, navigation=True)
-    bus_config = bus_config_from_args(args)
-    if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
-        raise ValueError(f"--ugv-channel {args.ugv_channel} is the network's channel too")
-    mission = Mission(
-        deployment, seed_from_args(args), params, bitrates=args.bitrate, **mode_from_args(args)
-    )
+    mission, bus_config = mission_from_args(args)
+    deployment = mission.deployment
     result = run_mission(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))
@@ -226,6 +219,24 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0 if result.reached and not result.never_applied else 1
+
+
+def mission_from_args(args: argparse.Namespace) -> tuple[Mission, BusConfig]:
+    """The mission ``wsan navigate`` runs and the bus it runs on, every value checked."""
+    from wsan_nav.tools.mission import Mission
+
+    deployment = deployment_from_args(args)
+    params = params_from_args(args, deployment, args.ugv_channel)
+    if args.trace is not None and params.ugvs > 1:
+        raise ValueError("--trace records one UGV's internal channel: trace with --ugvs 1")
+    check_faults_fit(args, deployment, navigation=True)
+    bus_config = bus_config_from_args(args)
+    if args.ugv_channel is not None and args.ugv_channel == bus_config.channel:
+        raise ValueError(f"--ugv-channel {args.ugv_channel} is the network's channel too")
+    mission = Mission(
+        deployment, seed_from_args(args), params, bitrates=args.bitrate, **mode_from_args(args)
+    )
+    return mission, bus_config
 
 
 def _outcome_detail(result: NavigationResult) -> str:
