@@ -160,19 +160,30 @@ class ScheduledHal(BusHal):
         if message.is_error_frame or message.is_remote_frame:
             self._rx.append(_NonData(message.arbitration_id, message.is_extended_id))
         else:
-            # every receiver of a send is handed the same message: convert it once
-            # and share the firmware frame, an immutable value
-            frames = self._frames
-            frame = frames.get(message.arbitration_id)
-            if (
-                frame is None
-                or frame.data != message.data
-                or frame.extended != message.is_extended_id
-            ):
-                frame = to_frame(message)
-                frames[message.arbitration_id] = frame
-            self._rx.append(frame)
+            self._rx.append(self._firmware_frame(message))
         self._signal()
+
+    def _firmware_frame(self, message: can.Message) -> Frame:
+        """``message`` as the firmware's frame. Every receiver of a send gets the same
+        message (hand-over) or a copy of it: it is converted once, and the firmware
+        frame, an immutable value, shared."""
+        frame = self._frames.get(message.arbitration_id)
+        if frame is None or frame.data != message.data or frame.extended != message.is_extended_id:
+            frame = to_frame(message)
+            self._frames[message.arbitration_id] = frame
+        return frame
+
+    def _delay(self, frame: Frame, now: int) -> None:
+        """Into the delay line: visible after this receiver's delay (and, on a faulty
+        channel, as its link delivers it: late, twice, or never)."""
+        self._arrivals += 1
+        low, high = self._delay_ms
+        due = now + low + int(self._rng.random() * (high - low + 1))
+        if self.link is None:
+            heapq.heappush(self._pending, (due, self._arrivals, frame))
+        else:
+            for when in self.link.deliveries(due, frame.can_id):
+                heapq.heappush(self._pending, (when, self._arrivals, frame))
 
     def collect(self) -> bool:
         """Move frames off the bus into the delay line; True if any arrived."""
@@ -188,63 +199,29 @@ class ScheduledHal(BusHal):
         check = None
         if generation is None or generation != self._generation:
             check, self._generation = self.bus.accepts, generation
-        now = self._clock()
-        low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
-        draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals, link = self._arrivals, self.link
+        now, before = self._clock(), self._arrivals
         for frame in handed:
             if check is not None and not check(frame.can_id, frame.extended):
                 continue
             if not self.powered:
                 self.frames_missed += 1
-                continue
-            if type(frame) is _NonData:
+            elif type(frame) is _NonData:
                 self.non_data_frames += 1
-                continue
-            arrivals += 1
-            due = now + low + int(draw() * span)
-            if link is None:
-                push(pending, (due, arrivals, frame))
             else:
-                for when in link.deliveries(due, frame.can_id):
-                    push(pending, (when, arrivals, frame))
-        arrived = arrivals != self._arrivals
-        self._arrivals = arrivals
-        return arrived or backlog
+                self._delay(frame, now)
+        return self._arrivals != before or backlog
 
     def _take_in(self, messages: Iterable[can.Message]) -> bool:
         """Read ``messages`` (off the bus) into the delay line; True if any arrived."""
-        now = self._clock()
-        low, span = self._delay_ms[0], self._delay_ms[1] - self._delay_ms[0] + 1
-        draw, pending, push = self._rng.random, self._pending, heapq.heappush
-        arrivals, frames, link = self._arrivals, self._frames, self.link
+        now, before = self._clock(), self._arrivals
         for message in messages:
             if not self.powered:
                 self.frames_missed += 1
-                continue
-            if message.is_error_frame or message.is_remote_frame:
+            elif message.is_error_frame or message.is_remote_frame:
                 self.non_data_frames += 1
-                continue
-            arrivals += 1
-            # each receiver of a send has its own copy of one message: convert it once
-            # and share the firmware frame, an immutable value
-            frame = frames.get(message.arbitration_id)
-            if (
-                frame is None
-                or frame.data != message.data
-                or frame.extended != message.is_extended_id
-            ):
-                frame = to_frame(message)
-                frames[message.arbitration_id] = frame
-            due = now + low + int(draw() * span)
-            if link is None:
-                push(pending, (due, arrivals, frame))
             else:
-                for when in link.deliveries(due, message.arbitration_id):
-                    push(pending, (when, arrivals, frame))
-        arrived = arrivals != self._arrivals
-        self._arrivals = arrivals
-        return arrived
+                self._delay(self._firmware_frame(message), now)
+        return self._arrivals != before
 
     def send(self, frame: Frame) -> None:
         """On a bit-timed channel the frame waits for the bus (``bus/wire.py``)."""
