@@ -230,7 +230,7 @@ class NodeFirmware:
     def _on_ugv_request(self, sender: int, signals: dict[str, int]) -> str | None:
         if self._busy_for(sender):
             return IGNORED  # part of another UGV's triplet: not a candidate B
-        self._heard_phase(sender, signals["Phase"])
+        self._repairs.phase_began(signals["Phase"])
         phase, target = signals["Phase"], int(self.is_target)
         self.send("LEVEL_REPLY", Dest=sender, Phase=phase, Level=self.level, IsTarget=target)
         return None
@@ -336,27 +336,10 @@ class NodeFirmware:
             return IGNORED
         self.actuate(None)
         if b == self.node_id and self._relay_due(sender, phase):
-            self._relay(sender, phase)
+            self._relayed = (sender, phase)  # once per phase, however many UGV_OFF arrive
+            for _ in range(self._repairs.repeats):
+                self.send("NB_OFF", Phase=phase)
         return None
-
-    def _heard_phase(self, ugv: int, phase: int) -> None:
-        """``ugv``'s request of ``phase``: an earlier phase of it is over, even if its
-        UGV_OFF never arrived."""
-        self._repairs.phase_began(phase)
-        self._relay_missed_off(ugv, phase)
-
-    def _relay_missed_off(self, ugv: int, phase: int) -> None:
-        """As B of an earlier phase of ``ugv`` whose UGV_OFF never arrived (lost: its
-        members may be out of the UGV's range and have missed it too): the UGV's request
-        of another phase says that one is over, so relay it now, as UGV_OFF would have."""
-        served = self.served
-        if served is not None and served[1] != phase and self._relay_due(ugv, served[1]):
-            self._relay(ugv, served[1])
-
-    def _relay(self, ugv: int, phase: int) -> None:
-        self._relayed = (ugv, phase)  # once per phase, however many UGV_OFF arrive
-        for _ in range(self._repairs.repeats):
-            self.send("NB_OFF", Phase=phase)
 
     def _relay_due(self, ugv: int, phase: int) -> bool:
         """As B of ``ugv``'s ``phase``: it switched others on, and has not relayed yet."""

@@ -14,7 +14,7 @@ from tests.conftest import ListHal
 from tests.test_repairs import _hear
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.dbc import NONE_ID, UGV_ID
-from wsan_nav.dbc.protocol import frequency_set, ugv_ids
+from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 from wsan_nav.tools.cli import main
@@ -155,35 +155,6 @@ def test_b_relays_the_ugv_off_once_to_the_nodes_it_switched_on():
     sent = [CODEC.decode(frame) for frame in hal.sent]
     assert [(d.name, d.signals) for d in sent] == [("NB_OFF", {"Phase": 4})]
     assert node.actuating is None
-
-
-def _request(phase: int, ugv: int = UGV_ID) -> tuple:
-    return ("UGV_REQUEST", ugv, {"Phase": phase})
-
-
-def test_a_b_that_missed_the_ugv_off_relays_it_at_the_next_phase_s_request():
-    """Both copies of UGV_OFF lost at B: the next phase's request ends B's phase, and B
-    relays it."""
-    node, hal = _b_serving()
-    _hear(node, hal, _request(5), _request(5))  # the request, and a retry of it
-    sent = [(d.name, d.signals) for d in map(CODEC.decode, hal.sent)]
-    assert [item for item in sent if item[0] == "NB_OFF"] == [("NB_OFF", {"Phase": 4})]
-    assert node.actuating is None
-
-
-def _relays(hal: ListHal) -> int:
-    return [CODEC.decode(frame).name for frame in hal.sent].count("NB_OFF")
-
-
-def test_no_relay_at_the_phase_s_own_request_another_ugv_s_or_after_a_relay():
-    node, hal = _b_serving()
-    _hear(node, hal, _request(4))  # a retry of the phase's own request
-    assert _relays(hal) == 0 and node.actuating == F2
-    _hear(node, hal, OFF, _request(5))  # relayed at UGV_OFF: not again at the request
-    assert _relays(hal) == 1
-    other, other_hal = _b_serving()
-    _hear(other, other_hal, _request(5, ugv=ugv_ids()[1]))  # another UGV's phase 5
-    assert _relays(other_hal) == 0 and other.actuating == F2
 
 
 def test_a_member_switches_off_on_its_b_s_relay_only():
