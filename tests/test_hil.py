@@ -19,8 +19,8 @@ from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, co
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
-from wsan_nav.tools.cli import hil as hil_cli
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.hil import launcher
 from wsan_nav.tools.hil.launcher import node_ranges, run_hil
 from wsan_nav.tools.hil.mission import compare_in_process, rehearsal_scenario
 from wsan_nav.tools.mission import load_mission, make_mission, write_mission
@@ -150,7 +150,7 @@ def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, ca
     assert differences["levels"] == f"node 5: rehearsal 99, in-process {summary['levels'][5]}"
     assert "path" in differences and "triplets" not in differences
     for rehearsed, status in ((summary, 0), (doctored, 1)):
-        monkeypatch.setattr(hil_cli, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
+        monkeypatch.setattr(launcher, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
         assert main(["hil", "--mission", str(mission_path), "--check", "--json"]) == status
         err = capsys.readouterr().err
         assert ("levels differ from the in-process run: node 5" in err) == bool(status)

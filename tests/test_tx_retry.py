@@ -17,8 +17,8 @@ from wsan_nav.bus.segment import FieldSegment
 from wsan_nav.bus.txretry import GIVE_UP_S, TxStats, is_tx_full, retry_sends, send_with_retry
 from wsan_nav.dbc import SENDER_MASK
 from wsan_nav.firmware.frames import Codec
-from wsan_nav.tools.cli import hil as hil_cli
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.hil import launcher
 from wsan_nav.tools.hil.launcher import _tx_counters
 from wsan_nav.tools.mission import load_mission, make_mission, write_mission
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
@@ -231,7 +231,7 @@ def test_a_rehearsal_that_gave_frames_up_fails_its_check_and_says_so(tmp_path, m
         (lossy, True, 1),
         (lossy, False, 0),  # without --check only reaching the target decides; it is said
     ):
-        monkeypatch.setattr(hil_cli, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
+        monkeypatch.setattr(launcher, "run_hil", lambda *args, s=rehearsed, **kw: dict(s))
         argv = ["hil", "--mission", str(mission_path), "--json", *(["--check"] if check else [])]
         assert main(argv) == status
         captured = capsys.readouterr()
