@@ -202,14 +202,19 @@ def test_the_paper_run_relays_each_phase_s_off_once_and_verifies(paper):
     _honest(trace, scenario)
 
 
-def test_a_deleted_relay_fails(tmp_path, paper):
-    trace, scenario = paper
+def _failed_without(tmp_path, run, name: str, nth: int) -> list[str]:
+    """The checks that fail once the run's ``nth`` frame ``name`` is deleted, with the
+    scenario's frame counts agreeing (only the frame's absence can be blamed)."""
+    trace, scenario = run
     lines = _lines(trace)
-    index = _indices(lines, "NB_OFF")[1]
+    index = _indices(lines, name)[nth]
     sender = _sender(lines[index])
     tampered = _write(tmp_path, lines[:index] + lines[index + 1 :])
-    edited = _edited(scenario, lambda s: _account(s, sender, "NB_OFF", -1))
-    assert _failed_names(tampered, edited)
+    return _failed_names(tampered, _edited(scenario, lambda s: _account(s, sender, name, -1)))
+
+
+def test_a_deleted_relay_fails(tmp_path, paper):
+    assert _failed_without(tmp_path, paper, "NB_OFF", 1)
 
 
 def test_a_relay_moved_to_the_end_of_the_run_fails(tmp_path, paper):
@@ -407,13 +412,7 @@ def test_a_minimum_claimed_fully_on_with_a_member_dark_fails(tmp_path, paper):
     """The NB_ACTUATE of a phase's A deleted (counts agree): A never came on, so the
     phase was not fully on, as the scenario still claims (the rebuilt actuators say so,
     beside the triplet rule)."""
-    trace, scenario = paper
-    lines = _lines(trace)
-    index = _indices(lines, "NB_ACTUATE")[2]
-    sender = _sender(lines[index])
-    tampered = _write(tmp_path, lines[:index] + lines[index + 1 :])
-    edited = _edited(scenario, lambda s: _account(s, sender, "NB_ACTUATE", -1))
-    failed = _failed_names(tampered, edited)
+    failed = _failed_without(tmp_path, paper, "NB_ACTUATE", 2)
     assert "summary as the trace gives it" in failed
     assert "triplets (C below B, A and C neighbours of B, actuated to match)" in failed
 
