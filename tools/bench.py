@@ -105,6 +105,15 @@ class BenchResult:
         return all(target.met for target in self.targets)
 
 
+def _traffic(result) -> dict:
+    """A run's frames, deliveries and emulation cost per delivery, in µs."""
+    return {
+        "frames": result.frames,
+        "deliveries": result.deliveries,
+        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+    }
+
+
 def _levels_row(name: str, nodes: int, interface: str, seed: int) -> dict:
     width, height = field_for(nodes)
     deployment = random_deployment(nodes, width, height, density=DENSITY, seed=seed)
@@ -115,9 +124,7 @@ def _levels_row(name: str, nodes: int, interface: str, seed: int) -> dict:
         "nodes": nodes,
         "interface": interface,
         "wall_s": result.wall_s,
-        "frames": result.frames,
-        "deliveries": result.deliveries,
-        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+        **_traffic(result),
         "ok": result.levels_match_bfs,
         "peak_rss_mib": peak_rss_mib(),
     }
@@ -136,11 +143,9 @@ def _navigation_row(name: str, nodes: int, seed: int) -> dict:
         "interface": "radio",
         "wall_s": wall,
         "emulation_s": result.wall_s,
-        "frames": result.frames,
-        "deliveries": result.deliveries,
+        **_traffic(result),
         "frames_per_s": result.frames / wall,
         "deliveries_per_s": result.deliveries / wall,
-        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
         "ok": result.reached and result.lemma1_violations == 0,
         "peak_rss_mib": peak_rss_mib(),
     }
@@ -185,9 +190,7 @@ def bitrate_row() -> dict:
         "interface": bus_config.interface,
         "wall_s": result.wall_s,
         "emulated_s": result.end_ms / 1000,
-        "frames": result.frames,
-        "deliveries": result.deliveries,
-        "us_per_delivery": 1e6 * result.wall_s / max(1, result.deliveries),
+        **_traffic(result),
         "ok": result.reached,
     }
 
