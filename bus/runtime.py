@@ -25,6 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import partial
 from types import MappingProxyType
@@ -324,6 +325,35 @@ class ThreadedHal(BusHal):
             self._inbox.append(heapq.heappop(pending)[2])
 
 
+_pause_lock = threading.Lock()
+_pauses = 0  # runs in this process now holding the collector off
+_collecting_before = False  # whether it was on when the first of them began
+
+
+@contextmanager
+def collector_paused():
+    """Python's cycle collector off for as long as any run in this process lasts, and
+    then as it was before the first. Counted, because runs may overlap in one process (a
+    Dask worker's threads): the first run to end must not switch it on under the others.
+    A threaded run needs it off too: under Python 3.11 a collection triggered inside
+    ``sys._current_frames`` (Dask's profiler, every 10 ms) holds the interpreter's
+    thread-list lock while a GC callback (Dask's) waits for the GIL, and a device thread
+    starting then waits for that lock holding the GIL: the process hangs for good."""
+    global _pauses, _collecting_before
+    with _pause_lock:
+        if _pauses == 0:
+            _collecting_before = gc.isenabled()
+            gc.disable()
+        _pauses += 1
+    try:
+        yield
+    finally:
+        with _pause_lock:
+            _pauses -= 1
+            if _pauses == 0 and _collecting_before:
+                gc.enable()
+
+
 class Runtime:
     """The interface of every runtime (python-can's ``BusABC`` is the model: one
     class per way of running, the same calls)."""
@@ -509,20 +539,15 @@ class CooperativeScheduler(Runtime):
 
         With ``until=None`` the run's goal is quiescence: no frame in flight, no timer.
 
-        Python's cycle collector is off while it runs: a run makes no reference cycles
-        (reference counting frees what it drops; ``tests/test_scheduler_scale.py``
-        checks every mode), yet the collector, triggered by the frames in flight, would
-        walk them and, in its full collections, every bus, HAL and firmware of the
-        field: a cost per delivery that grows with the field (2 s of 14.5 s at 10,000
-        nodes). It is on again, as it was, when the run returns.
+        Python's cycle collector is off while it runs (``collector_paused``): a run makes
+        no reference cycles (reference counting frees what it drops;
+        ``tests/test_scheduler_scale.py`` checks every mode), yet the collector, triggered
+        by the frames in flight, would walk them and, in its full collections, every bus,
+        HAL and firmware of the field: a cost per delivery that grows with the field
+        (2 s of 14.5 s at 10,000 nodes).
         """
-        collecting = gc.isenabled()
-        gc.disable()
-        try:
+        with collector_paused():
             return self._run(until, time_limit_ms)
-        finally:
-            if collecting:
-                gc.enable()
 
     def _run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         fresh = [index for index, entry in enumerate(self._entries) if not entry.started]
@@ -763,8 +788,13 @@ class ThreadedRuntime(Runtime):
         """Start threads for new devices; return when ``until()`` holds or at the limit.
 
         Threads keep running between runs (a later run adds devices to a live
-        network); ``stop()`` ends them all.
+        network); ``stop()`` ends them all. The cycle collector is off meanwhile
+        (``collector_paused``).
         """
+        with collector_paused():
+            return self._run(until, time_limit_ms)
+
+    def _run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         for index in range(len(self._threads), len(self._entries)):
             thread = threading.Thread(
                 target=self._superloop,

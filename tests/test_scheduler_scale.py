@@ -15,7 +15,7 @@ import pytest
 from tests.conftest import geometric_graph, reference_levels
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.bus.runtime import CooperativeScheduler
+from wsan_nav.bus.runtime import CooperativeScheduler, ThreadedRuntime, collector_paused
 from wsan_nav.bus.wire import Bitrates
 from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.levels import run_levels
@@ -106,3 +106,32 @@ def test_a_run_leaves_a_disabled_collector_disabled():
     finally:
         gc.enable()
     assert result.levels_match_bfs
+
+
+def test_overlapping_runs_keep_the_collector_off_until_the_last_ends():
+    """Two runs in one process (a Dask worker's two threads): the first to end must not
+    switch the collector on under the other, and a threaded run holds it off too (with
+    it on, Dask's profiler could hang a threaded run's thread starts under Python 3.11)."""
+    small = random_deployment(40, 250, 180, density=10, seed=2, resample=True)
+    radio = resolve_bus_config("radio")
+    seen = []
+    with collector_paused():  # the other run, still going
+        run_levels(small, radio, "sched", 2)
+        seen.append(gc.isenabled())
+        run_levels(small, radio, "threads", 2)
+        seen.append(gc.isenabled())
+    assert seen == [False, False] and gc.isenabled()
+
+
+def test_a_threaded_run_keeps_the_collector_off_while_it_runs(monkeypatch):
+    during = []
+    run = ThreadedRuntime._run
+
+    def spied_run(self, until, time_limit_ms):
+        during.append(gc.isenabled())
+        return run(self, until, time_limit_ms)
+
+    monkeypatch.setattr(ThreadedRuntime, "_run", spied_run)
+    small = random_deployment(40, 250, 180, density=10, seed=2, resample=True)
+    assert run_levels(small, resolve_bus_config("radio"), "threads", 2).levels_match_bfs
+    assert during and not any(during) and gc.isenabled()
