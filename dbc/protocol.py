@@ -161,6 +161,19 @@ def frequency_owner(frequency: int) -> int:
 
 
 @cache
+def phase_numbers() -> int:
+    """How many phase numbers the ``Phase`` signal carries before it wraps to 0."""
+    found = load_database().get_message_by_name("UGV_REQUEST").get_signal_by_name("Phase")
+    return 1 << found.length
+
+
+def later_phase(phase: int, than: int) -> bool:
+    """``phase`` comes after ``than`` (within half the wrap): a late frame of an
+    earlier phase is not mistaken for the next one."""
+    return 0 < (phase - than) % phase_numbers() < phase_numbers() // 2
+
+
+@cache
 def adc_code_signals() -> tuple[tuple[str, ...], int]:
     """The ``ADC_SAMPLE`` signals that carry listener codes (``Code1``.., in order) and
     their width: how many codes one frame packs, and the finest ADC they can carry."""

@@ -236,8 +236,9 @@ class NodeFirmware:
         return None
 
     def _on_nb_on(self, sender: int, signals: dict[str, int]) -> str | None:
+        passed = self._repairs.phase_passed(sender, signals["Phase"])
         if signals["Dest"] != self.node_id or self._busy_for(sender):
-            return IGNORED
+            return None if passed else IGNORED
         if self.level == INFINITE_LEVEL:
             return "no_level"
         if (repeated := self._repairs.repeated_nb_on(sender, signals["Phase"])) != NOT_REPEATED:
@@ -314,11 +315,12 @@ class NodeFirmware:
         return self._ties.pick([node for node in candidates if levels[node] == best])
 
     def _on_nb_actuate(self, sender: int, signals: dict[str, int]) -> str | None:
-        if signals["Dest"] != self.node_id:
-            return IGNORED
         ugv = frequency_owner(signals["Frequency"])
-        if ugv not in self._ugvs:
-            return "foreign_frequency"  # another UGV's set, and that UGV is not in the field
+        if ugv not in self._ugvs:  # another UGV's set, and that UGV is not in the field
+            return "foreign_frequency" if signals["Dest"] == self.node_id else IGNORED
+        passed = self._repairs.phase_passed(ugv, signals["Phase"])  # a later phase's B
+        if signals["Dest"] != self.node_id:
+            return None if passed else IGNORED
         if self._busy_for(ugv):
             return "busy"  # already part of another UGV's triplet
         self.act_phase, self.act_by, self.serving = signals["Phase"], sender, ugv
@@ -330,16 +332,25 @@ class NodeFirmware:
         (the authenticated UGV_OFF names B only), or a node it names. B relays it
         (``NB_OFF``) to the nodes it switched on: they may be out of the UGV's range."""
         phase, b = signals["Phase"], signals["NodeB"]
+        passed = self._repairs.phase_passed(sender, phase)
         switched_on_by_b = (self.act_phase, self.act_by) == (phase, b)
         named = self.node_id in (signals["NodeA"], b, signals["NodeC"])
         if not (named or switched_on_by_b) or self._busy_for(sender):
-            return IGNORED
+            return None if passed else IGNORED
         self.actuate(None)
-        if b == self.node_id and self._relay_due(sender, phase):
-            self._relayed = (sender, phase)  # once per phase, however many UGV_OFF arrive
-            for _ in range(self._repairs.repeats):
-                self.send("NB_OFF", Phase=phase)
+        if b == self.node_id:
+            self.relay_off(sender, phase)
         return None
+
+    def relay_off(self, ugv: int, phase: int) -> bool:
+        """As B of ``ugv``'s ``phase``: send ``NB_OFF`` to the nodes it switched on, once
+        per phase however many signals of its end arrive. True if it was sent."""
+        if not self._relay_due(ugv, phase):
+            return False
+        self._relayed = (ugv, phase)
+        for _ in range(self._repairs.repeats):
+            self.send("NB_OFF", Phase=phase)
+        return True
 
     def _relay_due(self, ugv: int, phase: int) -> bool:
         """As B of ``ugv``'s ``phase``: it switched others on, and has not relayed yet."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from wsan_nav.dbc.protocol import later_phase
 from wsan_nav.firmware.upkeep import IGNORED
 
 if TYPE_CHECKING:
@@ -36,12 +37,29 @@ class AsThePaper:
         return None
 
     def phase_began(self, phase: int) -> None:
-        """A ``UGV_REQUEST`` of another phase while still actuating for an earlier one: its
+        """A ``UGV_REQUEST`` of a later phase while still actuating for an earlier one: its
         ``UGV_OFF`` and B's ``NB_OFF`` were lost, off it goes (a deviation from the paper,
-        whose actuators go off by ``UGV_OFF`` only: a stale source breaks Eq. 3's premise)."""
+        whose actuators go off by ``UGV_OFF`` only: a stale source breaks Eq. 3's premise).
+        B does not relay yet: with random delivery delays the request may overtake the
+        ``UGV_OFF`` it follows, and B relays when that arrives."""
         node = self.node
-        if node.actuating is not None and phase != node.act_phase:
+        if node.actuating is not None and later_phase(phase, node.act_phase):
             node.actuate(None)
+
+    def phase_passed(self, ugv: int, phase: int) -> bool:
+        """A ``UGV_NB_ON`` or ``UGV_OFF`` of ``ugv``, or an ``NB_ACTUATE`` at its
+        frequencies (a later B's, heard by a node the UGV no longer reaches), for a later
+        phase than the one this node last actuated for: they follow the reply window,
+        which no ``UGV_OFF`` of the earlier phase is still on its way through, so that
+        ``UGV_OFF`` was lost. Off, and as that phase's B, relay it to the members (a
+        deviation, as ``phase_began``). True if the node acted on it."""
+        node, earlier = self.node, self.node.act_phase
+        if earlier is None or node.serving != ugv or not later_phase(phase, earlier):
+            return False
+        was_on = node.actuating is not None
+        if was_on:
+            node.actuate(None)
+        return node.relay_off(ugv, earlier) or was_on
 
     def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Every ``UGV_NB_ON`` starts B's work afresh."""

@@ -164,10 +164,10 @@ class SecuredLink:
         mac = signals.pop(MAC)
         low = signals.pop(FRESH, None)
         meaning = Decoded(plain, decoded.sender, signals)
-        if signals.get("Dest", self.device_id) != self.device_id:
-            return meaning  # for another device: its handler ignores it
         values = tuple(signals[signal] for signal in form.covered)
         if form.answers is not None:
+            if signals.get("Dest", self.device_id) != self.device_id:
+                return meaning  # another's answer: its MAC covers what only the asker knows
             self._check_answer(form, decoded.sender, values, mac)
             return meaning
         now = self._clock()

@@ -14,7 +14,7 @@ from tests.conftest import ListHal
 from tests.test_repairs import _hear
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.dbc import NONE_ID, UGV_ID
-from wsan_nav.dbc.protocol import frequency_set
+from wsan_nav.dbc.protocol import frequency_set, ugv_ids
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
 from wsan_nav.tools.cli import main
@@ -133,10 +133,10 @@ def test_four_listeners_no_longer_end_stuck_with_a_stale_actuator():
     assert result.frequency_conflicts == 0 and result.actuators_on_at_end == 0
 
 
-def _b_serving(beacon: int = 0) -> tuple[NodeFirmware, ListHal]:
+def _b_serving(beacon: int = 0, hardened: bool = False) -> tuple[NodeFirmware, ListHal]:
     """Node 5 (level 3) as B of phase 4 with lower neighbour 1 and neighbour 9."""
     hal = ListHal()
-    node = NodeFirmware(5, False, hal, CODEC, NodeConfig())
+    node = NodeFirmware(5, False, hal, CODEC, NodeConfig(hardened=hardened))
     node.setup()
     _hear(node, hal, ("LEVEL", 1, {"Level": 2}))
     _hear(node, hal, ("UGV_NB_ON", UGV_ID, {"Dest": 5, "Phase": 4, "Beacon": beacon}))
@@ -154,6 +154,73 @@ def test_b_relays_the_ugv_off_once_to_the_nodes_it_switched_on():
     _hear(node, hal, OFF, OFF)  # the UGV's off, and a copy of it
     sent = [CODEC.decode(frame) for frame in hal.sent]
     assert [(d.name, d.signals) for d in sent] == [("NB_OFF", {"Phase": 4})]
+    assert node.actuating is None
+
+
+def _relays(hal: ListHal) -> list[tuple[str, dict]]:
+    sent = [CODEC.decode(frame) for frame in hal.sent]
+    hal.sent.clear()
+    return [(d.name, d.signals) for d in sent]
+
+
+@pytest.mark.parametrize("hardened", [False, True])
+def test_b_that_lost_the_ugv_off_and_the_next_request_relays_at_the_next_nb_on(hardened):
+    """`wsan navigate --nodes 400 --area 800x600 --density 10 --seed 3 --resample
+    --hardened --loss 0.1`: B lost both copies of UGV_OFF and the next UGV_REQUEST, and
+    stayed on for ten phases. The UGV_NB_ON of the next phase, to another node, ends it."""
+    node, hal = _b_serving(hardened=hardened)
+    nb_on = {"Dest": 77, "Phase": 5, "Beacon": 0}
+    _hear(node, hal, ("UGV_NB_ON", UGV_ID, {**nb_on, "Phase": 4}))  # a copy: this phase
+    assert node.actuating == F2 and _relays(hal) == []
+    _hear(node, hal, ("UGV_NB_ON", UGV_ID, nb_on), ("UGV_NB_ON", UGV_ID, nb_on))
+    assert node.actuating is None
+    repeats = node.config.repeats if hardened else 1
+    assert _relays(hal) == [("NB_OFF", {"Phase": 4})] * repeats  # for one phase, once
+
+
+def test_b_switched_off_by_the_next_request_relays_at_its_ugv_off_or_the_next_nb_on():
+    """The next request may overtake the UGV_OFF it follows (random delivery delays): B
+    goes off at once and relays when the UGV_OFF arrives; if that was lost, at the next
+    phase's UGV_NB_ON."""
+    for late in (OFF, ("UGV_NB_ON", UGV_ID, {"Dest": 77, "Phase": 5, "Beacon": 0})):
+        node, hal = _b_serving()
+        _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 5}))
+        assert node.actuating is None and [name for name, _ in _relays(hal)] == ["LEVEL_REPLY"]
+        _hear(node, hal, late)
+        assert _relays(hal) == [("NB_OFF", {"Phase": 4})]
+
+
+def test_b_the_ugv_no_longer_reaches_goes_off_at_a_later_b_s_nb_actuate():
+    """B lost everything the UGV sent while in range, and the UGV moved on: a later
+    phase's B, a neighbour, switching its own A on at the UGV's frequency ends it."""
+    node, hal = _b_serving()
+    _hear(node, hal, ("NB_ACTUATE", 40, {"Dest": 41, "Frequency": F1, "Phase": 3}))
+    assert node.actuating == F2  # an earlier phase's: a late copy
+    _hear(node, hal, ("NB_ACTUATE", 40, {"Dest": 41, "Frequency": F1, "Phase": 6}))
+    assert node.actuating is None and _relays(hal) == [("NB_OFF", {"Phase": 4})]
+
+
+def test_a_late_frame_of_an_earlier_phase_switches_nothing_off():
+    """A copy of phase 3's UGV_REQUEST or UGV_NB_ON delivered late (a `late` fault) while
+    phase 4's triplet actuates: the phase number runs backwards, it is not a new phase."""
+    node, hal = _b_serving()
+    stale = ("UGV_NB_ON", UGV_ID, {"Dest": 77, "Phase": 3, "Beacon": 0})
+    _hear(node, hal, ("UGV_REQUEST", UGV_ID, {"Phase": 3}), stale)
+    assert node.actuating == F2
+
+
+def test_another_ugvs_later_phase_leaves_this_ugvs_triplet_on():
+    """Phases are numbered per UGV: UGV2's phase 9 says nothing about UGV1's phase 4."""
+    ugv2 = ugv_ids()[1]
+    hal = ListHal()
+    node = NodeFirmware(5, False, hal, CODEC, NodeConfig(ugvs=2))
+    node.setup()
+    _hear(node, hal, ("NB_ACTUATE", 1, {"Dest": 5, "Frequency": F1, "Phase": 4}))
+    _hear(node, hal, ("UGV_NB_ON", ugv2, {"Dest": 77, "Phase": 9, "Beacon": 0}))
+    off = {"Phase": 9, "NodeA": 70, "NodeB": 77, "NodeC": 71, "Reason": 0}
+    _hear(node, hal, ("UGV_OFF", ugv2, off))
+    assert node.actuating == F1
+    _hear(node, hal, ("UGV_NB_ON", UGV_ID, {"Dest": 77, "Phase": 5, "Beacon": 0}))
     assert node.actuating is None
 
 

@@ -69,9 +69,12 @@ def test_a_forged_off_ends_phases_early(seed, clean):
 
 @pytest.mark.parametrize("seed", SEEDS)
 def test_a_forged_nb_on_makes_the_victim_act_as_b(seed, clean):
+    """The victim acts as B for phases the UGV never began, and their numbers, later than
+    the real phase's, tell the real triplet its phase has passed: it goes off under the
+    UGV, which ends the mission without a signal."""
     paper = _run(seed, "forge-nb-on")
-    assert paper.frequency_conflicts > 0  # a second B's triplet beside the real one
-    assert not paper.reached or paper.phases > clean[(seed, False)].phases
+    assert not paper.reached and paper.outcome == "no_signal"
+    assert paper.steps < clean[(seed, False)].steps
     assert _undisturbed(_run(seed, "forge-nb-on", auth=True))
 
 
