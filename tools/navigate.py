@@ -27,6 +27,7 @@ from wsan_nav.tools.security import Attack
 from wsan_nav.tools.timing import TIMING
 from wsan_nav.ugv.adc import ParamError, frames_per_set
 from wsan_nav.ugv.controller.controller import ControllerConfig, Outcome, UgvController
+from wsan_nav.ugv.controller.recovery import ids_wait_ms
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 from wsan_nav.ugv.plant.world import Actuators, AdcFrontEnd, Drive, Plant
@@ -479,7 +480,8 @@ def _params_row(
 
 
 def controller_limits(config: ControllerConfig) -> dict:
-    """The controller's retry and phase limits: what decides when a mission ends."""
+    """The controller's retry and phase limits and its wait for B: what decides when a
+    phase or a mission ends."""
     keys = (
         "retries",
         "max_phases",
@@ -489,7 +491,7 @@ def controller_limits(config: ControllerConfig) -> dict:
         "max_step",
         "refinements",
     )
-    return {key: getattr(config, key) for key in keys}
+    return {**{key: getattr(config, key) for key in keys}, "ids_wait_ms": ids_wait_ms(config)}
 
 
 #: Outcomes only the mission can tell, beside the controller's own (``Outcome``).

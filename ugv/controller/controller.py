@@ -18,7 +18,7 @@ from wsan_nav.firmware.hal import Frame, Hal
 from wsan_nav.firmware.prng import XorShift32, mix_seed
 from wsan_nav.firmware.secoc import link
 from wsan_nav.ugv.adc import AdcSpec, frames_per_set, sample_rows
-from wsan_nav.ugv.controller.recovery import recovery_for
+from wsan_nav.ugv.controller.recovery import ids_wait_ms, recovery_for
 from wsan_nav.ugv.controller.stepping import Move, stepping_for
 
 _FREQUENCY = choices("NB_ACTUATE", "Frequency")
@@ -256,6 +256,7 @@ class UgvController:
             if self._tries >= self.config.retries:
                 if self._recovery.recover("b_silent"):
                     return
+                self.switch_off_b()  # it may have switched a triplet on: off, as a jam's
                 self._finish(Outcome.B_SILENT)
             else:
                 self._send_nb_on()
@@ -296,7 +297,7 @@ class UgvController:
     def _send_nb_on(self) -> None:
         self.state = State.WAIT_IDS
         self._tries += 1
-        self._deadline = self.net.millis() + self._recovery.ids_timeout(self.config.ids_timeout_ms)
+        self._deadline = self.net.millis() + ids_wait_ms(self.config)
         self._send_net(
             "UGV_NB_ON",
             Dest=self._b,

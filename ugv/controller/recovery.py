@@ -41,9 +41,6 @@ class GiveUp:
         """Nobody answered the request, however often asked: False, the mission ends."""
         return False
 
-    def ids_timeout(self, base_ms: int) -> int:
-        return base_ms
-
     def on_triplet(self) -> None:
         """A new triplet actuates."""
 
@@ -65,7 +62,9 @@ class Recover:
         if not self._spend():
             return False
         controller = self.controller
-        if why != "b_silent":  # B never formed a triplet: no phase record to close
+        if why == "b_silent":  # no phase record to close: whatever B switched on
+            controller.switch_off_b()  # (B may have, and lost its NB_IDS)
+        else:
             controller.close_phase(f"recovery:{why}")
         wait = self.config.backoff_ms * (1 << min(3, self.recovered - 1))
         if why == "jammed":  # no lower neighbour: levels are stale somewhere
@@ -89,9 +88,6 @@ class Recover:
             return False
         self.controller.next_phase_after(self.config.backoff_ms * (1 << min(3, self.recovered - 1)))
         return True
-
-    def ids_timeout(self, base_ms: int) -> int:
-        return 2 * base_ms  # B may ask its neighbours several times
 
     def on_triplet(self) -> None:
         self._dark_sets = 0
@@ -144,6 +140,13 @@ class TakeTurns(GiveUp):
     def _wait_ms(self) -> int:
         """One to four ``turn_ms``: two UGVs that collided do not retry in step."""
         return self.config.turn_ms * (1 + self._draws.below(4))
+
+
+def ids_wait_ms(config: ControllerConfig) -> int:
+    """How long the UGV waits for B's ``NB_IDS`` after each ``UGV_NB_ON``: twice as long
+    when hardened, where B may ask its neighbours several times. Scenarios record it:
+    ``trace verify`` tells a silent B's switch-off from a jammed triplet's by it."""
+    return 2 * config.ids_timeout_ms if config.hardened else config.ids_timeout_ms
 
 
 def recovery_for(controller: UgvController, config: ControllerConfig) -> GiveUp:

@@ -88,6 +88,7 @@ class Phase:
     moves: int = 0
     offs: list[Event] = field(default_factory=list)
     relayed: list[Event] = field(default_factory=list)  # B's NB_OFF for the phase
+    silenced: list[Event] = field(default_factory=list)  # UGV_OFF of a B that never reported
     short_moves: int = 0  # moves no longer than rho (the adaptive step's refinements)
     on_at_minimum: dict[int, int] | None = None  # the actuators on when the UGV stopped
 
@@ -288,10 +289,15 @@ def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
     phase.nb_on.append(event)
 
 
+def _over(nav: Navigation, phase: Phase) -> bool:
+    """The phase ended (its UGV_OFF), or a later one began (the UGV moved on)."""
+    return bool(phase.offs or phase.silenced) or phase is not nav.phases[-1]
+
+
 def _ended(nav: Navigation, phase: Phase) -> bool:
     """A phase ends with the UGV's UGV_OFF, or (hardened) when B stayed silent through
     every retry: the only way the UGV moves on without switching a triplet off."""
-    if phase.offs:
+    if phase.offs or phase.silenced:
         return True
     retries = int(nav.params.get("controller", {}).get("retries", 3))
     return nav.scenario.mode.hardened and len(phase.nb_on) >= retries
@@ -442,6 +448,10 @@ def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
     where = f"line {event.line}: UGV_OFF"
     if event.signals["Phase"] != phase.number:
         nav.fault("ends", f"{where}: phase {event.signals['Phase']} in phase {phase.number}")
+    if _silences_b(nav, phase, event):
+        phase.silenced.append(event)
+        _switch_off_heard(nav, event)
+        return
     announced = [r.announced for r in phase.rounds if r.announced is not None]
     if event.record.name != event.name:  # the secured form names B only
         event = _with_announced_triplet(event, announced)
@@ -453,6 +463,32 @@ def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
     if not phase.offs:
         phase.on_at_minimum = dict(nav.actuators.on)
     phase.offs.append(event)
+    _switch_off_heard(nav, event)
+
+
+def _silences_b(nav: Navigation, phase: Phase, event: Event) -> bool:
+    """The UGV switching off a B that never reported its triplet, however often asked (it
+    may have switched one on and lost its NB_IDS): a recovery naming B alone, before any
+    move, once the UGV's wait for NB_IDS after its last UGV_NB_ON is over. A jammed
+    triplet's switch-off, which may name B alone too, comes when its NB_IDS arrives,
+    within that wait."""
+    signals, wait = event.signals, nav.params.get("controller", {}).get("ids_wait_ms")
+    return (
+        wait is not None
+        and signals["Reason"] == RECOVERY
+        and (signals["NodeA"], signals["NodeC"]) == (NONE_ID, NONE_ID)
+        and signals["NodeB"] == phase.b
+        and not phase.moves
+        and not phase.offs
+        and len(phase.nb_on) >= int(nav.params["controller"].get("retries", 3))
+        and event.ms - phase.nb_on[-1].ms >= wait
+    )
+
+
+def _switch_off_heard(nav: Navigation, event: Event) -> None:
+    """In the rebuilt field: the nodes a UGV_OFF names, and those their B switched on for
+    the phase, go off if they are within range of the UGV."""
+    signals = event.signals
     point, geometry = nav.pose.at(event.line), nav.scenario.geometry
     named = {signals["NodeA"], signals["NodeB"], signals["NodeC"]}
     nav.actuators.switch_off(
@@ -466,9 +502,10 @@ def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
 
 def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
     """B relays the UGV's UGV_OFF of its phase (the phase may already be the next one:
-    the UGV asks again as soon as it has sent UGV_OFF)."""
+    the UGV asks again as soon as it has sent UGV_OFF), or, having lost it, relays the
+    end of its phase when it hears the UGV's commands of a later one."""
     number, where = event.signals["Phase"], f"line {event.line}: NB_OFF from {event.sender}"
-    ended = next((p for p in reversed(nav.phases) if p.number == number and p.offs), None)
+    ended = next((p for p in reversed(nav.phases) if p.number == number and _over(nav, p)), None)
     if ended is None or ended.b != event.sender:
         nav.fault("ends", f"{where}: not the B of an ended phase {number}")
     elif ended.triplet is not None and ended.triplet[0] is None and ended.triplet[2] is None:

@@ -37,6 +37,8 @@ def derive(nav: Navigation) -> tuple[set[str], set[int]]:
         return _after_request(nav, phase, lossy)
     if last == "UGV_NB_ON":
         return ({"b_silent"} if len(phase.nb_on) >= _retries(nav) else {"unfinished"}), set()
+    if last == "UGV_OFF" and phase.silenced and not phase.offs:
+        return {"b_silent"}, set()  # the UGV switched the silent B off and gave up
     if last == "UGV_OFF":
         return _after_off(nav, phase), set()
     return {"unfinished"}, set()
