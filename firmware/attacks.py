@@ -197,11 +197,14 @@ class _Forger(_Attacker):
 class _PeriodicForger(_Forger):
     """Sends its forgery every ``period_ms``, for ever."""
 
+    phase = 0  # the latest phase its frames carry: forgeries that claim one claim it
+
     def setup(self) -> None:
         self._next = self.hal.millis()
 
     def loop(self) -> None:
-        self._heard()
+        for decoded in self._heard():
+            self.phase = decoded.signals.get("Phase", self.phase)  # UGV's or the nodes' answers
         now = self.hal.millis()
         if now >= self._next:
             self._next = now + self.period_ms
@@ -213,7 +216,8 @@ class _PeriodicForger(_Forger):
 
 
 class ForgeActuate(_PeriodicForger):
-    """Tells the victim to actuate at f2, under the id of one of its neighbours."""
+    """Tells the victim to actuate at f2, under the id of one of its neighbours, for the
+    phase in progress (a phase whose end the victim heard it would not take)."""
 
     def __init__(self, victim: int, hal: Hal, codec: Codec, claimed: int) -> None:
         super().__init__(victim, hal, codec)
@@ -221,7 +225,7 @@ class ForgeActuate(_PeriodicForger):
 
     def _send_forgery(self) -> None:
         f2 = choices("NB_ACTUATE", "Frequency")["F2"]
-        self._forge("NB_ACTUATE", self.claimed, Dest=self.victim, Frequency=f2, Phase=0)
+        self._forge("NB_ACTUATE", self.claimed, Dest=self.victim, Frequency=f2, Phase=self.phase)
 
 
 class ForgeNbOn(_PeriodicForger):

@@ -57,6 +57,8 @@ class NodeConfig:
     auth_key: bytes | None = None  # authenticated mode: the deployment's SecOC master key
     query_rounds: int = 3  # as B: ask again while no lower-level neighbour answered
     repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
+    lease_ms: int = 150  # a member B switched on goes off unless B renews it this often
+    renew_ms: int = 40  # ... and B renews it (NB_ACTUATE again) this often
     reflood_window_ms: int = 80  # after a REFLOOD: forget neighbours not heard again by then
     reflood_holdoff_ms: int = 1000  # act on at most one REFLOOD per this many ms
     ugvs: int = 1  # UGVs in the field: with more, a busy node answers no B's query and a
@@ -119,6 +121,7 @@ class NodeFirmware:
         self.served: tuple[int, int, int, int] | None = None  # as B: (UGV, phase, A, C)
         self.b_beacon = _BEACON["TRIPLET"]  # as B: who actuates (the UGV_NB_ON's Beacon)
         self._relayed: tuple[int, int] | None = None  # as B: the (UGV, phase) NB_OFF ended
+        self._switched_off: tuple[int, int] | None = None  # (B, phase) whose end was heard
         self.serving: int | None = None  # the UGV of the triplet this node was last part of
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
@@ -170,6 +173,7 @@ class NodeFirmware:
         if self.b_phase is not None and self.hal.millis() >= self._b_deadline:
             self._finish_as_b()
         self._upkeep.timers(self.hal.millis())
+        self._repairs.timers(self.hal.millis())
 
     @property
     def settled(self) -> bool:
@@ -178,7 +182,7 @@ class NodeFirmware:
 
     def wake_at(self) -> int | None:
         """When ``loop()`` next has timed work, else None (tickless idle)."""
-        times = self._upkeep.wake_times()
+        times = self._upkeep.wake_times() + self._repairs.wake_times()
         if self.b_phase is not None:
             times.append(self._b_deadline)
         settle = self._last_change_ms + self._settle_ms
@@ -308,6 +312,7 @@ class NodeFirmware:
         self.act_phase, self.act_by = phase, self.node_id
         if self.b_beacon != _BEACON["HOP"]:  # a hop's B guides by its next hop alone
             self.actuate(f_b)
+        self._repairs.began_leading(self.hal.millis())
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""
@@ -323,8 +328,15 @@ class NodeFirmware:
             return None if passed else IGNORED
         if self._busy_for(ugv):
             return "busy"  # already part of another UGV's triplet
-        self.act_phase, self.act_by, self.serving = signals["Phase"], sender, ugv
-        self.actuate(signals["Frequency"])
+        switched_on = (sender, signals["Phase"])
+        if switched_on == self._switched_off:  # a renewal of a phase whose end it heard:
+            self._repairs.renewed_after_end(signals["Phase"])  # tell B (hardened)
+            return IGNORED
+        if (self.act_by, self.act_phase, self.actuating) != (*switched_on, signals["Frequency"]):
+            self._repairs.stopped_leading()  # a member now, not B
+            self.act_phase, self.act_by, self.serving = signals["Phase"], sender, ugv
+            self.actuate(signals["Frequency"])
+        self._repairs.leased(self.hal.millis())
         return None
 
     def _on_off(self, sender: int, signals: dict[str, int]) -> str | None:
@@ -337,10 +349,21 @@ class NodeFirmware:
         named = self.node_id in (signals["NodeA"], b, signals["NodeC"])
         if not (named or switched_on_by_b) or self._busy_for(sender):
             return None if passed else IGNORED
-        self.actuate(None)
+        self.phase_over()
         if b == self.node_id:
             self.relay_off(sender, phase)
         return None
+
+    def _leads(self, member: int, phase: int) -> bool:
+        """As B: ``phase`` is this node's own, not ended yet, with ``member`` in it."""
+        served = self.served
+        return (
+            served is not None
+            and served[1] == phase
+            and member in served[2:]
+            and (self.act_by, self.act_phase) == (self.node_id, phase)
+            and self._switched_off != (self.node_id, phase)
+        )
 
     def relay_off(self, ugv: int, phase: int) -> bool:
         """As B of ``ugv``'s ``phase``: send ``NB_OFF`` to the nodes it switched on, once
@@ -363,15 +386,27 @@ class NodeFirmware:
         )
 
     def _on_nb_off(self, sender: int, signals: dict[str, int]) -> str | None:
-        """B relays the UGV's UGV_OFF: off, if B switched this node on for the phase."""
+        """B relays the UGV's UGV_OFF: off, if B switched this node on for the phase. As
+        B, from a member (hardened): the phase ended, B missed it; off, and relay."""
+        if self._leads(sender, signals["Phase"]):
+            self.phase_over()
+            self.relay_off(self.served[0], signals["Phase"])
+            return None
         if self.actuating is None or (self.act_phase, self.act_by) != (signals["Phase"], sender):
             return IGNORED  # not switched on by the sender for the phase, or already off
-        self.actuate(None)
+        self.phase_over()
         return None
 
     def _on_ugv_only(self, sender: int, signals: dict[str, int]) -> str | None:
         """Frames meant for the UGV (replies of other nodes): not for a node."""
         return IGNORED
+
+    def phase_over(self) -> None:
+        """The phase this node actuates for has ended: off, and it stays off for that
+        phase (a hardened B's renewal of it, sent before B heard the end, is ignored)."""
+        self._switched_off = (self.act_by, self.act_phase)
+        self._repairs.stopped_leading()
+        self.actuate(None)
 
     # -- HAL helpers ----------------------------------------------------------------------
     def actuate(self, frequency: int | None) -> None:

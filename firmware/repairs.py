@@ -6,7 +6,9 @@ switches off an actuator whose ``UGV_OFF`` was lost (in both). ``Repairing`` is 
 hardened mode's: frames from a sender beyond its rate are dropped, and so is a frame
 claiming to be this node's own; a repeated ``UGV_NB_ON`` is answered with the triplet already
 formed (its ``NB_IDS`` was lost) or ignored while B still asks; B asks its neighbours
-again while no lower one answered; ``NB_ACTUATE`` (idempotent) goes out more than once.
+again while no lower one answered; ``NB_ACTUATE`` (idempotent) goes out more than once,
+and again every ``renew_ms`` while B's phase lasts: a lease, without which a member goes
+off after ``lease_ms`` (its B crashed, or the end of the phase never reached it).
 The node's configuration chooses one (``repairs_for``).
 """
 
@@ -14,7 +16,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from wsan_nav.dbc.protocol import later_phase
+from wsan_nav.dbc import NONE_ID
+from wsan_nav.dbc.protocol import frequency_set, later_phase
 from wsan_nav.firmware.upkeep import IGNORED
 
 if TYPE_CHECKING:
@@ -44,7 +47,7 @@ class AsThePaper:
         ``UGV_OFF`` it follows, and B relays when that arrives."""
         node = self.node
         if node.actuating is not None and later_phase(phase, node.act_phase):
-            node.actuate(None)
+            node.phase_over()
 
     def phase_passed(self, ugv: int, phase: int) -> bool:
         """A ``UGV_NB_ON`` or ``UGV_OFF`` of ``ugv``, or an ``NB_ACTUATE`` at its
@@ -58,8 +61,27 @@ class AsThePaper:
             return False
         was_on = node.actuating is not None
         if was_on:
-            node.actuate(None)
+            node.phase_over()
         return node.relay_off(ugv, earlier) or was_on
+
+    def began_leading(self, now: int) -> None:
+        """As B, switched the triplet on: nothing more (the paper's members stay on until
+        they hear the phase end)."""
+
+    def stopped_leading(self) -> None:
+        """As B, the phase ended, or this node is a member now."""
+
+    def leased(self, now: int) -> None:
+        """As a member, B switched the actuator on, or renewed it."""
+
+    def renewed_after_end(self, phase: int) -> None:
+        """As a member, B renews a phase whose end this node heard: no renewals here."""
+
+    def timers(self, now: int) -> None:
+        """Timed work of the repairs: none."""
+
+    def wake_times(self) -> list[int]:
+        return []
 
     def repeated_nb_on(self, ugv: int, phase: int) -> str | None:
         """Every ``UGV_NB_ON`` starts B's work afresh."""
@@ -80,6 +102,8 @@ class Repairing(AsThePaper):
         self.config = node.config
         self.repeats = self.config.repeats
         self._buckets: dict[int, tuple[float, int]] = {}  # sender -> (tokens, last frame)
+        self._renew_at: int | None = None  # as B: when to renew the members' lease
+        self._lease_until: int | None = None  # as a member: off at this time unless renewed
 
     def screen(self, sender: int) -> str | None:
         """Per-sender token bucket, and no frame may claim to come from this node."""
@@ -107,6 +131,44 @@ class Repairing(AsThePaper):
             node.announce(*node.served[1:])
             return None
         return NOT_REPEATED
+
+    def began_leading(self, now: int) -> None:
+        """A lease on the members' actuators, renewed every ``renew_ms`` while the phase
+        lasts: a member whose B crashed, or ended the phase without the member hearing
+        it, goes off within ``lease_ms`` even where the UGV's radio does not reach."""
+        served = self.node.served
+        if served is not None and served[2:] != (NONE_ID, NONE_ID):
+            self._renew_at = now + self.config.renew_ms
+
+    def stopped_leading(self) -> None:
+        self._renew_at = None
+
+    def leased(self, now: int) -> None:
+        self._lease_until = now + self.config.lease_ms
+
+    def renewed_after_end(self, phase: int) -> None:
+        """B missed the end of its phase (its UGV_OFF, the UGV's later frames), the
+        member did not: it tells B, which goes off and relays (``NB_OFF`` from a member)."""
+        self.node.send("NB_OFF", Phase=phase)
+
+    def timers(self, now: int) -> None:
+        """As B: renew the lease (``NB_ACTUATE`` again, once each); as a member: off once
+        the lease ran out (a later renewal switches it on again: B is still there)."""
+        node = self.node
+        if self._renew_at is not None and now >= self._renew_at:
+            self._renew_at = now + self.config.renew_ms
+            ugv, phase, node_a, node_c = node.served
+            f_a, _, f_c = frequency_set(ugv)
+            for member, frequency in ((node_a, f_a), (node_c, f_c)):
+                if member != NONE_ID:
+                    node.send("NB_ACTUATE", Dest=member, Frequency=frequency, Phase=phase)
+        if self._lease_until is not None and now >= self._lease_until:
+            self._lease_until = None
+            if node.actuating is not None and node.act_by != node.node_id:
+                node.actuate(None)
+
+    def wake_times(self) -> list[int]:
+        return [t for t in (self._renew_at, self._lease_until) if t is not None]
 
     def ask_again(self, replies: dict[int, int], lower: list[int]) -> bool:
         """Within ``query_rounds``, while no lower neighbour or fewer than two answered."""

@@ -13,13 +13,14 @@ from tests.test_verify import _DB, _frame, _lines, _type_name, _with, _write, fa
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.dbc import NONE_ID
 from wsan_nav.dbc.protocol import choices
+from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.navigate import NavigationParams
 
 RECOVERY = choices("UGV_OFF", "Reason")["RECOVERY"]
 UGV_OFF = _DB.get_message_by_name("UGV_OFF")
 
 
-def _lossy_run(tmp_path, seed: int, loss: float):
+def _lossy_run(tmp_path, seed: int, loss: float, **mode):
     """`wsan navigate --nodes 400 --area 800x600 --density 10 --seed SEED --resample
     --hardened --loss LOSS`."""
     return record_run(
@@ -29,6 +30,7 @@ def _lossy_run(tmp_path, seed: int, loss: float):
         params=NavigationParams(),
         hardened=True,
         faults=ChannelFaults(loss=loss),
+        **mode,
     )
 
 
@@ -75,3 +77,18 @@ def test_a_silent_b_s_switch_off_naming_another_node_fails(tmp_path, silent_b):
     lines[index] = _with(lines[index], data=forged)
     edited = _write(tmp_path, lines)
     assert any(c.name.startswith("each phase ended") for c in failures(edited, scenario))
+
+
+@pytest.mark.parametrize("auth", [False, True])
+def test_the_members_of_a_crashed_b_go_off_when_its_lease_runs_out(tmp_path, auth):
+    """`wsan sweep faults`' seed 4 at 10 % loss with B and 5 % of the nodes crashing at
+    step 20: B's member beyond the UGV's range stayed on (10 conflicts, one on at the
+    end). Without B's renewals it goes off within the lease."""
+    crashes = [
+        NodeFault("crash", "B", at_step=20),
+        NodeFault("crash", "random", at_step=20, share=0.05),
+    ]
+    trace, scenario = _lossy_run(tmp_path, 4, 0.1, node_faults=crashes, auth=auth)
+    summary = scenario["navigation"]["summary"]
+    assert summary["frequency_conflicts"] == 0 and summary["actuators_on_at_end"] == 0
+    assert [c.name + ": " + c.detail for c in failures(trace, scenario)] == []

@@ -138,3 +138,67 @@ def test_b_whose_level_expired_while_it_asked_switches_nobody_on_and_does_not_cr
     ((name, signals),) = _sent(hal)
     assert name == "NB_IDS" and signals["NodeA"] == signals["NodeC"] == NONE_ID
     assert node.act_phase is None  # nobody actuates, B neither
+
+
+def _member(hardened: bool) -> tuple[NodeFirmware, ListHal]:
+    """Node B (5) switched on as A by node 2 for phase 4."""
+    node, hal = _node(hardened)
+    _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert node.actuating == F1
+    return node, hal
+
+
+def test_a_hardened_member_goes_off_when_its_b_stops_renewing_the_lease():
+    """Its B crashed (`crash:B@step20`) out of the UGV's range: nobody else can tell it."""
+    node, hal = _member(hardened=True)
+    lease = node.config.lease_ms
+    for _ in range(5):  # B renews: it stays on, lease after lease
+        _hear(node, hal, until_ms=hal.now + lease - 1)
+        _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert node.actuating == F1
+    assert node.wake_at() <= hal.now + lease  # a tickless superloop wakes for the lease
+    _hear(node, hal, until_ms=hal.now + lease)
+    assert node.actuating is None
+    _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert node.actuating == F1  # B was only silent for a while (lost renewals)
+
+
+def test_the_paper_s_member_has_no_lease():
+    node, hal = _member(hardened=False)
+    _hear(node, hal, until_ms=hal.now + 100 * node.config.lease_ms)
+    assert node.actuating == F1 and node.wake_at() is None
+
+
+def test_hardened_b_renews_its_members_while_the_phase_lasts_and_not_after():
+    node, hal = _node(hardened=True)
+    _serve(node, hal)
+    _sent(hal)
+    _hear(node, hal, until_ms=hal.now + node.config.renew_ms)
+    renewals = _sent(hal)
+    assert sorted(s["Dest"] for name, s in renewals if name == "NB_ACTUATE") == [1, 9]
+    off = {"Phase": 4, "NodeA": 9, "NodeB": B, "NodeC": 1, "Reason": 0}
+    _hear(node, hal, ("UGV_OFF", UGV_ID, off))
+    assert node.actuating is None
+    _sent(hal)
+    _hear(node, hal, until_ms=hal.now + 10 * node.config.renew_ms)
+    assert "NB_ACTUATE" not in _names(_sent(hal))
+
+
+def test_a_member_that_heard_the_end_tells_its_b_which_goes_off_and_relays():
+    """B lost the UGV_OFF (both copies) and every later UGV frame while in range; its
+    member heard it. B's next renewal is answered with NB_OFF: B goes off and relays."""
+    member, member_hal = _member(hardened=True)
+    off = {"Phase": 4, "NodeA": B, "NodeB": 2, "NodeC": 1, "Reason": 0}
+    _hear(member, member_hal, ("UGV_OFF", UGV_ID, off))
+    _sent(member_hal)
+    _hear(member, member_hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert member.actuating is None  # the renewal does not switch it on again
+    assert _sent(member_hal) == [("NB_OFF", {"Phase": 4})]
+    b, hal = _node(hardened=True)
+    _serve(b, hal)  # B (5) with members 1 and 9
+    _sent(hal)
+    _hear(b, hal, ("NB_OFF", 7, {"Phase": 4}))  # not a member: nothing
+    assert b.actuating == F2
+    _hear(b, hal, ("NB_OFF", 9, {"Phase": 4}))
+    assert b.actuating is None
+    assert _sent(hal) == [("NB_OFF", {"Phase": 4})] * b.config.repeats

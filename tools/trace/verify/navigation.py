@@ -359,12 +359,25 @@ def _on_nb_reply(nav: Navigation, phase: Phase, event: Event) -> None:
 def _on_actuate(nav: Navigation, phase: Phase, event: Event) -> None:
     dest, frequency = event.signals["Dest"], event.signals["Frequency"]
     where = f"line {event.line}: NB_ACTUATE {event.sender} -> {dest}"
+    if _renews_an_earlier_phase(nav, phase, event):
+        return
     if event.sender != phase.b or event.signals["Phase"] != phase.number:
         nav.fault("triplet", f"{where}: not from phase {phase.number}'s B {phase.b}")
     elif not nav.scenario.geometry.neighbours(event.sender, dest) or frequency not in (F1, F3):
         nav.fault("triplet", f"{where}: not a neighbour of B, or frequency {frequency}")
     phase.round.actuated.setdefault(dest, set()).add(frequency)
     nav.actuators.switch_on(dest, frequency, event.sender, event.signals["Phase"])
+
+
+def _renews_an_earlier_phase(nav: Navigation, phase: Phase, event: Event) -> bool:
+    """Hardened: the lease renewal of a member of an earlier phase by that phase's B,
+    which has not heard the phase end yet (the member ignores it if it has)."""
+    number, member = event.signals["Phase"], event.signals["Dest"]
+    if not nav.scenario.mode.hardened or number == phase.number:
+        return False
+    earlier = next((p for p in reversed(nav.phases[:-1]) if p.number == number), None)
+    announced = [] if earlier is None else [r.announced for r in earlier.rounds if r.announced]
+    return any(b == event.sender and member in (a, c) for a, b, c in announced)
 
 
 def _on_ids(nav: Navigation, phase: Phase, event: Event) -> None:
@@ -506,6 +519,8 @@ def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
     end of its phase when it hears the UGV's commands of a later one."""
     number, where = event.signals["Phase"], f"line {event.line}: NB_OFF from {event.sender}"
     ended = next((p for p in reversed(nav.phases) if p.number == number and _over(nav, p)), None)
+    if ended is not None and _a_member_tells_b(nav, ended, event):
+        return
     if ended is None or ended.b != event.sender:
         nav.fault("ends", f"{where}: not the B of an ended phase {number}")
     elif ended.triplet is not None and ended.triplet[0] is None and ended.triplet[2] is None:
@@ -520,6 +535,17 @@ def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
         for node in nav.actuators.on
         if nav.actuators.by[node] == by and geometry.neighbours(event.sender, node)
     )
+
+
+def _a_member_tells_b(nav: Navigation, ended: Phase, event: Event) -> bool:
+    """Hardened: a member of the ended phase answers its B's lease renewal with NB_OFF
+    (B missed the end); the rebuilt field's B goes off if it hears it."""
+    announced = [r.announced for r in ended.rounds if r.announced]
+    if not nav.scenario.mode.hardened or not any(event.sender in (a, c) for a, _, c in announced):
+        return False
+    if nav.scenario.geometry.neighbours(event.sender, ended.b):
+        nav.actuators.switch_off([ended.b])
+    return True
 
 
 def _check_end(nav: Navigation, phase: Phase, last: bool) -> None:
