@@ -302,17 +302,20 @@ class NodeFirmware:
     def announce(self, phase: int, node_a: int, node_c: int) -> None:
         """Lines 24-25: "NB" to A and C, their ids to the UGV, our own actuator on, at
         the frequencies of the UGV served."""
-        f_a, f_b, f_c = frequency_set(self.serving)
         for _ in range(self._repairs.repeats):
-            if node_a != NONE_ID:
-                self.send("NB_ACTUATE", Dest=node_a, Frequency=f_a, Phase=phase)
-            if node_c != NONE_ID:
-                self.send("NB_ACTUATE", Dest=node_c, Frequency=f_c, Phase=phase)
+            self.switch_members_on(phase, node_a, node_c)
         self.send("NB_IDS", Dest=self.serving, Phase=phase, NodeA=node_a, NodeC=node_c)
         self.act_phase, self.act_by = phase, self.node_id
         if self.b_beacon != _BEACON["HOP"]:  # a hop's B guides by its next hop alone
-            self.actuate(f_b)
+            self.actuate(frequency_set(self.serving)[1])
         self._repairs.began_leading(self.hal.millis())
+
+    def switch_members_on(self, phase: int, node_a: int, node_c: int) -> None:
+        """``NB_ACTUATE`` to A and C (those there are) at the served UGV's frequencies."""
+        f_a, _, f_c = frequency_set(self.serving)
+        for member, frequency in ((node_a, f_a), (node_c, f_c)):
+            if member != NONE_ID:
+                self.send("NB_ACTUATE", Dest=member, Frequency=frequency, Phase=phase)
 
     def _lowest(self, candidates: list[int], levels: dict[int, int]) -> int:
         """The lowest-level candidate; ties broken by the node's seeded PRNG."""

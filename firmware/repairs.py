@@ -17,7 +17,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from wsan_nav.dbc import NONE_ID
-from wsan_nav.dbc.protocol import frequency_set, later_phase
+from wsan_nav.dbc.protocol import later_phase
 from wsan_nav.firmware.upkeep import IGNORED
 
 if TYPE_CHECKING:
@@ -157,11 +157,7 @@ class Repairing(AsThePaper):
         node = self.node
         if self._renew_at is not None and now >= self._renew_at:
             self._renew_at = now + self.config.renew_ms
-            ugv, phase, node_a, node_c = node.served
-            f_a, _, f_c = frequency_set(ugv)
-            for member, frequency in ((node_a, f_a), (node_c, f_c)):
-                if member != NONE_ID:
-                    node.send("NB_ACTUATE", Dest=member, Frequency=frequency, Phase=phase)
+            node.switch_members_on(*node.served[1:])
         if self._lease_until is not None and now >= self._lease_until:
             self._lease_until = None
             if node.actuating is not None and node.act_by != node.node_id:
