@@ -106,3 +106,43 @@ def test_every_help_lists_the_options_of_its_parser(parsers, child):
                 for name in _names(action) if action.help != argparse.SUPPRESS else []:
                     assert name in shown, (command, name)
             assert shown == parser.format_help(), command
+
+
+#: In a fresh interpreter: run ``wsan WORDS --help``; print the wsan subcommand modules
+#: imported by then.
+SUBCOMMAND_MODULES = """
+import contextlib, io, json, sys
+from wsan_nav.tools.cli import SUBCOMMANDS, main
+with contextlib.redirect_stdout(io.StringIO()):
+    try:
+        main([*sys.argv[1:], "--help"])
+    except SystemExit:
+        pass
+print(json.dumps([name for name in SUBCOMMANDS if f"wsan_nav.tools.cli.{name}" in sys.modules]))
+"""
+
+
+@pytest.mark.parametrize(
+    ("words", "imported"),
+    [((), []), (("navigate",), ["navigate"]), (("trace", "verify"), ["trace"])],
+)
+def test_a_help_imports_only_the_subcommand_it_names(words, imported):
+    """``wsan --help`` lists every subcommand from its table without importing one;
+    ``wsan navigate --help`` imports navigate's module alone."""
+    result = subprocess.run(
+        [sys.executable, "-c", SUBCOMMAND_MODULES, *words],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert json.loads(result.stdout) == imported
+
+
+def test_the_top_level_help_lists_each_subcommand_with_its_line(capsys):
+    from wsan_nav.tools.cli import SUBCOMMANDS, main
+
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    assert all(f"{name} {' '.join(line.split())}" in shown for name, line in SUBCOMMANDS.items())

@@ -16,20 +16,21 @@ from collections.abc import Sequence
 
 from wsan_nav.tools.processes import exit_status, stop_on_signals
 
-SUBCOMMANDS = (
-    "levels",
-    "navigate",
-    "trace",
-    "bench",
-    "sweep",
-    "hil",
-    "master",
-    "node",
-    "attack",
-    "plant",
-    "ugv",
-    "dbc",
-)
+#: each subcommand (its module ``tools/cli/NAME.py``) and its line in ``wsan --help``
+SUBCOMMANDS = {
+    "levels": "Algorithm 1: level assignment over CAN",
+    "navigate": "Algorithm 2: drive the UGV to a target",
+    "trace": "inspect, verify and replay frame traces",
+    "bench": "benchmarks against issue 15's goals: startup, radio vs virtual, scaling, floor",
+    "sweep": "the paper's experiments, resumable and parallel",
+    "hil": "rehearse a mission: nodes, plant and UGV as separate programs",
+    "master": "send a rehearsal's time (SYNC/FUP) and inject its node faults",
+    "node": "run the firmware of some nodes on a shared bus",
+    "attack": "run a mission's attackers on a shared bus",
+    "plant": "run the world of a mission on shared buses",
+    "ugv": "run the UGV controller on shared buses",
+    "dbc": "CAN databases: export one for a deployment",
+}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,14 +40,19 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The parser of ``wsan`` and all its subcommands."""
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of ``wsan`` and all its subcommands, or, given the ``command`` a
+    command line names, that one in full and the others by name and help line only:
+    their modules are not even imported (``wsan --help`` imports none)."""
     parser = _Parser(
         prog="wsan",
         description="Distributed UGV navigation over CAN: emulate, trace, verify, rehearse.",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for name in SUBCOMMANDS:
+    for name, line in SUBCOMMANDS.items():
+        if command not in (None, name):
+            subparsers.add_parser(name, help=line)
+            continue
         try:
             module = importlib.import_module(f"wsan_nav.tools.cli.{name}")
         except ImportError as error:
@@ -54,6 +60,12 @@ def build_parser() -> argparse.ArgumentParser:
             continue
         module.add_subparser(subparsers)
     return parser
+
+
+def named_command(argv: Sequence[str]) -> str:
+    """The subcommand a command line names (its first word), or "" for none: the
+    parser then lists them all without importing one."""
+    return argv[0] if argv and argv[0] in SUBCOMMANDS else ""
 
 
 def unavailable(
@@ -81,8 +93,8 @@ def _one_line(error: Exception, limit: int = 400) -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``wsan`` console script."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(named_command(argv)).parse_args(argv)
     try:
         with stop_on_signals():
             return args.func(args)

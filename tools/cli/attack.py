@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
     add_hold_option,
@@ -17,7 +18,7 @@ from wsan_nav.tools.cli.rehearsal import (
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("attack", help="run a mission's attackers on a shared bus")
+    parser = subparsers.add_parser("attack", help=SUBCOMMANDS["attack"])
     add_mission_option(parser)
     add_bus_options(parser, "channel")
     parser.add_argument("--report", type=Path, help="write a JSON report (what they sent)")

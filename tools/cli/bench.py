@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import TYPE_CHECKING
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.files import dumps_json
 from wsan_nav.ugv.plant.limits import MAX_NODES
 
@@ -35,10 +36,7 @@ def _navigate_nodes(text: str) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "bench",
-        help="benchmarks against issue 15's goals: startup, radio vs virtual, scaling, floor",
-    )
+    parser = subparsers.add_parser("bench", help=SUBCOMMANDS["bench"])
     parser.add_argument(
         "--sizes",
         type=_sizes,

@@ -9,6 +9,7 @@ from pathlib import Path
 from wsan_nav.dbc import MAX_NODE_ID
 from wsan_nav.dbc.concrete import FORMATS, concrete_database, dump
 from wsan_nav.dbc.protocol import ugv_ids
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import check_run_outputs
 from wsan_nav.tools.files import atomic_output, read_json
 
@@ -17,7 +18,7 @@ BY_CANMATRIX = {"arxml": "canmatrix"}
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("dbc", help="CAN databases: export one for a deployment")
+    parser = subparsers.add_parser("dbc", help=SUBCOMMANDS["dbc"])
     commands = parser.add_subparsers(dest="dbc_command", required=True)
     export = commands.add_parser(
         "export",

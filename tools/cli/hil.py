@@ -10,6 +10,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
@@ -63,9 +64,7 @@ def _programs(text: str) -> int:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "hil", help="rehearse a mission: nodes, plant and UGV as separate programs"
-    )
+    parser = subparsers.add_parser("hil", help=SUBCOMMANDS["hil"])
     add_deployment_options(parser)
     add_ugv_options(parser)
     add_fault_options(parser)

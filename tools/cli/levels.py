@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.navigate import bus_line
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
@@ -27,7 +28,7 @@ if TYPE_CHECKING:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("levels", help="Algorithm 1: level assignment over CAN")
+    parser = subparsers.add_parser("levels", help=SUBCOMMANDS["levels"])
     add_deployment_options(parser)
     add_runtime_options(parser)
     add_fault_options(parser)

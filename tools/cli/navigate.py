@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from wsan_nav.bus.wire import bitrate_text
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -78,7 +79,7 @@ def _beacon(text: str) -> str:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("navigate", help="Algorithm 2: drive the UGV to a target")
+    parser = subparsers.add_parser("navigate", help=SUBCOMMANDS["navigate"])
     add_deployment_options(parser)
     add_runtime_options(parser)
     add_fault_options(parser)

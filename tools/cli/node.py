@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
     add_hold_option,
@@ -28,7 +29,7 @@ def _id_range(text: str) -> range:
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("node", help="run the firmware of some nodes on a shared bus")
+    parser = subparsers.add_parser("node", help=SUBCOMMANDS["node"])
     add_mission_option(parser)
     parser.add_argument(
         "--nodes", type=_id_range, required=True, metavar="FIRST-LAST", help="node ids to run"

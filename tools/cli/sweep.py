@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from wsan_nav.tools.cli import unavailable
+from wsan_nav.tools.cli import SUBCOMMANDS, unavailable
 from wsan_nav.tools.experiments import experiment, names
 from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
@@ -25,7 +25,7 @@ DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("sweep", help="the paper's experiments, resumable and parallel")
+    parser = subparsers.add_parser("sweep", help=SUBCOMMANDS["sweep"])
     experiments = parser.add_subparsers(dest="experiment", required=True, parser_class=type(parser))
     for name in names():
         try:

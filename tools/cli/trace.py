@@ -19,6 +19,7 @@ from wsan_nav.bus.wire import parse_bitrate
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.trace.busload import (
     DEFAULT_BITRATES,
@@ -190,7 +191,7 @@ def _quiet_on_closed_pipe(run: Callable[[argparse.Namespace], int]):
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("trace", help="inspect, verify and replay frame traces")
+    parser = subparsers.add_parser("trace", help=SUBCOMMANDS["trace"])
     commands = parser.add_subparsers(dest="trace_command", required=True, parser_class=type(parser))
 
     decode = commands.add_parser("decode", help="one line per frame")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.rehearsal import (
     add_bus_options,
     add_mission_option,
@@ -15,7 +16,7 @@ from wsan_nav.tools.cli.rehearsal import (
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("ugv", help="run the UGV controller on shared buses")
+    parser = subparsers.add_parser("ugv", help=SUBCOMMANDS["ugv"])
     add_mission_option(parser)
     add_bus_options(parser, "radio-channel", "ugv-channel")
     parser.add_argument("--report", type=Path, help="write a JSON report (phases, outcome)")
