@@ -58,7 +58,6 @@ class NodeConfig:
     query_rounds: int = 3  # as B: ask again while no lower-level neighbour answered
     repeats: int = 2  # send each NB_ACTUATE this many times (they are idempotent)
     lease_ms: int = 150  # a member B switched on goes off unless B renews it this often
-    renew_ms: int = 40  # ... and B renews it (NB_ACTUATE again) this often
     reflood_window_ms: int = 80  # after a REFLOOD: forget neighbours not heard again by then
     reflood_holdoff_ms: int = 1000  # act on at most one REFLOOD per this many ms
     ugvs: int = 1  # UGVs in the field: with more, a busy node answers no B's query and a
@@ -74,6 +73,12 @@ class NodeConfig:
     def ugv_ids(self) -> frozenset[int]:
         """The sender ids of the deployment's UGVs: UGV frames from others are refused."""
         return frozenset(ugv_ids()[: self.ugvs])
+
+    @property
+    def renew_ms(self) -> int:
+        """B renews the lease (``NB_ACTUATE`` again) this often: four losses in a row
+        before a member goes off while B lasts."""
+        return self.lease_ms // 4
 
     @property
     def settle_ms(self) -> int:
@@ -122,6 +127,7 @@ class NodeFirmware:
         self.b_beacon = _BEACON["TRIPLET"]  # as B: who actuates (the UGV_NB_ON's Beacon)
         self._relayed: tuple[int, int] | None = None  # as B: the (UGV, phase) NB_OFF ended
         self._switched_off: tuple[int, int] | None = None  # (B, phase) whose end was heard
+        self._switched_off_at = 0  # ... when
         self.serving: int | None = None  # the UGV of the triplet this node was last part of
         self._upkeep = upkeep_for(self)  # how the level is kept: one-shot or soft state
         self._repairs = repairs_for(self)  # how lost Algorithm 2 frames are made good
@@ -332,8 +338,9 @@ class NodeFirmware:
         if self._busy_for(ugv):
             return "busy"  # already part of another UGV's triplet
         switched_on = (sender, signals["Phase"])
-        if switched_on == self._switched_off:  # a renewal of a phase whose end it heard:
-            self._repairs.renewed_after_end(signals["Phase"])  # tell B (hardened)
+        if switched_on == self._switched_off:  # a renewal of a phase whose end it heard
+            if self.hal.millis() - self._switched_off_at > 2 * self.config.hop_ms:
+                self._repairs.renewed_after_end(signals["Phase"])  # B missed it: tell B
             return IGNORED
         if (self.act_by, self.act_phase, self.actuating) != (*switched_on, signals["Frequency"]):
             self._repairs.stopped_leading()  # a member now, not B
@@ -406,8 +413,10 @@ class NodeFirmware:
 
     def phase_over(self) -> None:
         """The phase this node actuates for has ended: off, and it stays off for that
-        phase (a hardened B's renewal of it, sent before B heard the end, is ignored)."""
+        phase: B's renewal of it, sent before B heard the end, is ignored; one later than
+        two hops after the end means that B missed it (``renewed_after_end``)."""
         self._switched_off = (self.act_by, self.act_phase)
+        self._switched_off_at = self.hal.millis()
         self._repairs.stopped_leading()
         self.actuate(None)
 

@@ -258,7 +258,6 @@ def test_the_hop_baseline_follows_the_next_hops_to_the_target():
     result = run_mission(_sparse(3, beacon="hop"), RADIO)
     assert result.reached
     assert all(t["A"] is None and t["C"] is not None for t in result.triplets)
-    assert result.frames_by_type["NB_ACTUATE"] == result.phases
     assert result.frequency_conflicts == 0 and result.actuators_on_at_end == 0
     assert result.phases_not_fully_on == 0
 

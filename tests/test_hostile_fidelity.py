@@ -121,8 +121,9 @@ HONEST = {
         "params": {"beacon": "single", "stepping": "adaptive"},
         "bitrates": Bitrates(125_000, 125_000),
     },
-    "hop, B crashes at step 20": {
+    "hop, B crashes at step 20, hardened": {
         "params": {"beacon": "hop"},
+        "hardened": True,
         "node_faults": [parse_fault("crash:B@step20")],
     },
     "adaptive, B crashes at step 20, hardened": {
@@ -409,10 +410,21 @@ def test_a_minimum_row_without_its_stop_to_minimum_fails(paper):
 
 
 def test_a_minimum_claimed_fully_on_with_a_member_dark_fails(tmp_path, paper):
-    """The NB_ACTUATE of a phase's A deleted (counts agree): A never came on, so the
-    phase was not fully on, as the scenario still claims (the rebuilt actuators say so,
-    beside the triplet rule)."""
-    failed = _failed_without(tmp_path, paper, "NB_ACTUATE", 2)
+    """Every NB_ACTUATE to phase 1's A deleted, its lease renewals too (counts agree): A
+    never came on, so the phase was not fully on, as the scenario still claims (the
+    rebuilt actuators say so, beside the triplet rule)."""
+    trace, scenario = paper
+    lines = _lines(trace)
+    a = next(t["A"] for t in scenario["navigation"]["triplets"] if t["phase"] == 1)
+    actuate = load_database().get_message_by_name("NB_ACTUATE")
+    signals = {i: actuate.decode(_frame(lines[i])[1]) for i in _indices(lines, "NB_ACTUATE")}
+    to_a = {i for i, s in signals.items() if (s["Dest"], s["Phase"]) == (a, 1)}
+    assert len(to_a) > 1  # the first, and the renewals
+    edited = scenario
+    for i in to_a:
+        edited = _edited(edited, lambda s, i=i: _account(s, _sender(lines[i]), "NB_ACTUATE", -1))
+    tampered = _write(tmp_path, [line for i, line in enumerate(lines) if i not in to_a])
+    failed = _failed_names(tampered, edited)
     assert "summary as the trace gives it" in failed
     assert "triplets (C below B, A and C neighbours of B, actuated to match)" in failed
 

@@ -6,7 +6,10 @@ Their count is left out of the digest, which was re-taken without it before the 
 and is unchanged after it: the path, the triplets, R and every other frame count.
 
 Issue 14 added B's relay of ``UGV_OFF`` (``NB_OFF``, one per phase): with its count
-left out, the run digests to the earlier pin, so the relay changed nothing else."""
+left out, the run digests to the earlier pin, so the relay changed nothing else. It then
+added B's lease on its members (``NB_ACTUATE`` again while the phase lasts): with the
+renewals left out of the count (the first ``NB_ACTUATE`` to each member of each
+triplet kept), the run digests to the same pins: the renewals changed nothing else."""
 
 from __future__ import annotations
 
@@ -26,8 +29,11 @@ def test_paper_mode_reproduces_the_pinned_run_bit_for_bit():
     deployment = random_deployment(150, 500, 400, seed=2, resample=True)
     navigation = run_navigation(deployment, resolve_bus_config(), "sched", 2)
     levels = run_levels(deployment, resolve_bus_config(), "sched", 2)
+
     def digest(left_out: tuple[str, ...]) -> str:
         counts = {k: n for k, n in navigation.frames_by_type.items() if k not in left_out}
+        if "NB_ACTUATE" in counts:
+            counts["NB_ACTUATE"] = switched_on
         facts = [
             navigation.path,
             navigation.triplets,
@@ -40,6 +46,9 @@ def test_paper_mode_reproduces_the_pinned_run_bit_for_bit():
         ]
         return hashlib.sha256(json.dumps(facts).encode()).hexdigest()
 
+    members = [(t["A"], t["C"]) for t in navigation.triplets]
+    switched_on = sum(member is not None for pair in members for member in pair)
+    assert navigation.frames_by_type["NB_ACTUATE"] > switched_on  # renewed while it lasted
     assert navigation.frames_by_type["NB_OFF"] == navigation.phases  # one relay per phase
     assert digest(("ADC_SAMPLE", "NB_OFF")) == BEFORE_THE_RELAY
     assert digest(("ADC_SAMPLE",)) == PINNED

@@ -11,6 +11,9 @@ from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import frequency_set
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
+from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.timing import TIMING
+from wsan_nav.ugv.plant.deployment import random_deployment
 
 F1, F2, F3 = frequency_set(UGV_ID)  # the first UGV's A, B and C
 
@@ -70,17 +73,15 @@ def test_nb_actuate_goes_out_once_in_the_paper_and_repeated_when_hardened(harden
 
 
 @pytest.mark.parametrize("hardened", [False, True])
-def test_a_repeated_nb_on_is_answered_with_the_same_triplet_when_hardened(hardened):
+def test_a_repeated_nb_on_is_answered_with_the_same_triplet(hardened):
+    """The paper's B would start afresh and might pick another C while the first is on."""
     node, hal = _node(hardened)
     _serve(node, hal)
     first = [s for name, s in _sent(hal) if name == "NB_IDS"]
     _hear(node, hal, NB_ON)  # our NB_IDS was lost: the UGV asks again
     again = _sent(hal)
-    if hardened:
-        assert [s for name, s in again if name == "NB_IDS"] == first
-        assert "NB_QUERY" not in _names(again)
-    else:  # the paper's B starts afresh
-        assert _names(again) == ["NB_QUERY"]
+    assert [s for name, s in again if name == "NB_IDS"] == first
+    assert "NB_QUERY" not in _names(again)
 
 
 @pytest.mark.parametrize("hardened", [False, True])
@@ -148,9 +149,10 @@ def _member(hardened: bool) -> tuple[NodeFirmware, ListHal]:
     return node, hal
 
 
-def test_a_hardened_member_goes_off_when_its_b_stops_renewing_the_lease():
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_member_goes_off_when_its_b_stops_renewing_the_lease(hardened):
     """Its B crashed (`crash:B@step20`) out of the UGV's range: nobody else can tell it."""
-    node, hal = _member(hardened=True)
+    node, hal = _member(hardened)
     lease = node.config.lease_ms
     for _ in range(5):  # B renews: it stays on, lease after lease
         _hear(node, hal, until_ms=hal.now + lease - 1)
@@ -163,14 +165,17 @@ def test_a_hardened_member_goes_off_when_its_b_stops_renewing_the_lease():
     assert node.actuating == F1  # B was only silent for a while (lost renewals)
 
 
-def test_the_paper_s_member_has_no_lease():
-    node, hal = _member(hardened=False)
-    _hear(node, hal, until_ms=hal.now + 100 * node.config.lease_ms)
-    assert node.actuating == F1 and node.wake_at() is None
+def test_b_s_renewals_stay_within_a_hardened_receiver_s_rate_limit():
+    """Every neighbour of B hears the renewals to both members, and B sends more."""
+    for runtime in TIMING:
+        config = default_node_config(random_deployment(20, 100, 100, seed=1), runtime)
+        assert config.lease_ms >= 4 * config.renew_ms  # four renewals lost in a row
+        assert 2 * 1000 / config.renew_ms < 0.5 * config.rate_per_s, runtime
 
 
-def test_hardened_b_renews_its_members_while_the_phase_lasts_and_not_after():
-    node, hal = _node(hardened=True)
+@pytest.mark.parametrize("hardened", [False, True])
+def test_b_renews_its_members_while_the_phase_lasts_and_not_after(hardened):
+    node, hal = _node(hardened)
     _serve(node, hal)
     _sent(hal)
     _hear(node, hal, until_ms=hal.now + node.config.renew_ms)
@@ -186,12 +191,17 @@ def test_hardened_b_renews_its_members_while_the_phase_lasts_and_not_after():
 
 def test_a_member_that_heard_the_end_tells_its_b_which_goes_off_and_relays():
     """B lost the UGV_OFF (both copies) and every later UGV frame while in range; its
-    member heard it. B's next renewal is answered with NB_OFF: B goes off and relays."""
+    member heard it. A renewal B sent before it heard the end (within two hops) is
+    ignored; a later one is answered with NB_OFF: B goes off and relays."""
     member, member_hal = _member(hardened=True)
     off = {"Phase": 4, "NodeA": B, "NodeB": 2, "NodeC": 1, "Reason": 0}
     _hear(member, member_hal, ("UGV_OFF", UGV_ID, off))
     _sent(member_hal)
-    _hear(member, member_hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    renewal = ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4})
+    _hear(member, member_hal, renewal)  # in flight as B heard the end too
+    assert member.actuating is None and _sent(member_hal) == []
+    _hear(member, member_hal, until_ms=member_hal.now + 2 * member.config.hop_ms + 1)
+    _hear(member, member_hal, renewal)
     assert member.actuating is None  # the renewal does not switch it on again
     assert _sent(member_hal) == [("NB_OFF", {"Phase": 4})]
     b, hal = _node(hardened=True)

@@ -191,6 +191,7 @@ def default_node_config(
         d_estimate=deployment.d_estimate(),
         hop_ms=timing.hop_ms + late_ms,
         query_window_ms=timing.query_window_ms + 2 * late_ms,
+        lease_ms=timing.lease_ms + late_ms,
         seed=seed,
         hardened=hardened,
         auth_key=auth_key,

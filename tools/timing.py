@@ -20,12 +20,13 @@ class Timing:
     ids_timeout_ms: int  # the UGV: how long it waits for B's NB_IDS
     actuation_settle_ms: int  # the UGV: from NB_IDS to its first reading
     adc_period_floor_ms: int  # the shortest listener sampling period the clock keeps up with
+    lease_ms: int  # a member: off unless its B renews the actuation this often
 
 
 #: runtime -> its timing (a rehearsal's programs run on the wall clock: "threads")
 TIMING = {
-    "sched": Timing(10, 30, 30, 80, 25, 1),
-    "threads": Timing(40, 250, 250, 1000, 150, 20),
+    "sched": Timing(10, 30, 30, 80, 25, 1, 150),
+    "threads": Timing(40, 250, 250, 1000, 150, 20, 1000),
 }
 WALL_CLOCK = "threads"  # the profile of every runtime on the wall clock
 RUNTIMES = tuple(TIMING)  # the runtimes a mission runs on (``tools/network.py`` makes them)
