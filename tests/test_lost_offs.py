@@ -9,15 +9,19 @@ from __future__ import annotations
 
 import pytest
 
+from tests.conftest import ListHal
 from tests.test_verify import _DB, _frame, _lines, _type_name, _with, _write, failures, record_run
 from wsan_nav.bus.faults import ChannelFaults
-from wsan_nav.dbc import NONE_ID
+from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import choices
+from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.navigate import NavigationParams
+from wsan_nav.ugv.controller.controller import ControllerConfig, UgvController
 
 RECOVERY = choices("UGV_OFF", "Reason")["RECOVERY"]
 UGV_OFF = _DB.get_message_by_name("UGV_OFF")
+CODEC = Codec()
 
 
 def _lossy_run(tmp_path, seed: int, loss: float, **mode):
@@ -92,3 +96,90 @@ def test_the_members_of_a_crashed_b_go_off_when_its_lease_runs_out(tmp_path, aut
     summary = scenario["navigation"]["summary"]
     assert summary["frequency_conflicts"] == 0 and summary["actuators_on_at_end"] == 0
     assert [c.name + ": " + c.detail for c in failures(trace, scenario)] == []
+
+
+# --- the mission's last UGV_OFF, until B relays it ------------------------------------
+def _jammed_ugv() -> tuple[UgvController, ListHal]:
+    """The paper's UGV whose first B (7) reports A 9 and no C: it switches the triplet off
+    and the mission ends ``jammed``."""
+    net = ListHal()
+    ugv = UgvController(net, ListHal(), CODEC, ControllerConfig())
+    ugv.setup()
+    net.inbox.append(CODEC.encode("LEVEL_REPLY", 7, Dest=UGV_ID, Phase=0, Level=3, IsTarget=0))
+    ugv.loop()
+    net.now = ugv.config.reply_window_ms
+    ugv.loop()
+    net.inbox.append(CODEC.encode("NB_IDS", 7, Dest=UGV_ID, Phase=0, NodeA=9, NodeC=NONE_ID))
+    ugv.loop()
+    assert ugv.outcome == "jammed"
+    return ugv, net
+
+
+def _offs_sent(net: ListHal) -> list[dict]:
+    decoded = (CODEC.decode(frame) for frame in net.sent)
+    return [signals for name, _, signals in decoded if name == "UGV_OFF"]
+
+
+def _wait(ugv: UgvController, net: ListHal, windows: int) -> None:
+    for _ in range(windows):
+        net.now += ugv.config.reply_window_ms
+        ugv.loop()
+
+
+def test_the_last_off_goes_again_until_b_relays_it():
+    """Nothing after the mission's end would switch off a B that lost its UGV_OFF."""
+    ugv, net = _jammed_ugv()
+    assert not ugv.finished  # waiting for B's relay
+    _wait(ugv, net, 10)
+    offs = _offs_sent(net)
+    assert len(offs) == 1 + ugv.config.retries and all(off == offs[0] for off in offs)
+    assert ugv.finished and ugv.outcome == "jammed"
+
+
+def test_b_s_relay_ends_the_wait_and_nobody_else_s_does():
+    ugv, net = _jammed_ugv()
+    net.inbox += [CODEC.encode("NB_OFF", 9, Phase=0), CODEC.encode("NB_OFF", 7, Phase=1)]
+    _wait(ugv, net, 1)
+    assert not ugv.finished and len(_offs_sent(net)) == 2  # A's answer, another phase's
+    net.inbox.append(CODEC.encode("NB_OFF", 7, Phase=0))
+    _wait(ugv, net, 5)
+    assert ugv.finished and len(_offs_sent(net)) == 2
+
+
+def _silent_b_then_next_b(relayed: bool) -> tuple[UgvController, list[tuple[int, str, dict]]]:
+    """The hardened UGV: B 7 never reports (its switch-off names it alone), then node 8
+    answers the next request; with ``relayed``, B 7 relays that switch-off. Every frame
+    the UGV sends, with the time it sent it."""
+    net = ListHal()
+    ugv = UgvController(net, ListHal(), CODEC, ControllerConfig(hardened=True))
+    ugv.setup()
+    sent: list[tuple[int, str, dict]] = []
+    while net.now < 3000 and not any(name == "UGV_NB_ON" and s["Dest"] == 8 for _, name, s in sent):
+        net.now += 1
+        ugv.loop()
+        for frame in net.sent:
+            name, _, signals = CODEC.decode(frame)
+            sent.append((net.now, name, signals))
+            if name == "UGV_REQUEST":
+                replier = 7 if signals["Phase"] == 0 else 8
+                reply = {"Dest": UGV_ID, "Phase": signals["Phase"], "Level": 3, "IsTarget": 0}
+                net.inbox.append(CODEC.encode("LEVEL_REPLY", replier, **reply))
+            if name == "UGV_OFF" and relayed:
+                net.inbox.append(CODEC.encode("NB_OFF", 7, Phase=signals["Phase"]))
+        net.sent.clear()
+    return ugv, sent
+
+
+@pytest.mark.parametrize("relayed", [False, True])
+def test_the_next_b_waits_for_the_lease_of_a_b_that_never_relayed_the_off(relayed):
+    """B 7 may have switched a triplet on and crashed: its members stay on for their
+    lease, and the next triplet would use their frequencies."""
+    ugv, sent = _silent_b_then_next_b(relayed)
+    off_ms = next(ms for ms, name, s in sent if name == "UGV_OFF")
+    request_ms = max(ms for ms, name, _ in sent if name == "UGV_REQUEST")
+    nb_on_ms = next(ms for ms, name, s in sent if name == "UGV_NB_ON" and s["Dest"] == 8)
+    assert request_ms > off_ms
+    if relayed:
+        assert nb_on_ms == request_ms + ugv.config.reply_window_ms
+    else:
+        assert nb_on_ms == off_ms + ugv.config.stale_ms > request_ms + ugv.config.reply_window_ms

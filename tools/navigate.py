@@ -179,6 +179,7 @@ def controller_config(
         reply_window_ms=timing.reply_window_ms + 2 * late_ms,
         ids_timeout_ms=timing.ids_timeout_ms + 3 * late_ms,
         actuation_settle_ms=timing.actuation_settle_ms + late_ms,
+        stale_ms=timing.lease_ms + timing.hop_ms + 2 * late_ms,
     )
 
 
@@ -267,10 +268,14 @@ def run_navigation(
 
 def _deliver_in_flight(network: Network, runs: list[UgvRun], hop_ms: int) -> None:
     """After the last decision, the field hears what is still on its way (a jammed or
-    blind end's UGV_OFF) and B relays it: two hops; the ADCs sample no more."""
+    blind end's UGV_OFF) and B relays it: two hops; a member that missed the relay goes
+    off when B's lease on it runs out. The ADCs sample no more."""
     for run in runs:
         run.adc.halt()
-    network.runtime.run(lambda: False, time_limit_ms=network.runtime.clock() + 2 * hop_ms)
+    lease_ms = max(node.config.lease_ms for node in network.nodes.values())
+    network.runtime.run(
+        lambda: False, time_limit_ms=network.runtime.clock() + 2 * hop_ms + lease_ms
+    )
 
 
 def _faults_follow(injector: FaultInjector, controller: UgvController) -> None:

@@ -35,8 +35,11 @@ class State(Enum):
 
     REQUEST = "request"  # line 3: asking for levels
     BACKOFF = "backoff"  # hardened: waiting before a new phase after a recovery
+    LEASE = "lease"  # before UGV_NB_ON: a B that never relayed the last UGV_OFF may
+    # have crashed, its members are on until their lease runs out
     WAIT_IDS = "wait_ids"  # lines 5-6: B is choosing A and C
     MOVING = "moving"  # lines 7-11
+    CLOSING = "closing"  # the mission is over: its last UGV_OFF again until B relays it
     DONE = "done"
 
 
@@ -70,6 +73,8 @@ class ControllerConfig:
     ids_timeout_ms: int = 80
     actuation_settle_ms: int = 25
     retries: int = 3
+    stale_ms: int = 165  # a member's lease and a hop: after a UGV_OFF, how long a member
+    # of a B that never relayed it may still be on
     max_phases: int = 500
     max_steps_per_phase: int = 2000
     stall_steps: int = 3
@@ -142,6 +147,9 @@ class UgvController:
         self._triplet: tuple[int, int, int] = (NONE_ID, NONE_ID, NONE_ID)
         self._parts: dict[int, dict[int, dict[str, int]]] = {}  # ADC_SAMPLE: Set -> Part -> signals
         self._stepping = stepping_for(config)  # the paper's fixed step, or adaptive
+        self._unrelayed: dict[str, int] | None = None  # the last UGV_OFF, until B relays it
+        self._off_ms = 0  # ... when it was sent
+        self._closings = 0  # copies of it sent again once the mission was over
 
     @property
     def finished(self) -> bool:
@@ -172,7 +180,7 @@ class UgvController:
         self._on_timers()
 
     def wake_at(self) -> int | None:
-        if self.state in (State.REQUEST, State.WAIT_IDS, State.BACKOFF):
+        if self.state in (State.REQUEST, State.LEASE, State.WAIT_IDS, State.BACKOFF, State.CLOSING):
             return self._deadline
         return None
 
@@ -210,6 +218,10 @@ class UgvController:
             and decoded.sender == self._b
         ):
             self._on_triplet(signals["NodeA"], signals["NodeC"])
+        elif decoded.name == "NB_OFF" and self._relays(decoded.sender, signals["Phase"]):
+            self._unrelayed = None
+            if self.state is State.CLOSING:
+                self.state = State.DONE
         else:  # level broadcasts, B's queries, late replies: heard, not for the UGV now
             self.frames_ignored += 1
             return
@@ -260,6 +272,10 @@ class UgvController:
                 self._finish(Outcome.B_SILENT)
             else:
                 self._send_nb_on()
+        elif self.state is State.LEASE and self.net.millis() >= self._deadline:
+            self._send_nb_on()
+        elif self.state is State.CLOSING and self.net.millis() >= self._deadline:
+            self._close_again()
 
     def _choose_b(self) -> None:
         """Line 4: B is the neighbour with the lowest level (ties: seeded PRNG)."""
@@ -292,7 +308,17 @@ class UgvController:
                 self._finish(Outcome.STUCK)
             return
         self._tries = 0
-        self._send_nb_on()
+        self._send_nb_on_once_stale_members_are_off()
+
+    def _send_nb_on_once_stale_members_are_off(self) -> None:
+        """A B that did not relay the last ``UGV_OFF`` may have crashed: its members stay
+        on until their lease runs out, and the new triplet uses their frequencies (a
+        deviation: the paper's UGV asks at once)."""
+        lease_over = self._off_ms + self.config.stale_ms
+        if self._unrelayed is not None and self.net.millis() < lease_over:
+            self.state, self._deadline = State.LEASE, lease_over
+        else:
+            self._send_nb_on()
 
     def _send_nb_on(self) -> None:
         self.state = State.WAIT_IDS
@@ -335,7 +361,7 @@ class UgvController:
     def switch_off_b(self) -> None:
         """B never answered: switch off whatever it switched on for the phase."""
         self._triplet = (NONE_ID, self._b, NONE_ID)
-        self._send_off("recovery")
+        self._send_off("recovery", members_unknown=True)
 
     def next_phase_after(self, wait_ms: int) -> None:
         """A new phase, after waiting ``wait_ms``."""
@@ -411,21 +437,39 @@ class UgvController:
         self._tries = 0
         self._start_phase()
 
-    def _send_off(self, reason: str = "recovery") -> None:
+    def _send_off(self, reason: str = "recovery", members_unknown: bool = False) -> None:
+        """``UGV_OFF`` for the triplet; B relays it (``NB_OFF``) if it switched members on,
+        which the UGV hears as B's acknowledgement (``_relays``)."""
         a, b, c = self._triplet
+        signals = dict(Phase=self._phase % 256, NodeA=a, NodeB=b, NodeC=c)
+        signals["Reason"] = OFF_REASONS[reason]
         for _ in range(self._recovery.repeats):
-            self._send_net(
-                "UGV_OFF",
-                Phase=self._phase % 256,
-                NodeA=a,
-                NodeB=b,
-                NodeC=c,
-                Reason=OFF_REASONS[reason],
-            )
+            self._send_net("UGV_OFF", **signals)
+        relayed = members_unknown or (a, c) != (NONE_ID, NONE_ID)
+        self._unrelayed = signals if relayed else None
+        self._off_ms = self.net.millis()
+
+    def _relays(self, sender: int, phase: int) -> bool:
+        """``NB_OFF`` from the B of the last ``UGV_OFF``, for its phase."""
+        off = self._unrelayed
+        return off is not None and (sender, phase) == (off["NodeB"], off["Phase"])
 
     def _finish(self, outcome: Outcome) -> None:
+        """The mission is over. If B has not relayed the last ``UGV_OFF`` (it, or the
+        request that would have switched B off, may have been lost, and no later phase
+        will end what it left on), send it again until B does, up to ``retries`` times
+        (a deviation: the paper sends it once)."""
         self.outcome = outcome
-        self.state = State.DONE
+        self.state = State.DONE if self._unrelayed is None else State.CLOSING
+        self._deadline = self.net.millis() + self.config.reply_window_ms
+
+    def _close_again(self) -> None:
+        if self._closings >= self.config.retries:
+            self.state = State.DONE
+            return
+        self._closings += 1
+        self._deadline = self.net.millis() + self.config.reply_window_ms
+        self._send_net("UGV_OFF", **self._unrelayed)
 
     def _send_net(self, name: str, **signals: int) -> None:
         self.net.send(self.radio.encode(name, self.ugv_id, **signals))

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
-from wsan_nav.dbc.protocol import choices
+from wsan_nav.dbc.protocol import choices, meaning
 from wsan_nav.firmware.attacks import MALFORMED
 from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.trace.records import Record
@@ -153,6 +153,7 @@ class Navigation:
     phases: list[Phase] = field(default_factory=list)
     problems: dict[str, list[str]] = field(default_factory=dict)
     obeyed: list[Event] = field(default_factory=list)  # forged commands the field took
+    closing: list[Event] = field(default_factory=list)  # UGV_OFF again once it was over
     actuators: ActuatorField = field(default_factory=ActuatorField)
 
     def fault(self, rule: str, text: str) -> None:
@@ -202,10 +203,14 @@ def rebuild(nav: Navigation) -> None:
             if phase is not None and phase.b is None and nav.scenario.mode.lossless:
                 _everyone_replied(nav, phase)
             phase = _on_request(nav, phase, event)
+        elif _closes_again(nav, phase, event):
+            _on_off(nav, _earlier(nav, event.signals["Phase"]), event)
+            nav.closing.append(event)
         elif phase is not None and (not event.hostile or event.name in _HEEDED_FROM_ATTACKERS):
             _on_frame(nav, phase, event)
     if phase is not None and phase.b is None and nav.scenario.mode.lossless:
         _everyone_replied(nav, phase)
+    _closing_is_last(nav)
     for ended in nav.phases:
         if ended.offs:
             _check_end(nav, ended, ended is nav.phases[-1])
@@ -370,10 +375,10 @@ def _on_actuate(nav: Navigation, phase: Phase, event: Event) -> None:
 
 
 def _renews_an_earlier_phase(nav: Navigation, phase: Phase, event: Event) -> bool:
-    """Hardened: the lease renewal of a member of an earlier phase by that phase's B,
-    which has not heard the phase end yet (the member ignores it if it has)."""
+    """The lease renewal of a member of an earlier phase by that phase's B, which has
+    not heard the phase end yet (the member ignores it if it has)."""
     number, member = event.signals["Phase"], event.signals["Dest"]
-    if not nav.scenario.mode.hardened or number == phase.number:
+    if number == phase.number:
         return False
     earlier = next((p for p in reversed(nav.phases[:-1]) if p.number == number), None)
     announced = [] if earlier is None else [r.announced for r in earlier.rounds if r.announced]
@@ -479,6 +484,48 @@ def _on_off(nav: Navigation, phase: Phase, event: Event) -> None:
     _switch_off_heard(nav, event)
 
 
+def _closes_again(nav: Navigation, phase: Phase | None, event: Event) -> bool:
+    """The UGV's ``UGV_OFF`` of an earlier phase: once the mission is over, the last
+    ``UGV_OFF`` it sent again, since B never relayed it (the run's last frames: the
+    outcome is derived from the frames before them)."""
+    return (
+        event.name == "UGV_OFF"
+        and phase is not None
+        and not event.hostile
+        and event.signals["Phase"] != phase.number
+        and _earlier(nav, event.signals["Phase"]) is not None
+    )
+
+
+def _closing_is_last(nav: Navigation) -> None:
+    """An earlier phase's UGV_OFF comes again only once the mission is over: nothing
+    the UGV decides follows it."""
+    if not nav.closing:
+        return
+    first = nav.closing[0].line
+    hostile = {event.line for event in nav.events if event.hostile}
+    later = next(
+        (
+            r
+            for r in nav.records
+            if r.line > first
+            and r.line not in hostile
+            and (r.name == "MOVE_CMD" or (r.sender == UGV_ID and meaning(r.name) != "UGV_OFF"))
+        ),
+        None,
+    )
+    if later is not None:
+        nav.fault(
+            "ends", f"line {first}: an earlier phase's UGV_OFF again, and then line {later.line}"
+        )
+
+
+def _earlier(nav: Navigation, number: int) -> Phase | None:
+    """The latest phase but the current one numbered ``number`` that a UGV_OFF ended."""
+    ended = (p for p in reversed(nav.phases[:-1]) if p.number == number)
+    return next((p for p in ended if p.offs or p.silenced), None)
+
+
 def _silences_b(nav: Navigation, phase: Phase, event: Event) -> bool:
     """The UGV switching off a B that never reported its triplet, however often asked (it
     may have switched one on and lost its NB_IDS): a recovery naming B alone, before any
@@ -538,10 +585,10 @@ def _on_nb_off(nav: Navigation, phase: Phase, event: Event) -> None:
 
 
 def _a_member_tells_b(nav: Navigation, ended: Phase, event: Event) -> bool:
-    """Hardened: a member of the ended phase answers its B's lease renewal with NB_OFF
-    (B missed the end); the rebuilt field's B goes off if it hears it."""
+    """A member of the ended phase answers its B's lease renewal with NB_OFF (B missed
+    the end); the rebuilt field's B goes off if it hears it."""
     announced = [r.announced for r in ended.rounds if r.announced]
-    if not nav.scenario.mode.hardened or not any(event.sender in (a, c) for a, _, c in announced):
+    if not any(event.sender in (a, c) for a, _, c in announced):
         return False
     if nav.scenario.geometry.neighbours(event.sender, ended.b):
         nav.actuators.switch_off([ended.b])

@@ -15,12 +15,16 @@ _UGV_NETWORK = frozenset({"UGV_REQUEST", "UGV_NB_ON", "UGV_OFF", "REFLOOD"})
 
 def last_ugv_frame(nav: Navigation) -> str | None:
     """The name of the last frame the controller sent (None: it sent nothing); frames
-    an attacker sent under the UGV's id are not its."""
+    an attacker sent under the UGV's id are not its, and nor is a decision the UGV's
+    ``UGV_OFF`` of an earlier phase, sent again once the mission was over."""
     forged = {event.line for event in nav.events if event.hostile}
+    last_phase = nav.phases[-1].number if nav.phases else None
     for record in reversed(nav.records):
         if record.line in forged:
             continue
         name = meaning(record.name)
+        if name == "UGV_OFF" and record.signals["Phase"] != last_phase:
+            continue
         if name == "MOVE_CMD" or (name in _UGV_NETWORK and record.sender == UGV_ID):
             return name
     return None
