@@ -183,3 +183,43 @@ def test_the_next_b_waits_for_the_lease_of_a_b_that_never_relayed_the_off(relaye
         assert nb_on_ms == request_ms + ugv.config.reply_window_ms
     else:
         assert nb_on_ms == off_ms + ugv.config.stale_ms > request_ms + ugv.config.reply_window_ms
+
+
+@pytest.fixture(scope="module")
+def closing(tmp_path_factory):
+    """The paper's mode at 10 % loss, seed 14: it reaches its target, and the UGV never
+    heard B relay the last phase's UGV_OFF, which it sends again once the mission is
+    over (after its request of the next phase, whose B is the target)."""
+    return record_run(
+        tmp_path_factory.mktemp("closing"),
+        14,
+        nodes=400,
+        params=NavigationParams(),
+        faults=ChannelFaults(loss=0.1),
+    )
+
+
+def test_the_last_off_sent_again_at_the_end_verifies(closing):
+    trace, scenario = closing
+    summary = scenario["navigation"]["summary"]
+    assert summary["outcome"] == "reached"
+    assert summary["frequency_conflicts"] == 0 and summary["actuators_on_at_end"] == 0
+    offs = [signals for _, signals in _offs(trace)]
+    last = offs[-1]
+    assert offs.count(last) == 4 and offs[-4:] == [last] * 4  # once, then 3 more at the end
+    assert [c.name + ": " + c.detail for c in failures(trace, scenario)] == []
+
+
+def test_an_earlier_phase_s_off_again_before_the_end_fails(tmp_path, closing):
+    """The first phase's UGV_OFF copied to just after the next phase's request: the UGV
+    decides more after it, so it is not the closing of a mission that was over."""
+    trace, scenario = closing
+    lines = _lines(trace)
+    first_off = _offs(trace)[0][0]
+    request = next(
+        i for i in range(first_off + 1, len(lines)) if _type_name(lines[i]) == "UGV_REQUEST"
+    )
+    copy = " ".join([lines[request].split()[0], *lines[first_off].split()[1:]])
+    tampered = _write(tmp_path, [*lines[: request + 1], copy, *lines[request + 1 :]])
+    details = [c.detail for c in failures(tampered, scenario) if c.name.startswith("each phase")]
+    assert details and "an earlier phase's UGV_OFF again, and then line" in details[0]
