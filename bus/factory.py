@@ -35,12 +35,14 @@ class BusConfig:
         """Open one bus on this channel (``overrides`` replace options).
 
         Where the interface allows it, frames keep the timestamp their sender gave
-        them (the emulation's clock).
+        them (the emulation's clock). python-can's configuration was read once, when
+        this one was resolved: ``can.Bus`` would read its files again for every bus
+        (two thirds of building a 1,600-node network).
         """
         kwargs = {**self.options, **overrides}
         if self.interface in TIMESTAMPING_INTERFACES:
             kwargs.setdefault("preserve_timestamps", True)
-        return can.Bus(interface=self.interface, channel=self.channel, **kwargs)
+        return can.Bus(interface=self.interface, channel=self.channel, ignore_config=True, **kwargs)
 
     def with_channel(self, channel: Any) -> BusConfig:
         """The same interface and options on another channel."""

@@ -50,3 +50,23 @@ def test_unknown_interface_and_missing_channel():
         resolve_bus_config("no_such_interface")
     with pytest.raises(ValueError, match="needs a channel"):
         resolve_bus_config("socketcan")
+
+
+def test_python_can_s_configuration_is_read_once_per_network_and_still_applies(
+    tmp_path, monkeypatch
+):
+    """A config file's option reaches every bus opened, read when the network's bus
+    configuration is resolved, not once more per bus."""
+    (tmp_path / ".canrc").write_text("[default]\ninterface = virtual\nreceive_own_messages = 1\n")
+    reads = []
+    load = can.util.load_config
+    monkeypatch.setattr(can.util, "load_config", lambda *a, **k: reads.append(1) or load(*a, **k))
+    config = resolve_bus_config(channel="own")
+    buses = [config.open() for _ in range(5)]
+    try:
+        buses[0].send(can.Message(arbitration_id=1, data=b"x"))
+        assert buses[0].recv(1.0) is not None  # receive_own_messages from the file
+        assert len(reads) == 1
+    finally:
+        for bus in buses:
+            bus.shutdown()
