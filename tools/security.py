@@ -14,22 +14,11 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from wsan_nav.dbc import UGV_ID
-from wsan_nav.firmware.attacks import (
-    Babbler,
-    ForgeActuate,
-    ForgeIds,
-    ForgeNbOn,
-    ForgeOff,
-    ForgeReflood,
-    Replayer,
-    Sinkhole,
-    Spoofer,
-)
-from wsan_nav.firmware.frames import Codec
-from wsan_nav.firmware.hal import Hal
 from wsan_nav.ugv.plant.limits import MAX_NODES
 
 if TYPE_CHECKING:
+    from wsan_nav.firmware.frames import Codec
+    from wsan_nav.firmware.hal import Hal
     from wsan_nav.tools.network import Network
     from wsan_nav.ugv.plant.deployment import Deployment
 
@@ -61,9 +50,17 @@ def _claimed_neighbour(attack: Attack, neighbours: Neighbours) -> int:
     return heard[0] if heard else attack.victim
 
 
-def _of_victim(firmware: Callable[[int, Hal, Codec], object]):
+def _firmware(name: str) -> Callable[..., object]:
+    """An attacker's firmware class, imported when an attack is made (the options that
+    name attacks are read by every ``--help``)."""
+    from wsan_nav.firmware import attacks
+
+    return getattr(attacks, name)
+
+
+def _of_victim(firmware: str):
     """The maker of an attack whose firmware needs only its victim's id."""
-    return lambda attack, hal, codec, neighbours: firmware(attack.victim, hal, codec)
+    return lambda attack, hal, codec, neighbours: _firmware(firmware)(attack.victim, hal, codec)
 
 
 @dataclass(frozen=True)
@@ -80,30 +77,35 @@ class AttackKind:
 #: attacks made as a radio next to a victim node: ``KIND:NODE``
 NEXT_TO_VICTIM: dict[str, AttackKind] = {
     "replay": AttackKind(
-        lambda a, hal, codec, nb: Replayer(hal, codec), "replays its levels later", True
+        lambda a, hal, codec, nb: _firmware("Replayer")(hal, codec),
+        "replays its levels later",
+        True,
     ),
-    "babble": AttackKind(_of_victim(Babbler), "floods under its id"),
+    "babble": AttackKind(_of_victim("Babbler"), "floods under its id"),
     "spoof": AttackKind(
-        lambda a, hal, codec, nb: Spoofer(hal, codec), "sends level 0 under its neighbours' ids"
+        lambda a, hal, codec, nb: _firmware("Spoofer")(hal, codec),
+        "sends level 0 under its neighbours' ids",
     ),
     "forge-actuate": AttackKind(
-        lambda a, hal, codec, nb: ForgeActuate(a.victim, hal, codec, _claimed_neighbour(a, nb)),
+        lambda a, hal, codec, nb: _firmware("ForgeActuate")(
+            a.victim, hal, codec, _claimed_neighbour(a, nb)
+        ),
         "switches its actuator on (NB_ACTUATE)",
     ),
     "forge-off": AttackKind(
-        _of_victim(ForgeOff),
+        _of_victim("ForgeOff"),
         "ends the phases of the triplets it hears early (UGV_OFF)",
     ),
     "forge-nb-on": AttackKind(
-        _of_victim(ForgeNbOn),
+        _of_victim("ForgeNbOn"),
         "makes it act as B (UGV_NB_ON)",
     ),
     "forge-ids": AttackKind(
-        _of_victim(ForgeIds),
+        _of_victim("ForgeIds"),
         "reports the UGV an empty triplet for the B it hears (NB_IDS)",
     ),
     "forge-reflood": AttackKind(
-        _of_victim(ForgeReflood),
+        _of_victim("ForgeReflood"),
         "asks the field to re-flood, again and again (REFLOOD)",
     ),
 }
@@ -194,7 +196,7 @@ def install(network: Network, attacks: list[Attack], sinkholes: list[int]) -> li
         return devices
     runtime = network.runtime
     for node in sinkholes:
-        attacker = Sinkhole(node, network.hals[node], network.codec)
+        attacker = _firmware("Sinkhole")(node, network.hals[node], network.codec)
         runtime.replace(network.entries[node], attacker)
         network.hostile.add(node)
         devices.append(attacker)
