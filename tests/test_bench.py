@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import sys
 
@@ -65,10 +66,14 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     timed = next(row for row in report["rows"] if row["bench"] == "navigate-1M")
     speed = next(t for n, t in by_name.items() if "--bitrate 1M" in n)
     assert timed["emulated_s"] > 0 and speed["value"] == timed["emulated_s"] / timed["wall_s"]
-    assert report["notes"] == [
+    assert report["notes"][0] == (
         "100,000 nodes: not measurable, node ids hold 32,765; the level assignment's goals "
         "are scaled to 120 nodes"
-    ]
+    )
+    asammdf = importlib.util.find_spec("asammdf") is not None
+    assert [note.startswith("asammdf is installed") for note in report["notes"][1:]] == (
+        [True] if asammdf else []
+    )
     # the exit status is the verdict: non-zero on any MISS
     assert report["met"] == all(target["met"] for target in targets)
     assert status == (0 if report["met"] else 1)
@@ -77,13 +82,19 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
 def test_startup_runs_the_help_and_the_default_mission_as_whole_processes(processes):
     rows = [bench.process_row("help", ("--help",), 3), bench.process_row("nav", ("navigate",), 1)]
     wsan = [sys.executable, "-m", "wsan_nav.tools.cli"]
-    assert processes == [[*wsan, "--help"]] * 3 + [[*wsan, "navigate"]]
+    assert processes == [[*wsan, "--help"]] * 4 + [[*wsan, "navigate"]] * 2  # one to warm up
     assert rows[0]["wall_s"] == 0.05 and rows[0]["ok"] and rows[0]["argv"] == "wsan --help"
 
 
 def test_the_runner_times_a_real_process_and_reports_its_status():
     wall, status = run_process([sys.executable, "-c", "raise SystemExit(3)"])
     assert wall > 0 and status == 3
+
+
+def test_a_whole_process_caches_its_bytecode_as_a_user_s_does(monkeypatch):
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    check = "import sys; sys.exit(3 if sys.dont_write_bytecode else 0)"
+    assert run_process([sys.executable, "-c", check])[1] == 0
 
 
 def test_a_missed_target_exits_non_zero(monkeypatch, capsys):
