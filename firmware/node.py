@@ -402,9 +402,10 @@ class NodeFirmware:
             self.phase_over()
             self.relay_off(self.served[0], signals["Phase"])
             return None
-        if self.actuating is None or (self.act_phase, self.act_by) != (signals["Phase"], sender):
-            return IGNORED  # not switched on by the sender for the phase, or already off
-        self.phase_over()
+        ended = (sender, signals["Phase"])
+        if (self.act_by, self.act_phase) != ended or self._switched_off == ended:
+            return IGNORED  # not switched on by the sender for the phase, or heard it ended
+        self.phase_over()  # (its lease may have run out: the end is noted all the same)
         return None
 
     def _on_ugv_only(self, sender: int, signals: dict[str, int]) -> str | None:

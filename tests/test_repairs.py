@@ -165,6 +165,18 @@ def test_a_member_goes_off_when_its_b_stops_renewing_the_lease(hardened):
     assert node.actuating == F1  # B was only silent for a while (lost renewals)
 
 
+@pytest.mark.parametrize("hardened", [False, True])
+def test_a_member_whose_lease_ran_out_still_takes_the_end_of_its_phase(hardened):
+    """Off by its lease (B's renewals late), then B's relay of the end: a renewal that
+    was on its way must not switch it on again for a phase that is over."""
+    node, hal = _member(hardened)
+    _hear(node, hal, until_ms=hal.now + node.config.lease_ms)
+    assert node.actuating is None
+    _hear(node, hal, ("NB_OFF", 2, {"Phase": 4}))
+    _hear(node, hal, ("NB_ACTUATE", 2, {"Dest": B, "Frequency": F1, "Phase": 4}))
+    assert node.actuating is None
+
+
 def test_b_s_renewals_stay_within_a_hardened_receiver_s_rate_limit():
     """Every neighbour of B hears the renewals to both members, and B sends more."""
     for runtime in TIMING:

@@ -127,8 +127,9 @@ class Plant:
         points = self.position + self._offsets
         values = np.zeros((len(points), len(self.frequencies)))
         positions = self.deployment.positions
+        on = self.actuators.copy()  # node threads switch actuators while the plant reads
         for k, frequency in enumerate(self.frequencies):
-            sources = [node for node, f in self.actuators.items() if f == frequency]
+            sources = [node for node, f in on.items() if f == frequency]
             values[:, k] = self.physics.field(positions[sources], points)
         return values
 
