@@ -7,7 +7,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli import SUBCOMMANDS
-from wsan_nav.tools.cli.navigate import bus_line
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -83,5 +82,7 @@ def format_summary(result: LevelsResult) -> str:
         f"levels_match_bfs  {str(result.levels_match_bfs).lower()}"
         + ("" if result.finished else f"  ({result.end_reason})"),
     ]
+    from wsan_nav.tools.cli.navigate import bus_line  # navigate's options: not for --help
+
     lines.extend(bus_line(channel, report) for channel, report in result.bus.items())
     return "\n".join(lines)
