@@ -73,7 +73,7 @@ class ControllerConfig:
     ids_timeout_ms: int = 80
     actuation_settle_ms: int = 25
     retries: int = 3
-    stale_ms: int = 165  # a member's lease and a hop: after a UGV_OFF, how long a member
+    stale_ms: int = 160  # a member's lease and a hop: after a UGV_OFF, how long a member
     # of a B that never relayed it may still be on
     max_phases: int = 500
     max_steps_per_phase: int = 2000
@@ -441,12 +441,12 @@ class UgvController:
         """``UGV_OFF`` for the triplet; B relays it (``NB_OFF``) if it switched members on,
         which the UGV hears as B's acknowledgement (``_relays``)."""
         a, b, c = self._triplet
-        signals = dict(Phase=self._phase % 256, NodeA=a, NodeB=b, NodeC=c)
-        signals["Reason"] = OFF_REASONS[reason]
+        reason_code, phase = OFF_REASONS[reason], self._phase % 256
+        signals = {"Phase": phase, "NodeA": a, "NodeB": b, "NodeC": c, "Reason": reason_code}
         for _ in range(self._recovery.repeats):
             self._send_net("UGV_OFF", **signals)
-        relayed = members_unknown or (a, c) != (NONE_ID, NONE_ID)
-        self._unrelayed = signals if relayed else None
+        b_relays = members_unknown or (a, c) != (NONE_ID, NONE_ID)
+        self._unrelayed = signals if b_relays else None
         self._off_ms = self.net.millis()
 
     def _relays(self, sender: int, phase: int) -> bool:

@@ -502,17 +502,17 @@ def _closing_is_last(nav: Navigation) -> None:
     the UGV decides follows it."""
     if not nav.closing:
         return
-    first = nav.closing[0].line
+    first, closed = nav.closing[0].line, nav.closing[0].signals["Phase"]
     hostile = {event.line for event in nav.events if event.hostile}
+
+    def decides(r: Record) -> bool:
+        if r.name == "MOVE_CMD":
+            return True
+        again = meaning(r.name) == "UGV_OFF" and r.signals["Phase"] == closed
+        return r.sender == UGV_ID and not again
+
     later = next(
-        (
-            r
-            for r in nav.records
-            if r.line > first
-            and r.line not in hostile
-            and (r.name == "MOVE_CMD" or (r.sender == UGV_ID and meaning(r.name) != "UGV_OFF"))
-        ),
-        None,
+        (r for r in nav.records if r.line > first and r.line not in hostile and decides(r)), None
     )
     if later is not None:
         nav.fault(
