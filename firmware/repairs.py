@@ -29,10 +29,7 @@ NOT_REPEATED = "not repeated"  # a UGV_NB_ON of a phase this node serves for the
 
 
 class AsThePaper:
-    """The paper's node side of Algorithm 2, with the repairs that keep a stale actuator
-    from breaking Eq. 3's premise (deviations, in ``docs/PAPER.md``): a later phase
-    switches off a node whose ``UGV_OFF`` was lost, B leases its members' actuators, and
-    a repeated ``UGV_NB_ON`` gets the triplet already formed."""
+    """The paper's node side of Algorithm 2, with the repairs every mode has (above)."""
 
     screens = False  # the superloop asks ``screen`` nothing
     repeats = 1  # copies of each NB_ACTUATE
