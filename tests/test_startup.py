@@ -146,3 +146,35 @@ def test_the_top_level_help_lists_each_subcommand_with_its_line(capsys):
         main(["--help"])
     shown = " ".join(capsys.readouterr().out.split())
     assert all(f"{name} {' '.join(line.split())}" in shown for name, line in SUBCOMMANDS.items())
+
+
+#: In a fresh interpreter: run ``wsan sweep WORDS --help``; print which experiment
+#: modules, and whether the entry points' machinery, were imported by then.
+EXPERIMENT_MODULES = """
+import contextlib, io, json, sys
+from wsan_nav.tools.cli import main
+from wsan_nav.tools.experiments import EXPERIMENTS
+with contextlib.redirect_stdout(io.StringIO()):
+    try:
+        main(["sweep", *sys.argv[1:], "--help"])
+    except SystemExit:
+        pass
+print(json.dumps({
+    "experiments": [name for name, listed in EXPERIMENTS.items() if listed.module in sys.modules],
+    "entry_points": "importlib.metadata" in sys.modules,
+}))
+"""
+
+
+@pytest.mark.parametrize(("words", "imported"), [((), []), (("fig5",), ["fig5"])])
+def test_a_sweep_help_imports_only_the_experiment_it_names(words, imported):
+    """``wsan sweep --help`` lists the experiments from their table; the entry points
+    (``importlib.metadata``) are read only for a name that is not built in."""
+    result = subprocess.run(
+        [sys.executable, "-c", EXPERIMENT_MODULES, *words],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    assert json.loads(result.stdout) == {"experiments": imported, "entry_points": False}

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import ctypes
+import importlib.metadata
 import json
 import os
 import re
@@ -621,12 +622,29 @@ def test_a_new_experiment_is_one_module_and_one_entry(tmp_path, monkeypatch, cap
     (tmp_path / "broken_experiment.py").write_text("import no_such_module_here\n")
     (tmp_path / "helpless_experiment.py").write_text(TOY_EXPERIMENT.replace("HELP, ", "_, "))
     monkeypatch.syspath_prepend(str(tmp_path))
-    monkeypatch.setitem(experiments.EXPERIMENTS, "toy", "toy_experiment")
-    monkeypatch.setitem(experiments.EXPERIMENTS, "broken", "broken_experiment")
-    monkeypatch.setitem(experiments.EXPERIMENTS, "helpless", "helpless_experiment")
+    monkeypatch.setitem(experiments.EXPERIMENTS, "toy", experiments.Listed("toy_experiment", "t"))
+    monkeypatch.setitem(
+        experiments.EXPERIMENTS, "broken", experiments.Listed("broken_experiment", "b")
+    )
+    # another package's experiments: entry points, their help line their module's HELP
+    points = [
+        importlib.metadata.EntryPoint(name, module, "wsan_nav.experiments")
+        for name, module in [("plugged", "toy_experiment"), ("helpless", "helpless_experiment")]
+    ]
+    monkeypatch.setattr(
+        importlib.metadata,
+        "entry_points",
+        lambda group: points if group == "wsan_nav.experiments" else [],
+    )
     out = tmp_path / "sweep"
     assert main(["sweep", "toy", "--trials", "4", "--seed", "2", "--out", str(out)]) == 0
     assert [int(row["square"]) for row in _rows(out / "results.csv")] == [4, 9, 16, 25]
+    plugged = tmp_path / "plugged"
+    assert main(["sweep", "plugged", "--trials", "2", "--out", str(plugged)]) == 0
+    assert [int(row["square"]) for row in _rows(plugged / "results.csv")] == [0, 1]
+    with pytest.raises(SystemExit):
+        main(["sweep", "plugged", "--help"])
+    assert "toy" in capsys.readouterr().out  # its HELP
     assert "| 4 | 54 |" in (out / "summary.md").read_text()
     assert (out / "toy.png").stat().st_size > 0
     capsys.readouterr()

@@ -9,12 +9,12 @@ import re
 import signal
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli import SUBCOMMANDS, unavailable
-from wsan_nav.tools.experiments import experiment, names
+from wsan_nav.tools.experiments import EXPERIMENTS, experiment, help_line, plugins
 from wsan_nav.tools.experiments.planning import floats
 from wsan_nav.tools.processes import exit_status
 
@@ -25,19 +25,68 @@ DASK_ADDRESS = re.compile(r"^(?:[a-z]+://)?(?:\[[0-9a-fA-F:.]+\]|[\w.-]+):\d{1,5
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser("sweep", help=SUBCOMMANDS["sweep"])
+    parser = subparsers.add_parser("sweep", help=SUBCOMMANDS["sweep"], epilog=PLUGINS)
+    parser.register("action", "parsers", _Experiments)
     experiments = parser.add_subparsers(dest="experiment", required=True, parser_class=type(parser))
-    for name in names():
+    for name, listed in EXPERIMENTS.items():
+        experiments.add_parser(name, help=listed.help)
+
+
+PLUGINS = "Experiments of other packages (entry points of group wsan_nav.experiments) run by name."
+
+
+class _Experiments(argparse._SubParsersAction):
+    """The experiments' parsers, each given its options when it is first looked up (a
+    command line names it): ``wsan sweep --help`` lists the built-in ones from their
+    table and imports none of their modules, nor, for other packages' experiments,
+    ``importlib.metadata``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.choices = _Names(self)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        self.choices[values[0]]  # its options, before argparse hands it the rest
+        super().__call__(parser, namespace, values, option_string)
+
+
+class _Names(Mapping):
+    """The experiments' parsers by name, each filled in on first lookup. A name not
+    built in is one if an entry point has it (read only for such a name); one that
+    cannot be loaded says why when named, and exits 2."""
+
+    def __init__(self, action: _Experiments) -> None:
+        self._action, self._parsers = action, action._name_parser_map
+        self._filled: set[str] = set()
+
+    def __getitem__(self, name: str) -> argparse.ArgumentParser:
+        if name not in self._filled:
+            self._filled.add(name)
+            self._fill(name)
+        return self._parsers[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(list(self._parsers))  # (a lookup may replace a parser)
+
+    def __len__(self) -> int:
+        return len(self._parsers)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._parsers or name in plugins()
+
+    def _fill(self, name: str) -> None:
         try:
             module = experiment(name)
-            text = module.HELP
+            description = help_line(name, module)
             trial = argparse.ArgumentParser(add_help=False)  # its options, tried first
             _add_common_arguments(trial, name, module)
             module.add_arguments(trial)
         except Exception as error:  # a broken experiment leaves the others working
-            unavailable(experiments, name, error, "wsan sweep")
-            continue
-        sub = experiments.add_parser(name, help=text)
+            self._parsers.pop(name, None)
+            unavailable(self._action, name, error, "wsan sweep")
+            return
+        sub = self._parsers.get(name) or self._action.add_parser(name)
+        sub.description = description
         _add_common_arguments(sub, name, module)
         module.add_arguments(sub)
         sub.set_defaults(func=run)

@@ -31,7 +31,6 @@ if TYPE_CHECKING:
     from wsan_nav.tools.mission import Mission
     from wsan_nav.ugv.plant.deployment import Deployment
 
-HELP = "loss x failed nodes x attack x protocol mode, 400 nodes at each density"
 DEFAULT_DENSITIES = (10.0,)
 DEFAULT_TRIALS = 10
 DEFAULT_LOSSES = (0.0, 0.1, 0.2)

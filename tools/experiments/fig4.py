@@ -34,7 +34,6 @@ from wsan_nav.tools.experiments.planning import (
     words,
 )
 
-HELP = "Algorithm 1 messages per node vs density, per delivery model"
 DEFAULT_DENSITIES = FIGURE_DENSITIES
 DEFAULT_TRIALS = 100
 THREADS = "threads"  # the series of the threaded runtime (wall clock, no delay model)

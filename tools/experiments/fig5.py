@@ -38,7 +38,6 @@ from wsan_nav.ugv.controller.stepping import STEPPINGS
 if TYPE_CHECKING:
     from wsan_nav.tools.mission import Mission
 
-HELP = "R, p_i and reach rate vs density per listener count, with the baselines"
 DEFAULT_DENSITIES = FIGURE_DENSITIES
 DEFAULT_TRIALS = 100
 DEFAULT_LISTENERS = (4, 8, 16, 32)
