@@ -1,4 +1,7 @@
-"""Algorithm 1 end to end, against networkx shortest paths on a brute-force graph."""
+"""Algorithm 1 end to end, against networkx shortest paths on a brute-force graph.
+
+On ``radio``: the same frames as stock ``virtual`` by design (tests/test_radio.py
+compares the two), in a fraction of the time at 400 nodes."""
 
 from __future__ import annotations
 
@@ -38,14 +41,14 @@ def _check_against_reference(deployment, result):
 def test_sched_levels_equal_shortest_paths(nodes, density, targets, seed):
     targets = min(targets, nodes)
     deployment = random_deployment(nodes, 300, 200, density=density, targets=targets, seed=seed)
-    result = run_levels(deployment, resolve_bus_config("virtual"), "sched", seed)
+    result = run_levels(deployment, resolve_bus_config("radio"), "sched", seed)
     _check_against_reference(deployment, result)
 
 
 @pytest.mark.parametrize("seed, targets", [(3, 1), (4, 2), (5, 3)])
 def test_threaded_levels_equal_shortest_paths(seed, targets):
     deployment = random_deployment(40, 300, 200, density=8, targets=targets, seed=seed)
-    result = run_levels(deployment, resolve_bus_config("virtual"), "threads", seed)
+    result = run_levels(deployment, resolve_bus_config("radio"), "threads", seed)
     _check_against_reference(deployment, result)
 
 
@@ -54,20 +57,20 @@ def test_lattice_levels_and_shape():
     graph = geometric_graph(deployment.positions, deployment.rc)
     degrees = sorted(d for _, d in graph.degree())
     assert degrees[-1] == 6, "interior lattice nodes have six neighbours"
-    result = run_levels(deployment, resolve_bus_config("virtual"), "sched", 2)
+    result = run_levels(deployment, resolve_bus_config("radio"), "sched", 2)
     _check_against_reference(deployment, result)
 
 
 def test_default_sized_field_at_paper_scale():
     deployment = random_deployment(400, 800, 600, density=10, seed=11)
-    result = run_levels(deployment, resolve_bus_config("virtual"), "sched", 11)
+    result = run_levels(deployment, resolve_bus_config("radio"), "sched", 11)
     _check_against_reference(deployment, result)
     assert result.max_level >= 10
 
 
 def test_same_seed_same_run_and_asynchrony_is_real():
     deployment = random_deployment(80, 300, 200, density=12, seed=9)
-    runs = [run_levels(deployment, resolve_bus_config("virtual"), "sched", s) for s in (1, 1, 2)]
+    runs = [run_levels(deployment, resolve_bus_config("radio"), "sched", s) for s in (1, 1, 2)]
     first, again, other = runs
     assert first.node_broadcasts == again.node_broadcasts
     assert (first.frames, first.deliveries, first.clock_ms) == (
@@ -87,7 +90,7 @@ def test_disconnected_deployment_is_reported():
     from wsan_nav.ugv.plant.deployment import Deployment
 
     deployment = Deployment(positions, 15.0, (0,), 300, 100)
-    result = run_levels(deployment, resolve_bus_config("virtual"), "sched", 1)
+    result = run_levels(deployment, resolve_bus_config("radio"), "sched", 1)
     assert result.levels == [0, 1, 2, None, None]
     assert result.unreachable == 2 and result.levels_match_bfs
     assert result.node_broadcasts[3:] == [0, 0]

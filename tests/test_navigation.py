@@ -1,4 +1,7 @@
-"""Algorithm 2 end to end; Lemma 1 and R checked from geometry in the test."""
+"""Algorithm 2 end to end; Lemma 1 and R checked from geometry in the test.
+
+On ``radio``: the same frames as stock ``virtual`` by design (tests/test_radio.py
+compares the two), quicker over the many navigations here."""
 
 from __future__ import annotations
 
@@ -15,7 +18,7 @@ from wsan_nav.ugv.plant.deployment import Deployment, lattice_deployment, random
 
 def _navigate(deployment, seed=1, runtime="sched", **params):
     return run_navigation(
-        deployment, resolve_bus_config("virtual"), runtime, seed, NavigationParams(**params)
+        deployment, resolve_bus_config("radio"), runtime, seed, NavigationParams(**params)
     )
 
 

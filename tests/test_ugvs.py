@@ -1,7 +1,8 @@
 """Two UGVs in one field: each its own DBC id and frequencies, a node serves one of
 them at a time, and each UGV waits its turn when another's triplet holds the nodes it
 needs. Checked at the frame level (one node, one controller, the secured link) and
-end to end against geometry and BFS, never against the code's own claims."""
+end to end against geometry and BFS, never against the code's own claims. End to end
+on ``radio``: the same frames as stock ``virtual`` (tests/test_radio.py compares them)."""
 
 from __future__ import annotations
 
@@ -205,7 +206,7 @@ def test_two_ugvs_from_one_spot_take_turns_and_both_reach(seed):
     bfs = bfs_levels(deployment)
     start = default_start(deployment, [bfs.get(n) for n in range(deployment.n)])
     params = NavigationParams(ugvs=2, start=start, other_starts=(start,))
-    result = run_navigation(deployment, resolve_bus_config("virtual"), "sched", seed, params)
+    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", seed, params)
     _check_against_geometry(deployment, result)
     assert result.reached and result.outcome == "reached"
     waits = [t for row in result.ugvs for t in row["triplets"] if t["end"].startswith("recovery")]
@@ -218,7 +219,7 @@ def test_two_hardened_ugvs_from_one_spot_leave_no_stray_actuator():
     deployment = random_deployment(nodes=200, seed=1)
     params = NavigationParams(ugvs=2, start=(796.9, 145.9), other_starts=((796.9, 145.9),))
     result = run_navigation(
-        deployment, resolve_bus_config("virtual"), "sched", 1, params, hardened=True
+        deployment, resolve_bus_config("radio"), "sched", 1, params, hardened=True
     )
     _check_against_geometry(deployment, result)
 
@@ -226,9 +227,7 @@ def test_two_hardened_ugvs_from_one_spot_leave_no_stray_actuator():
 def test_two_authenticated_ugvs_drop_no_honest_frame_as_forged():
     deployment = random_deployment(nodes=200, seed=6, resample=True)
     params = NavigationParams(ugvs=2)
-    result = run_navigation(
-        deployment, resolve_bus_config("virtual"), "sched", 6, params, auth=True
-    )
+    result = run_navigation(deployment, resolve_bus_config("radio"), "sched", 6, params, auth=True)
     _check_against_geometry(deployment, result)
     assert "bad_mac" not in result.final_levels.dropped
 
@@ -237,7 +236,7 @@ def test_two_ugvs_hardened_and_authenticated_reach():
     deployment = _field(1)
     params = NavigationParams(ugvs=2)
     result = run_navigation(
-        deployment, resolve_bus_config("virtual"), "sched", 1, params, hardened=True, auth=True
+        deployment, resolve_bus_config("radio"), "sched", 1, params, hardened=True, auth=True
     )
     _check_against_geometry(deployment, result)
     starts = [row["start"] for row in result.ugvs]
@@ -248,7 +247,7 @@ def test_a_run_of_two_ugvs_is_reproducible():
     deployment = _field(2)
     runs = [
         run_navigation(
-            deployment, resolve_bus_config("virtual"), "sched", 2, NavigationParams(ugvs=2)
+            deployment, resolve_bus_config("radio"), "sched", 2, NavigationParams(ugvs=2)
         )
         for _ in range(2)
     ]
@@ -334,5 +333,5 @@ def test_a_rehearsal_program_refuses_a_mission_of_two_ugvs(tmp_path, capsys):
 def test_two_ugvs_reach_on_the_threaded_runtime():
     deployment = random_deployment(nodes=100, width=400, height=300, seed=1, resample=True)
     params = NavigationParams(ugvs=2)
-    result = run_navigation(deployment, resolve_bus_config("virtual"), "threads", 1, params)
+    result = run_navigation(deployment, resolve_bus_config("radio"), "threads", 1, params)
     _check_against_geometry(deployment, result, wall_clock=True)
