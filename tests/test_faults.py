@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import random
-import subprocess
-import sys
 
 import can
 import pytest
 
-from tests.conftest import ListHal, geometric_graph, run_main, wsan
+from tests.conftest import ListHal, geometric_graph, run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.trace import LOG_NAMES
@@ -303,44 +302,19 @@ def test_fuzz_ugv_controller_accounts_for_every_frame():
     assert total == 12_000
 
 
-def test_faults_are_in_the_trace_and_the_scenario(tmp_path):
+def test_faults_are_in_the_trace_and_the_scenario(tmp_path, capsys):
     trace, scenario = tmp_path / "f.log", tmp_path / "f.json"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "wsan_nav.tools.cli",
-            "navigate",
-            "--nodes",
-            "80",
-            "--area",
-            "400x300",
-            "--resample",
-            "--hardened",
-            "--loss",
-            "0.05",
-            "--fail",
-            "crash:B@step10",
-            "--trace",
-            str(trace),
-            "--scenario-out",
-            str(scenario),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert result.returncode == 0, result.stderr
-    import json
-
+    argv = ["navigate", "--nodes", "80", "--area", "400x300", "--resample", "--hardened"]
+    argv += ["--loss", "0.05", "--fail", "crash:B@step10", "--json"]
+    status, _, err = run_main([*argv, "--trace", trace, "--scenario-out", scenario], capsys)
+    assert status == 0, err
     document = json.loads(scenario.read_text())
     assert document["faults"]["channel"]["loss"] == 0.05
     assert document["faults"]["applied"][0]["kind"] == "crash"
     sim_event = Codec().frame_id("SIM_EVENT", SIM_SENDER)  # simulation frames' sender
     assert f" {LOG_NAMES['sim']} {sim_event:08X}#" in trace.read_text()
-    verified = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
-    assert verified.returncode == 0, verified.stdout
+    status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
+    assert status == 0, out
 
 
 @pytest.mark.parametrize(

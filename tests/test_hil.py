@@ -13,7 +13,7 @@ from pathlib import Path
 import can
 import pytest
 
-from tests.conftest import alive, children, run_main, wsan
+from tests.conftest import alive, children, run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.segment import KERNEL_FILTER_LIMIT, FieldSegment, UgvRadio, cover_filters
 from wsan_nav.dbc import NONE_ID, SENDER_MASK, UGV_ID
@@ -157,7 +157,7 @@ def test_check_names_every_difference_and_fails_on_any(tmp_path, monkeypatch, ca
 
 
 def test_a_mission_over_python_can_remote_equals_the_in_process_run(
-    tmp_path, rehearsal_beside_others
+    tmp_path, rehearsal_beside_others, capsys
 ):
     mission_path = _mission(tmp_path)
     trace = tmp_path / "hil.log"
@@ -173,9 +173,10 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(
     # the merged trace verifies against the mission's geometry
     scenario = tmp_path / "hil.json"
     scenario.write_text(json.dumps(rehearsal_scenario(mission, summary)))
-    result = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
-    assert result.returncode == 0, result.stdout
-    assert "0 failed" in result.stdout
+    capsys.readouterr()  # the rehearsal's own output
+    status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
+    assert status == 0, out
+    assert "0 failed" in out
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")

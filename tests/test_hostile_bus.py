@@ -40,9 +40,10 @@ def run125(tmp_path_factory) -> tuple[Path, Path]:
     return trace, scenario
 
 
-def _verify(lines: list[str], scenario: Path, path: Path) -> subprocess.CompletedProcess:
+def _verify(lines: list[str], scenario: Path, path: Path, capsys) -> int:
+    """``wsan trace verify`` of ``lines`` (in this process): its exit status."""
     path.write_text("\n".join(lines) + "\n")
-    return _wsan("trace", "verify", str(path), "--scenario", str(scenario))
+    return run_main(["trace", "verify", path, "--scenario", scenario], capsys)[0]
 
 
 def _type(line: str) -> int | None:
@@ -87,12 +88,12 @@ def test_same_seed_and_bitrate_same_trace(tmp_path):
     assert outputs[0][0] == outputs[1][0]
 
 
-def test_deleted_frame_fails(run125, tmp_path):
+def test_deleted_frame_fails(run125, tmp_path, capsys):
     trace, scenario = run125
     lines = trace.read_text().splitlines()
     index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS)
     del lines[index]
-    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+    assert _verify(lines, scenario, tmp_path / "t.log", capsys) == 1
 
 
 def _mission_with_bitrates(path: Path, value: object, capsys) -> Path:
@@ -125,9 +126,9 @@ def test_bit_timed_mission_refused_by_a_program(tmp_path, capsys):
     assert status == 2 and "bit timing" in err
 
 
-def test_stats_below_the_recorded_bitrate_over_capacity(run125):
-    done = _wsan("trace", "stats", str(run125[0]), "--bitrate", "100k")
-    assert "OVER CAPACITY" in done.stdout
+def test_stats_below_the_recorded_bitrate_over_capacity(run125, capsys):
+    _, out, _ = run_main(["trace", "stats", run125[0], "--bitrate", "100k"], capsys)
+    assert "OVER CAPACITY" in out
 
 
 # --- bugs found by the hostile pass, fixed since ------------------------------------
@@ -141,7 +142,7 @@ def test_bitrate_accepts_only_the_documented_forms(text):
         Bitrates.parse(f"net={text}")
 
 
-def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path):
+def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path, capsys):
     """Missed on 82d1b7a (Algorithm 2 SKIPped at 125k); caught since f2dc7e1."""
     trace, scenario = run125
     lines = trace.read_text().splitlines()
@@ -151,22 +152,22 @@ def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path):
     data[-1] ^= 1  # NodeC 331 -> 75
     lines[index] = f"({match.group(1)}) {match.group(2)} {match.group(3)}#{data.hex().upper()}"
     lines[index] += match.group(5)
-    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+    assert _verify(lines, scenario, tmp_path / "t.log", capsys) == 1
 
 
-def test_frames_overlapping_on_a_bit_timed_bus_fail(run125, tmp_path):
+def test_frames_overlapping_on_a_bit_timed_bus_fail(run125, tmp_path, capsys):
     trace, scenario = run125
     lines = trace.read_text().splitlines()
     stamp = LINE.match(lines[20]).group(1)
     for i in range(20, 40):
         lines[i] = f"({stamp})" + lines[i].split(")", 1)[1]
-    assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
+    assert _verify(lines, scenario, tmp_path / "t.log", capsys) == 1
 
 
-def test_stats_at_the_recorded_bitrate_never_over_capacity(tmp_path):
+def test_stats_at_the_recorded_bitrate_never_over_capacity(tmp_path, capsys):
     trace = tmp_path / "run.log"
-    done = _wsan("navigate", "--bitrate", "ugv=1k", "--trace", str(trace))
-    assert done.returncode == 1, done.stderr  # no_signal: the ADC's queue grows
-    stats = _wsan("trace", "stats", str(trace), "--bitrate", "ugv=1k", "--json")
-    load = json.loads(stats.stdout)["bus_load"]["ugv"]["1000"]
+    status, _, err = run_main(["navigate", "--bitrate", "ugv=1k", "--trace", trace], capsys)
+    assert status == 1, err  # no_signal: the ADC's queue grows
+    argv = ["trace", "stats", trace, "--bitrate", "ugv=1k", "--json"]
+    load = json.loads(run_main(argv, capsys)[1])["bus_load"]["ugv"]["1000"]
     assert load["busy_peak"] <= 1 and load["mean"] <= 1

@@ -595,12 +595,12 @@ def test_a_rehearsal_with_the_adaptive_step_equals_the_in_process_run(rehearsal)
     assert {"lemma1_field_checked", "phases_not_fully_on"} <= summary.keys()
 
 
-def test_a_rehearsal_s_trace_with_the_adaptive_step_verifies(rehearsal):
-    from tests.conftest import wsan
+def test_a_rehearsal_s_trace_with_the_adaptive_step_verifies(rehearsal, capsys):
+    from tests.conftest import run_main
 
     trace, scenario, _ = rehearsal
-    result = wsan("trace", "verify", str(trace), "--scenario", str(scenario))
-    assert result.returncode == 0, result.stdout
+    status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
+    assert status == 0, out
 
 
 # --- the field's continuous minimum for m = 1 ------------------------------------------

@@ -514,11 +514,11 @@ def _jumped(finished: Path, tmp_path: Path) -> Path:
     return jumped
 
 
-def test_hostile_stats_options_and_timestamps_stay_within_memory(tmp_path, finished):
+def test_hostile_stats_options_and_timestamps_stay_within_memory(tmp_path, finished, capsys):
     trace = finished / "run.log"
-    tiny = _capped_wsan("trace", "stats", str(trace), "--window", "1e-9")
-    assert tiny.returncode == 2, tiny.stderr[-500:]
-    assert len(tiny.stderr.strip().splitlines()) == 1 and "--window" in tiny.stderr
+    status, _, err = _cli(capsys, "trace", "stats", trace, "--window", "1e-9")
+    assert status == 2, err[-500:]
+    assert len(err.strip().splitlines()) == 1 and "--window" in err
     jumped = _jumped(finished, tmp_path)
     for window in ("0.01", "1e-6"):  # 1e10 and 1e14 windows from the first frame to the last
         result = _capped_wsan("trace", "stats", str(jumped), "--window", window)
