@@ -84,9 +84,16 @@ class Codec:
         return name
 
     def encode(self, name: str, sender: int, **signals: int) -> Frame:
-        """Build a frame; raises ``cantools`` ``EncodeError`` on out-of-range values."""
+        """Build a frame; raises ``cantools`` ``EncodeError`` on a missing or
+        out-of-range value. The DBC's ranges are checked here, as ``decode`` does, and
+        cantools packs without checking them again (its checks, made for scaled and
+        named values, were a third of the cost of sending a frame)."""
         layout = self._by_name[name]
-        data = layout.message.encode(signals, scaling=False, strict=True)
+        for signal, low, high in layout.ranges:
+            value = signals.get(signal)
+            if value is None or not low <= value <= high:
+                _refuse(layout.message.name, signal, value, low, high)
+        data = layout.message.encode(signals, scaling=False, strict=False)
         return Frame(layout.message.frame_id | sender, bytes(data), True)
 
     def decode(self, frame: Frame) -> Decoded:
@@ -121,3 +128,11 @@ class Codec:
                     f"{layout.message.name}.{signal} = {value} outside [{low}, {high}]",
                 )
         return Decoded(layout.message.name, frame.can_id & SENDER_MASK, signals)
+
+
+def _refuse(message: str, signal: str, value: object, low: int, high: int) -> None:
+    from cantools.database import EncodeError
+
+    if value is None:
+        raise EncodeError(f"{message}: the signal {signal} is required for encoding")
+    raise EncodeError(f"{message}.{signal} = {value!r} outside [{low}, {high}]")

@@ -133,6 +133,11 @@ def test_out_of_range_values_are_refused_by_cantools():
         CODEC.encode("NB_ACTUATE", 1, Dest=3, Frequency=6, Phase=0)
     with pytest.raises(cantools.database.EncodeError):  # the id of the second UGV
         CODEC.encode("NB_ACTUATE", 1, Dest=MAX_NODE_ID + 1, Frequency=0, Phase=0)
+    with pytest.raises(cantools.database.EncodeError, match="Phase is required"):
+        CODEC.encode("NB_ACTUATE", 1, Dest=3, Frequency=0)
+    for name, values in [("LEVEL", {"Level": -1}), ("NB_QUERY", {"Phase": 256, "Level": 1})]:
+        with pytest.raises(cantools.database.EncodeError, match="outside"):
+            CODEC.encode(name, 1, **values)
 
 
 def test_every_ugv_has_its_own_id_and_frequencies():
