@@ -730,10 +730,17 @@ class _Thread:
 
 
 class ThreadedRuntime(Runtime):
-    """One thread per device on the wall clock."""
+    """One thread per device on the wall clock.
+
+    A device thread sleeps on its bus until a frame arrives or its next timer is due,
+    and at most ``poll_s`` (to see a power change or the end of the run): frames and
+    timers never wait for the poll. Each wake-up of an idle thread costs CPU that the
+    busy ones lack: 400 threads polling every 20 ms used 2.6 s of CPU for a 3 s flood,
+    every 100 ms 1 s.
+    """
 
     def __init__(
-        self, poll_s: float = 0.02, seed: int = 1, faults: ChannelFaults | None = None
+        self, poll_s: float = 0.1, seed: int = 1, faults: ChannelFaults | None = None
     ) -> None:
         self.seed = seed
         self.faults = faults if faults is not None and faults.active else None
