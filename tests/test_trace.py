@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import random
 import re
 import subprocess
 import sys
@@ -171,8 +172,9 @@ def test_replay_feeds_a_bus(recorded):
 def test_frame_bits_with_stuffing():
     # all-zero standard frame, no data: 34 zero bits before stuffing need 6 stuff bits
     assert frame_bits(0x000, False, b"") == 34 + 6 + 13
-    assert stuffed_length([1, 1, 1, 1, 1, 1]) == 7
-    assert stuffed_length([0, 1, 0, 1, 0, 1]) == 6
+    assert stuffed_length(0b111111, 6) == 7
+    assert stuffed_length(0b010101, 6) == 6
+    assert stuffed_length(0b0000011110, 10) == 12  # the stuff bit starts the ones' run
     # unstuffed lengths are the textbook 47 + 8n and 67 + 8n; stuffing only adds
     for data in (b"", b"\x55" * 8, b"\x00" * 8, b"\xff" * 3):
         n = len(data)
@@ -180,6 +182,48 @@ def test_frame_bits_with_stuffing():
         assert (
             67 + 8 * n <= frame_bits(0x0AAAAAAA, True, data) <= 67 + 8 * n + (54 + 8 * n - 1) // 4
         )
+
+
+def _reference_frame_bits(can_id: int, extended: bool, data: bytes, remote: bool) -> int:
+    """ISO 11898-1 bit by bit: the frame's bits as a list, CRC-15 one bit at a time,
+    then stuffing, one bit at a time (an independent reference for ``frame_bits``)."""
+
+    def bits(value: int, width: int) -> list[int]:
+        return [(value >> shift) & 1 for shift in range(width - 1, -1, -1)]
+
+    if extended:
+        head = [0, *bits(can_id >> 18, 11), 1, 1, *bits(can_id & 0x3FFFF, 18), int(remote), 0, 0]
+    else:
+        head = [0, *bits(can_id, 11), int(remote), 0, 0]
+    head += bits(len(data), 4)
+    for byte in b"" if remote else data:
+        head += bits(byte, 8)
+    crc = 0
+    for bit in head:
+        feedback = bit ^ (crc >> 14)
+        crc = (crc << 1) & 0x7FFF
+        crc ^= 0x4599 if feedback else 0
+    head += bits(crc, 15)
+    length, run, last = 0, 0, None
+    for bit in head:
+        length += 1
+        run, last = (run + 1 if bit == last else 1), bit
+        if run == 5:
+            length, run, last = length + 1, 1, 1 - bit
+    return length + 13  # CRC and ACK delimiters, ACK slot, EOF, interframe space
+
+
+def test_frame_bits_equal_a_bit_by_bit_reference():
+    rng = random.Random(11)
+    for _ in range(20_000):
+        extended = rng.random() < 0.7
+        can_id = rng.choice([0, (1 << (29 if extended else 11)) - 1, rng.getrandbits(29)])
+        can_id &= (1 << (29 if extended else 11)) - 1
+        data = bytes(rng.choice([0, 0xFF, rng.getrandbits(8)]) for _ in range(rng.randrange(9)))
+        remote = rng.random() < 0.1
+        assert frame_bits(can_id, extended, data, remote) == _reference_frame_bits(
+            can_id, extended, data, remote
+        ), (hex(can_id), extended, data.hex(), remote)
 
 
 def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
+from functools import cache
 
 #: The bitrates the bus load is given at when none are asked for.
 DEFAULT_BITRATES = (125_000, 250_000, 500_000, 1_000_000)
@@ -12,49 +13,90 @@ _CRC15_POLY = 0x4599
 _UNSTUFFED_TAIL = 1 + 1 + 1 + 7 + 3
 
 
-def _bits(value: int, width: int) -> list[int]:
-    return [(value >> shift) & 1 for shift in range(width - 1, -1, -1)]
+def _crc15_table() -> tuple[int, ...]:
+    """The register after eight zero bits, from each byte in its top eight bits."""
+    table = []
+    for byte in range(256):
+        crc = byte << 7
+        for _ in range(8):
+            crc = ((crc << 1) ^ _CRC15_POLY if crc & 0x4000 else crc << 1) & 0x7FFF
+        table.append(crc)
+    return tuple(table)
 
 
-def crc15(bits: Iterable[int]) -> int:
-    """The CAN CRC-15 (polynomial 0x4599) of a bit sequence."""
-    crc = 0
-    for bit in bits:
-        feedback = bit ^ ((crc >> 14) & 1)
-        crc = (crc << 1) & 0x7FFF
-        if feedback:
-            crc ^= _CRC15_POLY
+_CRC15_TABLE = _crc15_table()
+
+
+def crc15(value: int, width: int) -> int:
+    """The CAN CRC-15 (polynomial 0x4599) of the ``width`` bits of ``value``, most
+    significant first: the odd bits one by one, then a byte at a time by table."""
+    crc, odd = 0, width % 8
+    for shift in range(width - 1, width - 1 - odd, -1):
+        feedback = ((value >> shift) & 1) ^ (crc >> 14)
+        crc = ((crc << 1) ^ _CRC15_POLY if feedback else crc << 1) & 0x7FFF
+    for shift in range(width - odd - 8, -1, -8):
+        crc ^= ((value >> shift) & 0xFF) << 7
+        crc = ((crc << 8) & 0x7FFF) ^ _CRC15_TABLE[crc >> 7]
     return crc
 
 
-def stuffed_length(bits: list[int]) -> int:
-    """Length after bit stuffing: a complement bit after every run of five."""
-    length, run, last = 0, 0, None
-    for bit in bits:
-        length += 1
-        run = run + 1 if bit == last else 1
-        last = bit
-        if run == 5:
-            length += 1  # the stuff bit, of the other value, starts a new run
-            last, run = 1 - bit, 1
-    return length
+def stuffed_length(value: int, width: int) -> int:
+    """Length of the ``width`` bits of ``value`` (most significant first) after bit
+    stuffing: a complement bit after every run of five equal bits, the stuff bit
+    counting in the next run. The odd bits one by one, then a byte at a time through
+    the stuffer's state table."""
+    table, state, stuffs, odd = _stuffing_table(), _START, 0, width % 8
+    for shift in range(width - 1, width - 1 - odd, -1):
+        state, added = _stuff_bit(state, (value >> shift) & 1)
+        stuffs += added
+    for shift in range(width - odd - 8, -1, -8):
+        state, added = table[state][(value >> shift) & 0xFF]
+        stuffs += added
+    return width + stuffs
+
+
+_START = 5  # (last bit 1, run 0): the first bit, of either value, starts a run of one
+
+
+def _stuff_bit(state: int, bit: int) -> tuple[int, int]:
+    """The stuffer's state (last bit * 5 + length of its run, 0-4) after ``bit``, and
+    the stuff bits that added (0 or 1)."""
+    last, run = divmod(state, 5)
+    run = run + 1 if bit == last else 1
+    if run == 5:  # the stuff bit, of the other value, starts a new run
+        return (1 - bit) * 5 + 1, 1
+    return bit * 5 + run, 0
+
+
+@cache
+def _stuffing_table() -> tuple[tuple[tuple[int, int], ...], ...]:
+    """For each state and byte: the state after its eight bits and the stuff bits."""
+    table = []
+    for state in range(10):
+        row = []
+        for byte in range(256):
+            after, stuffs = state, 0
+            for shift in range(7, -1, -1):
+                after, added = _stuff_bit(after, (byte >> shift) & 1)
+                stuffs += added
+            row.append((after, stuffs))
+        table.append(tuple(row))
+    return tuple(table)
 
 
 def frame_bits(can_id: int, extended: bool, data: bytes, remote: bool = False) -> int:
     """Bits a classic CAN data or remote frame occupies, from SOF to the end of the
     interframe space, with the stuff bits of its actual contents."""
     dlc = len(data)
-    if extended:
-        head = [0] + _bits(can_id >> 18, 11) + [1, 1] + _bits(can_id & 0x3FFFF, 18)
-        head += [int(remote), 0, 0]
-    else:
-        head = [0] + _bits(can_id, 11) + [int(remote), 0, 0]
-    head += _bits(dlc, 4)
+    if extended:  # SOF, base id, SRR, IDE, extended id, RTR, r1, r0
+        head, width = ((can_id >> 18) << 2 | 0b11) << 18 | (can_id & 0x3FFFF), 32
+    else:  # SOF, id, RTR, IDE, r0
+        head, width = can_id, 12
+    head, width = (head << 3 | int(remote) << 2) << 4 | dlc, width + 7
     if not remote:
-        for byte in data:
-            head += _bits(byte, 8)
-    head += _bits(crc15(head), 15)
-    return stuffed_length(head) + _UNSTUFFED_TAIL
+        head, width = head << 8 * dlc | int.from_bytes(data, "big"), width + 8 * dlc
+    sequence = head << 15 | crc15(head, width)
+    return stuffed_length(sequence, width + 15) + _UNSTUFFED_TAIL
 
 
 def bus_load(
