@@ -690,7 +690,7 @@ def test_distributed_reports_of_futures_the_sweep_cancelled_are_dropped():
     distributed = pytest.importorskip("distributed")
     import logging
 
-    from wsan_nav.tools.cli.sweep import _CancelledByUs
+    from wsan_nav.tools.cluster import _CancelledByUs
 
     def record(message, error=None):
         exc_info = (type(error), error, None) if error else None

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import logging
 import re
-import signal
 import sys
 import time
 from collections.abc import Iterator, Mapping
@@ -215,55 +213,14 @@ def _command(args: argparse.Namespace) -> list[str]:
 
 @contextlib.contextmanager
 def _executor(args: argparse.Namespace) -> Iterator[Executor | None]:
-    """None (run_sweep's own pool), or a Dask cluster's executor, closed at the end."""
+    """None (run_sweep's own pool), or the executor of a Dask cluster whose scheduler and
+    workers can run this code (``tools/cluster.py``), closed at the end."""
     if args.dask is None:
         yield None
         return
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise ValueError(
-            "--dask needs the 'distributed' package: pip install 'wsan-nav[dask]'"
-        ) from None
-    cluster = None
-    if args.dask == "local":
-        with _sigint_ignored():
-            cluster = LocalCluster(
-                processes=True, n_workers=args.workers or 2, threads_per_worker=1
-            )
-    client = Client(cluster or args.dask)
-    quiet = _CancelledByUs()
-    for name in _DASK_LOGGERS:
-        logging.getLogger(name).addFilter(quiet)
-    try:
-        yield client.get_executor()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    from wsan_nav.tools.cluster import dask_executor
 
-
-_DASK_LOGGERS = ("tornado.application", "distributed.client", "distributed.scheduler")
-
-
-class _CancelledByUs(logging.Filter):
-    """At Ctrl-C the sweep cancels its futures, and distributed reports each one it was
-    gathering as an error (a traceback from tornado's callback, "Couldn't gather keys"):
-    they are the sweep's own doing, and its one line says what happened."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        error = record.exc_info[1] if record.exc_info else None
-        if type(error).__name__ in ("FutureCancelledError", "CancelledError"):
-            return False
-        return not record.getMessage().startswith("Couldn't gather")
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    """Processes started meanwhile ignore SIGINT (Python keeps an inherited SIG_IGN): at
-    Ctrl-C, the terminal signals every process of the sweep, and only the sweep acts."""
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
+    on_cluster = dask_executor(args.dask, args.workers, args.experiment, args.allow_other_code)
+    with on_cluster as (executor, cluster):
+        print(f"wsan sweep: on {cluster}", file=sys.stderr)
+        yield executor
