@@ -51,7 +51,8 @@ def dask_executor(
 ) -> Iterator[tuple[Executor, Cluster]]:
     """An executor on the scheduler at ``address``, or on a cluster of ``workers`` (2)
     single-threaded processes on this machine for ``"local"``, once every worker has
-    passed ``check_workers``; the client (and a local cluster) is closed at the end."""
+    passed ``check_workers``. Meanwhile the workers' chores are spaced out (``_CHORES``);
+    at the end they are restored, and the client (and a local cluster) closed."""
     try:
         from distributed import Client, LocalCluster
     except ImportError:
