@@ -38,7 +38,15 @@ from wsan_nav.bus.channels import CHANNELS, INTERNAL, NETWORK, SIMULATION
 from wsan_nav.bus.frames import to_message
 from wsan_nav.bus.medium import drain
 from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
-from wsan_nav.dbc import SIM_SENDER, TYPE_MASK
+from wsan_nav.dbc import (
+    FORMER_LAYOUTS,
+    SENDER_BITS,
+    SIM_SENDER,
+    TYPE_MASK,
+    dbc_version,
+    layout_text,
+)
+from wsan_nav.dbc.protocol import on_channel
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
@@ -56,11 +64,30 @@ _NUMBERED = {label: number for number, label in enumerate(CHANNELS)}
 #: numbered formats read from its digits (``channel2int``), so conversions keep the split
 LOG_NAMES = {label: f"{label}{number}" for label, number in _NUMBERED.items()}
 _LABELS = {**{name: label for label, name in LOG_NAMES.items()}, **{c: c for c in CHANNELS}}
-_FIRST_INTERNAL_TYPE = 0x100 << 15  # MOVE_CMD and ADC_SAMPLE live from here up
 _CLASSIC_MAX_BYTES = 8
 _STANDARD_ID_MAX, _EXTENDED_ID_MAX = (1 << 11) - 1, (1 << 29) - 1
 _CODEC = Codec()
 END_ID = _CODEC.frame_id(END_RECORD, SIM_SENDER)
+#: MOVE_CMD and ADC_SAMPLE (the UGV internal channel) live from the lowest of them up
+#: the end record's id in each former frame-id layout (message types numbered as now,
+#: sent by that layout's SIM_SENDER, its highest id): a trace of one is refused
+FORMER_END_IDS = {
+    (END_ID & TYPE_MASK) >> SENDER_BITS << bits | (1 << bits) - 1: version
+    for version, bits in FORMER_LAYOUTS.items()
+}
+_FIRST_INTERNAL_TYPE = min(_CODEC.frame_id(name, 0) for name in on_channel("internal"))
+
+
+class TraceLayoutError(ValueError):
+    """A trace recorded with a former frame-id layout: its ids mean other messages and
+    senders, so it is refused, not read."""
+
+    def __init__(self, name: str, version: str) -> None:
+        super().__init__(
+            f"{name}: recorded with the frame ids of {layout_text(version)}, not this DBC's "
+            f"{layout_text(dbc_version())}: its ids name other messages and senders; "
+            "record it again"
+        )
 
 
 def trace_format(path: str | Path) -> str:
@@ -305,17 +332,37 @@ def _read(path: Path) -> Iterator[TraceFrame | TraceProblem]:
     if path.stat().st_size == 0:
         yield TraceProblem(0, f"{INCOMPLETE}: empty file")
         return
-    yield from _frames(_parse(path), trace_format(path))
+    if trace_format(path) == ".log":
+        _check_layout_of_log(path)
+    yield from _frames(_parse(path), trace_format(path), str(path))
 
 
 def _read_stream(stream: TextIO) -> Iterator[TraceFrame | TraceProblem]:
     """candump lines from a stream (a pipe): read as they come."""
-    yield from _frames(_parse_each_line(_Lines(stream), can.CanutilsLogReader), ".log")
+    lines = _parse_each_line(_Lines(stream), can.CanutilsLogReader)
+    yield from _frames(lines, ".log", "standard input")
 
 
-def _frames(parsed, suffix: str) -> Iterator[TraceFrame | TraceProblem]:
-    """The frames and problems of a parsed trace, the end record checked."""
-    ending, previous = _Ending(), None
+def _check_layout_of_log(path: Path) -> None:
+    """Refuse a ``.log`` whose last frame is a former layout's end record before a frame
+    is read (a trace of another format is refused when its end record is reached)."""
+    with open(path, "rb") as handle:
+        handle.seek(max(0, path.stat().st_size - MAX_LINE))
+        words = handle.read().decode("ascii", "replace").split()
+    frame = next((word for word in reversed(words) if "#" in word), "")  # (time) net ID#DATA R
+    can_id = frame.split("#", 1)[0]
+    try:
+        former = FORMER_END_IDS.get(int(can_id, 16)) if len(can_id) == 8 else None
+    except ValueError:
+        return
+    if former is not None:
+        raise TraceLayoutError(str(path), former)
+
+
+def _frames(parsed, suffix: str, name: str) -> Iterator[TraceFrame | TraceProblem]:
+    """The frames and problems of a parsed trace, the end record checked (a former
+    layout's end record: ``TraceLayoutError``, naming the trace ``name``)."""
+    ending, previous = _Ending(name), None
     for line, item in parsed:
         if isinstance(item, TraceProblem):
             yield item
@@ -337,12 +384,16 @@ class _Ending:
     """Watches for the end record while a trace is read: ``take`` counts every frame
     and says whether it was the end record."""
 
-    def __init__(self) -> None:
+    def __init__(self, name: str) -> None:
+        self.name = name
         self.frames = self.after = self.last_line = 0
         self.end: tuple[int, int, int] | None = None  # line, its count, frames before it
 
     def take(self, line: int, message: can.Message) -> bool:
         self.last_line = line
+        former = FORMER_END_IDS.get(message.arbitration_id) if message.is_extended_id else None
+        if former is not None:
+            raise TraceLayoutError(self.name, former)
         if self.end is not None:
             self.after += 1
             return _end_count(message) is not None

@@ -2,10 +2,13 @@
 
 Every frame id is a 29-bit extended id laid out J1939-style::
 
-    bits 28..15  message type (lower value = higher CAN priority)
-    bits 14..0   sender id (nodes 0..32764, the UGVs 32766 and 32765)
+    bits 28..17  message type (lower value = higher CAN priority)
+    bits 16..0   sender id (nodes 0..131068, the UGVs 131070 and 131069, NONE 131071)
 
-``TYPE_MASK`` selects the message type: ``python -m cantools decode -m 0x1FFF8000``.
+``TYPE_MASK`` selects the message type: ``python -m cantools decode -m 0x1FFE0000``.
+Every signal that holds a node id is as wide as the sender bits; the DBC's ``VERSION``
+names the layout, and ``FORMER_LAYOUTS`` the sender bits of the earlier ones, so that
+a file written with another is refused rather than misread.
 """
 
 from __future__ import annotations
@@ -19,12 +22,15 @@ if TYPE_CHECKING:
 
 DBC_PATH = Path(__file__).with_name("wsan.dbc")
 
-SENDER_BITS = 15
-SENDER_MASK = (1 << SENDER_BITS) - 1  # 0x00007FFF
-TYPE_MASK = 0x1FFFFFFF & ~SENDER_MASK  # 0x1FFF8000
-MAX_NODE_ID = 32764
-UGV_ID = 32766
-NONE_ID = 32767  # "no node" in id-valued signals; never a device's sender id
+SENDER_BITS = 17
+SENDER_MASK = (1 << SENDER_BITS) - 1  # 0x0001FFFF
+TYPE_MASK = 0x1FFFFFFF & ~SENDER_MASK  # 0x1FFE0000
+NONE_ID = SENDER_MASK  # "no node" in id-valued signals; never a device's sender id
+UGV_ID = NONE_ID - 1  # the first UGV; UGV2 is UGV_ID - 1
+MAX_NODE_ID = NONE_ID - 3  # 131068: the ids below the UGVs'
+#: the sender bits of the DBC's earlier layouts, by its ``VERSION`` (a trace or a
+#: scenario file of one is refused: its frame ids mean other messages and senders)
+FORMER_LAYOUTS = {"wsan-nav 1": 15}
 SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node's filter passes them
 UNASSIGNED_LEVEL = 65535  # a level of "infinity" in LEVEL_REPLY
 
@@ -41,3 +47,14 @@ def load_database() -> cantools.database.can.Database:
     import cantools
 
     return cantools.database.load_file(str(DBC_PATH), frame_id_mask=TYPE_MASK, strict=True)
+
+
+def dbc_version() -> str:
+    """The layout's name: the DBC's ``VERSION`` ("wsan-nav 2")."""
+    return load_database().version
+
+
+def layout_text(version: str) -> str:
+    """A layout's name and sender bits, for a refusal: "wsan-nav 1 (15 sender bits)"."""
+    bits = SENDER_BITS if version == dbc_version() else FORMER_LAYOUTS.get(version)
+    return f"{version} ({bits} sender bits)" if bits else repr(version)

@@ -147,7 +147,7 @@ class Spoofer(_Attacker):
 
     def loop(self) -> None:
         while (frame := self.hal.recv()) is not None:
-            self._heard.add(frame.can_id & 0x7FFF)
+            self._heard.add(frame.can_id & SENDER_MASK)
         now = self.hal.millis()
         if now >= self._next and now < self.until_ms:
             self._next = now + self.period_ms

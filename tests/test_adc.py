@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import ListHal
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
 from wsan_nav.ugv.adc import AdcSpec, ParamError, frames_per_set, sample_frames, sample_rows
@@ -118,10 +119,10 @@ def _moving_controller(listeners=4):
     net, internal = ListHal(), ListHal()
     controller = UgvController(net, internal, codec, ControllerConfig(listeners=listeners))
     controller.setup()
-    net.inbox.append(codec.encode("LEVEL_REPLY", 7, Dest=32766, Phase=0, Level=5, IsTarget=0))
+    net.inbox.append(codec.encode("LEVEL_REPLY", 7, Dest=UGV_ID, Phase=0, Level=5, IsTarget=0))
     net.now = 100
     controller.loop()
-    net.inbox.append(codec.encode("NB_IDS", 7, Dest=32766, Phase=0, NodeA=8, NodeC=9))
+    net.inbox.append(codec.encode("NB_IDS", 7, Dest=UGV_ID, Phase=0, NodeA=8, NodeC=9))
     controller.loop()
     assert controller.state is State.MOVING
     net.now = 1000

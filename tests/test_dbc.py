@@ -12,11 +12,14 @@ from hypothesis import strategies as st
 
 from wsan_nav.dbc import (
     DBC_PATH,
+    FORMER_LAYOUTS,
     MAX_NODE_ID,
     NONE_ID,
+    SENDER_BITS,
     SENDER_MASK,
     TYPE_MASK,
     UGV_ID,
+    dbc_version,
     load_database,
 )
 from wsan_nav.dbc.protocol import frequency_owner, frequency_set, ugv_ids
@@ -71,11 +74,64 @@ def test_classic_can_extended_ids_and_metadata():
 def test_type_mask_is_documented_in_the_dbc():
     text = DBC_PATH.read_text()
     assert f"0x{TYPE_MASK:08X}" in text
-    assert TYPE_MASK == 0x1FFF8000 and SENDER_MASK == 0x7FFF
+    assert TYPE_MASK == 0x1FFE0000 and SENDER_MASK == 0x1FFFF
 
 
-def test_at_least_16384_node_ids_and_the_ugv_fit_the_sender_bits():
-    assert MAX_NODE_ID >= 16383 and UGV_ID <= SENDER_MASK
+def test_at_least_100000_node_ids_and_the_ugvs_fit_the_sender_bits():
+    assert MAX_NODE_ID >= 100_000 and UGV_ID < NONE_ID == SENDER_MASK
+
+
+def test_every_message_type_fits_the_type_bits():
+    types = [message.frame_id >> SENDER_BITS for message in DB.messages]
+    assert max(types) < 1 << (29 - SENDER_BITS) and len(set(types)) == len(types)
+
+
+#: the signals that hold a node id (or a UGV's, or NONE)
+NODE_SIGNALS = {"Dest", "NodeA", "NodeB", "NodeC", "Node"}
+
+
+def _node_signals():
+    return [(m, s) for m in DB.messages for s in m.signals if s.name in NODE_SIGNALS]
+
+
+def test_every_node_id_signal_is_as_wide_as_the_sender_bits_and_names_the_dbcs_ids():
+    """The DBC holds the layout: its node-id signals, ranges and tables agree with the
+    sender bits (a signal a bit short would wrap node 100,000 to another node)."""
+    assert len(_node_signals()) >= 14
+    for message, signal in _node_signals():
+        where = f"{message.name}.{signal.name}"
+        assert signal.length == SENDER_BITS, where
+        assert signal.maximum in (MAX_NODE_ID, UGV_ID, NONE_ID), where
+        named = {str(name): value for value, name in (signal.choices or {}).items()}
+        assert named.get("NONE", NONE_ID) == NONE_ID and named.get("UGV", UGV_ID) == UGV_ID, where
+    assert f"nodes 0..{MAX_NODE_ID}" in DBC_PATH.read_text()
+
+
+@pytest.mark.parametrize("node", [100_000, MAX_NODE_ID])
+def test_a_node_id_of_100000_round_trips_through_every_node_signal_and_the_frame_id(node):
+    for message, signal in _node_signals():
+        if signal.minimum > node:  # a response's Dest names a UGV: its sender is the node
+            values = {s.name: int(s.minimum) for s in message.signals}
+        else:
+            values = {s.name: int(s.minimum) for s in message.signals} | {signal.name: node}
+        frame = CODEC.encode(message.name, node, **values)
+        decoded = CODEC.decode(frame)
+        assert (decoded.name, decoded.sender, decoded.signals) == (message.name, node, values)
+
+
+def test_ids_above_the_layouts_are_refused():
+    with pytest.raises(ValueError, match="sender id 131072 does not fit"):
+        CODEC.frame_id("LEVEL", SENDER_MASK + 1)
+    with pytest.raises(cantools.database.EncodeError):
+        CODEC.encode("NB_REPLY", 1, Dest=MAX_NODE_ID + 1, Phase=0, Level=1)
+    with pytest.raises(cantools.database.EncodeError):
+        CODEC.encode("UGV_OFF", UGV_ID, Phase=0, NodeA=SENDER_MASK + 1, NodeB=1, NodeC=2, Reason=0)
+
+
+def test_the_dbc_names_its_layout_and_the_former_ones():
+    """A file of a former layout is told by its name (see test_trace_files, test_verify)."""
+    assert dbc_version() == "wsan-nav 2" and dbc_version() not in FORMER_LAYOUTS
+    assert FORMER_LAYOUTS == {"wsan-nav 1": 15}
 
 
 def test_priority_follows_importance():
@@ -149,14 +205,14 @@ def test_every_ugv_has_its_own_id_and_frequencies():
     "frame, reason",
     [
         (Frame(0x123, b"\x01\x00", False), DropReason.STANDARD_ID),
-        (Frame(0x3FFF << 15 | 4, b"\x01\x00"), DropReason.UNKNOWN_ID),
+        (Frame(TYPE_MASK | 4, b"\x01\x00"), DropReason.UNKNOWN_ID),
         (
             Frame(DB.get_message_by_name("LEVEL").frame_id | 4, b"\x01\x00\x00"),
             DropReason.WRONG_LENGTH,
         ),
         (Frame(DB.get_message_by_name("LEVEL").frame_id | 4, b"\xff\xff"), DropReason.OUT_OF_RANGE),
         (
-            Frame(DB.get_message_by_name("NB_ACTUATE").frame_id | 4, b"\x01\x00\x06\x00"),
+            Frame(DB.get_message_by_name("NB_ACTUATE").frame_id | 4, b"\x01\x00\x0c\x00"),
             DropReason.OUT_OF_RANGE,
         ),
     ],

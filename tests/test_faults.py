@@ -13,7 +13,7 @@ from tests.conftest import ListHal, geometric_graph, run_main, wsan
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults, LinkFaults
 from wsan_nav.bus.trace import LOG_NAMES
-from wsan_nav.dbc import SIM_SENDER
+from wsan_nav.dbc import SIM_SENDER, UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
@@ -173,7 +173,7 @@ def test_reflood_forgets_a_dead_neighbour_long_before_it_expires():
     _deliver(node, hal, 10, "LEVEL", 7, Level=2)  # 7 will die
     _deliver(node, hal, 12, "LEVEL", 8, Level=3)
     assert node.level == 3
-    _deliver(node, hal, 100, "REFLOOD", 32766, Epoch=4)
+    _deliver(node, hal, 100, "REFLOOD", UGV_ID, Epoch=4)
     assert [d.name for d in hal.sent].count("REFLOOD") == 1  # passed on once
     _deliver(node, hal, 110, "LEVEL", 8, Level=3)  # 8 is alive and re-advertises
     _deliver(node, hal, 120, "REFLOOD", 8, Epoch=4)  # the flood coming back: no echo
@@ -192,7 +192,7 @@ def test_paper_nodes_ignore_a_reflood():
     node = NodeFirmware(5, False, hal, CODEC, NodeConfig())
     node.setup()
     _deliver(node, hal, 10, "LEVEL", 7, Level=2)
-    _deliver(node, hal, 100, "REFLOOD", 32766, Epoch=0)
+    _deliver(node, hal, 100, "REFLOOD", UGV_ID, Epoch=0)
     assert node.frames_ignored == 1 and not hal.sent[1:] and node.level == 3
 
 
@@ -277,7 +277,7 @@ def _random_frames(rng, count, sender_pool):
 @pytest.mark.parametrize("hardened", [False, True])
 def test_fuzz_node_firmware_accounts_for_every_frame(hardened):
     rng = random.Random(7 + hardened)
-    frames = _random_frames(rng, 12_000, [0, 1, 2, 5, 9, 32766])
+    frames = _random_frames(rng, 12_000, [0, 1, 2, 5, 9, UGV_ID])
     hal = ListHal(frames, tick_ms=1)
     node = NodeFirmware(5, False, hal, CODEC, NodeConfig(hardened=hardened, rate_per_s=1e9))
     node.setup()
@@ -292,7 +292,7 @@ def test_fuzz_node_firmware_accounts_for_every_frame(hardened):
 
 def test_fuzz_ugv_controller_accounts_for_every_frame():
     rng = random.Random(11)
-    net = ListHal(_random_frames(rng, 6_000, [1, 2, 3, 32766]), tick_ms=1)
+    net = ListHal(_random_frames(rng, 6_000, [1, 2, 3, UGV_ID]), tick_ms=1)
     internal = ListHal(_random_frames(rng, 6_000, [0, 1, 2]), tick_ms=1)
     controller = UgvController(net, internal, CODEC, ControllerConfig(hardened=True))
     controller.setup()

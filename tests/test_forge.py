@@ -9,6 +9,8 @@ import pytest
 
 from tests.test_verify import failures
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.dbc import TYPE_MASK
+from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.experiments.faults import first_b
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
@@ -17,6 +19,8 @@ from wsan_nav.ugv.plant.deployment import random_deployment
 
 SEEDS = (0, 2)
 FORGERIES = ("forge-actuate", "forge-off", "forge-nb-on", "forge-ids", "forge-reflood")
+
+UGV_OFF_ID = Codec().frame_id("UGV_OFF", 0)
 
 
 def _field(seed: int):
@@ -141,7 +145,7 @@ def test_a_forgery_the_scenario_does_not_own_up_to_fails_the_trace(tmp_path):
     assert frames and failures(trace, scenario) == []
     # the scenario claims one forged UGV_OFF was sent 1 ms later than it was: the one
     # in the trace is then the UGV's, which never decided to end that phase
-    off = next(i for i, (_, can_id, _) in enumerate(frames) if can_id >> 15 & 0x3FFF == 1)
+    off = next(i for i, (_, can_id, _) in enumerate(frames) if can_id & TYPE_MASK == UGV_OFF_ID)
     frames[off][0] += 1
     assert failures(trace, scenario) != []
 

@@ -9,7 +9,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import ListHal, reference_levels
-from wsan_nav.dbc import MAX_NODE_ID, SENDER_MASK
+from wsan_nav.dbc import MAX_NODE_ID, SENDER_BITS, SENDER_MASK
 from wsan_nav.firmware.frames import Codec, DropReason
 from wsan_nav.firmware.hal import Frame
 from wsan_nav.firmware.node import INFINITE_LEVEL, NodeConfig, NodeFirmware
@@ -23,7 +23,7 @@ LEVEL_ID = CODEC.frame_id("LEVEL", 0)
 
 def _bad_frames(sender: int, rng: random.Random) -> list[can.Message]:
     """One of each kind of bad frame, all with a sender id the victims accept."""
-    unknown = (0x3ABC << 15) | sender
+    unknown = (0xABC << SENDER_BITS) | sender  # no message type
     frames = [
         can.Message(arbitration_id=unknown, data=b"\x01\x02", is_extended_id=True),  # unknown id
         can.Message(arbitration_id=LEVEL_ID | sender, data=b"\x00", is_extended_id=True),  # short
@@ -35,7 +35,7 @@ def _bad_frames(sender: int, rng: random.Random) -> list[can.Message]:
         ),  # range
         can.Message(
             arbitration_id=CODEC.frame_id("NB_ACTUATE", sender),
-            data=b"\x01\x00\x06\x00",
+            data=b"\x01\x00\x0c\x00",
             is_extended_id=True,
         ),  # frequency 6: out of range (F1-F6 are 0-5)
         can.Message(
@@ -44,7 +44,7 @@ def _bad_frames(sender: int, rng: random.Random) -> list[can.Message]:
         can.Message(arbitration_id=sender, data=b"\x00\x00", is_extended_id=False),  # standard id
     ]
     for _ in range(5):  # random bytes under a random unused type, same sender
-        can_id = (rng.randrange(0x200, 1 << 14) << 15) | sender
+        can_id = (rng.randrange(0x200, 1 << (29 - SENDER_BITS)) << SENDER_BITS) | sender
         frames.append(
             can.Message(
                 arbitration_id=can_id,
@@ -93,7 +93,9 @@ def test_injected_garbage_is_dropped_counted_and_harmless(bus_config):
         st.tuples(st.integers(0, (1 << 29) - 1), st.binary(max_size=8), st.booleans()), max_size=40
     )
 )
-@example(raw=[(0x014 << 15, b"\x00", True)])  # a valid UGV_REQUEST from node 0: bad sender
+@example(
+    raw=[(CODEC.frame_id("UGV_REQUEST", 0), b"\x00", True)]
+)  # a valid UGV_REQUEST from node 0: bad sender
 def test_firmware_survives_any_frames_and_accounts_for_each(raw):
     frames = [Frame(can_id, data, extended) for can_id, data, extended in raw]
     hal = ListHal(frames)

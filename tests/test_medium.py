@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from wsan_nav.bus.medium import RadioMedium, drain, sender_filters
-from wsan_nav.dbc import UGV_ID
+from wsan_nav.dbc import SENDER_MASK, UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.levels import assign_levels
 from wsan_nav.tools.network import build_network
@@ -32,7 +32,7 @@ def test_drain_reads_past_a_rejected_frame(bus_config):
         # python-can's own recv(timeout=0) stops at the rejected frame (PR #1686) ...
         assert receiver.recv(timeout=0) is None
         # ... drain() does not: both frames from sender 7 come out
-        assert [m.arbitration_id & 0x7FFF for m in drain(receiver)] == [7, 7]
+        assert [m.arbitration_id & SENDER_MASK for m in drain(receiver)] == [7, 7]
     finally:
         sender.shutdown()
         receiver.shutdown()
@@ -60,7 +60,7 @@ def test_every_frame_acted_on_came_from_within_rc_and_none_was_missed(bus_config
         def spy(original=original, node_id=node_id):
             frame = original()
             if frame is not None:
-                heard.append((node_id, frame.can_id & 0x7FFF))
+                heard.append((node_id, frame.can_id & SENDER_MASK))
             return frame
 
         hal.recv = spy
@@ -91,7 +91,7 @@ def test_ugv_range_follows_set_ugv_in_range(bus_config):
         assert got == {0: 1, 1: 0, 2: 1}
         for node, bus in medium.buses.items():
             bus.send(_message("LEVEL_REPLY", node, Dest=UGV_ID, Phase=1, Level=3, IsTarget=0))
-        assert sorted(m.arbitration_id & 0x7FFF for m in drain(ugv)) == [0, 2]
+        assert sorted(m.arbitration_id & SENDER_MASK for m in drain(ugv)) == [0, 2]
         assert medium.neighbours(0) == {1, UGV_ID} and medium.neighbours(1) == {0}
         medium.set_ugv_in_range({1})
         for bus in medium.buses.values():

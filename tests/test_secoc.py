@@ -8,7 +8,7 @@ import pytest
 from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import secured_forms
 from wsan_nav.firmware.frames import Codec, FrameError
-from wsan_nav.firmware.secoc import REPLAY_SPAN, SecuredLink, restore
+from wsan_nav.firmware.secoc import REPLAY_SPAN, WINDOW_MS, SecuredLink, restore
 from wsan_nav.tools.security import deployment_key
 
 CODEC = Codec()
@@ -49,9 +49,13 @@ def test_every_radio_message_has_a_secured_form_within_8_bytes_with_a_real_mac()
     assert set(forms) == {*PLAIN, "LEVEL_REPLY", "NB_REPLY", "NB_IDS"}
     for form in forms.values():
         assert CODEC.database.get_message_by_name(form.name).length <= 8
-        assert form.mac_bits >= 25, form.name  # a forgery needs ~2^25 tries
-        # a time-based freshness must tell apart the whole acceptance window
-        assert form.answers is not None or (1 << form.fresh_bits) >= 1000, form.name
+        # a forgery needs ~2^25 tries; a response's ~2^22 / CHALLENGES, online, matched
+        # against its asker's last requests while they are recent (17-bit node ids leave
+        # NB_IDS_AUTH no more: the DBC's comment on its Mac)
+        assert form.mac_bits >= (25 if form.answers is None else 22), form.name
+        # a time-based freshness must tell apart the whole acceptance window: a receiver
+        # restores it within half its span, which must reach WINDOW_MS back
+        assert form.answers is not None or (1 << form.fresh_bits) // 2 >= WINDOW_MS, form.name
 
 
 @pytest.mark.parametrize("name", sorted(PLAIN))

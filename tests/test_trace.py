@@ -13,6 +13,7 @@ import pytest
 from tests.conftest import run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import LOG_NAMES, TraceFrame, TraceProblem, read_trace
+from wsan_nav.dbc import TYPE_MASK, UGV_ID
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
@@ -110,7 +111,7 @@ def test_standard_tools_read_our_traces(tmp_path, recorded):
             "cantools",
             "decode",
             "-m",
-            "0x1FFF8000",
+            f"0x{TYPE_MASK:08X}",
             str(ROOT / "dbc/wsan.dbc"),
         ],
         stdin=trace.open(),
@@ -261,5 +262,5 @@ def test_decode_choices_names_values_by_the_dbc_value_tables(recorded, capsys):
     assert main(argv) == 0
     plain = capsys.readouterr().out
     assert "Frequency=F1" in named and "Frequency=F3" in named and "Dest=UGV " in named
-    assert "IsTarget=NO" in named and "Frequency=0" in plain and "Dest=32766" in plain
+    assert "IsTarget=NO" in named and "Frequency=0" in plain and f"Dest={UGV_ID}" in plain
     assert len(named.splitlines()) == len(plain.splitlines())

@@ -18,7 +18,7 @@ import pytest
 from conftest import run_main
 
 from wsan_nav.bus.trace import END_RECORD
-from wsan_nav.dbc import SIM_SENDER
+from wsan_nav.dbc import SENDER_MASK, SIM_SENDER
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.busload import frame_bits
 
@@ -81,7 +81,7 @@ class Listeners:
         return list(self.arrivals[name])
 
     def senders(self, name: str) -> list[int]:
-        return [m.arbitration_id & 0x7FFF for _, m in self.heard(name)]
+        return [m.arbitration_id & SENDER_MASK for _, m in self.heard(name)]
 
     def close(self) -> None:
         for notifier in self.notifiers:

@@ -27,10 +27,12 @@ import pytest
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import (
     FORMATS,
+    FORMER_END_IDS,
     INCOMPLETE,
     LOG_NAMES,
     NETWORK,
     TraceFrame,
+    TraceLayoutError,
     TraceProblem,
     TraceRecorder,
     check_trace_path,
@@ -45,9 +47,10 @@ from wsan_nav.tools.trace.records import load
 from wsan_nav.tools.trace.replay import replay
 from wsan_nav.ugv.plant.deployment import random_deployment
 
-END_ID = (0x2E3 << 15) | 32767  # SIM_TRACE_END, sent by SIM_SENDER (the DBC's numbering)
-LEVEL_TYPE = 0x024 << 15  # LEVEL: BO_ 2148663296 in the DBC
-NB_IDS_TYPE = 0x010 << 15  # NB_IDS: BO_ 2148007936
+END_ID = (0x2E3 << 17) | 0x1FFFF  # SIM_TRACE_END, sent by SIM_SENDER (the DBC's numbering)
+OLD_END_ID = (0x2E3 << 15) | 0x7FFF  # ... in the layout of "wsan-nav 1": 15 sender bits
+LEVEL_TYPE = 0x024 << 17  # LEVEL: BO_ 2152202240 in the DBC
+NB_IDS_TYPE = 0x010 << 17  # NB_IDS: BO_ 2149580800
 BLF_HEADER_BYTES = 144
 NO_END = "incomplete trace: no end-of-trace record: cut short, or not recorded by wsan-nav"
 CODEC = Codec()
@@ -292,7 +295,7 @@ def test_the_end_record_must_be_last_once_and_count_the_frames(tmp_path):
     assert _problems(dropped) == [
         "incomplete trace: the end-of-trace record counts 20 frames, 19 read"
     ]
-    later = "(1.000000) net 00120005#0300 R"
+    later = f"(1.000000) net {LEVEL_TYPE | 5:08X}#0300 R"
     appended = _edit(trace, tmp_path / "appended.log", lambda ls: ls + [later])
     assert _problems(appended) == ["incomplete trace: 1 frames after the end-of-trace record"]
     twice = _edit(trace, tmp_path / "twice.log", lambda ls: ls + ls)
@@ -307,7 +310,9 @@ def test_the_end_record_must_be_last_once_and_count_the_frames(tmp_path):
 
 def test_traces_of_other_tools_have_no_end_record(tmp_path, capsys):
     candump = tmp_path / "candump.log"
-    candump.write_text("(1.000000) can0 00120005#0300\n(1.000100) can0 00120006#0400\n")
+    candump.write_text(
+        f"(1.000000) can0 {LEVEL_TYPE | 5:08X}#0300\n(1.000100) can0 {LEVEL_TYPE | 6:08X}#0400\n"
+    )
     assert _problems(candump) == [NO_END]
     logged = tmp_path / "logger.asc"
     with can.Logger(str(logged)) as writer:  # what python -m can.logger writes
@@ -317,6 +322,40 @@ def test_traces_of_other_tools_have_no_end_record(tmp_path, capsys):
     assert _problems(logged) == [NO_END]
     status, _, err = _cli(capsys, "trace", "stats", candump)
     assert status == 1 and err.strip().endswith(NO_END)
+
+
+def _in_former_layout(trace: Path, out: Path) -> Path:
+    """``trace``'s frames at the ids of the layout "wsan-nav 1" (bits 28..15 the type,
+    14..0 the sender: UGV 32766, UGV2 32765, SIM_SENDER 32767), written as ``out``."""
+    with can.LogReader(str(trace)) as reader, can.Logger(str(out)) as writer:
+        for message in reader:
+            kind, sender = message.arbitration_id >> 17, message.arbitration_id & 0x1FFFF
+            old_sender = sender if sender < 0x1FFFC else sender - 0x1FFFF + 0x7FFF
+            message.arbitration_id = kind << 15 | old_sender
+            writer.on_message_received(message)
+    return out
+
+
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf", ".csv", ".trc"])
+def test_a_trace_of_the_former_layout_is_refused_in_one_line_naming_it(
+    tmp_path, finished, suffix, capsys
+):
+    """Its ids name other messages and senders here (its NB_ACTUATE would read as
+    UGV_OFF_AUTH): no verdict, an error naming the file and both layouts; a .log is
+    refused before a frame is decoded, another format when its end record is reached
+    (what came before it was reported as it was read)."""
+    old = _in_former_layout(finished / "run.log", tmp_path / f"old{suffix}")
+    assert _frames(finished / "run.log")  # the same frames in this layout: read
+    assert FORMER_END_IDS == {OLD_END_ID: "wsan-nav 1"}
+    with pytest.raises(TraceLayoutError, match="wsan-nav 1 .15 sender bits.*wsan-nav 2"):
+        _frames(old)
+    for command in (["decode"], ["stats"], ["verify", "--scenario", finished / "run.json"]):
+        status, out, err = _cli(capsys, "trace", command[0], old, *command[1:])
+        assert status == 2, (command, err)
+        last = err.splitlines()[-1]
+        assert f"{old}: recorded with the frame ids of wsan-nav 1 (15 sender bits)" in last
+        if suffix == ".log" or command[0] != "decode":
+            assert out == "" and err == last + "\n", command
 
 
 def test_the_end_record_is_no_record_and_is_never_replayed(tmp_path, capsys):
@@ -342,7 +381,7 @@ def test_the_end_record_is_no_record_and_is_never_replayed(tmp_path, capsys):
 
 def test_the_rehearsal_tap_writes_its_trace_the_same_way(tmp_path):
     network, internal = resolve_bus_config("virtual"), resolve_bus_config("virtual")
-    range_frame = CODEC.encode("SIM_RANGE", 32767, Node=4, InRange=1)
+    range_frame = CODEC.encode("SIM_RANGE", 0x1FFFF, Node=4, InRange=1)
     level = CODEC.encode("LEVEL", 4, Level=2)
     move = CODEC.encode("MOVE_CMD", 0, Seq=0, Heading=0, Distance=1024)
     for name, finish in (("closed.log", "close"), ("aborted.log", "abort")):
@@ -580,7 +619,7 @@ def test_filters_that_match_nothing_say_so(finished, capsys):
     trace = finished / "run.log"
     lines = trace.read_text().splitlines()
     ids = [line.split()[2].split("#")[0] for line in lines]
-    nb_ids = sum(int(i, 16) & ~0x7FFF == NB_IDS_TYPE for i in ids)
+    nb_ids = sum(int(i, 16) & ~0x1FFFF == NB_IDS_TYPE for i in ids)
     node = next(n for n in range(17, 400) if f"{NB_IDS_TYPE | n:08X}" not in ids)
     status, out, err = _cli(capsys, "trace", "decode", trace, "--node", node, "--message", "NB_IDS")
     assert (status, out) == (1, "")

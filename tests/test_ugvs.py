@@ -13,7 +13,7 @@ import pytest
 
 from tests.conftest import ListHal, rehearsal_programs_refuse, run_main
 from wsan_nav.bus.factory import resolve_bus_config
-from wsan_nav.dbc import UGV_ID
+from wsan_nav.dbc import NONE_ID, UGV_ID
 from wsan_nav.dbc.protocol import frequency_set, ugv_ids
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.firmware.node import NodeConfig, NodeFirmware
@@ -80,7 +80,7 @@ def test_a_node_in_one_ugvs_triplet_is_not_offered_to_the_other():
     assert _hear(node, hal, ("NB_QUERY", 7, {"Phase": 2, "Level": 4})) == []  # B of whom?
     assert _hear(node, hal, _actuate(frequency_set(UGV2)[2], by=7)) == []
     assert node.dropped["busy"] == 1 and node.actuating == frequency_set(UGV_ID)[0]
-    off = {"Phase": 1, "NodeA": NODE, "NodeB": 1, "NodeC": 32767, "Reason": 0}
+    off = {"Phase": 1, "NodeA": NODE, "NodeB": 1, "NodeC": NONE_ID, "Reason": 0}
     _hear(node, hal, ("UGV_OFF", UGV2, off))  # the other UGV cannot switch it off
     assert node.actuating == frequency_set(UGV_ID)[0]
     assert _hear(node, hal, _request(UGV_ID, 2))[0][0] == "LEVEL_REPLY"  # its own UGV: yes
@@ -147,7 +147,7 @@ def test_a_jammed_b_beside_other_ugvs_switches_nobody_on():
     _hear(node, hal, ("UGV_NB_ON", UGV_ID, {"Dest": NODE, "Phase": 4, "Beacon": 0}))
     higher = [("NB_REPLY", 9, {"Dest": NODE, "Phase": 4, "Level": 4})]
     sent = _hear(node, hal, *higher, until_ms=hal.now + node.config.query_window_ms)
-    assert sent == [("NB_IDS", {"Dest": UGV_ID, "Phase": 4, "NodeA": 32767, "NodeC": 32767})]
+    assert sent == [("NB_IDS", {"Dest": UGV_ID, "Phase": 4, "NodeA": NONE_ID, "NodeC": NONE_ID})]
     assert node.actuating is None and node.busy_with is None
 
 

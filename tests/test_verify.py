@@ -14,6 +14,7 @@ from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.trace import LOG_NAMES
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.tools.cli import main
 from wsan_nav.tools.faults import parse_fault
 from wsan_nav.tools.levels import run_levels
 from wsan_nav.tools.navigate import NavigationParams, run_navigation
@@ -374,6 +375,36 @@ def test_a_scenario_of_another_format_or_without_frame_counts_is_refused(paper):
     assert _failed_names(trace, _edited(scenario, lambda s: s["format"].update(version=99)))
     no_counts = _edited(scenario, lambda s: [node.pop("sent") for node in s["nodes"]])
     assert "scenario" in _failed_names(trace, no_counts)
+
+
+def _of_the_former_layout(scenario: dict) -> None:
+    """A scenario as the code of the DBC "wsan-nav 1" wrote it: format 2, no "dbc"."""
+    scenario["format"]["version"] = 2
+    del scenario["dbc"]
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [_of_the_former_layout, lambda s: s.update(dbc="wsan-nav 1"), lambda s: s.update(dbc="x")],
+)
+def test_a_scenario_of_another_frame_id_layout_is_refused_naming_it(tmp_path, paper, edit, capsys):
+    """Its trace's ids name other messages and senders: no verdict on it, from the
+    library (one FAIL, "scenario") or the command line (one line naming the file)."""
+    trace, scenario = paper
+    assert scenario["dbc"] == "wsan-nav 2" and failures(trace, scenario) == []
+    old = _edited(scenario, edit)
+    records, problems = load(trace)
+    checks = verify(records, problems, old)
+    assert [(c.name, c.status) for c in checks] == [("scenario", FAIL)]
+    assert "not this DBC's wsan-nav 2 (17 sender bits)" in checks[0].detail
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(old))
+    status = main(["trace", "verify", str(trace), "--scenario", str(path)])
+    out, err = capsys.readouterr()
+    assert (status, out) == (2, "") and len(err.splitlines()) == 1
+    assert f"{path}: written with the frame ids of " in err
+    if edit is _of_the_former_layout:
+        assert "wsan-nav 1 (15 sender bits)" in err
 
 
 def test_a_node_called_a_target_must_have_advertised_level_zero(paper):

@@ -29,7 +29,6 @@ from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.mission import Mission, run_mission, run_mission_levels
 from wsan_nav.tools.navigate import NavigationParams
 from wsan_nav.ugv.plant.deployment import random_deployment
-from wsan_nav.ugv.plant.limits import MAX_NODES
 
 SCALING_SIZES = (100, 400, 1_600, 6_400, 10_000)
 DENSITY = 10.0
@@ -345,8 +344,8 @@ def _notes(scaling: list[dict]) -> list[str]:
     largest = max(scaling, key=_nodes)["nodes"]
     if largest < GOAL_NODES:
         notes.append(
-            f"{GOAL_NODES:,} nodes: not measurable, node ids hold {MAX_NODES:,}; the level "
-            f"assignment's goals are scaled to {largest:,} nodes"
+            f"{GOAL_NODES:,} nodes: not run (wsan bench --sizes 100,1600,10000,{GOAL_NODES} "
+            f"runs it); the level assignment's goals are scaled to {largest:,} nodes"
         )
     if importlib.util.find_spec("asammdf") is not None:
         wall, _ = run_process([sys.executable, "-c", "import asammdf"])

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from wsan_nav.dbc import dbc_version
 from wsan_nav.tools.provenance import provenance
 from wsan_nav.ugv.plant.deployment import Deployment
 
@@ -22,7 +23,14 @@ if TYPE_CHECKING:
     from wsan_nav.tools.levels import LevelsResult
     from wsan_nav.tools.navigate import NavigationResult
 
-FORMAT = {"name": "wsan-nav scenario", "version": 2}
+#: version 3: the document names the DBC whose frame ids its trace carries ("dbc")
+FORMAT = {"name": "wsan-nav scenario", "version": 3}
+
+
+def header() -> dict:
+    """What every scenario document starts with: its format, the DBC's ``VERSION`` (the
+    frame-id layout of the run's trace) and where it came from."""
+    return {"format": FORMAT, "dbc": dbc_version(), "provenance": provenance()}
 
 
 def levels_scenario(
@@ -32,7 +40,7 @@ def levels_scenario(
     the faults and the levels summary (``final``: the state at the end of the run,
     when it differs from that at the end of Algorithm 1)."""
     final = final or result
-    document = {"format": FORMAT, "provenance": provenance(), **deployment.to_json()}
+    document = {**header(), **deployment.to_json()}
     rows = zip(
         document["nodes"],
         result.levels,

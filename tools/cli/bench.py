@@ -40,7 +40,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--sizes",
         type=_sizes,
-        help="scaling sizes (100,400,1600,6400,10000)",
+        help=(
+            "scaling sizes (100,400,1600,6400,10000); 100,1600,10000,100000 measures "
+            f"the issue's 100,000-node goals (up to {MAX_NODES:,} nodes)"
+        ),
     )
     parser.add_argument(
         "--repeat",

@@ -527,8 +527,12 @@ def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s
 
 def run_verify(args: argparse.Namespace) -> int:
     from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
+    from wsan_nav.tools.trace.verify.model import layout_problem
 
     scenario = read_json(args.scenario, "scenario")
+    problem = layout_problem(scenario)
+    if problem is not None:  # refused before the trace is read: no verdict on it
+        raise ValueError(f"{args.scenario}: {problem}")
     records, problems = _load(args)
     checks = verify(records, problems, scenario)
     for check in checks:

@@ -13,8 +13,7 @@ from wsan_nav.firmware.node import ALGORITHM_1
 from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.mission import Mission, run_mission, ugv_config
 from wsan_nav.tools.navigate import controller_limits
-from wsan_nav.tools.provenance import provenance
-from wsan_nav.tools.scenario import FORMAT
+from wsan_nav.tools.scenario import header
 from wsan_nav.tools.timing import WALL_CLOCK
 from wsan_nav.ugv.adc import frames_per_set
 
@@ -38,7 +37,7 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
     """The scenario of a rehearsal's result (what ``wsan trace verify`` checks against):
     the mission's field, each node's level and frames from its program's report, the
     controller's and the ADC's frames, on the wall clock (no delivery bound)."""
-    document = {"format": FORMAT, "provenance": provenance(), **mission.deployment.to_json()}
+    document = {**header(), **mission.deployment.to_json()}
     reports = summary["reports"]
     by_node = {
         int(node): entry

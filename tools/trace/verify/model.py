@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wsan_nav.dbc import FORMER_LAYOUTS, dbc_version, layout_text
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.secoc import REPLAY_SPAN, WINDOW_MS
 from wsan_nav.tools.scenario import FORMAT
@@ -197,11 +198,37 @@ class Scenario:
         return frozenset(a.node for a in self.attackers if a.kind == "sinkhole")
 
 
+def layout_problem(document: object) -> str | None:
+    """Why a scenario's trace cannot be read with this DBC: it names (or, of format 2
+    and before, implies) another frame-id layout; None if it names this one or is no
+    scenario at all (``load_scenario`` says what is wrong then)."""
+    if not isinstance(document, dict) or not isinstance(document.get("format"), dict):
+        return None
+    written = document["format"]
+    if written.get("name") != FORMAT["name"]:
+        return None
+    if "dbc" in document:
+        layout = document["dbc"]
+    elif isinstance(written.get("version"), int) and written["version"] < FORMAT["version"]:
+        layout = next(iter(FORMER_LAYOUTS))  # before the layout was named: the first one
+    else:
+        return None
+    if layout == dbc_version():
+        return None
+    return (
+        f"written with the frame ids of {layout_text(str(layout))}, not this DBC's "
+        f"{layout_text(dbc_version())}: its trace is not readable; run it again"
+    )
+
+
 def load_scenario(document: object) -> Scenario:
     """Check and type a scenario document (``ScenarioError`` saying what is wrong)."""
     if not isinstance(document, dict):
         raise ScenarioError("not a scenario (not a JSON object)")
     _check_shape(document)
+    problem = layout_problem(document)
+    if problem is not None:
+        raise ScenarioError(problem)
     if document.get("format") != FORMAT:
         raise ScenarioError(
             f"not a scenario of format {FORMAT['version']} ({document.get('format')!r}); "
