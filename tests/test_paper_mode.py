@@ -9,12 +9,7 @@ Issue 14 added B's relay of ``UGV_OFF`` (``NB_OFF``, one per phase): with its co
 left out, the run digests to the earlier pin, so the relay changed nothing else. It then
 added B's lease on its members (``NB_ACTUATE`` again while the phase lasts): with the
 renewals left out of the count (the first ``NB_ACTUATE`` to each member of each
-triplet kept), the run digests to the same pins: the renewals changed nothing else.
-
-Issue 15 widened the sender ids to 17 bits: the UGV's id went from 32766 to 131070, and
-its tie-break stream (which of several lowest-level nodes becomes B) is seeded with its
-id, so the pins were re-taken. With that stream seeded with 32766 again, the run digests
-to both earlier pins (fba3b5f9..., 24d567cd...): the layout changed nothing else."""
+triplet kept), the run digests to the same pins: the renewals changed nothing else."""
 
 from __future__ import annotations
 
@@ -26,8 +21,8 @@ from wsan_nav.tools.levels import run_levels
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.ugv.plant.deployment import random_deployment
 
-PINNED = "483a8e3910ca40e9a6ffc1164dac9cbaf5c3c07f2f1e2dffb3c9568b33f0ed39"
-BEFORE_THE_RELAY = "5dddf9c3c745c40abc2aecc30cc1c2947ab292f7fb669c5a45f10e3a6fde873c"
+PINNED = "fba3b5f954c8f8c2859114e1347f278edd1ac476c9678c33c1d1240c10cef291"
+BEFORE_THE_RELAY = "24d567cdf0d1fb2e9000a8850abd7b255e04abf9dba4971abb1b84c78fd0eee8"
 
 
 def test_paper_mode_reproduces_the_pinned_run_bit_for_bit():
