@@ -31,6 +31,7 @@ MAX_NODE_ID = NONE_ID - 3  # 131068: the ids below the UGVs'
 #: the sender bits of the DBC's earlier layouts, by its ``VERSION`` (a trace or a
 #: scenario file of one is refused: its frame ids mean other messages and senders)
 FORMER_LAYOUTS = {"wsan-nav 1": 15}
+FIRST_LAYOUT = "wsan-nav 1"
 SIM_SENDER = NONE_ID  # the sender bits of SIM_* frames: no node's filter passes them
 UNASSIGNED_LEVEL = 65535  # a level of "infinity" in LEVEL_REPLY
 
@@ -47,6 +48,15 @@ def load_database() -> cantools.database.can.Database:
     import cantools
 
     return cantools.database.load_file(str(DBC_PATH), frame_id_mask=TYPE_MASK, strict=True)
+
+
+def stream_id(sender: int) -> int:
+    """The number a device's random streams are seeded with: its id in the first layout
+    (a node's is its id; the reserved ids, the UGVs', count down from the top of the
+    sender bits), so that a seed's run stays the same run whatever the layout."""
+    if sender <= MAX_NODE_ID:
+        return sender
+    return sender - NONE_ID + (1 << FORMER_LAYOUTS[FIRST_LAYOUT]) - 1
 
 
 def dbc_version() -> str:

@@ -21,6 +21,7 @@ from wsan_nav.dbc import (
     UGV_ID,
     dbc_version,
     load_database,
+    stream_id,
 )
 from wsan_nav.dbc.protocol import frequency_owner, frequency_set, ugv_ids
 from wsan_nav.firmware.frames import Codec, DropReason, FrameError
@@ -126,6 +127,13 @@ def test_ids_above_the_layouts_are_refused():
         CODEC.encode("NB_REPLY", 1, Dest=MAX_NODE_ID + 1, Phase=0, Level=1)
     with pytest.raises(cantools.database.EncodeError):
         CODEC.encode("UGV_OFF", UGV_ID, Phase=0, NodeA=SENDER_MASK + 1, NodeB=1, NodeC=2, Reason=0)
+
+
+def test_the_ugvs_random_streams_are_seeded_as_in_the_first_layout():
+    """A seed's run is the same run whatever the layout: the UGVs' tie-break and
+    turn-taking streams are seeded with the ids they had in wsan-nav 1."""
+    assert [stream_id(ugv) for ugv in ugv_ids()] == [32766, 32765]
+    assert stream_id(0) == 0 and stream_id(MAX_NODE_ID) == MAX_NODE_ID
 
 
 def test_the_dbc_names_its_layout_and_the_former_ones():

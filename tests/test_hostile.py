@@ -28,7 +28,7 @@ COUNT = ["nan", "", "abc", "-1", "0", "1e308", "2.5"]
 
 #: option -> values it must refuse, for each command (numeric options only)
 DEPLOYMENT_CASES = {
-    "--nodes": [*COUNT, "40000"],
+    "--nodes": [*COUNT, str(MAX_NODES + 1)],
     "--area": ["nanx600", "800xinf", "-1x600", "0x600", "1e308x600", "1e-320x600", "", "abc"],
     "--rc": LENGTH,
     "--density": LENGTH,

@@ -11,7 +11,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from enum import Enum
 
-from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL
+from wsan_nav.dbc import ADC_ID, CONTROLLER_ID, NONE_ID, UGV_ID, UNASSIGNED_LEVEL, stream_id
 from wsan_nav.dbc.protocol import choices, plain_of
 from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame, Hal
@@ -133,7 +133,7 @@ class UgvController:
         self.dropped: Counter[str] = Counter()
         self.zero_readings = 0
         self.saturated_readings = 0
-        self._ties = XorShift32(mix_seed(config.seed, self.ugv_id))
+        self._ties = XorShift32(mix_seed(config.seed, stream_id(self.ugv_id)))
         self._phase = 0
         self._deadline = 0
         self._tries = 0

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from wsan_nav.dbc import stream_id
 from wsan_nav.firmware.prng import TURNS, XorShift32, mix_seed
 
 if TYPE_CHECKING:
@@ -110,7 +111,7 @@ class TakeTurns(GiveUp):
     def __init__(self, controller: UgvController, config: ControllerConfig) -> None:
         self.controller, self.config = controller, config
         self.waited = 0
-        self._draws = XorShift32(mix_seed(config.seed, config.ugv_id, TURNS))
+        self._draws = XorShift32(mix_seed(config.seed, stream_id(config.ugv_id), TURNS))
 
     def recover(self, why: str) -> bool:
         """A jam or a silent B: switch the phase off and try again after a while (a

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wsan_nav.dbc import FORMER_LAYOUTS, dbc_version, layout_text
+from wsan_nav.dbc import FIRST_LAYOUT, dbc_version, layout_text
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.firmware.secoc import REPLAY_SPAN, WINDOW_MS
 from wsan_nav.tools.scenario import FORMAT
@@ -210,7 +210,7 @@ def layout_problem(document: object) -> str | None:
     if "dbc" in document:
         layout = document["dbc"]
     elif isinstance(written.get("version"), int) and written["version"] < FORMAT["version"]:
-        layout = next(iter(FORMER_LAYOUTS))  # before the layout was named: the first one
+        layout = FIRST_LAYOUT  # before the layout was named: the first one
     else:
         return None
     if layout == dbc_version():
