@@ -20,6 +20,8 @@ import math
 from collections import Counter
 from dataclasses import asdict, dataclass
 
+from wsan_nav.dbc import stream_frame_id
+
 
 @dataclass(frozen=True)
 class ChannelFaults:
@@ -82,7 +84,7 @@ class LinkFaults:
         """The draws of the next frame with id ``can_id``."""
         count = self._offered[can_id]
         self._offered[can_id] = count + 1
-        return self._draws(b"%d:%d" % (can_id, count))
+        return self._draws(b"%d:%d" % (stream_frame_id(can_id), count))  # as in wsan-nav 1
 
     def deliveries(self, due: int, can_id: int) -> list[int]:
         """The times at which one arriving frame is delivered: [], [t] or [t, t2]."""

@@ -59,6 +59,13 @@ def stream_id(sender: int) -> int:
     return sender - NONE_ID + (1 << FORMER_LAYOUTS[FIRST_LAYOUT]) - 1
 
 
+def stream_frame_id(can_id: int) -> int:
+    """A frame id as the first layout wrote it (type and ``stream_id`` of the sender):
+    what the channel faults' draws of a frame are keyed on, for the same reason."""
+    kind, sender = (can_id & TYPE_MASK) >> SENDER_BITS, can_id & SENDER_MASK
+    return kind << FORMER_LAYOUTS[FIRST_LAYOUT] | stream_id(sender)
+
+
 def dbc_version() -> str:
     """The layout's name: the DBC's ``VERSION`` ("wsan-nav 2")."""
     return load_database().version

@@ -71,6 +71,17 @@ def test_the_same_frames_are_lost_however_senders_interleave():
     assert [bool(elsewhere.deliveries(0, 0x100)) for _ in range(50)] != fate_one[0x100]
 
 
+def test_the_same_frames_are_lost_as_in_the_first_layout():
+    """A frame's fate is keyed on its id as wsan-nav 1 wrote it (15 sender bits), so a
+    seed's lossy run stays the same run: the fates of the UGV's, a node's and a SIM
+    frame, pinned from the code of that layout."""
+    link = LinkFaults(ChannelFaults(loss=0.5), 7, "n1")
+    ids = [CODEC.frame_id("UGV_OFF", UGV_ID), CODEC.frame_id("LEVEL", 5)]
+    ids.append(CODEC.frame_id("SIM_RANGE", SIM_SENDER))
+    fates = "".join(str(len(link.deliveries(0, ids[i % 3]))) for i in range(48))
+    assert fates == "110000001010100011110100101110110000011110101011"
+
+
 def test_a_loss_probability_above_one_is_refused():
     with pytest.raises(ValueError):
         ChannelFaults(loss=1.5)

@@ -187,7 +187,7 @@ def test_levels_are_the_same_on_both():
 
 def test_python_can_cli_opens_the_radio_interface(tmp_path):
     log = tmp_path / "one.log"
-    log.write_text("(0.000000) net 00120005#0100 R\n")
+    log.write_text("(0.000000) net 00480005#0100 R\n")
     result = subprocess.run(
         [
             sys.executable,

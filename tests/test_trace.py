@@ -188,7 +188,7 @@ def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
     lines = trace.read_text().splitlines()
     broken = (
         lines[:3]
-        + ["(garbage", "(1.0) net 1FFFFFFF#00 R", "(1.0) net 00120005#000000 R"]
+        + ["(garbage", "(1.0) net 1FFFFFFF#00 R", "(1.0) net 00480005#000000 R"]
         + lines[3:6]
     )
     path = tmp_path / "broken.log"
@@ -242,7 +242,7 @@ def test_stats_cli_text_and_json(recorded, capsys):
     assert main(["trace", "stats", str(trace), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     *frames, end = trace.read_text().splitlines()
-    assert f" {LOG_NAMES['sim']} 0171FFFF#" in end, "the last line is the end-of-trace record"
+    assert f" {LOG_NAMES['sim']} 05C7FFFF#" in end, "the last line is the end-of-trace record"
     assert data["frames"] == len(frames) and data["problems"] == []
 
 

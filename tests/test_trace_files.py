@@ -467,9 +467,9 @@ def test_can_fd_and_oversized_frames_are_problems_not_frames(tmp_path, suffix):
 def test_fd_lines_and_more_than_8_bytes_are_not_classic_can(tmp_path):
     log = tmp_path / "fd.log"
     log.write_text(
-        "(1.0) can0 00120005##1AABB\n"  # candump's CAN FD line
-        "(1.1) can0 00120005#00112233445566778899\n"  # 10 bytes in a classic line
-        "(1.2) can0 00120005#0300\n"
+        "(1.0) can0 00480005##1AABB\n"  # candump's CAN FD line
+        "(1.1) can0 00480005#00112233445566778899\n"  # 10 bytes in a classic line
+        "(1.2) can0 00480005#0300\n"
     )
     problems = _problems(log)
     assert [p.startswith("CAN FD frame: not classic CAN") for p in problems] == [
@@ -481,7 +481,7 @@ def test_fd_lines_and_more_than_8_bytes_are_not_classic_can(tmp_path):
     csv = tmp_path / "fd.csv"
     csv.write_text(
         "timestamp,arbitration_id,extended,remote,error,dlc,data\n"
-        "1.0,0x00120005,1,0,0,12,AAECAwQFBgcICQoL\n"
+        "1.0,0x00480005,1,0,0,12,AAECAwQFBgcICQoL\n"
     )
     assert _problems(csv)[0] == "CAN FD frame: not classic CAN (12 data bytes)"
     trc = tmp_path / "fd.trc"
@@ -511,9 +511,9 @@ def test_bus_load_has_one_window_per_window_with_frames():
 def test_stats_mean_and_peak_from_the_frames(tmp_path, capsys):
     path = tmp_path / "load.log"
     lines = [
-        "(0.000100) net 00120005#0300",
-        "(0.000200) net 00120006#0400",
-        "(5.000100) net 00120007#0500",
+        "(0.000100) net 00480005#0300",
+        "(0.000200) net 00480006#0400",
+        "(5.000100) net 00480007#0500",
     ]
     path.write_text("\n".join(lines) + "\n")
     status, out, _ = _cli(
@@ -537,7 +537,7 @@ def test_the_mean_load_never_exceeds_the_peak(tmp_path, capsys):
     # "mean" was above the busiest window
     path = tmp_path / "packed.log"
     stamps = [0.0099, 0.0100, 0.0101]
-    path.write_text("".join(f"({t:.6f}) net 00120005#0300\n" for t in stamps))
+    path.write_text("".join(f"({t:.6f}) net 00480005#0300\n" for t in stamps))
     status, out, _ = _cli(capsys, "trace", "stats", path, "--json", "--window", "0.01")
     assert status == 1  # no end record
     for at_bitrate in json.loads(out)["bus_load"]["net"].values():
@@ -641,7 +641,7 @@ def _writer_only(path: Path) -> Path:
 
 HOSTILE = {
     "garbage.log": lambda p: p.write_bytes(random.Random(1).randbytes(200_000)),
-    "nul.log": lambda p: p.write_bytes(b"\0" * 5000 + b"\n(1.0) can0 00120005#03\0\0\n"),
+    "nul.log": lambda p: p.write_bytes(b"\0" * 5000 + b"\n(1.0) can0 00480005#03\0\0\n"),
     "garbage.asc": lambda p: p.write_bytes(random.Random(2).randbytes(50_000)),
     "garbage.trc": lambda p: p.write_bytes(b"\0" * 1000 + random.Random(3).randbytes(50_000)),
     "garbage.blf": lambda p: p.write_bytes(b"LOGG" + random.Random(4).randbytes(50_000)),
@@ -652,7 +652,7 @@ HOSTILE = {
     "header.asc": _writer_only,
     "header.trc": _writer_only,
     "header.blf": _writer_only,
-    "wrong-header.csv": lambda p: p.write_text("time,id,data\n1.0,0x00120005,AwA=\n"),
+    "wrong-header.csv": lambda p: p.write_text("time,id,data\n1.0,0x00480005,AwA=\n"),
 }
 
 
@@ -812,7 +812,7 @@ def test_candump_lines_are_read_from_standard_input(mission_log):
     )  # fmt: skip
     assert piped.returncode == 0, piped.stderr
     assert json.loads(piped.stdout)["frames"] == len(_timed(mission_log))
-    live = "(1.000000) vcan0 00120005#0300\n(1.000100) vcan0 00120006#0400\n"  # candump -L
+    live = "(1.000000) vcan0 00480005#0300\n(1.000100) vcan0 00480006#0400\n"  # candump -L
     decoded = subprocess.run(
         [sys.executable, "-m", "wsan_nav.tools.cli", "trace", "decode", "-"],
         input=live, capture_output=True, text=True, timeout=120,
