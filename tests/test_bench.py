@@ -67,8 +67,8 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     speed = next(t for n, t in by_name.items() if "--bitrate 1M" in n)
     assert timed["emulated_s"] > 0 and speed["value"] == timed["emulated_s"] / timed["wall_s"]
     assert report["notes"][0] == (
-        "100,000 nodes: not measurable, node ids hold 32,765; the level assignment's goals "
-        "are scaled to 120 nodes"
+        "100,000 nodes: not run (wsan bench --sizes 100,1600,10000,100000 runs it); the level "
+        "assignment's goals are scaled to 120 nodes"
     )
     asammdf = importlib.util.find_spec("asammdf") is not None
     assert [note.startswith("asammdf is installed") for note in report["notes"][1:]] == (

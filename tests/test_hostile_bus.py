@@ -13,10 +13,11 @@ import pytest
 
 from tests.conftest import run_main
 from wsan_nav.bus.wire import Bitrates, parse_bitrate
+from wsan_nav.dbc import TYPE_MASK, load_database
 
 WSAN = [sys.executable, "-m", "wsan_nav.tools.cli"]
 LINE = re.compile(r"\((\d+\.\d+)\) (\S+) ([0-9A-F]+)#([0-9A-F]*)(.*)")
-NB_IDS = 0x08
+NB_IDS = load_database().get_message_by_name("NB_IDS")
 
 
 def _wsan(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
@@ -47,7 +48,7 @@ def _verify(lines: list[str], scenario: Path, path: Path) -> subprocess.Complete
 
 def _type(line: str) -> int | None:
     match = LINE.match(line)
-    return (int(match.group(3), 16) >> 16) & 0xFF if match else None
+    return int(match.group(3), 16) & TYPE_MASK if match else None
 
 
 # --- attacks that hold -------------------------------------------------------------
@@ -90,7 +91,7 @@ def test_same_seed_and_bitrate_same_trace(tmp_path):
 def test_deleted_frame_fails(run125, tmp_path):
     trace, scenario = run125
     lines = trace.read_text().splitlines()
-    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS)
+    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS.frame_id)
     del lines[index]
     assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1
 
@@ -141,14 +142,24 @@ def test_bitrate_accepts_only_the_documented_forms(text):
         Bitrates.parse(f"net={text}")
 
 
-def test_flipped_nb_ids_on_a_bit_timed_trace_fails(run125, tmp_path):
-    """Missed on 82d1b7a (Algorithm 2 SKIPped at 125k); caught since f2dc7e1."""
-    trace, scenario = run125
+def test_flipped_nb_ids_on_a_bit_timed_trace_fails(tmp_path):
+    """Missed on 82d1b7a (Algorithm 2 SKIPped at 125k); caught since f2dc7e1. At 250k:
+    with 17-bit node ids (NB_IDS 8 bytes, NB_REPLY 6) a frame of the default mission
+    waits 21 ms for a 125 kbit/s bus, beyond the 20 ms window, and Algorithm 2 SKIPs."""
+    trace, scenario = tmp_path / "run.log", tmp_path / "run.json"
+    done = _wsan(
+        "navigate", "--bitrate", "250k", "--trace", str(trace), "--scenario-out", str(scenario)
+    )
+    assert done.returncode == 0, done.stderr
+    assert (
+        "SKIP  Algorithm 2"
+        not in _wsan("trace", "verify", str(trace), "--scenario", str(scenario)).stdout
+    )
     lines = trace.read_text().splitlines()
-    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS)
+    index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS.frame_id)
     match = LINE.match(lines[index])
-    data = bytearray(bytes.fromhex(match.group(4)))
-    data[-1] ^= 1  # NodeC 331 -> 75
+    signals = NB_IDS.decode(bytes.fromhex(match.group(4)), decode_choices=False)
+    data = NB_IDS.encode({**signals, "NodeC": signals["NodeC"] ^ 256})  # 331 -> 75
     lines[index] = f"({match.group(1)}) {match.group(2)} {match.group(3)}#{data.hex().upper()}"
     lines[index] += match.group(5)
     assert _verify(lines, scenario, tmp_path / "t.log").returncode == 1

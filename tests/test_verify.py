@@ -283,7 +283,9 @@ def test_a_reply_from_out_of_range_is_caught(tmp_path, paper):
     lines = _lines(trace)
     index = next(i for i, line in enumerate(lines) if _type_name(line) == "UGV_REQUEST")
     reply_id = _DB.get_message_by_name("LEVEL_REPLY").frame_id & 0x1FFFFFFF | far
-    reply = bytes([0xFE, 0x7F, 0x00, 0x09, 0x00, 0x00])  # to the UGV, phase 0, level 9
+    reply = _DB.get_message_by_name("LEVEL_REPLY").encode(
+        {"Dest": UGV_ID, "Phase": 0, "Level": 9, "IsTarget": 0}
+    )
     lines.insert(index + 1, f"{lines[index].split()[0]} net {reply_id:08X}#{reply.hex()} R")
     failed = {c.name for c in failures(_write(tmp_path, lines), scenario)}
     assert "replies: from within r_c, the replier's own level" in failed

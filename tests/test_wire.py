@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from tests.conftest import mission_file_refusal, rehearsal_programs_refuse, run_main
 from wsan_nav.bus.trace import read_trace
 from wsan_nav.bus.wire import Bitrates, Wire, parse_bitrate
+from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.busload import frame_bits
 
 SUBMITTED: dict[int, int] = {}  # id(message) -> the ms it was sent (python-can's slots)
@@ -218,7 +219,8 @@ def test_verify_still_catches_a_forged_level_in_a_bit_timed_trace(tmp_path, caps
     status, _, err = run_main([*argv, "--trace", trace, "--scenario-out", scenario], capsys)
     assert status == 0, err
     lines = trace.read_text().splitlines()
-    index = next(i for i, line in enumerate(lines) if " net0 0012" in line and "#03" in line)
+    level = f" net0 {Codec().frame_id('LEVEL', 0) >> 16:04X}"  # a LEVEL, by its type's digits
+    index = next(i for i, line in enumerate(lines) if level in line and "#03" in line)
     lines[index] = lines[index].replace("#03", "#01", 1)  # a level 3 claimed as 1
     forged = tmp_path / "forged.log"
     forged.write_text("\n".join(lines) + "\n")
