@@ -314,7 +314,9 @@ def read_trace(path: str | Path) -> Iterator[TraceFrame | TraceProblem]:
     Memory stays bounded whatever the file holds (lines are read at most
     ``MAX_LINE`` characters at a time). Raises ``FileNotFoundError``,
     ``IsADirectoryError`` or ``ValueError`` (unknown format) at once, before reading.
-    ``STDIN`` ("-") reads candump lines from standard input.
+    ``STDIN`` ("-") reads candump lines from standard input. A trace of a former
+    frame-id layout raises ``TraceLayoutError``: a ``.log`` before its first frame is
+    yielded, another format (or standard input) when its end record is reached.
     """
     if str(path) == STDIN:
         return _read_stream(sys.stdin)
