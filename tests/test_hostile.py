@@ -28,7 +28,7 @@ COUNT = ["nan", "", "abc", "-1", "0", "1e308", "2.5"]
 
 #: option -> values it must refuse, for each command (numeric options only)
 DEPLOYMENT_CASES = {
-    "--nodes": [*COUNT, "40000"],
+    "--nodes": [*COUNT, str(MAX_NODES + 1)],
     "--area": ["nanx600", "800xinf", "-1x600", "0x600", "1e308x600", "1e-320x600", "", "abc"],
     "--rc": LENGTH,
     "--density": LENGTH,
@@ -117,10 +117,10 @@ def test_every_bad_number_is_one_line_naming_the_option(command, option, value, 
         (["hil", "--channel", "a", "--radio-channel", "b", "--ugv-channel", "b"], ["--radio"]),
         (["hil", "--channel", "b", "--radio-channel", "a", "--ugv-channel", "b"], ["--ugv"]),
         # bench: refused before the first benchmark, not after minutes of them
-        (["bench", "--sizes", "100,40000"], ["--sizes", str(MAX_NODES)]),
+        (["bench", "--sizes", f"100,{MAX_NODES + 1}"], ["--sizes", str(MAX_NODES)]),
         (["bench", "--sizes", "1"], ["--sizes"]),
         (["bench", "--navigate-nodes", "1"], ["--navigate-nodes"]),
-        (["bench", "--navigate-nodes", "40000"], ["--navigate-nodes", str(MAX_NODES)]),
+        (["bench", "--navigate-nodes", str(MAX_NODES + 1)], ["--navigate-nodes", str(MAX_NODES)]),
         (["bench", "--navigate-nodes", "-5"], ["--navigate-nodes"]),
         (["trace", "stats", "none.log", "--bitrate", "20M"], ["--bitrate", "1000..1000000"]),
         (["trace", "stats", "none.log", "--bitrate", "125k,0"], ["--bitrate"]),

@@ -14,6 +14,7 @@ import pytest
 from tests.conftest import run_main
 from wsan_nav.bus.factory import resolve_bus_config
 from wsan_nav.bus.trace import LOG_NAMES, TraceFrame, TraceProblem, read_trace
+from wsan_nav.dbc import TYPE_MASK, UGV_ID
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.navigate import run_navigation
 from wsan_nav.tools.scenario import navigation_scenario
@@ -111,7 +112,7 @@ def test_standard_tools_read_our_traces(tmp_path, recorded):
             "cantools",
             "decode",
             "-m",
-            "0x1FFF8000",
+            f"0x{TYPE_MASK:08X}",
             str(ROOT / "dbc/wsan.dbc"),
         ],
         stdin=trace.open(),
@@ -231,7 +232,7 @@ def test_bad_traces_are_reported_with_line_numbers(tmp_path, recorded, capsys):
     lines = trace.read_text().splitlines()
     broken = (
         lines[:3]
-        + ["(garbage", "(1.0) net 1FFFFFFF#00 R", "(1.0) net 00120005#000000 R"]
+        + ["(garbage", "(1.0) net 1FFFFFFF#00 R", "(1.0) net 00480005#000000 R"]
         + lines[3:6]
     )
     path = tmp_path / "broken.log"
@@ -285,7 +286,7 @@ def test_stats_cli_text_and_json(recorded, capsys):
     assert main(["trace", "stats", str(trace), "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     *frames, end = trace.read_text().splitlines()
-    assert f" {LOG_NAMES['sim']} 0171FFFF#" in end, "the last line is the end-of-trace record"
+    assert f" {LOG_NAMES['sim']} 05C7FFFF#" in end, "the last line is the end-of-trace record"
     assert data["frames"] == len(frames) and data["problems"] == []
 
 
@@ -305,5 +306,5 @@ def test_decode_choices_names_values_by_the_dbc_value_tables(recorded, capsys):
     assert main(argv) == 0
     plain = capsys.readouterr().out
     assert "Frequency=F1" in named and "Frequency=F3" in named and "Dest=UGV " in named
-    assert "IsTarget=NO" in named and "Frequency=0" in plain and "Dest=32766" in plain
+    assert "IsTarget=NO" in named and "Frequency=0" in plain and f"Dest={UGV_ID}" in plain
     assert len(named.splitlines()) == len(plain.splitlines())
