@@ -172,3 +172,25 @@ def test_workers_chores_are_spaced_out_while_a_sweep_runs_and_restored_after(tmp
     assert during["profile"][1] is False
     assert during["tick"][0] == during["memory_monitor"][0] == 1000
     assert len(run) == 1
+
+
+def test_a_local_clusters_heartbeat_as_it_closes_is_not_reported():
+    """dask/distributed#7105: a local worker's heartbeat in flight as the cluster closes
+    was logged as an error with a traceback after the sweep's result (CI, the README's
+    --dask local example); only that record is dropped, on the workers at the end."""
+    import logging
+
+    from wsan_nav.tools.cluster import _hush_closing
+
+    def record(message):
+        return logging.LogRecord("distributed.worker", logging.ERROR, "", 0, message, (), None)
+
+    logger = logging.getLogger("distributed.worker")
+    before = list(logger.filters)
+    try:
+        assert logger.filter(record("Failed to communicate with scheduler during heartbeat."))
+        _hush_closing(None)
+        assert not logger.filter(record("Failed to communicate with scheduler during heartbeat."))
+        assert logger.filter(record("Compute Failed: a trial's real error"))
+    finally:
+        logger.filters[:] = before

@@ -70,6 +70,8 @@ def dask_executor(
             stack.callback(cluster.close)
         client = Client(cluster or address)
         stack.callback(client.close)
+        if cluster is not None:  # (its workers end with the sweep: before the client)
+            stack.callback(client.run, _hush_closing, on_error="ignore")
         checked = check_workers(client, experiment, allow_other_code, expected)
         client.run(_quieten, on_error="ignore")
         if cluster is None:  # (a local cluster ends with the sweep)
@@ -209,6 +211,20 @@ class _CancelledByUs(logging.Filter):
 
 
 _QUIET = _CancelledByUs()
+
+
+class _HeartbeatAtClose(logging.Filter):
+    """A worker of a local cluster whose heartbeat is on its way as the cluster closes
+    logs it as an error with a traceback (dask/distributed#7105, open): the sweep is
+    over, and the cluster's end its own doing."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Failed to communicate with scheduler")
+
+
+def _hush_closing(dask_worker) -> None:
+    """Run on each worker of a local cluster as the sweep ends (``client.run``)."""
+    logging.getLogger("distributed.worker").addFilter(_HeartbeatAtClose())
 
 
 @contextlib.contextmanager
