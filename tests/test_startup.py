@@ -129,14 +129,19 @@ print(json.dumps([name for name in SUBCOMMANDS if f"wsan_nav.tools.cli.{name}" i
 def test_a_help_imports_only_the_subcommand_it_names(words, imported):
     """``wsan --help`` lists every subcommand from its table without importing one;
     ``wsan navigate --help`` imports navigate's module alone."""
+    assert _fresh_report(SUBCOMMAND_MODULES, *words) == imported
+
+
+def _fresh_report(script: str, *words: str):
+    """What ``script``, run with ``words`` in a fresh interpreter, prints as JSON."""
     result = subprocess.run(
-        [sys.executable, "-c", SUBCOMMAND_MODULES, *words],
+        [sys.executable, "-c", script, *words],
         capture_output=True,
         text=True,
         timeout=60,
         check=True,
     )
-    assert json.loads(result.stdout) == imported
+    return json.loads(result.stdout)
 
 
 def test_the_top_level_help_lists_each_subcommand_with_its_line(capsys):
@@ -170,11 +175,5 @@ print(json.dumps({
 def test_a_sweep_help_imports_only_the_experiment_it_names(words, imported):
     """``wsan sweep --help`` lists the experiments from their table; the entry points
     (``importlib.metadata``) are read only for a name that is not built in."""
-    result = subprocess.run(
-        [sys.executable, "-c", EXPERIMENT_MODULES, *words],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    )
-    assert json.loads(result.stdout) == {"experiments": imported, "entry_points": False}
+    report = _fresh_report(EXPERIMENT_MODULES, *words)
+    assert report == {"experiments": imported, "entry_points": False}
