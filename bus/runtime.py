@@ -709,7 +709,22 @@ class CooperativeScheduler(Runtime):
             if hal.group in dirty and hal.collect():
                 arrived.add(index)
         for index in sorted(arrived):
-            self._plan(index)
+            self._plan_arrival(index)
+
+    def _plan_arrival(self, index: int) -> None:
+        """Re-plan a device frames arrived for. Its firmware has not run since it was
+        last planned, so its timers stand: only its earliest frame can bring the plan
+        forward (``wake_at``, the hot path's most called function, is not asked again).
+        A device that is running now (no plan) is planned in full after its step."""
+        entry = self._entries[index]
+        due = entry.next_due()
+        if not entry.alive or due is None:
+            return
+        if entry.planned is None or due < entry.planned:
+            when = max(due, self.now)
+            if when != entry.planned:
+                self._at(when, index)
+            entry.planned = when
 
 
 class _Thread:
