@@ -1,4 +1,4 @@
-"""``wsan trace``: decode, stats, verify and replay recorded traces."""
+"""``wsan trace``: decode, stats, verify, animate and replay recorded traces."""
 
 from __future__ import annotations
 
@@ -137,6 +137,23 @@ def _positive(text: str) -> float:
     return value
 
 
+def _fps(text: str) -> float:
+    value = _positive(text)
+    if value > 100:
+        raise argparse.ArgumentTypeError(f"at most 100 frames per second, got {text!r}")
+    return value
+
+
+def _dpi(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not 20 <= value <= 300:
+        raise argparse.ArgumentTypeError(f"must be 20..300, got {text!r}")
+    return value
+
+
 def _count(text: str) -> int:
     try:
         value = int(text)
@@ -242,6 +259,42 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--scenario", type=Path, required=True, help="the --scenario-out file")
     _channels_option(check)
     check.set_defaults(func=_quiet_on_closed_pipe(run_verify))
+
+    movie = commands.add_parser(
+        "animate",
+        help="render the mission from trace + scenario: a GIF, an MP4 or a folder of PNGs",
+        description="The mission as it happened: nodes coloured by the level their LEVEL "
+        "frames carry (the flood spreading from the target), each phase's triplet A/B/C "
+        "with its frequencies, the UGV and its path, the listener readings, the bus load "
+        "per channel, and node faults (SIM_EVENT) where and when they happen. The flood "
+        "plays slower than the rest (--flood-speed): it lasts a few emulated ms.",
+    )
+    movie.add_argument("file", type=Path)
+    movie.add_argument("--scenario", type=Path, required=True, help="the run's --scenario-out file")
+    movie.add_argument(
+        "-o",
+        "--out",
+        required=True,
+        metavar="OUT",
+        help="run.gif, run.mp4 (needs the imageio-ffmpeg package) or frames/ (a PNG per "
+        "frame and times.json); written complete or not at all",
+    )
+    movie.add_argument("--fps", type=_fps, default=10.0, help="video frames per second (10)")
+    movie.add_argument(
+        "--speed",
+        type=_positive,
+        default=1.0,
+        help="emulated seconds per second of video (1: as fast as the run)",
+    )
+    movie.add_argument(
+        "--flood-speed",
+        type=_positive,
+        help="the same during the flood (default: the flood lasts 3 s of video)",
+    )
+    movie.add_argument("--from", dest="start", type=_number, help="start at this emulated time (s)")
+    movie.add_argument("--to", dest="end", type=_number, help="end at this emulated time (s)")
+    movie.add_argument("--dpi", type=_dpi, default=80, help="resolution, 20..300 (80: 880x560)")
+    movie.set_defaults(func=run_animate)
 
     play = commands.add_parser("replay", help="play a trace onto a python-can bus")
     play.add_argument("file", type=Path)
@@ -542,6 +595,29 @@ def run_verify(args: argparse.Namespace) -> int:
         f"{count[PASS]} passed, {count[SKIP]} skipped, {count[WARN]} warnings, {count[FAIL]} failed"
     )
     return 1 if count[FAIL] else 0
+
+
+def run_animate(args: argparse.Namespace) -> int:
+    import time
+
+    from wsan_nav.tools.view.animate import Timing, animate
+    from wsan_nav.tools.view.fields import field_of_scenario
+
+    began = time.perf_counter()
+    field = field_of_scenario(args.scenario)
+    timing = Timing(args.fps, args.speed, args.flood_speed, args.start, args.end)
+    made = animate(args.file, field, args.out, timing, dpi=args.dpi)
+    for problem in made.problems:
+        _report(problem)
+    flood = ""
+    if made.flood_end_s is not None:
+        flood = f", the flood (to {made.flood_end_s:.3f} s) slower"
+    print(
+        f"{made.path}: {made.frames} frames at {args.fps:g} fps, {made.start_s:.3f}-"
+        f"{made.end_s:.3f} s of the run{flood}; {made.trace_frames} trace frames, "
+        f"{time.perf_counter() - began:.1f} s"
+    )
+    return 1 if made.problems else 0
 
 
 def run_replay(args: argparse.Namespace) -> int:

@@ -1,0 +1,309 @@
+"""A run's animation from its trace and scenario: ``wsan trace animate``.
+
+The trace is read twice, streamed: once for its times (where it ends, when the UGV
+first speaks: the end of the flood), once to apply its frames to a ``MissionState``,
+which is drawn at each video frame's emulated time. Algorithm 1 floods in a few
+emulated ms, so the flood plays slower than the rest (``flood_speed``) or no one would
+see it spread.
+
+Writers by suffix (``WRITERS``): ``.gif`` (Pillow), ``.mp4`` (H.264 through the
+``imageio-ffmpeg`` package: its own ffmpeg or the system's), and a folder of PNGs with
+``times.json`` (each file's emulated time). They take the figure's rendered buffer, not
+a re-render (matplotlib's movie writers save the figure again per frame: most of the
+time). Every output is written under a partial name and renamed into place once
+complete.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import shutil
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+from wsan_nav.bus.channels import NETWORK
+from wsan_nav.bus.trace import TraceProblem, read_trace
+from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
+from wsan_nav.dbc.protocol import secured_forms
+from wsan_nav.tools.files import OutputError, partial_path
+from wsan_nav.tools.trace.busload import frame_bits
+from wsan_nav.tools.trace.records import decoded_records
+from wsan_nav.tools.view.figure import MissionFigure
+from wsan_nav.tools.view.state import Field, MissionState
+
+FLOOD_SECONDS = 3.0  # the flood's share of the video with the default --flood-speed
+HOLD_SECONDS = 1.0  # the last picture stays this long
+FOLDER = "folder"  # the output kind of a folder of PNGs
+MAX_FRAMES = 100_000  # about 3 hours at 10 fps: more is a mistaken --speed
+
+
+class AnimationError(ValueError):
+    """An animation that cannot be made (the message names the option or file)."""
+
+
+@dataclass(frozen=True)
+class Timing:
+    """Which stretch of the run the video shows, and how fast."""
+
+    fps: float = 10.0
+    speed: float = 1.0  # emulated seconds per second of video
+    flood_speed: float | None = None  # ... during the flood (None: it lasts FLOOD_SECONDS)
+    start_s: float | None = None  # emulated time of the first frame (None: the trace's)
+    end_s: float | None = None  # ... and of the last
+
+
+@dataclass(frozen=True)
+class Animation:
+    """What was written."""
+
+    path: Path
+    frames: int  # video frames
+    start_s: float
+    end_s: float
+    flood_end_s: float | None
+    trace_frames: int
+    problems: list[TraceProblem]
+
+
+def output_kind(out: str | Path) -> str:
+    """The writer ``out`` asks for, by its suffix; a folder if it ends in ``/``, has no
+    suffix or is a folder (``AnimationError`` for any other suffix)."""
+    path = Path(out)
+    if str(out).endswith(os.sep) or path.is_dir() or not path.suffix:
+        return FOLDER
+    suffix = path.suffix.lower()
+    if suffix not in WRITERS or suffix == FOLDER:
+        known = ", ".join([*(k for k in WRITERS if k != FOLDER), "a folder (no suffix)"])
+        raise AnimationError(f"-o: {path}: no writer for {suffix!r}; one of {known}")
+    return suffix
+
+
+def check_output(out: str | Path) -> str:
+    """Refuse an output before anything is read: a folder that is not empty (frames
+    would mix), a parent folder that does not exist, an MP4 without ffmpeg."""
+    kind, path = output_kind(out), Path(out)
+    parent = path.resolve().parent
+    if not parent.is_dir():
+        raise OutputError(f"-o: {path}: folder {parent} does not exist")
+    if kind == FOLDER and path.is_dir() and any(path.iterdir()):
+        raise OutputError(f"-o: {path}: the folder is not empty (its frames would mix)")
+    if kind == FOLDER and path.exists() and not path.is_dir():
+        raise OutputError(f"-o: {path}: is a file, not a folder")
+    if kind == ".mp4":
+        _mp4_encoder(path)
+    return kind
+
+
+def frame_times(start: float, end: float, timing: Timing, flood_end: float | None) -> list[float]:
+    """The emulated time of every video frame: ``speed`` / ``fps`` apart, and
+    ``flood_speed`` / ``fps`` before ``flood_end``; the last is ``end`` itself.
+    ``AnimationError`` if that is more than ``MAX_FRAMES``."""
+    flood = timing.flood_speed
+    if flood is None and flood_end is not None and flood_end > start:
+        flood = min(timing.speed, (flood_end - start) / FLOOD_SECONDS)
+    if flood_end is None or flood is None:
+        flood_end, flood = start, timing.speed
+    flooding = max(0.0, min(end, flood_end) - start)
+    count = (flooding / flood + (end - start - flooding) / timing.speed) * timing.fps
+    if count > MAX_FRAMES:
+        raise AnimationError(
+            f"--speed/--flood-speed/--fps: {count:.3g} video frames for {end - start:g} s of "
+            f"the run; at most {MAX_FRAMES:,} (a faster --speed, a lower --fps, or --from/--to)"
+        )
+    times, now = [], start
+    while now < end:
+        times.append(now)
+        pace = flood if now < flood_end else timing.speed
+        now += pace / timing.fps
+    times.append(end)
+    return times
+
+
+@dataclass(frozen=True)
+class Span:
+    """What the first reading of a trace finds: what the video's timing needs."""
+
+    first_s: float
+    last_s: float
+    flood_end_s: float | None  # the last LEVEL before the UGV first sends on the network
+    frames: int
+    peak_load: float  # the busiest window's load on any channel (the strip's height)
+
+
+def trace_span(trace: Path, field: Field, window_s: float) -> Span:
+    """Read ``trace`` once, frames undecoded, for its ``Span``."""
+    first = last = flood_end = ugv_spoke = None
+    frames, bits = 0, {}
+    for item in read_trace(trace):
+        if isinstance(item, TraceProblem):
+            continue
+        frames += 1
+        first = item.timestamp if first is None else first
+        last = item.timestamp
+        key = (item.channel, int(item.timestamp // window_s))
+        bits[key] = bits.get(key, 0) + frame_bits(
+            item.can_id, item.extended, item.data, item.remote
+        )
+        if ugv_spoke is not None or not item.extended or item.channel != NETWORK:
+            continue
+        if item.can_id & SENDER_MASK == UGV_ID:
+            ugv_spoke = item.timestamp
+        elif item.can_id & TYPE_MASK in _level_types():
+            flood_end = item.timestamp
+    if first is None:
+        raise AnimationError(f"{trace}: no frames to animate")
+    peak = max(b / (field.bitrate(channel) * window_s) for (channel, _), b in bits.items())
+    return Span(first, last, flood_end, frames, peak)
+
+
+@cache
+def _level_types() -> frozenset[int]:  # noqa: N802 - a constant, read from the DBC once
+    """The message types of a level advertisement: ``LEVEL`` and its secured form."""
+    database = load_database()
+    names = {"LEVEL", secured_forms()["LEVEL"].name}
+    return frozenset(database.get_message_by_name(n).frame_id & TYPE_MASK for n in names)
+
+
+def animate(
+    trace: Path,
+    field: Field,
+    out: str | Path,
+    timing: Timing = Timing(),
+    dpi: int = 80,
+    progress: Callable[[int, int], None] = lambda done, total: None,
+) -> Animation:
+    """Render ``trace`` over ``field`` into ``out`` (a GIF, an MP4 or a folder)."""
+    kind, out = check_output(out), Path(out)
+    state = MissionState(field)
+    span = trace_span(trace, field, state.window_s)
+    start = span.first_s if timing.start_s is None else timing.start_s
+    end = span.last_s if timing.end_s is None else timing.end_s
+    if start > end or start == end and timing.start_s is not None:
+        raise AnimationError(f"--from {start:g} s must come before --to {end:g} s")
+    times = frame_times(start, end, timing, span.flood_end_s)
+    hold = max(0, round(HOLD_SECONDS * timing.fps))
+    figure = MissionFigure(field, dpi=dpi, time_span=(start, end))
+    figure.set_load_limit(span.peak_load)
+    problems: list[TraceProblem] = []
+    records = _records(trace, problems)
+    pending = next(records, None)
+    with _writer(kind, out, figure, timing.fps) as grab:
+        for index, now in enumerate(times):
+            while pending is not None and pending.timestamp <= now:
+                state.apply(pending)
+                pending = next(records, None)
+            figure.draw(state, now)
+            for _ in range(1 + (hold if index == len(times) - 1 else 0)):
+                grab(now)
+            progress(index + 1, len(times))
+    return Animation(out, len(times) + hold, start, end, span.flood_end_s, span.frames, problems)
+
+
+def _records(trace: Path, problems: list[TraceProblem]) -> Iterator:
+    for item in decoded_records(trace):
+        if isinstance(item, TraceProblem):
+            problems.append(item)
+        else:
+            yield item
+
+
+@contextlib.contextmanager
+def _writer(kind: str, out: Path, figure: MissionFigure, fps: float):
+    """``grab(now)`` adds the figure as drawn; the output appears, complete, as the
+    block ends, and nothing of it if the block fails or is interrupted."""
+    staged = partial_path(out.resolve())
+    try:
+        writer = WRITERS[kind](staged, fps)
+        yield lambda now: writer.add(figure.image(), now)
+        writer.close()
+        os.replace(staged, out)
+    except BaseException:
+        if staged.is_dir():
+            shutil.rmtree(staged, ignore_errors=True)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                staged.unlink()
+        raise
+
+
+class _Gif:
+    """Pillow's GIF writer; each frame is quantized to a palette as it comes, so a
+    frame holds a byte per pixel until the file is written."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path, self.fps, self.frames = path, fps, []
+
+    def add(self, rgba, now: float) -> None:
+        from PIL import Image
+
+        picture = Image.fromarray(rgba).convert("RGB")
+        self.frames.append(picture.quantize(method=Image.Quantize.FASTOCTREE))
+
+    def close(self) -> None:
+        first, *rest = self.frames
+        duration = round(1000 / self.fps)
+        first.save(
+            self.path, format="GIF", save_all=True, append_images=rest, duration=duration, loop=0
+        )
+
+
+class _Mp4:
+    """H.264 through imageio-ffmpeg (its ffmpeg, or the system's), frames piped in."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path, self.fps, self.encoder = path, fps, None
+
+    def add(self, rgba, now: float) -> None:
+        if self.encoder is None:
+            import imageio_ffmpeg
+
+            height, width = rgba.shape[:2]
+            self.encoder = imageio_ffmpeg.write_frames(
+                str(self.path), (width, height), pix_fmt_in="rgba", fps=self.fps,
+                codec="libx264", macro_block_size=2, ffmpeg_log_level="error",
+                output_params=["-f", "mp4"],
+            )  # fmt: skip
+            self.encoder.send(None)
+        self.encoder.send(rgba.tobytes())
+
+    def close(self) -> None:
+        self.encoder.close()
+
+
+class _Folder:
+    """A PNG per frame and ``times.json``: each file's emulated time."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        path.mkdir()
+        self.path, self.index = path, []
+
+    def add(self, rgba, now: float) -> None:
+        from PIL import Image
+
+        name = f"frame_{len(self.index) + 1:05d}.png"
+        Image.fromarray(rgba).save(self.path / name)
+        self.index.append({"file": name, "t_s": now})
+
+    def close(self) -> None:
+        (self.path / "times.json").write_text(json.dumps(self.index, indent=1) + "\n")
+
+
+def _mp4_encoder(out: Path) -> None:
+    """Refuse an MP4 before anything is read if no ffmpeg can be had."""
+    try:
+        import imageio_ffmpeg
+
+        imageio_ffmpeg.get_ffmpeg_exe()
+    except (ImportError, RuntimeError):
+        raise AnimationError(
+            f"-o: {out}: an MP4 needs ffmpeg through the imageio-ffmpeg package "
+            "(pip install 'wsan-nav[video]'); a .gif or a folder of PNGs needs nothing more"
+        ) from None
+
+
+#: output kind (a suffix, or a folder) -> its writer
+WRITERS = {".gif": _Gif, ".mp4": _Mp4, FOLDER: _Folder}
