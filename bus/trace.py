@@ -125,6 +125,68 @@ def partial_trace_path(path: str | Path) -> Path:
     return path.with_name(f"{stem}.{os.getpid()}.partial{path.name[len(stem) :]}")
 
 
+class Taps:
+    """Channels tapped with one unfiltered bus each, read in time order: what a trace
+    recorder writes and a live view (``tools/view/live.py``) draws.
+
+    Frames are stamped with their bus timestamps (the emulation's clock) or, with
+    ``clock``, its reading when taken (buses whose timestamps come from other clocks,
+    as in a rehearsal; ``observe`` sees each frame first, e.g. the time base's
+    SYNC/FUP). ``SIM_*`` frames are labelled ``sim`` whichever bus carried them.
+    """
+
+    def __init__(
+        self,
+        clock: Callable[[], float] | None = None,
+        observe: Callable[[can.Message], object] | None = None,
+    ) -> None:
+        self._clock = clock
+        self._observe = observe
+        self._taps: list[tuple[str, can.BusABC]] = []
+
+    def tap(self, bus: can.BusABC, label: str) -> None:
+        """Read everything ``bus`` receives, under channel ``label`` ("net"/"ugv")."""
+        if label not in CHANNELS:
+            raise ValueError(f"trace channel must be one of {', '.join(CHANNELS)}, not {label!r}")
+        self._taps.append((label, bus))
+
+    def take(self) -> list[tuple[float, str, can.Message]]:
+        """Every frame the taps hold now, as (stamp, label, message) in stamp order."""
+        batch = []
+        for order, (label, bus) in enumerate(self._taps):
+            for arrival, message in enumerate(drain(bus)):
+                if self._observe is not None:
+                    self._observe(message)
+                stamp = message.timestamp if self._clock is None else self._clock()
+                batch.append((stamp, order, arrival, label_of(label, message), message))
+        batch.sort(key=lambda item: item[:3])
+        return [(stamp, label, message) for stamp, _, _, label, message in batch]
+
+    def shut(self) -> None:
+        """Shut every tap; the first that fails is raised once all were tried (a bus
+        whose server died: python-can-remote's ``shutdown`` raises, and the bus is
+        then marked shut, so that it is not tried again, noisily, at exit)."""
+        taps, self._taps = self._taps, []
+        failure = None
+        for _, bus in taps:
+            try:
+                bus.shutdown()
+            except Exception as error:
+                can.BusABC.shutdown(bus)
+                failure = failure or error
+        if failure is not None:
+            raise failure
+
+
+def label_of(label: str, message: can.Message) -> str:
+    """The trace channel of a frame a tap on channel ``label`` read: ``sim`` for the
+    simulation's own frames, whichever bus carried them."""
+    simulated = (
+        message.is_extended_id and message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE
+    )
+    return SIMULATION if simulated else label
+
+
 class TraceRecorder:
     """Taps channels with one unfiltered bus each and writes what they carry.
 
@@ -144,13 +206,11 @@ class TraceRecorder:
         observe: Callable[[can.Message], object] | None = None,
     ) -> None:
         self.path = check_trace_path(path)
-        self._observe = observe
         converted = trace_format(self.path) in CONVERTED
         self.partial = partial_trace_path(self.path.with_suffix(".log") if converted else self.path)
         self._named = trace_format(self.partial) in (".log", ".log.gz")
-        self._clock = clock
         self._writer = _writer(self.partial)
-        self._taps: list[tuple[str, can.BusABC]] = []
+        self._taps = Taps(clock, observe)
         self._last = 0.0
         self._lock = threading.Lock()
         self._finished: Path | None = None
@@ -158,24 +218,14 @@ class TraceRecorder:
 
     def tap(self, bus: can.BusABC, label: str) -> None:
         """Record everything ``bus`` receives, under channel ``label`` ("net"/"ugv")."""
-        if label not in CHANNELS:
-            raise ValueError(f"trace channel must be one of {', '.join(CHANNELS)}, not {label!r}")
-        self._taps.append((label, bus))
+        self._taps.tap(bus, label)
 
     def poll(self) -> None:
         """Write every frame the taps hold now."""
         with self._lock:
             if self._finished is not None:
                 return
-            batch = []
-            for order, (label, bus) in enumerate(self._taps):
-                for arrival, message in enumerate(drain(bus)):
-                    if self._observe is not None:
-                        self._observe(message)
-                    stamp = message.timestamp if self._clock is None else self._clock()
-                    batch.append((stamp, order, arrival, label, message))
-            batch.sort(key=lambda item: item[:3])
-            for timestamp, _, _, label, message in batch:
+            for timestamp, label, message in self._taps.take():
                 self._write(label, message, timestamp)
                 self.frames += 1
 
@@ -208,7 +258,7 @@ class TraceRecorder:
                     os.replace(self.partial, self.path)
                 _sync(self.path.parent)
                 self._finished = self.path
-                self._shut_taps()
+                self._taps.shut()
             return self._finished
 
     def abort(self) -> Path:
@@ -219,7 +269,7 @@ class TraceRecorder:
             if self._finished is None:
                 self._writer.stop()
                 self._finished = self.partial
-                self._shut_taps()
+                self._taps.shut()
             return self._finished
 
     def _convert(self) -> None:
@@ -234,8 +284,6 @@ class TraceRecorder:
         self.partial.unlink()
 
     def _write(self, label: str, message: can.Message, timestamp: float) -> None:
-        if message.is_extended_id and message.arbitration_id & TYPE_MASK >= FIRST_SIMULATION_TYPE:
-            label = SIMULATION
         self._last = max(self._last, timestamp)
         record = can.Message(
             timestamp=self._last,
@@ -253,21 +301,6 @@ class TraceRecorder:
             check=False,
         )
         self._writer.on_message_received(record)  # received frames stay untouched
-
-    def _shut_taps(self) -> None:
-        """Shut every tap; the first that fails is raised once all were tried (a bus
-        whose server died: python-can-remote's ``shutdown`` raises, and the bus is
-        then marked shut, so that it is not tried again, noisily, at exit)."""
-        taps, self._taps = self._taps, []
-        failure = None
-        for _, bus in taps:
-            try:
-                bus.shutdown()
-            except Exception as error:
-                can.BusABC.shutdown(bus)
-                failure = failure or error
-        if failure is not None:
-            raise failure
 
 
 def _message(can_id: int, data: bytes) -> can.Message:

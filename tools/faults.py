@@ -232,14 +232,15 @@ def delivery_counters(network: Network) -> dict:
 
 def attach(network: Network, faults: list[NodeFault], seed: int) -> FaultInjector:
     """Register an injector with the network's runtime (time and step faults)."""
-    trace = network.trace
+    recorders = network.recorders
 
     def publish(kind: str, node: int, now: int, step: int) -> None:
         frame = sim_event(network.codec, kind, node, step)
-        trace.event(frame.can_id, frame.data, now / 1000.0)
+        for recorder in recorders:
+            recorder.event(frame.can_id, frame.data, now / 1000.0)
 
     clock = network.runtime.clock
-    injector = FaultInjector(network, faults, seed, clock, publish if trace else None)
+    injector = FaultInjector(network, faults, seed, clock, publish if recorders else None)
     network.last_fault_ms = max((f.at_ms for f in faults if f.at_ms is not None), default=0)
     if faults:
         network.runtime.watch(injector)

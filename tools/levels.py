@@ -6,6 +6,7 @@ import time
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import networkx as nx
 
@@ -25,6 +26,9 @@ from wsan_nav.tools.network import (
 )
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.view.live import LiveView
 
 
 def bfs_levels(deployment: Deployment, graph: nx.Graph | None = None) -> dict[int, int]:
@@ -132,6 +136,7 @@ def field_network(
     ugvs: tuple[int, ...] = (),
     bitrates: Bitrates = UNTIMED,
     delays: tuple[int, int] = DEFAULT_DELAYS,
+    view: LiveView | None = None,
 ) -> tuple[Network, FaultInjector]:
     """A mission's field on ``runtime``: a node per sinkhole added, every node flashed
     with the mode's configuration (unless ``node_config`` is given; its waits cover the
@@ -153,6 +158,7 @@ def field_network(
         faults=faults,
         bitrates=bitrates,
         delays=delays,
+        view=view,
     )
     try:
         arm(network, attacks, sinkholes)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.bus.delays import DEFAULT_DELAYS, MAX_DELAY_MS, check_delays, delays_text
 from wsan_nav.bus.factory import BusConfig
@@ -44,6 +45,9 @@ from wsan_nav.ugv.plant.deployment import (
     check_seed,
     deployment_from_json,
 )
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.view.live import LiveView
 
 
 @dataclass(frozen=True)
@@ -123,9 +127,10 @@ def run_mission(
     bus_config: BusConfig,
     runtime: str = "sched",
     trace_path: str | Path | None = None,
+    view: LiveView | None = None,
 ) -> NavigationResult:
     """Run ``mission`` in one process on ``runtime`` over ``bus_config`` (so far on the
-    default delivery delays only: Algorithm 2's run takes no others)."""
+    default delivery delays only: Algorithm 2's run takes no others), ``view`` watching."""
     if mission.delays != DEFAULT_DELAYS:
         raise ValueError(
             f"--delays {delays_text(mission.delays)}: a mission with Algorithm 2 runs on the "
@@ -139,6 +144,7 @@ def run_mission(
         mission.seed,
         mission.params,
         trace_path=trace_path,
+        view=view,
         **_mode(mission),
     )
 

@@ -8,6 +8,7 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 import numpy as np
@@ -31,6 +32,9 @@ from wsan_nav.ugv.controller.recovery import ids_wait_ms
 from wsan_nav.ugv.plant.deployment import Deployment
 from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
 from wsan_nav.ugv.plant.world import Actuators, AdcFrontEnd, Drive, Plant
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.view.live import LiveView
 
 
 @dataclass
@@ -171,7 +175,7 @@ def controller_config(
         beacon=params.beacon,
         stepping=params.stepping,
         rho=params.rho,
-        step=params.step or params.rho,
+        step=params.drive_step,
         tolerance=params.tolerance or params.rho / 100,
         ugvs=params.ugvs,
         seed=seed,
@@ -196,11 +200,13 @@ def run_navigation(
     attacks: list[Attack] | None = None,
     auth: bool = False,
     bitrates: Bitrates = UNTIMED,
+    view: LiveView | None = None,
 ) -> NavigationResult:
     """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck), for
     every UGV of ``params`` at once.
 
-    With ``trace_path``, every frame of both channels is recorded there; ``faults``
+    With ``trace_path``, every frame of both channels is recorded there (and ``view``
+    sees them as they come: ``wsan navigate --watch``); ``faults``
     and ``node_faults`` inject channel and node faults (``hardened``: the protocol
     hardening of the nodes). Faults at a step count the first UGV's steps. With
     ``bitrates``, those channels are bit-timed (``bus/wire.py``) and ``result.bus``
@@ -226,6 +232,7 @@ def run_navigation(
         trace_path=trace_path,
         ugvs=ugv_ids()[: params.ugvs],
         bitrates=bitrates,
+        view=view,
     )
     internal = []
     try:
@@ -238,6 +245,8 @@ def run_navigation(
                 ugv_ids()[: params.ugvs], starts_of(params, deployment, levels.levels), strict=True
             )
         ]
+        if view is not None:
+            view.start_at(runs[0].start)
         _faults_follow(injector, runs[0].controller)
         began, mission_start = time.perf_counter(), network.runtime.clock()
         network.runtime.run(
@@ -325,7 +334,7 @@ def _attach_ugv(
         rt.flush()  # frames sent before the move are heard with the old range
         medium.set_ugv_in_range(nodes, ugv)
 
-    step = params.step or params.rho
+    step = params.drive_step
     plant = Plant(deployment, physics, listeners, start, step, set_radio_range, actuators, ugv)
     index = ugv_ids().index(ugv)
     suffix = f"{index + 1}" if index else ""  # the first UGV's devices: as with one UGV
@@ -334,8 +343,8 @@ def _attach_ugv(
     opened = [internal.open() for _ in range(3)]
     buses.extend(opened)
     controller_bus, adc_bus, drive_bus = opened
-    if network.trace is not None:
-        network.trace.tap(internal.open(), INTERNAL)
+    for recorder in network.recorders:
+        recorder.tap(internal.open(), INTERNAL)
     codec = network.codec
     net_hal = rt.hal(radio, f"ugv{suffix}", "network")
     group = f"internal{suffix}"  # a UGV's own channel: its own wire when bit-timed
@@ -467,7 +476,7 @@ def _params_row(
     return {
         "listeners": params.listeners,
         "rho": params.rho,
-        "step": params.step or params.rho,
+        "step": params.drive_step,
         "m": params.m,
         "a": params.a,
         "ra": params.ra or 2.0 * deployment.rc,

@@ -6,6 +6,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text
 from wsan_nav.bus.factory import BusConfig
@@ -21,6 +22,9 @@ from wsan_nav.tools.timing import RUNTIMES, TIMING
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.ugv.plant.deployment import Deployment
 
+if TYPE_CHECKING:
+    from wsan_nav.tools.view.live import LiveView  # matplotlib: imported only to watch
+
 
 @dataclass
 class Network:
@@ -33,6 +37,7 @@ class Network:
     hals: dict[int, BusHal]
     codec: Codec
     trace: TraceRecorder | None = None
+    view: LiveView | None = None  # a live view tapping the channels as the trace does
     extra_hals: list[BusHal] = field(default_factory=list)  # the UGV's, once attached
     entries: dict[int, int] = field(default_factory=dict)  # node id -> runtime entry
     down: set[int] = field(default_factory=set)  # crashed or removed nodes
@@ -44,6 +49,11 @@ class Network:
     bitrates: Bitrates = UNTIMED  # the bit-timed channels (``bus/wire.py``)
     retired: dict[int, list[NodeFirmware]] = field(default_factory=dict)  # images a
     # reboot replaced, oldest first: what a node sent is what all its images sent
+
+    @property
+    def recorders(self) -> list:
+        """What taps every channel: the trace and the live view, those there are."""
+        return [recorder for recorder in (self.trace, self.view) if recorder is not None]
 
     @property
     def field_nodes(self) -> int:
@@ -101,6 +111,8 @@ class Network:
         self.runtime.stop()
         if self.trace is not None:
             self.trace.abort()
+        if self.view is not None:
+            self.view.close()
         for bus in self.extra_buses:
             bus.shutdown()
         self.medium.shutdown()
@@ -210,12 +222,13 @@ def build_network(
     faults: ChannelFaults | None = None,
     bitrates: Bitrates = UNTIMED,
     delays: tuple[int, int] = DEFAULT_DELAYS,
+    view: LiveView | None = None,
 ) -> Network:
     """Open one bus per node with range filters and flash every node's firmware.
 
     With ``trace_path``, an unfiltered tap on the channel records every frame there
-    (complete once ``Network.finish()`` is called); ``delays``: the scheduler's
-    delivery delays (``make_runtime``).
+    (complete once ``Network.finish()`` is called), and ``view`` sees them too;
+    ``delays``: the scheduler's delivery delays (``make_runtime``).
     """
     runtime = make_runtime(runtime_kind, seed, delays, faults, bitrates)
     node_config = node_config or default_node_config(deployment, runtime_kind, seed)
@@ -225,8 +238,10 @@ def build_network(
     try:
         if trace_path is not None:
             network.trace = TraceRecorder(trace_path)
-            network.trace.tap(bus_config.open(), NETWORK)
-            runtime.observers.append(network.trace.poll)
+        network.view = view
+        for recorder in network.recorders:
+            recorder.tap(bus_config.open(), NETWORK)
+            runtime.observers.append(recorder.poll)
         targets = set(deployment.targets)
         for node_id, bus in medium.buses.items():
             hal = runtime.hal(bus, node_id)

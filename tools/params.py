@@ -43,6 +43,11 @@ class NavigationParams:
     ugvs: int = 1  # UGVs navigating at once, each with its id and frequencies in the DBC
     other_starts: tuple[tuple[float, float], ...] = ()  # UGVs 2...: default along the edge
 
+    @property
+    def drive_step(self) -> float:
+        """The step the drive makes: ``step``, or rho if none is given."""
+        return self.step or self.rho
+
     def __post_init__(self) -> None:
         from wsan_nav.ugv.controller.controller import BEACONS  # the DBC's Beacon table
         from wsan_nav.ugv.plant.physics import ListenerArray, check_physics

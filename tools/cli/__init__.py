@@ -30,6 +30,7 @@ SUBCOMMANDS = {
     "plant": "run the world of a mission on shared buses",
     "ugv": "run the UGV controller on shared buses",
     "dbc": "CAN databases: export one for a deployment",
+    "watch": "a live view of a rehearsal, as a web page on 127.0.0.1",
 }
 
 

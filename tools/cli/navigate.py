@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from wsan_nav.bus.wire import bitrate_text
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import (
+    DEFAULT_LISTEN,
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
@@ -18,9 +19,12 @@ from wsan_nav.tools.cli.options import (
     check_run_outputs,
     deployment_file,
     deployment_from_args,
+    listen_address,
     mode_from_args,
     naming,
     options_given,
+    pictures_per_second,
+    positive,
     seed_from_args,
 )
 from wsan_nav.tools.files import dumps_json, write_json
@@ -91,6 +95,28 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the path like Fig. 3")
     out.add_argument("--scenario-out", type=Path, metavar="FILE", help="write the scenario as JSON")
     out.add_argument("--json", action="store_true", help="print one JSON object")
+    live = parser.add_argument_group("live view (a web page: see wsan watch)")
+    live.add_argument(
+        "--watch",
+        type=listen_address,
+        nargs="?",
+        const=listen_address(DEFAULT_LISTEN),
+        metavar="HOST:PORT",
+        help=f"serve the run's live view while it runs ({DEFAULT_LISTEN}; port 0: any free "
+        "one), the emulation held back to --watch-speed; the run itself is the same",
+    )
+    live.add_argument(
+        "--watch-speed",
+        type=positive,
+        default=1.0,
+        help="emulated seconds per second while watched (1: the mission's own pace)",
+    )
+    live.add_argument(
+        "--watch-fps",
+        type=pictures_per_second,
+        default=4.0,
+        help="at most this many pictures a second, up to 30 (4)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -205,7 +231,10 @@ def run(args: argparse.Namespace) -> int:
     )
     mission, bus_config = mission_from_args(args)
     deployment = mission.deployment
-    result = run_mission(mission, bus_config, args.runtime, args.trace)
+    if args.watch is None:
+        result = run_mission(mission, bus_config, args.runtime, args.trace)
+    else:
+        result = _watched(mission, bus_config, args)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))
     if args.plot:
@@ -220,6 +249,24 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0 if result.reached and not result.never_applied else 1
+
+
+def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace):
+    """Run ``mission`` with its live view served (``--watch``) while it runs."""
+    from wsan_nav.tools.mission import run_mission
+    from wsan_nav.tools.view.fields import field_of
+    from wsan_nav.tools.view.live import LiveView, serve
+
+    if mission.params.ugvs > 1:
+        raise ValueError("--watch shows one UGV: watch with --ugvs 1")
+    view = LiveView(field_of(mission), fps=args.watch_fps, pace=args.watch_speed)
+    server = serve(view, *args.watch)
+    host, port = server.server_address[:2]
+    print(f"wsan navigate: watch at http://{host}:{port}/", file=sys.stderr, flush=True)
+    try:
+        return run_mission(mission, bus_config, args.runtime, args.trace, view=view)
+    finally:
+        server.shutdown()
 
 
 def mission_from_args(args: argparse.Namespace) -> tuple[Mission, BusConfig]:

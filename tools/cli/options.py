@@ -451,3 +451,36 @@ def check_run_outputs(
         for option, output in resolved.items():
             if Path(path).resolve() == output:
                 raise ValueError(f"{option} {output} would overwrite the {name} file")
+
+
+# the live view (wsan watch, wsan navigate --watch)
+DEFAULT_LISTEN = "127.0.0.1:8765"
+
+
+def listen_address(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (port 0: any free one) or a bare port on 127.0.0.1."""
+    host, _, port = text.rpartition(":")
+    try:
+        number = int(port)
+    except ValueError:
+        number = -1
+    if not 0 <= number <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or PORT, got {text!r}")
+    return host or "127.0.0.1", number
+
+
+def positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def pictures_per_second(text: str) -> float:
+    value = positive(text)
+    if value > 30:
+        raise argparse.ArgumentTypeError(f"at most 30 pictures a second, got {text!r}")
+    return value

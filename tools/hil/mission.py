@@ -67,7 +67,7 @@ def rehearsal_scenario(mission: Mission, summary: dict) -> dict:
     document["navigation"] = {
         "params": {
             **asdict(params),
-            "step": params.step or params.rho,
+            "step": params.drive_step,
             "ra": params.ra or 2.0 * mission.deployment.rc,
             "tolerance": params.tolerance or params.rho / 100,
             "controller": controller_limits(controller),

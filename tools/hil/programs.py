@@ -417,7 +417,7 @@ def run_plant(
                 physics,
                 listeners,
                 mission.start,
-                params.step or params.rho,
+                params.drive_step,
                 link.set_ugv_in_range,
                 Actuators(steps.time.millis),  # switches logged on the rehearsal's time
             )

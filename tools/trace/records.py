@@ -33,27 +33,27 @@ def decoded_records(
     streamed: memory does not grow with the trace."""
     codec = codec or Codec()
     for item in read_trace(path):
-        if isinstance(item, TraceProblem):
-            yield item
-            continue
-        if item.error or item.remote:
-            kind = "error frame" if item.error else "remote frame"
-            yield TraceProblem(item.line, f"{kind} 0x{item.can_id:X} on {item.channel}")
-            continue
-        try:
-            decoded = codec.decode(Frame(item.can_id, item.data, item.extended))
-        except FrameError as error:
-            yield TraceProblem(item.line, str(error))
-            continue
-        yield Record(
-            item.line,
-            item.timestamp,
-            item.channel,
-            decoded.sender,
-            decoded.name,
-            decoded.signals,
-            item,
-        )
+        yield item if isinstance(item, TraceProblem) else decode(item, codec)
+
+
+def decode(item: TraceFrame, codec: Codec) -> Record | TraceProblem:
+    """One frame, read with the DBC (a problem if it is not one of ours)."""
+    if item.error or item.remote:
+        kind = "error frame" if item.error else "remote frame"
+        return TraceProblem(item.line, f"{kind} 0x{item.can_id:X} on {item.channel}")
+    try:
+        decoded = codec.decode(Frame(item.can_id, item.data, item.extended))
+    except FrameError as error:
+        return TraceProblem(item.line, str(error))
+    return Record(
+        item.line,
+        item.timestamp,
+        item.channel,
+        decoded.sender,
+        decoded.name,
+        decoded.signals,
+        item,
+    )
 
 
 def load(path: str | Path) -> tuple[list[Record], list[TraceProblem]]:

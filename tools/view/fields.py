@@ -58,10 +58,11 @@ def field_of_mission(path: str | Path) -> Field:
         mission = load_mission(path)
     except ValueError as error:
         raise FieldError(str(error)) from None
-    return _field(mission)
+    return field_of(mission)
 
 
-def _field(mission: Mission) -> Field:
+def field_of(mission: Mission) -> Field:
+    """The field of a mission, sinkholes included, before any frame is sent."""
     deployment, sinkholes = with_sinkholes(mission.deployment, list(mission.attacks))
     n = mission.deployment.n
     attackers = {node: "sinkhole" for node in sinkholes}
@@ -78,8 +79,8 @@ def _field(mission: Mission) -> Field:
         height=float(mission.deployment.height),
         targets=targets,
         attackers=attackers,
-        start=tuple(mission.start),
-        step=float(mission.params.step),
+        start=mission.params.start,  # None: chosen once the levels are known (start_at)
+        step=float(mission.params.drive_step),
         listeners=int(mission.params.listeners),
         bitrates={c: rate for c, rate in mission.bitrates.to_json().items() if rate is not None},
         max_level=max(depth.values(), default=None),

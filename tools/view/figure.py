@@ -203,13 +203,23 @@ class MissionFigure:
         self._strip.set_ylim(0, max(0.05, top * 1.1))
         self._background = None
 
-    def follow(self, now: float, span_s: float = 30.0) -> None:
-        """A live view's strip: the last ``span_s`` s, moved on by a third at a time."""
+    def follow(self, state: MissionState, span_s: float = 30.0) -> None:
+        """A live view's strip: the last ``span_s`` s, moved on by a third at a time, as
+        high as the busiest window shown (changed only when it must: each change
+        renders the static parts again)."""
+        now = state.time_s
         left, right = self._strip.get_xlim()
-        if now > right or self._time_span is None and right - left != span_s:
-            start = max(0.0, now - 2 * span_s / 3)
-            self._strip.set_xlim(start, start + span_s)
+        if now > right or right - left != span_s:
+            left = max(0.0, now - 2 * span_s / 3)
+            self._strip.set_xlim(left, left + span_s)
             self._background = None
+        peak = 0.0
+        for channel in self._load:
+            starts, loads = state.load(channel)
+            peak = max(peak, float(loads[starts >= left].max(initial=0.0)))
+        top = self._strip.get_ylim()[1]
+        if peak > top or top > 4 * max(peak, 0.05):
+            self.set_load_limit(peak)
 
     def colours(self, state: MissionState) -> np.ndarray:
         """Each field node's colour (RGBA) for its level, as drawn."""
@@ -263,17 +273,20 @@ class MissionFigure:
 
     def _draw_strip(self, state: MissionState, now: float) -> None:
         for channel, line in self._load.items():
-            windows = [(t, load) for t, load in state.load(channel) if t <= now]
-            if windows:
-                xs = [t for t, _ in windows] + [windows[-1][0] + state.window_s]
-                ys = [load for _, load in windows] + [windows[-1][1]]
-                line.set_data(xs, ys)
+            starts, loads = state.load(channel)
+            shown = starts <= now
+            starts, loads = starts[shown], loads[shown]
+            if len(starts):  # a step per window, the last one drawn to its end
+                line.set_data(
+                    np.append(starts, starts[-1] + state.window_s), np.append(loads, loads[-1])
+                )
         self._cursor.set_xdata([now, now])
 
     # for the caller: where a node is drawn, in the rendered image
 
     def pixels(self) -> np.ndarray:
         """Every device's centre in the rendered image: (column, row) from the top left."""
+        self._map.apply_aspect()  # the map's box as drawn (equal aspect), even before a draw
         points = self._map.transData.transform(self.field.positions)
         height = self.canvas.get_width_height()[1]
         return np.column_stack([points[:, 0], height - points[:, 1]])

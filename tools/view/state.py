@@ -87,7 +87,8 @@ class MissionState:
     phases: int = 0  # phases the UGV began
     path: list[tuple[float, float]] = field(default_factory=list)
     readings: list[tuple[int, ...]] | None = None  # the last complete ADC sample set
-    load_bits: dict[str, dict[int, int]] = field(default_factory=dict)  # channel -> window -> bits
+    # channel -> (its first window, bits in each window from there on)
+    load_bits: dict[str, tuple[int, list[int]]] = field(default_factory=dict)
     frames: int = 0
     ended: str | None = None  # the reason of the last UGV_OFF
     _parts: dict[tuple[int, int], dict[int, dict[str, int]]] = field(default_factory=dict)
@@ -113,18 +114,21 @@ class MissionState:
         if handler is not None:
             handler(self, record)
 
-    def load(self, channel: str) -> list[tuple[float, float]]:
-        """The channel's bus load per window so far: (window start s, busy fraction)."""
-        capacity = self.field.bitrate(channel) * self.window_s
-        windows = self.load_bits.get(channel, {})
-        return [(index * self.window_s, windows[index] / capacity) for index in sorted(windows)]
+    def load(self, channel: str) -> tuple[np.ndarray, np.ndarray]:
+        """The channel's bus load so far: each window's start (s) and busy fraction,
+        every window from the first frame's to the last's (empty ones 0)."""
+        first, bits = self.load_bits.get(channel, (0, []))
+        starts = (first + np.arange(len(bits))) * self.window_s
+        return starts, np.asarray(bits, dtype=float) / (self.field.bitrate(channel) * self.window_s)
 
     def _count_load(self, record: Record) -> None:
         frame = record.frame
-        bits = frame_bits(frame.can_id, frame.extended, frame.data, frame.remote)
-        windows = self.load_bits.setdefault(record.channel, {})
         index = int(record.timestamp // self.window_s)
-        windows[index] = windows.get(index, 0) + bits
+        first, bits = self.load_bits.setdefault(record.channel, (index, []))
+        if index < first:  # a frame stamped before the first one's window: counted there
+            index = first
+        bits.extend([0] * (index - first + 1 - len(bits)))
+        bits[index - first] += frame_bits(frame.can_id, frame.extended, frame.data, frame.remote)
 
     def _device(self, node: int) -> bool:
         return 0 <= node < self.field.devices
