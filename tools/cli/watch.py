@@ -25,7 +25,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "listener readings and the bus load. Every frame is taken into the view; pictures "
         "are drawn only as the page asks, of the newest state, so a slow picture skips "
         "frames instead of queuing them. Ends when the buses close, after --idle or "
-        "--duration, or at Ctrl-C.",
+        "--duration, or at Ctrl-C or TERM (exit 0: how a viewer ends; --save and --report "
+        "are written then too). wsan hil --watch starts it before the field powers on.",
     )
     parser.add_argument(
         "--mission", type=Path, required=True, help="the rehearsal's mission file (where nodes are)"
@@ -58,6 +59,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--duration", type=positive, help="end after this many seconds")
     parser.add_argument("--save", type=Path, help="write the last picture here (.png) at the end")
     parser.add_argument("--json", action="store_true", help="print the view's numbers at the end")
+    parser.add_argument(
+        "--report",
+        type=Path,
+        help="write the view's numbers here at the end (as a program of wsan hil --watch: "
+        "it then says 'ready' once the page is served)",
+    )
     parser.set_defaults(func=run)
 
 
@@ -67,11 +74,12 @@ def run(args: argparse.Namespace) -> int:
     from wsan_nav.bus.channels import INTERNAL, NETWORK
     from wsan_nav.bus.factory import resolve_bus_config
     from wsan_nav.bus.timesync import TimeSlave
-    from wsan_nav.tools.files import check_outputs, dumps_json
+    from wsan_nav.tools.cli.rehearsal import status
+    from wsan_nav.tools.files import check_outputs, dumps_json, write_json
     from wsan_nav.tools.view.fields import field_of_mission
     from wsan_nav.tools.view.live import LiveView, serve
 
-    check_outputs({"--save": args.save})
+    check_outputs({"--save": args.save, "--report": args.report})
     if args.save is not None and args.save.suffix.lower() != ".png":
         raise ValueError(f"--save: {args.save}: the picture is a .png")
     field = field_of_mission(args.mission)
@@ -83,13 +91,14 @@ def run(args: argparse.Namespace) -> int:
     server = serve(view, *args.listen)
     host, port = server.server_address[:2]
     print(f"wsan watch: http://{host}:{port}/", flush=True)
-    interrupt = None
+    if args.report is not None:
+        status("ready")
     try:
         ended = _follow(view, args)
     except can.CanError as error:
         ended = f"the bus closed ({error})"
-    except KeyboardInterrupt as stop:  # Ctrl-C, TERM: the picture is still saved
-        ended, interrupt = "interrupted", stop
+    except KeyboardInterrupt:  # Ctrl-C, TERM: how a viewer is ended; it saves and reports
+        ended = "stopped"
     finally:
         server.shutdown()
         _close_quietly(view)
@@ -100,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         with atomic_output(args.save, "wb") as handle:
             handle.write(picture)
     summary = view.summary()
+    if args.report is not None:
+        write_json(args.report, {"ended": ended, "url": f"http://{host}:{port}/", **summary})
     if args.json:
         print(dumps_json({"ended": ended, **summary}))
     else:
@@ -109,8 +120,6 @@ def run(args: argparse.Namespace) -> int:
             f"{field.field_nodes} nodes, {summary['phases']} phases, "
             f"{max(0, len(summary['path']) - 1)} steps, {summary['pictures']} pictures"
         )
-    if interrupt is not None:
-        raise interrupt
     return 0
 
 

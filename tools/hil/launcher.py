@@ -41,6 +41,7 @@ CHANNELS = ("network", "radio", "ugv")
 SOCKETCAN_CHANNELS = {"network": "vcan0", "radio": "vcan1", "ugv": "vcan2"}
 READY_TIMEOUT_S = 120.0  # imports on a loaded 2-core machine take a while
 STOP_TIMEOUT_S = 10.0
+VIEWER_LINGER_S = 0.3  # the live view is stopped this long after the others
 
 
 class HilError(Exception):
@@ -274,12 +275,14 @@ def run_hil(
     timeout_s: float = 600.0,
     log: Callable[[str], None] = lambda text: None,
     python: str = sys.executable,
+    watch: str | None = None,
 ) -> dict:
     """Run the mission in ``mission_path`` as separate programs; the merged summary.
 
     Order: the master (the time base), then the node programs and the attackers (held
-    until all are listening, then powered on together), the plant once the levels
-    settled, and the UGV; when the UGV ends, the rest are told to stop.
+    until all are listening, then powered on together) and, with ``watch`` (HOST:PORT),
+    ``wsan watch`` serving the live view there; the plant once the levels settled, and
+    the UGV; when the UGV ends, the rest are told to stop, the viewer last.
     """
     mission = load_mission(mission_path)
     check_rehearsable(mission, str(mission_path))
@@ -309,7 +312,10 @@ def run_hil(
         nodes = list(field)
         if mission.attacks:
             field.append(rehearsal.start("attackers", "attack", ["network"], "--hold"))
-        supervisor.wait_for(field, "ready", READY_TIMEOUT_S)
+        viewer = None
+        if watch is not None:
+            viewer = rehearsal.start("watch", "watch", ["network", "ugv"], "--listen", watch)
+        supervisor.wait_for(field + ([viewer] if viewer else []), "ready", READY_TIMEOUT_S)
         rehearsal.power_on([master, *field])
         supervisor.wait_for(nodes, "settled", timeout_s)
         log("levels settled")
@@ -324,7 +330,12 @@ def run_hil(
         if tap is not None:
             tap.close()
             tap = None
+        if viewer is not None:
+            time.sleep(VIEWER_LINGER_S)  # the last frames reach it too
+            supervisor.release(viewer)
         summary = _merge(mission, ugv, plant, nodes, [master, *field[len(nodes) :]])
+        if viewer is not None:
+            summary["watch"] = _viewer_summary(_report(viewer))
         summary["exit_statuses"] = {
             p.name: p.process.returncode for p in supervisor.programs if p.process and p.report
         }
@@ -374,6 +385,19 @@ def _start_servers(supervisor: _Supervisor, python: str) -> dict[str, str]:
         channels[name] = f"127.0.0.1:{port}"
         supervisor.log(f"{name} channel: -i remote -c {channels[name]}")
     return channels
+
+
+def _viewer_summary(report: dict) -> dict:
+    """What the live view saw, in a few numbers (its report, in the workdir, has all)."""
+    levels = report["levels"]
+    return {
+        "url": report["url"],
+        "frames": report["frames"],
+        "pictures": report["pictures"],
+        "nodes_with_a_level": sum(level is not None for level in levels),
+        "phases": report["phases"],
+        "steps": max(0, len(report["path"]) - 1),
+    }
 
 
 def _report(program: _Program) -> dict:
