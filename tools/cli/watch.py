@@ -85,15 +85,15 @@ def run(args: argparse.Namespace) -> int:
     field = field_of_mission(args.mission)
     time_base = TimeSlave()  # stamps are the rehearsal's time, as its devices read it
     view = LiveView(field, clock=time_base.seconds, observe=time_base.consume, fps=args.fps)
-    view.tap(resolve_bus_config(args.interface, args.channel).open(), NETWORK)
-    if args.ugv_channel is not None:
-        view.tap(resolve_bus_config(args.interface, args.ugv_channel).open(), INTERNAL)
-    server = serve(view, *args.listen)
+    server = serve(view, *args.listen)  # first: a busy port is refused before any bus opens
     host, port = server.server_address[:2]
-    print(f"wsan watch: http://{host}:{port}/", flush=True)
-    if args.report is not None:
-        status("ready")
     try:
+        view.tap(resolve_bus_config(args.interface, args.channel).open(), NETWORK)
+        if args.ugv_channel is not None:
+            view.tap(resolve_bus_config(args.interface, args.ugv_channel).open(), INTERNAL)
+        print(f"wsan watch: http://{host}:{port}/", flush=True)
+        if args.report is not None:
+            status("ready")
         ended = _follow(view, args)
     except can.CanError as error:
         ended = f"the bus closed ({error})"
