@@ -36,6 +36,7 @@ NOT_RUN = {
     "wsan plant ": "needs SocketCAN vcan0-2 (tests/test_socketcan.py)",
     "wsan ugv ": "needs SocketCAN vcan1-2 (tests/test_socketcan.py)",
     "wsan trace replay run.log --interface socketcan": "needs SocketCAN (and loops until Ctrl-C)",
+    "wsan watch ": "follows a live rehearsal until it ends (tests/test_watch.py)",
     "wsan sweep faults --workers 2": "360 missions, about 17 minutes",
     "wsan sweep fig4 --workers 2": "1,000 runs, minutes",
     "wsan sweep fig5 --workers 2": "5,000 missions, about 25 minutes",
@@ -91,6 +92,8 @@ def test_the_readme_has_examples_of_every_subcommand():
         assert f"wsan {name}" in commands
     for name in ("trace replay", "hil", "node", "plant", "ugv", "bench", "sweep"):
         assert f"wsan {name}" in commands
+    for name in ("trace animate", "watch", "hil --nodes 100 --seed 2 --resample --watch"):
+        assert f"wsan {name}" in commands
 
 
 def test_commands_not_run_still_parse():
@@ -136,6 +139,7 @@ def test_every_readme_example_runs_as_shown(tmp_path):
     assert len(ran) >= 25
     # what the text promises of some of them
     assert (tmp_path / "field.json").exists() and (tmp_path / "path.png").exists()
+    assert (tmp_path / "run.gif").stat().st_size > 100_000 and (tmp_path / "still.png").exists()
     heard = (tmp_path / "heard.log").read_text()
     assert heard.count("#") > 1000, "the replayed UGV frames reached the listener"
 

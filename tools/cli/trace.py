@@ -276,8 +276,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--out",
         required=True,
         metavar="OUT",
-        help="run.gif, run.mp4 (needs the imageio-ffmpeg package) or frames/ (a PNG per "
-        "frame and times.json); written complete or not at all",
+        help="run.gif, run.mp4 (needs the imageio-ffmpeg package), still.png (the run at "
+        "--to) or frames/ (a PNG per frame and times.json); written complete or not at all",
     )
     movie.add_argument("--fps", type=_fps, default=10.0, help="video frames per second (10)")
     movie.add_argument(
@@ -609,14 +609,16 @@ def run_animate(args: argparse.Namespace) -> int:
     made = animate(args.file, field, args.out, timing, dpi=args.dpi)
     for problem in made.problems:
         _report(problem)
+    from wsan_nav.tools.view.animate import STILL
+
     flood = ""
     if made.flood_end_s is not None:
         flood = f", the flood (to {made.flood_end_s:.3f} s) slower"
-    print(
-        f"{made.path}: {made.frames} frames at {args.fps:g} fps, {made.start_s:.3f}-"
-        f"{made.end_s:.3f} s of the run{flood}; {made.trace_frames} trace frames, "
-        f"{time.perf_counter() - began:.1f} s"
-    )
+    shown = f"{made.frames} frames at {args.fps:g} fps, {made.start_s:.3f}-{made.end_s:.3f} s"
+    if made.kind == STILL:
+        shown, flood = f"a still at {made.end_s:.3f} s", ""
+    took = time.perf_counter() - began
+    print(f"{made.path}: {shown} of the run{flood}; {made.trace_frames} trace frames, {took:.1f} s")
     return 1 if made.problems else 0
 
 

@@ -7,11 +7,11 @@ emulated ms, so the flood plays slower than the rest (``flood_speed``) or no one
 see it spread.
 
 Writers by suffix (``WRITERS``): ``.gif`` (Pillow), ``.mp4`` (H.264 through the
-``imageio-ffmpeg`` package: its own ffmpeg or the system's), and a folder of PNGs with
-``times.json`` (each file's emulated time). They take the figure's rendered buffer, not
-a re-render (matplotlib's movie writers save the figure again per frame: most of the
-time). Every output is written under a partial name and renamed into place once
-complete.
+``imageio-ffmpeg`` package: its own ffmpeg or the system's), ``.png`` (one still, the
+run at ``--to``), and a folder of PNGs with ``times.json`` (each file's emulated
+time). They take the figure's rendered buffer, not a re-render (matplotlib's movie
+writers save the figure again per frame: most of the time). Every output is written
+under a partial name and renamed into place once complete.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from wsan_nav.tools.view.state import Field, MissionState
 FLOOD_SECONDS = 3.0  # the flood's share of the video with the default --flood-speed
 HOLD_SECONDS = 1.0  # the last picture stays this long
 FOLDER = "folder"  # the output kind of a folder of PNGs
+STILL = ".png"  # one picture, at --to
 MAX_FRAMES = 100_000  # about 3 hours at 10 fps: more is a mistaken --speed
 
 
@@ -61,6 +62,7 @@ class Animation:
     """What was written."""
 
     path: Path
+    kind: str  # the writer's key in ``WRITERS``
     frames: int  # video frames
     start_s: float
     end_s: float
@@ -184,8 +186,11 @@ def animate(
     end = span.last_s if timing.end_s is None else timing.end_s
     if start > end or start == end and timing.start_s is not None:
         raise AnimationError(f"--from {start:g} s must come before --to {end:g} s")
-    times = frame_times(start, end, timing, span.flood_end_s)
-    hold = max(0, round(HOLD_SECONDS * timing.fps))
+    if kind == STILL:  # one picture: the run as it stood at the end (--to)
+        times, hold = [end], 0
+    else:
+        times = frame_times(start, end, timing, span.flood_end_s)
+        hold = max(0, round(HOLD_SECONDS * timing.fps))
     figure = MissionFigure(field, dpi=dpi, time_span=(start, end))
     figure.set_load_limit(span.peak_load)
     problems: list[TraceProblem] = []
@@ -200,7 +205,10 @@ def animate(
             for _ in range(1 + (hold if index == len(times) - 1 else 0)):
                 grab(now)
             progress(index + 1, len(times))
-    return Animation(out, len(times) + hold, start, end, span.flood_end_s, span.frames, problems)
+    for _ in records:  # read on past --to: a problem there (a trace cut short) is reported
+        pass
+    frames = len(times) + hold
+    return Animation(out, kind, frames, start, end, span.flood_end_s, span.frames, problems)
 
 
 def _records(trace: Path, problems: list[TraceProblem]) -> Iterator:
@@ -274,6 +282,21 @@ class _Mp4:
         self.encoder.close()
 
 
+class _Still:
+    """One PNG: the last frame added (a still of the run at ``--to``)."""
+
+    def __init__(self, path: Path, fps: float) -> None:
+        self.path, self.picture = path, None
+
+    def add(self, rgba, now: float) -> None:
+        self.picture = rgba
+
+    def close(self) -> None:
+        from PIL import Image
+
+        Image.fromarray(self.picture).save(self.path, format="PNG")
+
+
 class _Folder:
     """A PNG per frame and ``times.json``: each file's emulated time."""
 
@@ -306,4 +329,4 @@ def _mp4_encoder(out: Path) -> None:
 
 
 #: output kind (a suffix, or a folder) -> its writer
-WRITERS = {".gif": _Gif, ".mp4": _Mp4, FOLDER: _Folder}
+WRITERS = {".gif": _Gif, ".mp4": _Mp4, STILL: _Still, FOLDER: _Folder}

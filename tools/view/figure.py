@@ -15,6 +15,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize, to_rgba
 from matplotlib.figure import Figure
+from matplotlib.ticker import PercentFormatter
 
 from wsan_nav.bus.channels import INTERNAL, NETWORK
 from wsan_nav.tools.view.state import Field, MissionState
@@ -37,11 +38,11 @@ class MissionFigure:
         self.figure = Figure(figsize=(11, 7), dpi=dpi)
         self.canvas = FigureCanvasAgg(self.figure)
         self._time_span = time_span  # the strip's fixed x range (an animation), else rolling
-        self._map = self.figure.add_axes((0.04, 0.24, 0.62, 0.70))
+        self._map = self.figure.add_axes((0.06, 0.24, 0.62, 0.70))
         self._readings = self.figure.add_axes((0.72, 0.56, 0.26, 0.30))
-        self._strip = self.figure.add_axes((0.04, 0.06, 0.94, 0.11))
+        self._strip = self.figure.add_axes((0.07, 0.06, 0.91, 0.11))
         self._status = self.figure.text(0.72, 0.48, "", va="top", family="monospace", fontsize=9)
-        self._clock = self.figure.text(0.04, 0.955, "", fontsize=12, weight="bold")
+        self._clock = self.figure.text(0.06, 0.955, "", fontsize=12, weight="bold")
         self._norm = Normalize(0, max(1, field.max_level or 1))
         self._cmap = _colormap()
         self._build_map()
@@ -151,7 +152,10 @@ class MissionFigure:
 
     def _build_strip(self) -> None:
         axes = self._strip
-        axes.set_ylabel("bus load\n(1 = 100 %)", fontsize=8)
+        axes.set_ylabel("bus load", fontsize=8)
+        # a flood's burst is some 100 times the load of navigating: both stay readable
+        axes.set_yscale("symlog", linthresh=0.01)
+        axes.yaxis.set_major_formatter(PercentFormatter(1.0, decimals=0))
         axes.tick_params(labelsize=7)
         axes.set_xlabel("emulated time (s)", fontsize=8)
         self._load = {}
@@ -200,7 +204,7 @@ class MissionFigure:
 
     def set_load_limit(self, top: float) -> None:
         """The strip's height (bus load, 1 = 100 %): fixed, so the static parts stay."""
-        self._strip.set_ylim(0, max(0.05, top * 1.1))
+        self._strip.set_ylim(0, max(0.05, top * 1.5))
         self._background = None
 
     def follow(self, state: MissionState, span_s: float = 30.0) -> None:
