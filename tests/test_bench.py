@@ -33,11 +33,15 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     report = json.loads(capsys.readouterr().out)
     benches = [row["bench"] for row in report["rows"]]
     assert benches.count("alg1-400") == 2 and "navigate-400" in benches and "floor" in benches
-    assert {"help", "navigate-help", "navigate-process", "navigate-1M"} <= set(benches)
+    assert {"help", "navigate-help", "navigate-process", "navigate-1M", "animate-gif"} <= set(
+        benches
+    )
     assert [row["nodes"] for row in report["rows"] if row["bench"] == "alg1-scaling"] == [120, 60]
     assert all(row["ok"] for row in report["rows"])
     targets = report["targets"]
-    assert len(targets) == 10 and targets[-1]["value"] == 1.0  # every run was correct
+    assert len(targets) == 11 and targets[-1]["value"] == 1.0  # every run was correct
+    animate = next(argv for argv in processes if "animate" in argv)
+    assert animate[-2] == "-o" and animate[-1].endswith("run.gif")
     for target in targets:  # numbers, and MET exactly when the number meets the goal
         for key in ("value", "goal", "ratio"):
             assert isinstance(target[key], float)

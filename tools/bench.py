@@ -8,6 +8,7 @@
 3. Scaling at sigma = 10 from 100 to 10,000 nodes, and a navigation on 6,400.
 4. The floor: cantools encode per frame sent, decode and one queue hand-off per
    delivery, with no emulation around them.
+5. ``wsan trace animate``: the default mission's trace to a GIF, whole process (issue 16).
 """
 
 from __future__ import annotations
@@ -20,9 +21,11 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from wsan_nav.bus.factory import BusConfig, resolve_bus_config
 from wsan_nav.firmware.frames import Codec
@@ -45,6 +48,7 @@ LEVELS_MIB = 4096.0  # level assignment at GOAL_NODES, peak RSS
 EMULATION_SPEED = 10.0  # emulated bus time / wall time, default mission on BUS_BITRATE
 BUS_BITRATE = "1M"
 RADIO_VS_VIRTUAL = 50.0
+ANIMATE_S = 30.0  # the default mission's trace to a GIF, whole process: "well under a minute"
 
 WSAN = (sys.executable, "-m", "wsan_nav.tools.cli")  # a whole ``wsan`` process
 
@@ -228,6 +232,22 @@ def floor_row(frames: int, deliveries: int) -> dict:
     }
 
 
+def animate_row(repeat: int) -> dict:
+    """The default mission's trace and scenario, recorded here, rendered to a GIF by
+    whole ``wsan trace animate`` processes (median of ``repeat``)."""
+    from wsan_nav.tools.files import write_json
+    from wsan_nav.tools.scenario import navigation_scenario
+
+    mission, bus_config = default_mission([])
+    with tempfile.TemporaryDirectory(prefix="wsan-bench-") as folder:
+        trace, scenario = Path(folder) / "run.log", Path(folder) / "run.json"
+        result = run_mission(mission, bus_config, trace_path=trace)
+        write_json(scenario, navigation_scenario(mission.deployment, result))
+        args = ("trace", "animate", str(trace), "--scenario", str(scenario))
+        row = process_row("animate-gif", (*args, "-o", str(Path(folder) / "run.gif")), repeat)
+    return {**row, "argv": "wsan trace animate run.log --scenario run.json -o run.gif"}
+
+
 PROCESSES = (  # bench name, the arguments of ``wsan``, the goal in seconds
     ("help", ("--help",), HELP_S),
     ("navigate-help", ("navigate", "--help"), HELP_S),
@@ -259,6 +279,8 @@ def run_bench(
     floor = bench.add(**floor_row(best["radio"]["frames"], best["radio"]["deliveries"]))
     say("3. scaling")
     scaling = _scaling_rows(bench, sizes, seed, say)
+    say("5. the default mission's trace animated to a GIF")
+    animation = bench.add(**animate_row(repeat))
     big = None
     if navigate_nodes:
         say(f"   navigation, {navigate_nodes} nodes")
@@ -267,6 +289,12 @@ def run_bench(
         *_process_targets(processes),
         *_targets(best, floor, scaling, big),
         _speed_target(timed),
+        Target(
+            f"`{animation['argv']}`, whole process, median wall",
+            animation["wall_s"],
+            ANIMATE_S,
+            "s",
+        ),
         _correct_target(bench.rows),
     ]
     bench.notes = _notes(scaling)
