@@ -8,7 +8,8 @@ latest state, so drawing can never hold frames up. Every frame is applied as it 
 read (an O(1) step per frame, so the view's levels, triplet and path are exact);
 pictures are drawn only when the page asks for one, at most ``fps`` a second, always
 of the newest state: a picture that cannot be drawn in time is skipped, never queued.
-The page asks for the next picture only once the last one arrived.
+The page asks for the next picture only once the last one arrived. matplotlib is
+imported at the first picture, so a viewer listens (and a rehearsal powers on) at once.
 """
 
 from __future__ import annotations
@@ -20,14 +21,17 @@ import time
 from collections.abc import Callable
 from http import HTTPStatus
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from typing import TYPE_CHECKING
 
 import can
 
 from wsan_nav.bus.trace import Taps, TraceFrame
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record, decode
-from wsan_nav.tools.view.figure import MissionFigure
 from wsan_nav.tools.view.state import Field, MissionState
+
+if TYPE_CHECKING:
+    from wsan_nav.tools.view.figure import MissionFigure
 
 _PAGE = """<!doctype html>
 <html><head><meta charset="utf-8"><title>wsan watch</title></head>
@@ -68,7 +72,7 @@ class LiveView:
         self._began: float | None = None
         self._codec = Codec()
         self._lock = threading.Lock()
-        self._figure = MissionFigure(field)
+        self._figure: MissionFigure | None = None  # made at the first picture (matplotlib)
         self._png: bytes | None = None
         self._drawn_at = -1.0
         self._drawn_frames = -1
@@ -134,6 +138,10 @@ class LiveView:
             fresh = time.monotonic() - self._drawn_at < 1.0 / self.fps
             if self._png is not None and (fresh or self._drawn_frames == self.state.frames):
                 return self._png
+            if self._figure is None:
+                from wsan_nav.tools.view.figure import MissionFigure
+
+                self._figure = MissionFigure(self.state.field)
             self._figure.follow(self.state)
             self._figure.draw(self.state)
             self._drawn_at, self._drawn_frames = time.monotonic(), self.state.frames
