@@ -31,10 +31,12 @@ def field_of_scenario(path: str | Path) -> Field:
     params = navigation.get("params", {})
     path_points = navigation.get("path") or []
     levels = [node.get("level") for node in scenario.nodes]
-    attackers = {
-        attacker.node if attacker.node is not None else attacker.victim: attacker.kind
-        for attacker in scenario.attackers
-    }
+    attackers, attack_frames = {}, {}
+    for attacker in scenario.attackers:
+        key = attacker.node if attacker.node is not None else attacker.victim
+        attackers[key] = attacker.kind
+        if scenario.mode.delay_ms is not None:  # stamped when sent: told apart exactly
+            attack_frames.update(dict.fromkeys(attacker.frames, key))
     return Field(
         positions=np.asarray(geometry.positions, dtype=float),
         field_nodes=scenario.field_nodes,
@@ -47,6 +49,7 @@ def field_of_scenario(path: str | Path) -> Field:
         step=float(params.get("step", 1.0)),
         listeners=int(params.get("listeners", 8)),
         bitrates=dict(scenario.mode.bitrates),
+        attack_frames=attack_frames,
         max_level=max((level for level in levels if isinstance(level, int)), default=None),
         code_max=(1 << int(params.get("adc", {}).get("bits", 12))) - 1,
     )

@@ -240,9 +240,13 @@ class MissionFigure:
         self._down.set_offsets(self.field.positions[down] if down else np.empty((0, 2)))
         attackers = sorted(self.field.attackers)
         if attackers:
-            # an attacker of its own node shows once heard; one beside its victim throughout
+            # an attacker shows once it sent a frame (or, if the field cannot tell its
+            # frames, one beside its victim throughout)
+            told = bool(self.field.attack_frames)
             alpha = [
-                1.0 if node in state.attackers_heard or node < self.field.field_nodes else 0.25
+                1.0
+                if node in state.attackers_heard or (node < self.field.field_nodes and not told)
+                else 0.25
                 for node in attackers
             ]
             self._attackers.set_alpha(None)
@@ -339,4 +343,6 @@ def _status(state: MissionState) -> str:
         lines.append(f"{when:7.3f} s  {kind} {node}")
     if state.attackers_heard:
         lines.append(f"attackers  {', '.join(map(str, sorted(state.attackers_heard)))} heard")
+    if state.attack_frames:
+        lines.append(f"attack     {state.attack_frames} frames")
     return "\n".join(lines)

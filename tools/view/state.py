@@ -50,6 +50,10 @@ class Field:
     step: float  # the drive's step: a MOVE_CMD's Distance is in 1/1024 of it
     listeners: int
     bitrates: dict[str, int]  # trace channel -> the bitrate its load is counted at
+    # every frame an attacker sent, (send time ms, frame id, data) -> its attacker's key
+    # in ``attackers`` (a scenario's, on the scheduler's clock, where the trace stamps a
+    # frame when it was sent; none otherwise: then an attacker shows from the start)
+    attack_frames: dict[tuple[int, int, bytes], int] = field(default_factory=dict)
     max_level: int | None = None  # the colour scale's top (the run's, if known)
     code_max: int = 4095  # the listener ADC's top code (its bits')
 
@@ -90,6 +94,7 @@ class MissionState:
     # channel -> (its first window, bits in each window from there on)
     load_bits: dict[str, tuple[int, list[int]]] = field(default_factory=dict)
     frames: int = 0
+    attack_frames: int = 0  # frames an attacker sent (drawn as its, not as the field's)
     ended: str | None = None  # the reason of the last UGV_OFF
     _parts: dict[tuple[int, int], dict[int, dict[str, int]]] = field(default_factory=dict)
 
@@ -109,6 +114,14 @@ class MissionState:
         self.time_s = max(self.time_s, record.timestamp)
         self.frames += 1
         self._count_load(record)
+        frame = record.frame
+        attacker = self.field.attack_frames.get(
+            (round(record.timestamp * 1000), frame.can_id, bytes(frame.data))
+        )
+        if attacker is not None:  # whatever it claims to be, it is the attacker's
+            self.attackers_heard.add(attacker)
+            self.attack_frames += 1
+            return
         name = plain_of().get(record.name, record.name)
         handler = _HANDLERS.get(name)
         if handler is not None:
