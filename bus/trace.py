@@ -150,17 +150,28 @@ class Taps:
             raise ValueError(f"trace channel must be one of {', '.join(CHANNELS)}, not {label!r}")
         self._taps.append((label, bus))
 
-    def take(self) -> list[tuple[float, str, can.Message]]:
-        """Every frame the taps hold now, as (stamp, label, message) in stamp order."""
+    def take(self, wait_s: float = 0.0) -> list[tuple[float, str, can.Message]]:
+        """Every frame the taps hold now, as (stamp, label, message) in stamp order;
+        with ``wait_s``, after waiting up to that long for one on the first tap, so that
+        a reader of its own sleeps on the socket instead of polling it (polling took
+        enough CPU from a rehearsal on an emulated VM to change it)."""
         batch = []
+        if wait_s > 0 and self._taps:
+            label, bus = self._taps[0]
+            message = bus.recv(timeout=wait_s)
+            if message is not None:
+                self._add(batch, -1, -1, label, message)
         for order, (label, bus) in enumerate(self._taps):
             for arrival, message in enumerate(drain(bus)):
-                if self._observe is not None:
-                    self._observe(message)
-                stamp = message.timestamp if self._clock is None else self._clock()
-                batch.append((stamp, order, arrival, label_of(label, message), message))
+                self._add(batch, order, arrival, label, message)
         batch.sort(key=lambda item: item[:3])
         return [(stamp, label, message) for stamp, _, _, label, message in batch]
+
+    def _add(self, batch: list, order: int, arrival: int, label: str, message: can.Message) -> None:
+        if self._observe is not None:
+            self._observe(message)
+        stamp = message.timestamp if self._clock is None else self._clock()
+        batch.append((stamp, order, arrival, label_of(label, message), message))
 
     def shut(self) -> None:
         """Shut every tap; the first that fails is raised once all were tried (a bus

@@ -15,6 +15,9 @@ from wsan_nav.tools.cli.options import (
     positive,
 )
 
+#: the longest a frame on the UGV's channel waits for the viewer while the network is quiet
+WAIT_S = 0.02
+
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -128,7 +131,7 @@ def _follow(view, args: argparse.Namespace) -> str:
     began = last_frame = time.monotonic()
     seen = 0
     while True:
-        view.poll()
+        view.poll(wait_s=WAIT_S)  # asleep on the network's socket until a frame comes
         now = time.monotonic()
         if view.state.frames != seen:
             seen, last_frame = view.state.frames, now
@@ -136,7 +139,6 @@ def _follow(view, args: argparse.Namespace) -> str:
             return f"{args.duration:g} s passed"
         if args.idle is not None and seen and now - last_frame >= args.idle:
             return f"no frame for {args.idle:g} s"
-        time.sleep(0.005)
 
 
 def _close_quietly(view) -> None:

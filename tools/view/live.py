@@ -80,10 +80,10 @@ class LiveView:
     def tap(self, bus: can.BusABC, label: str) -> None:
         self.taps.tap(bus, label)
 
-    def poll(self) -> None:
-        """Apply every frame the taps hold now (then, with ``pace``, wait for the
-        wall clock to catch up with the newest)."""
-        batch = self.taps.take()
+    def poll(self, wait_s: float = 0.0) -> None:
+        """Apply every frame the taps hold now, after waiting up to ``wait_s`` for one
+        (then, with ``pace``, wait for the wall clock to catch up with the newest)."""
+        batch = self.taps.take(wait_s)
         with self._lock:
             for stamp, label, message in batch:
                 self._apply(stamp, label, message)
