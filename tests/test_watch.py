@@ -50,7 +50,11 @@ def _level_frame(node: int, level: int) -> can.Message:
 
 def _line_field(n: int) -> Field:
     positions = np.column_stack([np.arange(n) * 10.0, np.zeros(n)])
-    return Field(positions, n, 15.0, 10.0 * n, 10.0, frozenset({0}), {}, None, 1.0, 8, {}, n)
+    return Field(
+        positions=positions, field_nodes=n, rc=15.0, width=10.0 * n, height=10.0,
+        targets=frozenset({0}), attackers={}, start=None, step=1.0, listeners=8, bitrates={},
+        max_level=n,
+    )  # fmt: skip
 
 
 class _Poller:
