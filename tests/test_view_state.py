@@ -63,6 +63,11 @@ def test_the_triplet_is_bs_answer_to_the_ugv_and_ends_with_its_off():
     assert state.triplet is not None
     state.apply(_record(0.5, "UGV_OFF", UGV_ID, **off))
     assert state.triplet is None and state.ended is not None
+    state.apply(_record(0.6, "UGV_NB_ON", UGV_ID, Dest=4, Phase=1, Beacon=0))
+    state.apply(_record(0.61, "NB_IDS", 4, Dest=UGV_ID, Phase=1, NodeA=2, NodeC=NONE_ID))
+    assert state.phases == 2 and state.triplet.phase == 1
+    state.apply(_record(0.9, "UGV_NB_ON", UGV_ID, Dest=3, Phase=2, Beacon=0))  # its OFF lost
+    assert state.phases == 3 and state.triplet is None  # the last phase's triplet is off
 
 
 def test_the_path_is_the_start_plus_each_move_and_readings_need_a_whole_set():
