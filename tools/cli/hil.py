@@ -13,14 +13,13 @@ from typing import TYPE_CHECKING
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
 from wsan_nav.tools.cli.options import (
-    DEFAULT_LISTEN,
     add_deployment_options,
     add_fault_options,
+    add_watch_option,
     check_run_outputs,
     deployment_file,
     deployment_from_args,
     deployment_options_given,
-    listen_address,
     mode_from_args,
     mode_options_given,
     options_given,
@@ -97,14 +96,8 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="merged trace (.log, .asc, ...), and its scenario next to it (FILE.json)",
     )
-    group.add_argument(
-        "--watch",
-        type=listen_address,
-        nargs="?",
-        const=listen_address(DEFAULT_LISTEN),
-        metavar="HOST:PORT",
-        help=f"also serve the live view (wsan watch) there ({DEFAULT_LISTEN}; port 0: any "
-        "free one), attached before the field powers on",
+    add_watch_option(
+        group, "also serve the live view (wsan watch) there, attached before the field powers on"
     )
     group.add_argument("--workdir", type=Path, help="reports and logs (default: a temporary one)")
     group.add_argument("--timeout", type=_seconds, default=600.0, help="seconds per stage (600)")

@@ -10,16 +10,15 @@ from typing import TYPE_CHECKING
 from wsan_nav.bus.wire import bitrate_text
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import (
-    DEFAULT_LISTEN,
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
+    add_watch_option,
     bus_config_from_args,
     check_faults_fit,
     check_run_outputs,
     deployment_file,
     deployment_from_args,
-    listen_address,
     mode_from_args,
     naming,
     options_given,
@@ -96,14 +95,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--scenario-out", type=Path, metavar="FILE", help="write the scenario as JSON")
     out.add_argument("--json", action="store_true", help="print one JSON object")
     live = parser.add_argument_group("live view (a web page: see wsan watch)")
-    live.add_argument(
-        "--watch",
-        type=listen_address,
-        nargs="?",
-        const=listen_address(DEFAULT_LISTEN),
-        metavar="HOST:PORT",
-        help=f"serve the run's live view while it runs ({DEFAULT_LISTEN}; port 0: any free "
-        "one), the emulation held back to --watch-speed; the run itself is the same",
+    add_watch_option(
+        live,
+        "serve the run's live view while it runs, the emulation held back to --watch-speed; "
+        "the run itself is the same",
     )
     live.add_argument(
         "--watch-speed",

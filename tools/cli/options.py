@@ -470,6 +470,7 @@ def listen_address(text: str) -> tuple[str, int]:
 
 
 def positive(text: str) -> float:
+    """A positive, finite number (an option's type)."""
     try:
         value = float(text)
     except ValueError:
@@ -477,6 +478,30 @@ def positive(text: str) -> float:
     if not 0 < value < float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
     return value
+
+
+def whole_number(text: str, low: int, high: float = float("inf")) -> int:
+    """An integer in ``low``..``high`` (an option's type, through a lambda or partial)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if not low <= value <= high:
+        span = f"at least {low}" if high == float("inf") else f"{low}..{high}"
+        raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}")
+    return value
+
+
+def add_watch_option(group: argparse._ActionsContainer, help: str) -> None:  # noqa: A002
+    """``--watch [HOST:PORT]``: serve a live view (``wsan navigate``, ``wsan hil``)."""
+    group.add_argument(
+        "--watch",
+        type=listen_address,
+        nargs="?",
+        const=listen_address(DEFAULT_LISTEN),
+        metavar="HOST:PORT",
+        help=f"{help} ({DEFAULT_LISTEN}; port 0: any free one)",
+    )
 
 
 def pictures_per_second(text: str) -> float:

@@ -20,6 +20,7 @@ from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.cli import SUBCOMMANDS
+from wsan_nav.tools.cli.options import positive, whole_number
 from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.trace.busload import (
     DEFAULT_BITRATES,
@@ -130,38 +131,19 @@ def _number(text: str) -> float:
     return value
 
 
-def _positive(text: str) -> float:
-    value = _number(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return value
-
-
 def _fps(text: str) -> float:
-    value = _positive(text)
+    value = positive(text)
     if value > 100:
         raise argparse.ArgumentTypeError(f"at most 100 frames per second, got {text!r}")
     return value
 
 
 def _dpi(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 20 <= value <= 300:
-        raise argparse.ArgumentTypeError(f"must be 20..300, got {text!r}")
-    return value
+    return whole_number(text, 20, 300)
 
 
 def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
-    return value
+    return whole_number(text, 1)
 
 
 def _sender(text: str) -> int:
@@ -241,7 +223,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "net=500k,ugv=125k (a channel not named has none)",
     )
     stats.add_argument(
-        "--window", type=_positive, default=0.01, help="load window in s (0.01; at least a bit)"
+        "--window", type=positive, default=0.01, help="load window in s (0.01; at least a bit)"
     )
     stats.add_argument(
         "--canbusload",
@@ -282,13 +264,13 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     movie.add_argument("--fps", type=_fps, default=10.0, help="video frames per second (10)")
     movie.add_argument(
         "--speed",
-        type=_positive,
+        type=positive,
         default=1.0,
         help="emulated seconds per second of video (1: as fast as the run)",
     )
     movie.add_argument(
         "--flood-speed",
-        type=_positive,
+        type=positive,
         help="the same during the flood (default: the flood lasts 3 s of video)",
     )
     movie.add_argument("--from", dest="start", type=_number, help="start at this emulated time (s)")
