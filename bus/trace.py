@@ -164,6 +164,8 @@ class Taps:
         for order, (label, bus) in enumerate(self._taps):
             for arrival, message in enumerate(drain(bus)):
                 self._add(batch, order, arrival, label, message)
+        if not batch:  # most calls: the runtime asks after every step
+            return batch
         batch.sort(key=lambda item: item[:3])
         return [(stamp, label, message) for stamp, _, _, label, message in batch]
 

@@ -23,7 +23,7 @@ from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.ugv.plant.deployment import Deployment
 
 if TYPE_CHECKING:
-    from wsan_nav.tools.view.live import LiveView  # matplotlib: imported only to watch
+    from wsan_nav.tools.view.live import LiveView
 
 
 @dataclass
