@@ -7,6 +7,7 @@ tests/test_socketcan.py``); with ``WSAN_REQUIRE_VCAN=1`` they fail instead.
 
 from __future__ import annotations
 
+import json
 import time
 
 import can
@@ -79,7 +80,11 @@ def test_more_senders_than_the_kernel_limit_are_grouped_and_still_filtered_in_th
         segment.shutdown()
 
 
-def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
+def test_a_watched_mission_on_vcan_equals_the_in_process_run_and_is_seen_whole(tmp_path):
+    """A rehearsal on vcan0-2 with its live view (``wsan hil --watch``: ``wsan watch`` on
+    vcan0 and vcan2, listening before the field powers on) equals the in-process run, so
+    the viewer changed nothing; and the view saw every level, phase and step. (One
+    rehearsal for both: each costs minutes of the VM's emulated CPU.)"""
     from wsan_nav.tools.hil.launcher import run_hil
     from wsan_nav.tools.hil.mission import compare_in_process
     from wsan_nav.tools.mission import load_mission, make_mission, write_mission
@@ -90,6 +95,12 @@ def test_a_mission_on_vcan_equals_the_in_process_run(tmp_path):
     mission_path = write_mission(
         make_mission(deployment, 2, NavigationParams()), tmp_path / "mission.json"
     )
-    summary = run_hil(mission_path, tmp_path / "work", "socketcan", node_programs=1)
+    work = tmp_path / "work"
+    summary = run_hil(mission_path, work, "socketcan", node_programs=1, watch="127.0.0.1:0")
     assert summary["reached"] and summary["levels_match_bfs"]
     assert compare_in_process(load_mission(mission_path), summary) == {}
+    seen = json.loads((work / "watch.json").read_text())
+    assert seen["problems"] == 0 and seen["ended"] == "stopped"
+    assert seen["levels"] == summary["final_levels"]
+    assert seen["phases"] == summary["phases"]
+    assert len(seen["path"]) - 1 == summary["steps"]
