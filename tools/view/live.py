@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import can
 
+from wsan_nav.bus.channels import SIMULATION
 from wsan_nav.bus.trace import Taps, TraceFrame
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record, decode
@@ -94,7 +95,7 @@ class LiveView:
         """A simulation event of the run (a node fault injected in this process)."""
         message = can.Message(arbitration_id=can_id, data=data, is_extended_id=True)
         with self._lock:
-            self._apply(timestamp, "sim", message)
+            self._apply(timestamp, SIMULATION, message)
 
     def close(self) -> None:
         self.taps.shut()

@@ -20,6 +20,7 @@ from wsan_nav.dbc import NONE_ID, UGV_ID, UNASSIGNED_LEVEL
 from wsan_nav.dbc.protocol import choices, frequency_set, plain_of
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import Record
+from wsan_nav.tools.trace.verify.model import EVENTS
 from wsan_nav.ugv.adc import frames_per_set, sample_rows
 from wsan_nav.ugv.move import displacement
 
@@ -210,7 +211,7 @@ class MissionState:
 
     def _on_event(self, record: Record) -> None:
         node, event = record.signals["Node"], record.signals["Event"]
-        kind = {code: name.lower() for name, code in _EVENT.items()}.get(event, str(event))
+        kind = EVENTS.get(event, str(event))
         self.faults.append((record.timestamp, kind, node))
         if event in _DOWN:
             self.down.add(node)
