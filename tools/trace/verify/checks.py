@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-PASS, FAIL, WARN, SKIP = "PASS", "FAIL", "WARN", "SKIP"
+PASS, FAIL, WARN, SKIP, UNCHECKED = "PASS", "FAIL", "WARN", "SKIP", "UNCHECKED"
 
 
 @dataclass(frozen=True)
@@ -15,7 +15,10 @@ class Check:
     broke a promise it makes in this mode. ``WARN``: a true but unwelcome fact that the
     run itself reported (a Lemma 1 violation, levels a lossy channel left unlike BFS);
     it does not fail verification. ``SKIP``: the property means nothing in this run's mode
-    (or the scenario lacks what it needs), and why.
+    (or the scenario lacks what it needs), and why. ``UNCHECKED``: the property applies
+    in this run's mode, but this trace lets verify check it only in part or not at all
+    (Algorithm 2 that cannot be rebuilt at a bit-timed rate, a claim no frame carries);
+    a run with one is not called verified in full (``trace verify`` exits 3, not 0).
     """
 
     name: str
