@@ -10,9 +10,11 @@ import json
 import os
 import re
 import signal
+import statistics
 import subprocess
 import sys
 import time
+from decimal import Decimal, localcontext
 from pathlib import Path
 
 import pytest
@@ -21,6 +23,7 @@ import wsan_nav.tools.sweep as sweep
 from tests.conftest import alive, children, wsan
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.experiments import faults, fig4, fig5
+from wsan_nav.tools.experiments.planning import wilson
 from wsan_nav.tools.files import read_json
 from wsan_nav.tools.provenance import commit
 
@@ -702,3 +705,50 @@ def test_distributed_reports_of_futures_the_sweep_cancelled_are_dropped():
     assert not keep(record("Couldn't gather keys: {'run_trial-1': 'forgotten'}"))
     assert keep(record("Exception in callback", RuntimeError("a worker's real error")))
     assert keep(record("a scheduler warning"))
+
+
+# ---------------------------------------------------------------- Wilson intervals
+
+
+def _wilson_roots(successes: int, trials: int, z: float) -> tuple[Decimal, Decimal]:
+    """The Wilson interval's bounds as the roots p of (k/n - p)² = z² p (1 - p) / n,
+    a quadratic solved in 40-digit decimals (not the code's closed form)."""
+    with localcontext() as context:
+        context.prec = 40
+        k, n, z2 = Decimal(successes), Decimal(trials), Decimal(z) ** 2
+        a, b, c = n + z2, -(2 * k + z2), k * k / n  # the quadratic times n
+        root = (b * b - 4 * a * c).sqrt()
+        return (-b - root) / (2 * a), (-b + root) / (2 * a)
+
+
+def test_wilson_intervals_hold_their_proportion_at_every_count_up_to_400():
+    """Each bound within 1e-12 of the quadratic's root, in [0, 1], around k/n, and exact
+    at 0 of n and n of n (the closed form missed them by an ulp: 122 upper bounds under 1
+    at 100 %, 20 lower bounds over 0 at 0 %, and a negative error bar in Fig. 5)."""
+    z = statistics.NormalDist().inv_cdf(0.975)
+    for trials in range(1, 401):
+        for successes in range(trials + 1):
+            rate, low, high = wilson(successes, trials)
+            assert rate == successes / trials
+            assert 0.0 <= low <= rate <= high <= 1.0, (successes, trials)
+            exact_low, exact_high = _wilson_roots(successes, trials, z)
+            assert abs(low - float(exact_low)) < 1e-12, (successes, trials)
+            assert abs(high - float(exact_high)) < 1e-12, (successes, trials)
+        assert wilson(0, trials)[1] == 0.0 and wilson(trials, trials)[2] == 1.0
+
+
+@pytest.mark.parametrize("successes, trials", [(-1, 4), (5, 4), (0, 0)])
+def test_a_wilson_interval_of_an_impossible_count_is_refused(successes, trials):
+    with pytest.raises(ValueError, match="successes must be in 0..trials"):
+        wilson(successes, trials)
+
+
+def test_a_fig5_sweep_where_every_trial_reached_draws_its_figure(tmp_path, capsys):
+    """4 of 4 reached: the reach rate's upper bound was 0.9999999999999999, and the
+    sweep exited 2 at its figure ("'yerr' must not contain negative values")."""
+    out = tmp_path / "fig5"
+    args = ["sweep", "fig5", "--trials", "4", "--out", str(out), "--no-progress"]
+    assert main([*args, *TINY["fig5"]]) == 0, capsys.readouterr().err
+    (summary,) = _rows(out / "summary.csv")
+    assert (summary["reached"], summary["reached_high"]) == ("1.0", "1.0")
+    assert (out / "fig5.png").read_bytes()[:4] == b"\x89PNG"

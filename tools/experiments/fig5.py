@@ -31,6 +31,7 @@ from wsan_nav.tools.experiments.planning import (
     mean_ci,
     number,
     seeds,
+    wilson,
     words,
 )
 from wsan_nav.ugv.controller.stepping import STEPPINGS
@@ -278,15 +279,6 @@ def _mean(values: Iterable) -> float | None:
 
 def _total(group: list[dict], column: str) -> int:
     return sum(int(row[column]) for row in group)
-
-
-def wilson(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float, float]:
-    """A proportion and its Wilson score interval (95 %): honest at 0 and 1."""
-    rate = successes / trials
-    centre = (rate + z * z / (2 * trials)) / (1 + z * z / trials)
-    half = z * math.sqrt(rate * (1 - rate) / trials + z * z / (4 * trials * trials))
-    half /= 1 + z * z / trials
-    return rate, max(0.0, centre - half), min(1.0, centre + half)
 
 
 def _shares(rows: list[dict]) -> dict[tuple, tuple[float, float, float, int]]:

@@ -83,6 +83,20 @@ def mean_ci(values: Iterable[float], confidence: float = 0.95) -> tuple[float, f
     return mean, mean - half, mean + half
 
 
+def wilson(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float, float]:
+    """A proportion and its Wilson score interval: honest at 0 and 1, where the normal
+    interval collapses. The bounds are clamped to the proportion and to [0, 1]: in
+    floating point the closed form misses them by an ulp (at 10 of 10, an upper bound of
+    0.9999999999999999, a negative error bar that matplotlib refuses)."""
+    if not (trials >= 1 and 0 <= successes <= trials):
+        raise ValueError(f"successes must be in 0..trials, trials >= 1, got {successes}, {trials}")
+    z = statistics.NormalDist().inv_cdf((1 + confidence) / 2)
+    rate, spread = successes / trials, z * z / trials
+    centre = (rate + spread / 2) / (1 + spread)
+    half = z * math.sqrt(rate * (1 - rate) / trials + spread / (4 * trials)) / (1 + spread)
+    return rate, min(rate, max(0.0, centre - half)), max(rate, min(1.0, centre + half))
+
+
 def t_quantile(confidence: float, df: int) -> float:
     """The t with P(|T| <= t) = ``confidence`` for Student's T of ``df`` degrees of
     freedom: bisection on the closed form of that probability (Abramowitz and Stegun
