@@ -398,34 +398,31 @@ def test_signal_handlers_are_restored_after_main(capsys):
 # ---------------------------------------------------------------- stopped runs
 
 
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_a_stopped_run_leaves_its_output_as_it_was(number, tmp_path):
+    """The signal comes while the mission runs, whatever the machine's speed: watched, it
+    is held back to a thousandth of its pace (minutes of wall time) and says when it has
+    begun (its live view's address), and only then is it signalled."""
     out = tmp_path / "X.json"
     out.write_text("previous")
     run = subprocess.Popen(
-        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--nodes", "3600"]
-        + ["--area", "2400x1800", "--scenario-out", str(out)],  # 5 s: the signal comes first
+        [sys.executable, "-m", "wsan_nav.tools.cli", "navigate", "--scenario-out", str(out)]
+        + ["--watch", "127.0.0.1:0", "--watch-speed", "0.001"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     try:
-        deadline = time.monotonic() + 120
-        while _cpu_seconds(run.pid) < 2.5 and time.monotonic() < deadline:  # past imports
-            assert run.poll() is None, run.communicate()
-            time.sleep(0.05)
+        ready = run.stderr.readline()  # printed as the mission starts
+        assert ready.startswith("wsan navigate: watch at http://127.0.0.1:"), (
+            ready + run.communicate()[1]
+        )
         run.send_signal(number)
         stdout, stderr = run.communicate(timeout=60)
     finally:
         if run.poll() is None:
             run.kill()
-    assert stdout == "", "the run finished before the signal: make it longer"
+    assert stdout == ""
     assert out.read_text() == "previous"
     assert [p.name for p in tmp_path.iterdir()] == ["X.json"]
     if number != signal.SIGKILL:
