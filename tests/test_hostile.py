@@ -586,3 +586,89 @@ def test_a_hand_edited_scenario_is_a_failed_check_not_a_traceback(tmp_path, caps
     captured = capsys.readouterr()
     assert "FAIL  scenario: levels must be an object" in captured.out
     assert "Traceback" not in captured.err
+
+
+# ---------------------------------------------------------------- a loaded machine
+
+#: the mode whose clean trace failed verify on a loaded CI machine ("UGV_OFF_AUTH from
+#: 131070: bad MAC or stale")
+LOADED = "threads runtime, hardened, auth, 10 % loss, jitter, B crashes"
+
+
+def _stalled_ugv(monkeypatch, stall_s: float) -> list[bytes]:
+    """The UGV's thread kept off the CPU for ``stall_s`` between making its first
+    UGV_OFF (its freshness value, its MAC) and sending it, as on a loaded machine:
+    the frame's bytes, once sent."""
+    from wsan_nav.ugv.controller.controller import UgvController
+
+    send, stalled = UgvController._send_net, []
+
+    def late(self, name, **signals):
+        if name != "UGV_OFF" or stalled:
+            return send(self, name, **signals)
+        frame = self.radio.encode(name, self.ugv_id, **signals)
+        time.sleep(stall_s)  # the stall itself: what is checked is verify's reading of it
+        self.net.send(frame)
+        self.frames_sent[self.radio.wire_name(name)] += 1
+        stalled.append(bytes(frame.data))
+
+    monkeypatch.setattr(UgvController, "_send_net", late)
+    return stalled
+
+
+@pytest.mark.parametrize("stall_s", [0.45, 1.5])  # past SecOC's window; past its 10 bits too
+def test_a_frame_a_stalled_thread_sent_late_is_stale_not_forged(tmp_path, monkeypatch, stall_s):
+    """On the wall clock a frame may go out any time after its sender made it: its
+    receivers drop it as stale, and verify says so (its MAC is good for the sender's
+    clock then), instead of failing the run for a bad MAC."""
+    from tests.test_verify import MODES, failures, record_run
+    from wsan_nav.tools.trace.records import load
+    from wsan_nav.tools.trace.verify.events import events
+    from wsan_nav.tools.trace.verify.model import load_scenario
+
+    stalled = _stalled_ugv(monkeypatch, stall_s)
+    trace, scenario = record_run(tmp_path, 2, **MODES[LOADED])
+    assert failures(trace, scenario) == []
+    records, _ = load(trace)
+    late = [
+        event
+        for event in events(records, load_scenario(scenario))
+        if event.record.name == "UGV_OFF_AUTH" and bytes(event.record.frame.data) == stalled[0]
+    ]
+    assert len(late) == 1 and late[0].stale and not late[0].accepted
+
+
+@pytest.fixture(scope="module")
+def threads_auth(tmp_path_factory):
+    from tests.test_verify import MODES, record_run
+
+    return record_run(tmp_path_factory.mktemp("threads-auth"), 2, **MODES[LOADED])
+
+
+def _ugv_off(lines: list[str]) -> int:
+    from tests.test_verify import _type_name
+
+    return next(i for i, line in enumerate(lines) if _type_name(line) == "UGV_OFF_AUTH")
+
+
+def test_a_forged_mac_on_the_wall_clock_is_still_tampering(tmp_path, threads_auth):
+    from tests.test_verify import _failed_names, _frame, _lines, _with, _write
+
+    trace, scenario = threads_auth
+    lines = _lines(trace)
+    index = _ugv_off(lines)
+    data = _frame(lines[index])[1]
+    lines[index] = _with(lines[index], data=data[:-1] + bytes([data[-1] ^ 1]))
+    assert "frames of the mode" in _failed_names(_write(tmp_path, lines), scenario)
+
+
+def test_a_replayed_frame_on_the_wall_clock_is_not_taken_for_a_late_one(tmp_path, threads_auth):
+    """A copy of the UGV's frame right after it: its MAC is good for a value the UGV
+    has used already, which a late frame's cannot be (a device's values only grow)."""
+    from tests.test_verify import _failed_names, _lines, _write
+
+    trace, scenario = threads_auth
+    lines = _lines(trace)
+    index = _ugv_off(lines)
+    lines.insert(index + 1, lines[index])
+    assert "frames of the mode" in _failed_names(_write(tmp_path, lines), scenario)

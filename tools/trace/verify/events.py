@@ -95,6 +95,8 @@ class _Classifier:
     def __init__(self, scenario: Scenario, busy_since: dict[int, float] | None) -> None:
         self.scenario = scenario
         self._busy_since = busy_since
+        self._wall_clock = scenario.mode.delay_ms is None
+        self._newest: dict[int, int] = {}  # sender -> its latest frame's freshness value
         self._ever_issued: dict[tuple[str, int], set[int]] = {}  # for responses gone stale
         self.keys = Keys(deployment_key(scenario.seed)) if scenario.mode.auth else None
         self.forms, self.plain_of = secured_forms(), plain_of()
@@ -156,30 +158,45 @@ class _Classifier:
             return False
         self._issued.setdefault((form.plain, sender), deque(maxlen=CHALLENGES)).append(freshness)
         self._ever_issued.setdefault((form.plain, sender), set()).add(freshness)
+        self._newest[sender] = freshness
         return True
 
     def _went_stale(self, record: Record, form: SecuredForm, asker: int) -> bool:
-        """On a bit-timed bus, a frame its receivers refuse may be the sender's own, sent
-        while the bus was busy before it and stale by the time it got through: its MAC
-        is good for a freshness value of that time (for a response, of any request the
-        requester made)."""
-        earliest = None if self._busy_since is None else self._busy_since.get(record.line)
+        """A frame its receivers refuse may be the sender's own, stale by the time it got
+        through (``_earliest``): its MAC is good for a freshness value of that time (for a
+        response, of any request the requester made)."""
+        earliest = self._earliest(record)
         if earliest is None:
             return False
-        signals, sender = record.signals, record.sender
+        signals, sender, mac = record.signals, record.sender, self.keys.mac
         values = tuple(signals[name] for name in form.carried)
         if form.answers is not None:
             values += (asker,) * len(form.to_asker)
             issued = self._ever_issued.get((form.answers, signals.get("Dest", asker)), ())
-            return any(self.keys.mac(form, sender, values, f) == signals[MAC] for f in issued)
+            return any(mac(form, sender, values, f) == signals[MAC] for f in issued)
         step = 1 << max(form.fresh_bits - 1, 0)  # every value the low bits can stand for
+        floor = earliest if self._wall_clock else -math.inf  # (below it: a replay)
         when = record.timestamp * 1000.0
         while when >= earliest - step:
             freshness = restore(signals[FRESH], form.fresh_bits, round(when))
-            if self.keys.mac(form, sender, values, freshness) == signals[MAC]:
+            if freshness >= floor and mac(form, sender, values, freshness) == signals[MAC]:
+                self._newest[sender] = freshness
                 return True
             when -= step
         return False
+
+    def _earliest(self, record: Record) -> float | None:
+        """The earliest (ms) a refused frame can have been made, if it may be its sender's
+        gone stale: on a bit-timed bus, when the bus became busy before it (a frame waits
+        only while the bus is busy); on the wall clock, just after the sender's previous
+        frame (its freshness values only grow, and a thread kept off the CPU of a loaded
+        machine sends a frame any time after making it: 450 ms is past SecOC's window);
+        None on the scheduler's clock, which delivers every frame within its window."""
+        if self._busy_since is not None:
+            return self._busy_since.get(record.line)
+        if self._wall_clock:
+            return self._newest.get(record.sender, -1) + 1
+        return None
 
     def _an_attackers(self, record: Record) -> bool:
         """True for a frame an attacker says it sent (at that time, that id, those
