@@ -174,23 +174,27 @@ def test_workers_chores_are_spaced_out_while_a_sweep_runs_and_restored_after(tmp
     assert len(run) == 1
 
 
-def test_a_local_clusters_heartbeat_as_it_closes_is_not_reported():
-    """dask/distributed#7105: a local worker's heartbeat in flight as the cluster closes
-    was logged as an error with a traceback after the sweep's result (CI, the README's
-    --dask local example); only that record is dropped, on the workers at the end."""
+def test_a_local_cluster_logs_nothing_as_it_closes():
+    """dask/distributed#7105 and the like: as a local cluster closes, its processes
+    logged tracebacks (a heartbeat in flight: CI, the README's --dask local example;
+    CommClosedError after Ctrl-C) and warnings. Its workers, its nannies and the sweep's
+    process log nothing more, even if some of them cannot be reached."""
     import logging
 
-    from wsan_nav.tools.cluster import _hush_closing
+    from wsan_nav.tools.cluster import _hush_closing, _log_nothing
 
-    def record(message):
-        return logging.LogRecord("distributed.worker", logging.ERROR, "", 0, message, (), None)
+    class Client:
+        runs: list = []
 
-    logger = logging.getLogger("distributed.worker")
-    before = list(logger.filters)
+        def run(self, function, nanny=False, on_error="raise"):
+            self.runs.append((function, nanny, on_error))
+            if nanny:
+                raise OSError("a nanny already gone")
+
+    before = logging.root.manager.disable
     try:
-        assert logger.filter(record("Failed to communicate with scheduler during heartbeat."))
-        _hush_closing(None)
-        assert not logger.filter(record("Failed to communicate with scheduler during heartbeat."))
-        assert logger.filter(record("Compute Failed: a trial's real error"))
+        _hush_closing(Client())
+        assert Client.runs == [(_log_nothing, False, "ignore"), (_log_nothing, True, "ignore")]
+        assert not logging.getLogger("distributed.worker").isEnabledFor(logging.CRITICAL)
     finally:
-        logger.filters[:] = before
+        logging.disable(before)

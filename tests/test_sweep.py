@@ -218,8 +218,13 @@ def test_ctrl_c_on_a_local_dask_sweep_leaves_no_worker_and_no_traceback(tmp_path
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
-    assert process.returncode == 130 and "Traceback" not in stderr, stderr
-    assert INTERRUPTED.match(stderr.strip().splitlines()[-1]), stderr
+    assert process.returncode == 130, stderr
+    # the sweep's two lines, and nothing of distributed's (the cluster's end is the sweep's)
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 2, stderr
+    started, interrupted = lines
+    assert started.startswith("wsan sweep: on 2 Dask workers (2 threads) at tcp://"), stderr
+    assert INTERRUPTED.match(interrupted), stderr
     assert _survivors(family, within_s=10) == []
 
 

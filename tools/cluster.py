@@ -65,13 +65,14 @@ def dask_executor(
         cluster, expected = None, 1
         if address == "local":
             expected = workers or 2
+            stack.callback(logging.disable, logging.root.manager.disable)  # once it is closed
             with _sigint_ignored():
                 cluster = LocalCluster(processes=True, n_workers=expected, threads_per_worker=1)
             stack.callback(cluster.close)
         client = Client(cluster or address)
         stack.callback(client.close)
-        if cluster is not None:  # (its workers end with the sweep: before the client)
-            stack.callback(client.run, _hush_closing, on_error="ignore")
+        if cluster is not None:  # (first: its end is the sweep's, and says nothing more)
+            stack.callback(_hush_closing, client)
         checked = check_workers(client, experiment, allow_other_code, expected)
         client.run(_quieten, on_error="ignore")
         if cluster is None:  # (a local cluster ends with the sweep)
@@ -213,18 +214,25 @@ class _CancelledByUs(logging.Filter):
 _QUIET = _CancelledByUs()
 
 
-class _HeartbeatAtClose(logging.Filter):
-    """A worker of a local cluster whose heartbeat is on its way as the cluster closes
-    logs it as an error with a traceback (dask/distributed#7105, open): the sweep is
-    over, and the cluster's end its own doing."""
+def _hush_closing(client) -> None:
+    """A local cluster is the sweep's own, and so is its end (at Ctrl-C, trials still
+    running): whatever its processes log as they close is about that end, which the
+    sweep's one line reports. They logged tracebacks of it (a heartbeat or a result on
+    its way to a scheduler already gone: CommClosedError, dask/distributed#7105; a
+    nanny unregistering its worker) and warnings (each running trial's task cancelled,
+    a worker killed after 4 s). So every process of it logs nothing more: its workers,
+    its nannies, and this one (the scheduler's and the client's) until it is closed.
+    Best effort: a process that cannot be reached is quiet already."""
+    for nanny in (False, True):
+        with contextlib.suppress(Exception):
+            client.run(_log_nothing, nanny=nanny, on_error="ignore")
+    _log_nothing()
 
-    def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("Failed to communicate with scheduler")
 
-
-def _hush_closing(dask_worker) -> None:
-    """Run on each worker of a local cluster as the sweep ends (``client.run``)."""
-    logging.getLogger("distributed.worker").addFilter(_HeartbeatAtClose())
+def _log_nothing() -> None:
+    """Run on each worker and nanny of a local cluster as the sweep ends (``client.run``),
+    and in the sweep's process."""
+    logging.disable(logging.CRITICAL)
 
 
 @contextlib.contextmanager
