@@ -11,6 +11,7 @@ import pytest
 from wsan_nav.tools import bench
 from wsan_nav.tools.bench import BenchResult, Target, floor_row, run_process
 from wsan_nav.tools.cli import main
+from wsan_nav.tools.cli.bench import format_table
 
 
 @pytest.fixture
@@ -28,7 +29,7 @@ def processes(monkeypatch):
 
 def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     status = main(
-        ["bench", "--sizes", "120,60", "--repeat", "1", "--navigate-nodes", "0", "--json"]
+        ["bench", "--sizes", "240,60", "--repeat", "1", "--navigate-nodes", "0", "--json"]
     )
     report = json.loads(capsys.readouterr().out)
     benches = [row["bench"] for row in report["rows"]]
@@ -36,7 +37,7 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     assert {"help", "navigate-help", "navigate-process", "navigate-1M", "animate-gif"} <= set(
         benches
     )
-    assert [row["nodes"] for row in report["rows"] if row["bench"] == "alg1-scaling"] == [120, 60]
+    assert [row["nodes"] for row in report["rows"] if row["bench"] == "alg1-scaling"] == [240, 60]
     assert all(row["ok"] for row in report["rows"])
     targets = report["targets"]
     assert len(targets) == 11 and targets[-1]["value"] == 1.0  # every run was correct
@@ -54,16 +55,16 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
         assert target["met"] == wanted
     # labels follow the sizes measured, whatever the order given; goals scale with them
     names = " | ".join(target["target"] for target in targets)
-    assert "from 60 to 120 nodes" in names and "120-node level assignment" in names
-    assert "60 s × 120/100,000" in names and "10,000" not in names
+    assert "from 60 to 240 nodes" in names and "240-node level assignment" in names
+    assert "60 s × 240/100,000" in names and "10,000" not in names
     by_name = {target["target"]: target for target in targets}
-    wall = next(t for n, t in by_name.items() if n.startswith("120-node level assignment, wall"))
-    assert wall["goal"] == pytest.approx(60.0 * 120 / 100_000)
+    wall = next(t for n, t in by_name.items() if n.startswith("240-node level assignment, wall"))
+    assert wall["goal"] == pytest.approx(60.0 * 240 / 100_000)
     # memory per node: the peak RSS growth between the two largest sizes, against 4 GiB
     # over 100,000 nodes
     memory = next(t for n, t in by_name.items() if n.startswith("memory per node"))
-    largest = next(row for row in report["rows"] if row.get("nodes") == 120)
-    assert "from 60 to 120 nodes" in next(n for n in by_name if n.startswith("memory"))
+    largest = next(row for row in report["rows"] if row.get("nodes") == 240)
+    assert "from 60 to 240 nodes" in next(n for n in by_name if n.startswith("memory"))
     assert memory["value"] == largest["kib_per_node"] and memory["unit"] == "KiB"
     assert memory["goal"] == pytest.approx(4096 * 1024 / 100_000)
     # the emulation speed is the emulated end of the 1 Mbit/s mission over its wall time
@@ -72,7 +73,7 @@ def test_bench_prints_rows_and_targets_and_exits_by_them(processes, capsys):
     assert timed["emulated_s"] > 0 and speed["value"] == timed["emulated_s"] / timed["wall_s"]
     assert report["notes"][0] == (
         "100,000 nodes: not run (wsan bench --sizes 100,1600,10000,100000 runs it); the level "
-        "assignment's goals are scaled to 120 nodes"
+        "assignment's goals are scaled to 240 nodes"
     )
     asammdf = importlib.util.find_spec("asammdf") is not None
     assert [note.startswith("asammdf is installed") for note in report["notes"][1:]] == (
@@ -118,6 +119,30 @@ def test_memory_per_node_is_the_growth_between_the_two_largest_sizes():
     bench.memory_per_node(rows)
     assert rows[1]["kib_per_node"] == pytest.approx(1024 / 1_000)
     assert rows[1]["kib_per_node_from"] == 100
+
+
+def test_memory_per_node_is_measured_in_processes_of_their_own():
+    """This process's peak RSS made larger than any small size's: measured here, both
+    sizes had that peak, and memory per node was 0 KiB, MET."""
+    ballast = b"x" * (512 << 20)  # written, so resident: the peak stays after del
+    del ballast
+    rows = bench._scaling_rows(BenchResult(), (60, 240), 1, lambda text: None)
+    here = bench.peak_rss_mib()
+    assert [row["nodes"] for row in rows] == [60, 240] and all(row["ok"] for row in rows)
+    assert all(row["peak_rss_mib"] < here - 256 for row in rows)
+    assert rows[1]["kib_per_node"] > 0 and bench.memory_target(rows[1]).met
+
+
+def test_memory_that_did_not_grow_is_not_measured_and_not_met(capsys):
+    rows = [{"nodes": 100, "peak_rss_mib": 101.0}, {"nodes": 1_100, "peak_rss_mib": 101.0}]
+    bench.memory_per_node(rows)
+    target = bench.memory_target(rows[1])
+    assert rows[1]["kib_per_node"] is None and not target.met
+    assert target.to_json()["value"] is None and target.to_json()["ratio"] is None
+    assert bench._notes(rows)[0].startswith("memory per node: not measured, peak RSS did not")
+    table = format_table(BenchResult(rows=[], targets=[target]))
+    assert "MISS  memory per node, peak RSS growth from 100 to 1,100 nodes" in table
+    assert ": not measured (at most 41.9 KiB)" in table and "0 met, 1 missed" in table
 
 
 def test_floor_does_the_per_frame_work():

@@ -5,7 +5,8 @@
 1. Algorithm 1, 400 nodes, sigma = 10: stock ``virtual`` against ``radio``.
 2. The default navigation end to end (levels + UGV, one process), and the default
    mission on a bit-timed 1 Mbit/s bus: emulated bus time against wall time.
-3. Scaling at sigma = 10 from 100 to 10,000 nodes, and a navigation on 6,400.
+3. Scaling at sigma = 10 from 100 to 10,000 nodes (each size in a process of its own, for
+   its memory), and a navigation on 6,400.
 4. The floor: cantools encode per frame sent, decode and one queue hand-off per
    delivery, with no emulation around them.
 5. ``wsan trace animate``: the default mission's trace to a GIF, whole process (issue 16).
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import multiprocessing
 import os
 import queue
 import resource
@@ -24,6 +26,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -60,24 +63,37 @@ def field_for(nodes: int) -> tuple[float, float]:
 
 
 def peak_rss_mib() -> float:
-    """Peak resident set size of this process so far, in MiB."""
+    """Peak resident set size of this process so far, in MiB: Linux's ``VmHWM``, this
+    program's own (``ru_maxrss`` survives ``execve``: a process spawned by a larger one
+    starts with its peak), else ``ru_maxrss``."""
+    status = Path("/proc/self/status")
+    if status.exists():
+        line = next(line for line in status.read_text().splitlines() if line.startswith("VmHWM:"))
+        return int(line.split()[1]) / 1024  # kB
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024
 
 
 @dataclass(frozen=True)
 class Target:
-    """One goal and where the run stands: ``value`` against ``goal``, in ``unit``."""
+    """One goal and where the run stands: ``value`` against ``goal``, in ``unit``
+    (``value`` None: not measured, which meets no goal)."""
 
     name: str  # what is promised, in words made from the sizes actually measured
-    value: float
+    value: float | None
     goal: float
     unit: str
     at_most: bool = True  # the value must not exceed the goal (else: reach it)
 
     @property
     def met(self) -> bool:
+        if self.value is None:
+            return False
         return self.value <= self.goal if self.at_most else self.value >= self.goal
+
+    @property
+    def ratio(self) -> float | None:
+        return None if self.value is None else self.value / self.goal
 
     def to_json(self) -> dict:
         """Numbers, not formatted text."""
@@ -87,7 +103,7 @@ class Target:
             "goal": self.goal,
             "unit": self.unit,
             "at_most": self.at_most,
-            "ratio": self.value / self.goal,
+            "ratio": self.ratio,
             "met": self.met,
         }
 
@@ -302,12 +318,21 @@ def run_bench(
 
 
 def _scaling_rows(bench: BenchResult, sizes, seed: int, say) -> list[dict]:
+    """Each size in a process of its own, whose peak RSS is that size's."""
     scaling = []
     for nodes in sizes:
         say(f"   Algorithm 1, {nodes} nodes")
-        scaling.append(bench.add(**_levels_row("alg1-scaling", nodes, "radio", seed)))
+        row = in_own_process(_levels_row, "alg1-scaling", nodes, "radio", seed)
+        scaling.append(bench.add(**row))
     memory_per_node(scaling)
     return scaling
+
+
+def in_own_process(function: Callable, *args):
+    """``function(*args)`` in a new Python process: spawned, not forked (a forked one
+    starts with this one's pages, and with its peak RSS)."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return pool.submit(function, *args).result()
 
 
 def _correct_target(rows: list[dict]) -> Target:
@@ -331,18 +356,32 @@ def _wall(row: dict) -> float:
 
 def memory_per_node(scaling: list[dict]) -> None:
     """Put on the largest scaling row its memory per node, in KiB: the growth of peak RSS
-    between the two largest sizes over their node difference (one size: peak over nodes).
-    Peak RSS only grows, so sizes run in falling order show no growth."""
+    between the two largest sizes, each measured in a process of its own, over their
+    node difference (one size: peak over nodes, an upper bound). No growth is no
+    measurement (None): peak RSS never falls, and in one process that had run a larger
+    benchmark before, it did not grow at all, which was reported as 0 KiB, MET."""
     ordered = sorted(scaling, key=_nodes)
     largest = ordered[-1]
     if len(ordered) > 1 and ordered[-2]["nodes"] < largest["nodes"]:
         below = ordered[-2]
         growth = largest["peak_rss_mib"] - below["peak_rss_mib"]
-        largest["kib_per_node"] = 1024 * growth / (largest["nodes"] - below["nodes"])
+        per_node = 1024 * growth / (largest["nodes"] - below["nodes"])
+        largest["kib_per_node"] = per_node if growth > 0 else None
         largest["kib_per_node_from"] = below["nodes"]
     else:
         largest["kib_per_node"] = 1024 * largest["peak_rss_mib"] / largest["nodes"]
         largest["kib_per_node_from"] = 0
+
+
+def memory_target(largest: dict) -> Target:
+    """Memory per node (``memory_per_node``) against the goal at ``GOAL_NODES``."""
+    return Target(
+        f"memory per node, peak RSS growth from {largest['kib_per_node_from']:,} to "
+        f"{largest['nodes']:,} nodes (goal {LEVELS_MIB:g} MiB / {GOAL_NODES:,})",
+        largest["kib_per_node"],
+        LEVELS_MIB * 1024 / GOAL_NODES,
+        "KiB",
+    )
 
 
 def _process_targets(processes: list[dict]) -> list[Target]:
@@ -369,7 +408,13 @@ def _speed_target(timed: dict) -> Target:
 
 def _notes(scaling: list[dict]) -> list[str]:
     notes = []
-    largest = max(scaling, key=_nodes)["nodes"]
+    row = max(scaling, key=_nodes)
+    largest = row["nodes"]
+    if row["kib_per_node"] is None:
+        notes.append(
+            f"memory per node: not measured, peak RSS did not grow from "
+            f"{row['kib_per_node_from']:,} to {largest:,} nodes (sizes further apart measure it)"
+        )
     if largest < GOAL_NODES:
         notes.append(
             f"{GOAL_NODES:,} nodes: not run (wsan bench --sizes 100,1600,10000,{GOAL_NODES} "
@@ -414,13 +459,7 @@ def _targets(best: dict, floor: dict, scaling: list[dict], big: dict | None) -> 
             LEVELS_S * scale,
             "s",
         ),
-        Target(
-            f"memory per node, peak RSS growth from {largest['kib_per_node_from']:,} to "
-            f"{nodes:,} nodes (goal {LEVELS_MIB:g} MiB / {GOAL_NODES:,})",
-            largest["kib_per_node"],
-            LEVELS_MIB * 1024 / GOAL_NODES,
-            "KiB",
-        ),
+        memory_target(largest),
     ]
     if big is not None:
         reached = 1.0 if big["ok"] else 0.0

@@ -79,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
     return 0 if bench.met else 1
 
 
-def _amount(value: float, unit: str) -> str:
-    return f"{value:.3g} {unit}".rstrip()
+def _amount(value: float | None, unit: str) -> str:
+    return "not measured" if value is None else f"{value:.3g} {unit}".rstrip()
 
 
 def _cell(row: dict, key: str, width: int, spec: str) -> str:
@@ -103,9 +103,10 @@ def _row_lines(row: dict) -> list[str]:
             f"{row['deliveries_per_s']:>7.0f}/s  (end to end)"
         )
     if "kib_per_node" in row:
-        since = row["kib_per_node_from"]
+        since, per_node = row["kib_per_node_from"], row["kib_per_node"]
         how = f"peak RSS growth from {since:,} nodes" if since else "peak RSS over nodes"
-        lines.append(f"{'':<16} memory per node: {row['kib_per_node']:.3g} KiB ({how})")
+        figure = "not measured" if per_node is None else f"{per_node:.3g} KiB"
+        lines.append(f"{'':<16} memory per node: {figure} ({how})")
     if "emulated_s" in row and "frames_per_s" not in row:
         lines.append(f"{'':<16} emulated bus time: {row['emulated_s']:.3f} s")
     return lines
@@ -124,9 +125,9 @@ def format_table(bench: BenchResult) -> str:
     for target in bench.targets:
         goal = "at most" if target.at_most else "at least"
         value, wanted = _amount(target.value, target.unit), _amount(target.goal, target.unit)
+        ratio = "" if target.ratio is None else f"; value/goal {target.ratio:.3f}"
         lines.append(
-            f"{'MET ' if target.met else 'MISS'}  {target.name}: {value} "
-            f"({goal} {wanted}; value/goal {target.value / target.goal:.3f})"
+            f"{'MET ' if target.met else 'MISS'}  {target.name}: {value} ({goal} {wanted}{ratio})"
         )
     missed = sum(not target.met for target in bench.targets)
     lines.append(f"{len(bench.targets) - missed} met, {missed} missed")
