@@ -330,9 +330,17 @@ def _scaling_rows(bench: BenchResult, sizes, seed: int, say) -> list[dict]:
 
 def in_own_process(function: Callable, *args):
     """``function(*args)`` in a new Python process: spawned, not forked (a forked one
-    starts with this one's pages, and with its peak RSS)."""
-    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+    starts with this one's pages, and with its peak RSS). It is a sweep's pool worker:
+    it leaves Ctrl-C to this process, dies with it, and is stopped at once if this one
+    is interrupted (not waited for: a large size runs for minutes)."""
+    from wsan_nav.tools.sweep import _start_worker, _stop_workers
+
+    spawn = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(1, spawn, initializer=_start_worker, initargs=(os.getpid(),))
+    try:
         return pool.submit(function, *args).result()
+    finally:
+        _stop_workers(pool)
 
 
 def _correct_target(rows: list[dict]) -> Target:
