@@ -588,6 +588,46 @@ def test_a_hand_edited_scenario_is_a_failed_check_not_a_traceback(tmp_path, caps
     assert "Traceback" not in captured.err
 
 
+def _say_and_wait(path: str) -> None:
+    """A benchmark size's run that never ends, in its own process: it says its pid."""
+    import threading
+
+    Path(path).write_text(str(os.getpid()))
+    threading.Event().wait()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("number", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
+def test_a_stopped_bench_does_not_wait_for_the_size_it_runs(number, tmp_path):
+    """``wsan bench`` runs each scaling size in a process of its own: stopped, it stops
+    that process at once (SIGINT) or the process follows it (SIGTERM, SIGKILL)."""
+    from tests.conftest import alive
+
+    ready = tmp_path / "pid"
+    code = (
+        "import sys; from wsan_nav.tools.bench import in_own_process; "
+        "from tests.test_hostile import _say_and_wait; in_own_process(_say_and_wait, sys.argv[1])"
+    )
+    run = subprocess.Popen(
+        [sys.executable, "-c", code, str(ready)], stderr=subprocess.PIPE, text=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not ready.exists() or not ready.read_text():  # the size's process has begun
+            assert run.poll() is None and time.monotonic() < deadline, run.communicate()
+            time.sleep(0.05)
+        size = int(ready.read_text())
+        run.send_signal(number)
+        run.communicate(timeout=60)  # the size never ends: only a bench that stops it does
+    finally:
+        if run.poll() is None:
+            run.kill()
+    deadline = time.monotonic() + 10
+    while alive(size) and time.monotonic() < deadline:  # SIGKILL: its parent-death signal
+        time.sleep(0.05)
+    assert not alive(size)
+
+
 # ---------------------------------------------------------------- a loaded machine
 
 #: the mode whose clean trace failed verify on a loaded CI machine ("UGV_OFF_AUTH from
