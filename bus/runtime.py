@@ -744,6 +744,12 @@ class _Thread:
         return min((due for hal in self.hals if (due := hal.next_due()) is not None), default=None)
 
 
+class ThreadsRefused(OSError):
+    """The system would not start another device thread (its limit on processes, or on
+    memory for the threads' stacks): a refusal of the system, an ``OSError``, so that a
+    command reports it in one line."""
+
+
 class ThreadedRuntime(Runtime):
     """One thread per device on the wall clock.
 
@@ -818,14 +824,7 @@ class ThreadedRuntime(Runtime):
 
     def _run(self, until: Callable[[], bool] | None, time_limit_ms: int) -> RunOutcome:
         for index in range(len(self._threads), len(self._entries)):
-            thread = threading.Thread(
-                target=self._superloop,
-                args=(self._entries[index],),
-                daemon=True,
-                name=f"device-{index}",
-            )
-            self._threads.append(thread)
-            thread.start()
+            self._start_thread(index)
         deadline = self.clock() + time_limit_ms
         quiet_since = None
         while self.clock() < deadline:
@@ -846,6 +845,27 @@ class ThreadedRuntime(Runtime):
                     return RunOutcome(True, self.clock(), "quiescent")
             time.sleep(0.01)
         return RunOutcome(False, self.clock(), f"time limit of {time_limit_ms} ms reached")
+
+    def _start_thread(self, index: int) -> None:
+        """Start device ``index``'s thread; if the system will not, stop those started
+        and raise ``ThreadsRefused`` (a thread is kept only once started: ``stop`` joins
+        them all)."""
+        thread = threading.Thread(
+            target=self._superloop,
+            args=(self._entries[index],),
+            daemon=True,
+            name=f"device-{index}",
+        )
+        try:
+            thread.start()
+        except RuntimeError as error:  # "can't start new thread"
+            self.stop()
+            raise ThreadsRefused(
+                f"--runtime threads: the system would not start device thread {index + 1} of "
+                f"{len(self._entries)} ({error}): its limit on processes (ulimit -u) or memory "
+                "(ulimit -v) is below a thread per device; --runtime sched needs one thread"
+            ) from None
+        self._threads.append(thread)
 
     def stop(self) -> None:
         """Stop and join every device thread."""

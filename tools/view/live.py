@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import io
 import json
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -209,7 +210,21 @@ def serve(view: LiveView, host: str, port: int) -> ThreadingHTTPServer:
         def log_message(self, format: str, *args) -> None:  # noqa: A002 - the base's name
             pass  # a request per picture: not worth a line each
 
-    server = ThreadingHTTPServer((host, port), Handler)
-    server.daemon_threads = True
-    threading.Thread(target=server.serve_forever, daemon=True, name="wsan-watch-http").start()
+    server = _Server((host, port), Handler)
+    try:
+        threading.Thread(target=server.serve_forever, daemon=True, name="wsan-watch-http").start()
+    except RuntimeError as error:  # "can't start new thread": the system's limit
+        server.server_close()
+        raise OSError(f"--watch: the system would not start the view's server ({error})") from None
     return server
+
+
+class _Server(ThreadingHTTPServer):
+    """A thread per request; a client that hangs up before its answer is all sent (a
+    browser leaving the page, a picture no longer wanted) is no error of the view's."""
+
+    daemon_threads = True
+
+    def handle_error(self, request, client_address) -> None:
+        if not isinstance(sys.exc_info()[1], ConnectionError):  # reset, broken pipe
+            super().handle_error(request, client_address)

@@ -1,0 +1,158 @@
+"""Runaways: a run the system will not give threads, a viewer's client that hangs up
+early, an animation too long to hold in memory or to stop. Each must end in one line (or
+none), with nothing left behind and nothing else said."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+import struct
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from wsan_nav.tools.view.live import LiveView, serve
+from wsan_nav.tools.view.state import Field
+
+# ``wsan`` in a child process whose ``threading.Thread.start`` refuses, as the system
+# does past its limit (``ulimit -u``, ``ulimit -v``), every thread after the first LIMIT
+_REFUSING = textwrap.dedent(
+    """
+    import sys, threading
+    from wsan_nav.tools.cli import main
+
+    limit, started, start = int(sys.argv[1]), [], threading.Thread.start
+
+    def refusing(thread):
+        if len(started) >= limit:
+            raise RuntimeError("can't start new thread")
+        started.append(thread.name)
+        start(thread)
+
+    threading.Thread.start = refusing
+    status = main(sys.argv[2:])
+    alive = [t.name for t in threading.enumerate() if t.name.startswith("device-")]
+    print("threads left running:", alive, file=sys.stderr)
+    sys.exit(status)
+    """
+)
+
+
+def _refused_run(tmp_path: Path, limit: int, *argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-c", _REFUSING, str(limit), *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+
+
+# 1. the threaded runtime, refused threads
+
+
+@pytest.mark.parametrize("limit", [0, 12, 31], ids=["first", "in-the-flood", "the-ugvs"])
+def test_threads_the_system_refuses_end_the_run_in_one_line_every_bus_closed(limit, tmp_path):
+    # 30 nodes: threads 0-29 flood (Algorithm 1's run), 30-32 the UGV's (the next run)
+    argv = ["navigate", "--runtime", "threads", "--nodes", "30", "--trace", "t.log"]
+    done = _refused_run(tmp_path, limit, *argv, "--scenario-out", "s.json")
+    *said, left = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and done.stdout == "", done.stderr
+    assert left == "threads left running: []"  # every device thread started was joined
+    # one line (no traceback, no "RadioBus was not properly shut down": every bus closed)
+    [line] = said
+    assert line.startswith("wsan navigate: error: --runtime threads: ") and (
+        f"device thread {limit + 1} of " in line and "can't start new thread" in line
+    ), line
+    # the trace stays partial (no end record, never renamed into place); no scenario
+    [partial] = [p.name for p in tmp_path.iterdir()]
+    assert partial.startswith("t.") and partial.endswith(".partial.log"), partial
+
+
+def test_levels_with_threads_refused_says_so_in_one_line(tmp_path):
+    done = _refused_run(tmp_path, 5, "levels", "--runtime", "threads", "--nodes", "30")
+    *said, left = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and left == "threads left running: []", done.stderr
+    [line] = said
+    assert "--runtime threads" in line and "device thread 6 of 30" in line, line
+
+
+def test_a_watched_run_refused_its_servers_thread_says_so_in_one_line(tmp_path):
+    argv = ["navigate", "--runtime", "threads", "--nodes", "30", "--watch", "127.0.0.1:0"]
+    done = _refused_run(tmp_path, 0, *argv)
+    *said, left = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and left == "threads left running: []", done.stderr
+    assert said == [
+        "wsan navigate: error: --watch: the system would not start the view's server "
+        "(can't start new thread)"
+    ]
+
+
+def test_a_watched_run_refused_a_device_thread_closes_its_view_too(tmp_path):
+    argv = ["navigate", "--runtime", "threads", "--nodes", "30", "--watch", "127.0.0.1:0"]
+    done = _refused_run(tmp_path, 4, *argv)  # the view's server, then 3 device threads
+    *said, left = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and left == "threads left running: []", done.stderr
+    [watching, line] = said
+    assert watching.startswith("wsan navigate: watch at http://127.0.0.1:"), watching
+    assert "--runtime threads" in line and "device thread 4 of " in line, line
+
+
+# 2. the live view, clients that hang up
+
+
+def _line_field(n: int) -> Field:
+    positions = np.column_stack([np.arange(n) * 10.0, np.zeros(n)])
+    return Field(
+        positions=positions, field_nodes=n, rc=15.0, width=10.0 * n, height=10.0,
+        targets=frozenset({0}), attackers={}, start=None, step=1.0, listeners=8, bitrates={},
+        max_level=n,
+    )  # fmt: skip
+
+
+def _hang_up(port: int, path: str, reset: bool) -> None:
+    """Ask for ``path`` and close before reading the answer: a plain close (the
+    server's writes then break its pipe) or, ``reset``, an RST (its reads and writes
+    then find the connection reset)."""
+    with socket.create_connection(("127.0.0.1", port)) as client:
+        if reset:
+            client.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        client.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n\r\n".encode())
+
+
+def _requests_in_progress() -> list[threading.Thread]:
+    return [t for t in threading.enumerate() if "process_request_thread" in t.name]
+
+
+@pytest.mark.parametrize("reset", [False, True], ids=["closed", "reset"])
+def test_clients_that_hang_up_early_are_no_error_and_the_next_is_served(reset, capfd):
+    view = LiveView(_line_field(5), fps=1000.0)  # a picture drawn afresh for each request
+    server = serve(view, "127.0.0.1", 0)
+    port = server.server_address[1]
+    url = f"http://127.0.0.1:{port}/"
+    try:
+        for index in range(30):
+            _hang_up(port, ["/frame.png", "/state.json", "/"][index % 3], reset)
+        deadline = time.monotonic() + 120  # only a hang takes that long
+        while _requests_in_progress() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert _requests_in_progress() == []
+        with urllib.request.urlopen(url + "frame.png", timeout=60) as reply:
+            assert Image.open(io.BytesIO(reply.read())).size == view._figure.image().shape[1::-1]
+        with urllib.request.urlopen(url + "state.json", timeout=60) as reply:
+            assert json.loads(reply.read())["levels"] == [None] * 5
+    finally:
+        server.shutdown()
+        server.server_close()
+        view.close()
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
