@@ -499,7 +499,8 @@ def test_a_trace_cut_short_renders_exits_1_and_says_incomplete(shown, small, tmp
 
 
 @pytest.mark.parametrize(
-    ("signum", "name"), [(signal.SIGINT, "frames"), (signal.SIGTERM, "run.mp4")]
+    ("signum", "name"),
+    [(signal.SIGINT, "frames"), (signal.SIGTERM, "run.mp4"), (signal.SIGTERM, "run.gif")],
 )
 def test_an_interrupted_render_leaves_no_output_and_no_partial(signum, name, small, tmp_path):
     trace, scenario = small  # --speed 0.01: some 3,300 frames, minutes of rendering

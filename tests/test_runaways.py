@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image
+from PIL import Image, ImageSequence
 
 from wsan_nav.tools.view.live import LiveView, serve
 from wsan_nav.tools.view.state import Field
@@ -156,3 +156,56 @@ def test_clients_that_hang_up_early_are_no_error_and_the_next_is_served(reset, c
         view.close()
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+# 3. the animation, in memory that does not grow with its frames
+
+# a GIF of FRAMES synthetic 880x560 frames (a fixed noisy background, a square that moves,
+# a few held still) through the GIF writer; prints the process's peak RSS in kB
+_GIF_OF = textwrap.dedent(
+    """
+    import resource, sys
+    from pathlib import Path
+    import numpy as np
+    from wsan_nav.tools.view.animate import WRITERS
+
+    frames, out = int(sys.argv[1]), Path(sys.argv[2])
+    background = np.random.default_rng(1).integers(0, 256, (560, 880, 4), dtype=np.uint8)
+    background[..., 3] = 255
+    writer = WRITERS[".gif"](out, 10.0)
+    for index in range(frames):
+        picture = background.copy()
+        column = 10 * (index // 2 % 80)  # each position twice: an unchanged frame
+        picture[100:160, column : column + 60, :3] = (200, 30, 30)
+        writer.add(picture, index / 10)
+    writer.close()
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    """
+)
+
+
+def _gif_peak_kb(frames: int, out: Path) -> int:
+    done = subprocess.run(
+        [sys.executable, "-c", _GIF_OF, str(frames), str(out)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+    return int(done.stdout)
+
+
+def test_a_gifs_memory_does_not_grow_with_its_frames(tmp_path):
+    few, many = 40, 400
+    small = _gif_peak_kb(few, tmp_path / "few.gif")
+    large = _gif_peak_kb(many, tmp_path / "many.gif")
+    # each of 360 more frames held would be a palette image of 880x560 bytes: 170 MB more
+    assert large - small < 880 * 560 * (many - few) / 1024 / 10, (small, large)
+    with Image.open(tmp_path / "many.gif") as gif:
+        durations = [frame.info["duration"] for frame in ImageSequence.Iterator(gif)]
+        assert gif.n_frames == many // 2 and set(durations) == {200}  # repeats merged
+        gif.seek(gif.n_frames - 1)
+        last = np.asarray(gif.convert("RGB")).astype(int)
+    column = 10 * ((many - 1) // 2 % 80)  # the square where it went last, and not before
+    assert (np.abs(last[100:160, column : column + 60] - (200, 30, 30)) <= 2).all()
+    assert (np.abs(last[100:160, column - 10 : column] - (200, 30, 30)) > 2).any(axis=2).all()

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
+import numpy as np
+
 from wsan_nav.bus.channels import NETWORK
 from wsan_nav.bus.trace import TraceProblem, read_trace
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
@@ -239,24 +241,82 @@ def _writer(kind: str, out: Path, figure: MissionFigure, fps: float):
 
 
 class _Gif:
-    """Pillow's GIF writer; each frame is quantized to a palette as it comes, so a
-    frame holds a byte per pixel until the file is written."""
+    """A GIF written as its frames come, in memory that does not grow with their number
+    (Pillow's ``save_all`` holds every frame until the end: 3.8 GB for 28,420 of them).
+    A frame is the rectangle that changed since the last, quantized to a palette of its
+    own (a local colour table) whose last index (``UNCHANGED``, transparent) marks the
+    pixels there that did not change: they show the frame before, exactly, and compress
+    to little. An unchanged frame lengthens the one before it, so one frame waits,
+    unwritten, until its duration is known."""
+
+    UNCHANGED = 255  # the palette index of an unchanged pixel (frames have 255 colours)
 
     def __init__(self, path: Path, fps: float) -> None:
-        self.path, self.fps, self.frames = path, fps, []
+        self.path, self.frame_ms = path, round(1000 / fps)
+        self.shown = None  # the picture the GIF shows so far (RGBA rows)
+        self.waiting = None  # the last frame (its rectangle quantized, where it goes)
+        self.waiting_ms = 0
+        path.write_bytes(b"")  # a stale file of that name (a pid used again) goes
 
     def add(self, rgba, now: float) -> None:
-        from PIL import Image
+        from PIL import GifImagePlugin, Image
 
-        picture = Image.fromarray(rgba).convert("RGB")
-        self.frames.append(picture.quantize(method=Image.Quantize.FASTOCTREE))
+        differs = None if self.shown is None else _pixels(self.shown) != _pixels(rgba)
+        box = _changed(differs, rgba.shape)
+        if box is None:
+            self.waiting_ms += self.frame_ms
+            return
+        part = Image.fromarray(rgba).crop(box).convert("RGB")
+        picture = part.quantize(self.UNCHANGED, method=Image.Quantize.FASTOCTREE)
+        colours = picture.getpalette()[: 3 * self.UNCHANGED]
+        picture.putpalette(colours + [0] * (3 * (self.UNCHANGED + 1) - len(colours)))
+        if differs is None:  # the screen (its size), looping for ever
+            header, _ = GifImagePlugin.getheader(picture, info={"loop": 0})
+            self._append(header)
+        else:
+            left, top, right, bottom = box
+            same = ~differs[top:bottom, left:right]
+            picture.paste(self.UNCHANGED, mask=Image.fromarray(same))
+        self._write_waiting()
+        self.waiting, self.waiting_ms = (picture, box[:2], differs is not None), self.frame_ms
+        self.shown = rgba.copy()
 
     def close(self) -> None:
-        first, *rest = self.frames
-        duration = round(1000 / self.fps)
-        first.save(
-            self.path, format="GIF", save_all=True, append_images=rest, duration=duration, loop=0
-        )
+        self._write_waiting()
+        self._append([b";"])  # the trailer
+
+    def _write_waiting(self) -> None:
+        from PIL import GifImagePlugin
+
+        if self.waiting is not None:
+            picture, offset, over = self.waiting
+            options = {"duration": self.waiting_ms, "include_color_table": True}
+            if over:  # drawn over the frame before
+                options["transparency"] = self.UNCHANGED
+            self._append(GifImagePlugin.getdata(picture, offset, **options))
+            self.waiting = None
+
+    def _append(self, chunks: list[bytes]) -> None:
+        """Opened for each frame: an interrupted render leaves no file open."""
+        with open(self.path, "ab") as file:
+            file.writelines(chunks)
+
+
+def _changed(differs, shape) -> tuple[int, int, int, int] | None:
+    """The smallest rectangle (left, top, right, bottom) holding every pixel that
+    ``differs`` (a picture of ``shape``; all of it if ``differs`` is None); None if none
+    does."""
+    if differs is None:
+        return 0, 0, shape[1], shape[0]
+    rows, columns = np.flatnonzero(differs.any(axis=1)), np.flatnonzero(differs.any(axis=0))
+    if not len(rows):
+        return None
+    return int(columns[0]), int(rows[0]), int(columns[-1]) + 1, int(rows[-1]) + 1
+
+
+def _pixels(rgba) -> np.ndarray:
+    """An RGBA picture's pixels, each as one number (compared at once, not by channel)."""
+    return np.ascontiguousarray(rgba, dtype=np.uint8).view(np.uint32)[..., 0]
 
 
 class _Mp4:
