@@ -832,7 +832,10 @@ class ThreadedRuntime(Runtime):
                 observer()
             if self._errors:
                 self.stop()
-                raise RuntimeError("a device thread failed") from self._errors[0]
+                [error, *_] = self._errors
+                if isinstance(error, MemoryError | OSError):  # the system's, not a bug
+                    raise error  # (a command says it in one line)
+                raise RuntimeError("a device thread failed") from error
             if until is not None and until():
                 return RunOutcome(True, self.clock(), "done")
             if until is None:

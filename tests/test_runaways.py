@@ -107,6 +107,48 @@ def test_a_watched_run_refused_a_device_thread_closes_its_view_too(tmp_path):
     assert "--runtime threads" in line and "device thread 4 of " in line, line
 
 
+# ``wsan`` in a child process whose node firmware runs out of memory at its LIMIT-th loop
+_OUT_OF_MEMORY = textwrap.dedent(
+    """
+    import sys, threading
+    from wsan_nav.firmware.node import NodeFirmware
+    from wsan_nav.tools.cli import main
+
+    limit, loops, loop = int(sys.argv[1]), [], NodeFirmware.loop
+
+    def starved(firmware):
+        loops.append(None)
+        if len(loops) >= limit:
+            raise MemoryError
+        loop(firmware)
+
+    NodeFirmware.loop = starved
+    status = main(sys.argv[2:])
+    alive = [t.name for t in threading.enumerate() if t.name.startswith("device-")]
+    print("threads left running:", alive, file=sys.stderr)
+    sys.exit(status)
+    """
+)
+
+
+def test_a_device_thread_out_of_memory_ends_the_run_in_one_line(tmp_path):
+    argv = ["navigate", "--runtime", "threads", "--nodes", "30", "--trace", "t.log"]
+    done = subprocess.run(
+        [sys.executable, "-c", _OUT_OF_MEMORY, "50", *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+    )
+    assert done.returncode == 2 and done.stdout == "", done.stderr
+    assert done.stderr.splitlines() == [
+        "wsan navigate: error: out of memory",
+        "threads left running: []",
+    ]
+    [partial] = [p.name for p in tmp_path.iterdir()]
+    assert partial.endswith(".partial.log"), partial
+
+
 # 2. the live view, clients that hang up
 
 
@@ -156,6 +198,36 @@ def test_clients_that_hang_up_early_are_no_error_and_the_next_is_served(reset, c
         view.close()
     out, err = capfd.readouterr()
     assert out == "" and err == ""
+
+
+def test_a_watched_run_serves_on_after_clients_hang_up_and_says_nothing_of_them(tmp_path):
+    argv = ["navigate", "--nodes", "30", "--watch", "127.0.0.1:0", "--watch-speed", "0.001"]
+    child = subprocess.Popen(  # paced to a crawl: it runs until stopped
+        [sys.executable, "-m", "wsan_nav.tools.cli", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    try:
+        watching = child.stderr.readline()
+        url = watching.strip().rsplit(" ", 1)[-1]
+        assert url.startswith("http://127.0.0.1:"), watching
+        port = int(url.rstrip("/").rsplit(":", 1)[1])
+        for index in range(20):
+            _hang_up(port, ["/frame.png", "/state.json"][index % 2], reset=index % 4 < 2)
+        with urllib.request.urlopen(url + "frame.png", timeout=60) as reply:
+            assert Image.open(io.BytesIO(reply.read())).format == "PNG"
+        with urllib.request.urlopen(url + "state.json", timeout=60) as reply:
+            assert len(json.loads(reply.read())["levels"]) == 30
+        child.terminate()
+        out, err = child.communicate(timeout=60)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.communicate()
+    assert child.returncode == 143 and out == "", err
+    assert err == "wsan navigate: interrupted\n"  # and nothing of the clients
 
 
 # 3. the animation, in memory that does not grow with its frames
