@@ -20,6 +20,8 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
+from tests.conftest import run_main
+from wsan_nav.tools.view.animate import WRITERS
 from wsan_nav.tools.view.live import LiveView, serve
 from wsan_nav.tools.view.state import Field
 
@@ -281,3 +283,42 @@ def test_a_gifs_memory_does_not_grow_with_its_frames(tmp_path):
     column = 10 * ((many - 1) // 2 % 80)  # the square where it went last, and not before
     assert (np.abs(last[100:160, column : column + 60] - (200, 30, 30)) <= 2).all()
     assert (np.abs(last[100:160, column - 10 : column] - (200, 30, 30)) > 2).any(axis=2).all()
+
+
+def test_a_gif_frame_held_longer_than_a_gif_can_say_is_split_not_an_overflow(tmp_path):
+    fps, out = 0.002, tmp_path / "slow.gif"  # 500 s a frame; a GIF's lasts 655.35 s at most
+    writer = WRITERS[".gif"](out, fps)
+    still = np.full((20, 30, 4), 255, dtype=np.uint8)
+    for _ in range(3):  # one picture for 1,500 s, then another for 500 s
+        writer.add(still, 0.0)
+    moved = still.copy()
+    moved[5:10, 5:10, :3] = 0
+    writer.add(moved, 0.0)
+    writer.close()
+    with Image.open(out) as gif:
+        frames = [
+            (f.info["duration"], np.asarray(f.convert("RGB"))) for f in ImageSequence.Iterator(gif)
+        ]
+    assert [duration for duration, _ in frames] == [655_350, 655_350, 189_300, 500_000]
+    assert all((picture == 255).all() for _, picture in frames[:3])
+    assert (frames[-1][1] == moved[..., :3]).all()
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory) -> tuple[Path, Path]:
+    folder = tmp_path_factory.mktemp("run")
+    trace, scenario = folder / "run.log", folder / "run.json"
+    argv = ["navigate", "--nodes", "30", "--trace", trace, "--scenario-out", scenario]
+    done = subprocess.run(
+        [sys.executable, "-m", "wsan_nav.tools.cli", *map(str, argv)], capture_output=True
+    )
+    assert done.returncode == 0
+    return trace, scenario
+
+
+def test_a_gif_too_slow_for_a_gifs_frames_is_refused_in_one_line(small_run, tmp_path, capsys):
+    trace, scenario = small_run
+    argv = ["trace", "animate", trace, "--scenario", scenario, "-o", tmp_path / "slow.gif"]
+    status, out, err = run_main([*argv, "--fps", "0.001"], capsys)
+    assert status == 2 and out == "" and list(tmp_path.iterdir()) == []
+    assert err.startswith("wsan trace: error: --fps 0.001: ") and err.count("\n") == 1, err

@@ -182,6 +182,11 @@ def animate(
 ) -> Animation:
     """Render ``trace`` over ``field`` into ``out`` (a GIF, an MP4 or a folder)."""
     kind, out = check_output(out), Path(out)
+    if kind == ".gif" and 1000 / timing.fps > _Gif.LONGEST_MS:
+        raise AnimationError(
+            f"--fps {timing.fps:g}: a GIF's frame lasts at most {_Gif.LONGEST_MS / 1000:g} s "
+            f"(at least {1000 / _Gif.LONGEST_MS:.2g} frames per second)"
+        )
     state = MissionState(field)
     span = trace_span(trace, field, state.window_s)
     start = span.first_s if timing.start_s is None else timing.start_s
@@ -250,6 +255,7 @@ class _Gif:
     unwritten, until its duration is known."""
 
     UNCHANGED = 255  # the palette index of an unchanged pixel (frames have 255 colours)
+    LONGEST_MS = 655_350  # a GIF frame's longest delay (16 bits of 10 ms)
 
     def __init__(self, path: Path, fps: float) -> None:
         self.path, self.frame_ms = path, round(1000 / fps)
@@ -286,15 +292,21 @@ class _Gif:
         self._append([b";"])  # the trailer
 
     def _write_waiting(self) -> None:
-        from PIL import GifImagePlugin
+        """The waiting frame; held longer than a GIF's frame can last, then a frame of
+        one unchanged pixel as often as it takes."""
+        from PIL import GifImagePlugin, Image
 
-        if self.waiting is not None:
-            picture, offset, over = self.waiting
-            options = {"duration": self.waiting_ms, "include_color_table": True}
+        if self.waiting is None:
+            return
+        (picture, offset, over), left_ms = self.waiting, self.waiting_ms
+        while left_ms > 0:
+            options = {"duration": min(left_ms, self.LONGEST_MS), "include_color_table": True}
             if over:  # drawn over the frame before
                 options["transparency"] = self.UNCHANGED
             self._append(GifImagePlugin.getdata(picture, offset, **options))
-            self.waiting = None
+            left_ms -= options["duration"]
+            picture, offset, over = Image.new("P", (1, 1), self.UNCHANGED), (0, 0), True
+        self.waiting = None
 
     def _append(self, chunks: list[bytes]) -> None:
         """Opened for each frame: an interrupted render leaves no file open."""
