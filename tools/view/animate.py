@@ -10,7 +10,8 @@ Writers by suffix (``WRITERS``): ``.gif`` (Pillow), ``.mp4`` (H.264 through the
 ``imageio-ffmpeg`` package: its own ffmpeg or the system's), ``.png`` (one still, the
 run at ``--to``), and a folder of PNGs with ``times.json`` (each file's emulated
 time). They take the figure's rendered buffer, not a re-render (matplotlib's movie
-writers save the figure again per frame: most of the time). Every output is written
+writers save the figure again per frame: most of the time), and write each frame as it
+comes: none holds more than a frame or two, however long the video. Every output is written
 under a partial name and renamed into place once complete.
 """
 
