@@ -11,8 +11,8 @@ Writers by suffix (``WRITERS``): ``.gif`` (Pillow), ``.mp4`` (H.264 through the
 run at ``--to``), and a folder of PNGs with ``times.json`` (each file's emulated
 time). They take the figure's rendered buffer, not a re-render (matplotlib's movie
 writers save the figure again per frame: most of the time), and write each frame as it
-comes: none holds more than a frame or two, however long the video. Every output is written
-under a partial name and renamed into place once complete.
+comes: none holds more than a frame or two, however long the video. Every output is
+written under a partial name and renamed into place once complete.
 """
 
 from __future__ import annotations
@@ -248,7 +248,7 @@ def _writer(kind: str, out: Path, figure: MissionFigure, fps: float):
 
 class _Gif:
     """A GIF written as its frames come, in memory that does not grow with their number
-    (Pillow's ``save_all`` holds every frame until the end: 3.8 GB for 28,420 of them).
+    (Pillow's ``save_all`` holds every frame until the end: 1.3 GB for 1,140 of 880x560).
     A frame is the rectangle that changed since the last, quantized to a palette of its
     own (a local colour table) whose last index (``UNCHANGED``, transparent) marks the
     pixels there that did not change: they show the frame before, exactly, and compress
