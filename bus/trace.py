@@ -15,10 +15,15 @@ completes (``close()``), after an end-of-trace record: ``SIM_TRACE_END`` on chan
 ``sim``, counting the frames before it. A run that does not complete keeps its partial
 file (``abort()``, or a killed process), and the reader reports any trace without a
 correct end record as incomplete: cut short, interrupted, or recorded by another tool.
+A trace at a symbolic link is its target's (the link stays a link). One into a FIFO, a
+character device or ``-`` (candump lines on standard output) is written through as it
+is recorded, in the formats that never seek back (``STREAMED``), and never replaced: its
+reader tells it complete by the same end record (``bus/outputs.py``: which path is what).
 """
 
 from __future__ import annotations
 
+import contextlib
 import gzip
 import importlib.util
 import io
@@ -37,6 +42,7 @@ import can
 from wsan_nav.bus.channels import CHANNELS, INTERNAL, NETWORK, SIMULATION
 from wsan_nav.bus.frames import to_message
 from wsan_nav.bus.medium import drain
+from wsan_nav.bus.outputs import OutputError, Target, output_target, stream_output
 from wsan_nav.bus.segment import FIRST_SIMULATION_TYPE
 from wsan_nav.dbc import (
     FORMER_LAYOUTS,
@@ -51,6 +57,9 @@ from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
 FORMATS = (".log", ".log.gz", ".asc", ".blf", ".csv", ".trc")  # recorded and read
+#: the formats python-can writes front to back: a FIFO or a device can take them as they
+#: come (a BLF's header is rewritten at the end, an MF4 is written whole from memory)
+STREAMED = (".log", ".log.gz", ".asc", ".csv", ".trc")
 #: recorded as a partial ``.log`` and converted when complete: python-can's MF4 writer
 #: keeps every frame in memory until it closes, so a killed run would leave no partial file
 CONVERTED = (".mf4",)
@@ -91,7 +100,10 @@ class TraceLayoutError(ValueError):
 
 
 def trace_format(path: str | Path) -> str:
-    """A trace's format: its suffix (``.log.gz``: gzip-compressed candump lines)."""
+    """A trace's format: its suffix (``.log.gz``: gzip-compressed candump lines; ``-``,
+    standard input or output: candump lines)."""
+    if str(path) == STDIN:
+        return ".log"
     name = Path(path).name.lower()
     return ".log.gz" if name.endswith(".log.gz") else Path(name).suffix
 
@@ -108,12 +120,40 @@ def check_trace_path(path: str | Path, reading: bool = False) -> Path:
     return path
 
 
+def check_trace_output(path: str | Path, option: str = "--trace") -> Target:
+    """Where a trace to record at ``path`` goes (``bus.outputs``), if its format can go
+    there: ``OutputError`` for a BLF or an MF4 into a FIFO, a device or ``-``."""
+    try:
+        path = check_trace_path(path)
+    except ValueError as error:
+        raise OutputError(f"{option}: {error}") from None
+    target = output_target(path, option)
+    fmt = trace_format(path)
+    if target.stream and fmt not in STREAMED:
+        where = "standard output" if target.stdout else f"{path}, not a regular file"
+        raise OutputError(
+            f"{option}: a {fmt} trace is not written front to back, so it cannot go to "
+            f"{where}: record a regular file, or a {', '.join(STREAMED)} trace"
+        )
+    return target
+
+
 def _writer(path: Path) -> can.io.generic.MessageWriter:
     """python-can's writer of the format (``can.Logger`` takes a ``.gz`` name of exactly
     two suffixes, which a partial file's name is not: ``.log.gz`` is opened here)."""
     if trace_format(path) == ".log.gz":
         return can.CanutilsLogWriter(gzip.open(path, "wt", encoding="ascii"))
     return can.Logger(str(path))
+
+
+def _stream_writer(target: Target, fmt: str, stack: contextlib.ExitStack):
+    """python-can's writer of the format onto a stream it does not open itself (a FIFO,
+    a device, standard output: ``bus.outputs.stream_output``), closed with ``stack``."""
+    if fmt == ".log.gz":
+        raw = stack.enter_context(stream_output(target, "wb"))
+        return can.CanutilsLogWriter(gzip.open(raw, "wt", encoding="ascii"))
+    handle = stack.enter_context(stream_output(target, "w", encoding="ascii"))
+    return can.io.logger.MESSAGE_WRITERS[fmt](handle)
 
 
 def partial_trace_path(path: str | Path) -> Path:
@@ -209,7 +249,9 @@ class TraceRecorder:
         clocks, as in a rehearsal; ``observe`` sees each frame first, e.g. the time base's
     SYNC/FUP). ``SIM_*`` frames go on channel ``sim`` whichever bus
         carried them. The file is complete only after ``close()``; until then, and after
-        ``abort()``, it is the partial file ``partial``.
+        ``abort()``, it is the partial file ``partial``, next to the file it replaces (a
+        link's target). A stream (a FIFO, a device, ``-``) is written through: ``partial``
+        is the stream itself, complete once it carries the end record.
     """
 
     def __init__(
@@ -219,10 +261,18 @@ class TraceRecorder:
         observe: Callable[[can.Message], object] | None = None,
     ) -> None:
         self.path = check_trace_path(path)
-        converted = trace_format(self.path) in CONVERTED
-        self.partial = partial_trace_path(self.path.with_suffix(".log") if converted else self.path)
+        self._target = check_trace_output(self.path, "trace")
+        self._opened = contextlib.ExitStack()
+        fmt = trace_format(self.path)
+        if self._target.stream:
+            self.partial = self.path
+            self._writer = _stream_writer(self._target, fmt, self._opened)
+        else:
+            real = self._target.path
+            recorded = real.with_suffix(".log") if fmt in CONVERTED else real
+            self.partial = partial_trace_path(recorded)
+            self._writer = _writer(self.partial)
         self._named = trace_format(self.partial) in (".log", ".log.gz")
-        self._writer = _writer(self.partial)
         self._taps = Taps(clock, observe)
         self._last = 0.0
         self._lock = threading.Lock()
@@ -263,13 +313,9 @@ class TraceRecorder:
             if self._finished is None:
                 end = _CODEC.encode(END_RECORD, SIM_SENDER, Frames=self.frames)
                 self._write(SIMULATION, _message(end.can_id, end.data), self._last)
-                self._writer.stop()
-                _sync(self.partial)
-                if trace_format(self.path) in CONVERTED:
-                    self._convert()
-                else:
-                    os.replace(self.partial, self.path)
-                _sync(self.path.parent)
+                self._stop_writer()
+                if not self._target.stream:
+                    self._put_in_place()
                 self._finished = self.path
                 self._taps.shut()
             return self._finished
@@ -280,20 +326,35 @@ class TraceRecorder:
         path. The trace's path keeps its previous file, or none."""
         with self._lock:
             if self._finished is None:
-                self._writer.stop()
+                self._stop_writer()
                 self._finished = self.partial
                 self._taps.shut()
             return self._finished
 
+    def _stop_writer(self) -> None:
+        try:
+            self._writer.stop()
+        finally:
+            self._opened.close()  # a stream's descriptor (nothing for a file)
+
+    def _put_in_place(self) -> None:
+        """The complete partial file onto the trace's file (a link's target), synced."""
+        _sync(self.partial)
+        if trace_format(self.path) in CONVERTED:
+            self._convert()
+        else:
+            os.replace(self.partial, self._target.path)
+        _sync(self._target.path.parent)
+
     def _convert(self) -> None:
         """The complete partial ``.log`` into the trace's format, through a partial file
         of that format; the ``.log`` goes only once the trace is in place."""
-        staged = partial_trace_path(self.path)
+        staged = partial_trace_path(self._target.path)
         with can.LogReader(str(self.partial)) as reader, can.Logger(str(staged)) as writer:
             for message in reader:
                 writer.on_message_received(message)
         _sync(staged)
-        os.replace(staged, self.path)
+        os.replace(staged, self._target.path)
         self.partial.unlink()
 
     def _write(self, label: str, message: can.Message, timestamp: float) -> None:

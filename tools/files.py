@@ -1,16 +1,17 @@
 """Files a command reads and writes.
 
-Outputs are checked before a run starts, written atomically and never two on one path:
-a run that cannot save its results should fail before it spends its time, and an
-interrupted run must leave the previous file or none, never a half-written one.
-JSON is strict both ways (no ``NaN``), and a hostile input file gives a one-line
+Outputs are checked before a run starts, against each other and against every input,
+written atomically and never two on one path: a run that cannot save its results
+should fail before it spends its time, and an interrupted run must leave the previous
+file or none, never a half-written one. Which path is written how (a link's target, a
+FIFO or a device written through, ``-`` for standard output) is ``bus/outputs.py``'s
+rule. JSON is strict both ways (no ``NaN``), and a hostile input file gives a one-line
 error, not a traceback.
 """
 
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import tempfile
@@ -19,43 +20,78 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import IO, Any
 
+from wsan_nav.bus.outputs import OutputError, Target, output_target, stream_output, take_stdout
+
 PARTIAL_SUFFIX = ".partial"
 
-
-class OutputError(ValueError):
-    """An output path that cannot be written (the message names the option)."""
+__all__ = ["OutputError"]  # raised by check_outputs; defined with the rule it enforces
 
 
 class InputError(ValueError):
     """An input file that cannot be used (the message names the file)."""
 
 
-def check_outputs(outputs: Mapping[str, Path | None]) -> dict[str, Path]:
+def check_outputs(
+    outputs: Mapping[str, Path | str | None],
+    inputs: Mapping[str, Path | str | None] | None = None,
+) -> dict[str, Target]:
     """Check every output a command was asked for, before it starts.
 
-    ``outputs`` maps an option name (``"--trace"``) to its path, or None if not
-    given. Refused: two options on one file, a directory, a folder that does not
-    exist, a place that cannot be written. Returns the given ones, resolved.
+    ``outputs`` and ``inputs`` map an option name (``"--trace"``) to its path, or None
+    if not given. Refused: two options on one file, an output on an input file (the
+    same path, or the same file through a link or a hard link), a folder, a link loop,
+    a folder that does not exist, a place that cannot be written. Returns where each
+    given output goes (``bus.outputs.Target``); one on standard output takes it.
     """
-    given = {option: Path(path) for option, path in outputs.items() if path is not None}
+    targets = {
+        option: output_target(path, option) for option, path in outputs.items() if path is not None
+    }
+    _refuse_shared(targets, inputs or {})
+    for option, target in targets.items():
+        _check_writable(option, outputs[option], target)
+    taking = [outputs[option] for option, target in targets.items() if target.stdout]
+    if taking:
+        take_stdout(taking)
+    return targets
+
+
+def _refuse_shared(targets: Mapping[str, Target], inputs: Mapping[str, Path | str | None]) -> None:
+    """No two outputs on one file, and none on an input."""
     seen: dict[Path, str] = {}
-    for option, path in given.items():
-        resolved = path.resolve()
-        if resolved in seen:
-            raise OutputError(f"{seen[resolved]} and {option} name the same file {path}")
-        seen[resolved] = option
-        _check_writable(option, path)
-    return {option: path.resolve() for option, path in given.items()}
+    for option, target in targets.items():
+        if target.path in seen:
+            raise OutputError(f"{seen[target.path]} and {option} name the same file {target.path}")
+        seen[target.path] = option
+    for name, path in inputs.items():
+        if path is None or str(path) == "-":  # standard input is not a file to overwrite
+            continue
+        for option, target in targets.items():
+            if not target.stdout and _same_file(Path(path), target.path):
+                raise OutputError(f"{option} {target.path} would overwrite the {name} file")
 
 
-def _check_writable(option: str, path: Path) -> None:
-    if path.is_dir():
-        raise OutputError(f"{option}: {path} is a directory")
-    parent = path.parent
+def _same_file(a: Path, b: Path) -> bool:
+    """One file: the same resolved path, or the same inode (a hard link)."""
+    if Path(os.path.realpath(a)) == Path(os.path.realpath(b)):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them is not there (yet): not the same file
+        return False
+
+
+def _check_writable(option: str, path: Path | str, target: Target) -> None:
+    if target.stream:  # no open: a FIFO would wait for its reader (module bus.outputs)
+        if not target.stdout and not os.access(target.path, os.W_OK):
+            raise OutputError(f"{option}: {path}: cannot write there (permission denied)")
+        return
+    parent = target.path.parent
     if not parent.is_dir():
-        raise OutputError(f"{option}: {path}: folder {parent} does not exist")
+        linked = " (its link's target)" if os.path.islink(path) else ""
+        raise OutputError(f"{option}: {path}: folder {parent}{linked} does not exist")
     try:  # the only reliable test: make a file there (and remove it)
-        with tempfile.NamedTemporaryFile(dir=parent, prefix=f".{path.name}.", suffix=".probe"):
+        prefix = f".{target.path.name}."
+        with tempfile.NamedTemporaryFile(dir=parent, prefix=prefix, suffix=".probe"):
             pass
     except OSError as error:
         raise OutputError(f"{option}: {path}: cannot write there ({error.strerror})") from None
@@ -70,7 +106,10 @@ def holding(folder: Path, lock_name: str, what: str) -> Iterator[None]:
     """Hold the lock file ``folder/lock_name`` (with this pid in it) for as long as the
     block runs: a second ``what`` into the same folder is refused (``FolderBusy``)
     instead of mixing its files with this one's. The lock goes with the process, however
-    it ends (``flock``)."""
+    it ends (``flock``). ``fcntl`` is imported here, not with the module: where it is
+    missing, only what locks a folder is unavailable, not every command."""
+    import fcntl
+
     path = folder / lock_name
     try:
         descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -100,22 +139,26 @@ def partial_path(path: Path) -> Path:
 
 @contextlib.contextmanager
 def atomic_output(path: str | Path, mode: str = "w", **open_kwargs: Any) -> Iterator[IO]:
-    """Open a temporary file next to ``path``; on success it replaces ``path`` in one
-    step (``os.replace``), on any error it is removed. Readers never see half a file."""
-    path = Path(path)
-    temporary = partial_path(path)
+    """Write ``path`` whole or not at all: a temporary file next to it (next to a
+    link's target: the link stays) replaces it in one step (``os.replace``) on success,
+    and is removed on any error. Readers never see half a file. A FIFO, a character
+    device or ``-`` is written through instead, never replaced (``bus.outputs``)."""
+    target = output_target(path)
+    if target.stream:
+        with stream_output(target, mode, **open_kwargs) as handle:
+            yield handle
+        return
+    temporary = partial_path(target.path)
     try:
         with open(temporary, mode, **open_kwargs) as handle:
             yield handle
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(temporary, path)
+        os.replace(temporary, target.path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
         raise
-
-
 def write_text(path: str | Path, text: str) -> None:
     """Write a text file atomically."""
     with atomic_output(path, "w", encoding="utf-8") as handle:

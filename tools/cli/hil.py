@@ -10,6 +10,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from wsan_nav.bus.outputs import output_target
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
 from wsan_nav.tools.cli.options import (
@@ -157,6 +158,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
     """Every output, before anything is read or started."""
     if args.mission_out is not None:
         refuse_ignored(options_given(args, _RUN_OPTIONS), "with --mission-out, which only writes")
+    if args.trace is not None and output_target(args.trace, "--trace").stdout:
+        raise OutputError("--trace: a rehearsal's trace is a file: its scenario goes next to it")
     scenario = None if args.trace is None else args.trace.with_suffix(".json")
     check_run_outputs(
         {

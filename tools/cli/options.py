@@ -429,28 +429,21 @@ def check_run_outputs(
     traces: tuple[str, ...] = ("--trace",),
     plots: tuple[str, ...] = ("--plot",),
 ) -> None:
-    """Before a run: every output can be written (``tools.files.check_outputs``),
-    no two on one path, none over an input file, a trace's suffix is a trace format
-    and a plot's one matplotlib writes."""
-    from wsan_nav.bus.trace import check_trace_path
+    """Before a run: every output can be written where it goes, no two on one file,
+    none on an input file (``tools.files.check_outputs``), a trace's suffix is a trace
+    format that can go there and a plot's one matplotlib writes."""
+    from wsan_nav.bus.trace import check_trace_output
 
     for option in traces:
         if outputs.get(option) is not None:
-            with _prefixed(f"{option}:"):
-                check_trace_path(outputs[option])
+            check_trace_output(outputs[option], option)
     for option in plots:
         path = outputs.get(option)
         if path is not None and Path(path).suffix.lower() not in plot_formats():
             raise ValueError(
                 f"{option}: {path}: matplotlib writes {', '.join(sorted(plot_formats()))}"
             )
-    resolved = check_outputs(outputs)
-    for name, path in (inputs or {}).items():
-        if path is None or not Path(path).exists():
-            continue
-        for option, output in resolved.items():
-            if Path(path).resolve() == output:
-                raise ValueError(f"{option} {output} would overwrite the {name} file")
+    check_outputs(outputs, inputs)
 
 
 # the live view (wsan watch, wsan navigate --watch)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import re
 import sys
 import time
@@ -114,7 +115,7 @@ def _add_common_arguments(sub: argparse.ArgumentParser, name: str, module) -> No
     sub.add_argument(
         "--out",
         type=Path,
-        default=Path(f"sweeps/{name}"),
+        default=_default_out(name),
         help=f"output folder (sweeps/{name}); a rerun resumes there",
     )
     sub.add_argument(
@@ -138,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
 
     trials = _plan(args)  # every value checked: nothing is made for a refused command
     _check_executor(args)
+    _check_out(args)
     started = time.perf_counter()
     try:
         check_folder(args.out, args.experiment, args.allow_other_code)
@@ -179,6 +181,18 @@ def _plan(args: argparse.Namespace) -> list:
         return experiment(args.experiment).plan_from_args(args)
     except ValueError as error:
         raise ValueError(f"--{error}") from None
+
+
+def _check_out(args: argparse.Namespace) -> None:
+    """--out: its parent folder exists, as every output's must (a typo in it makes no
+    tree of folders); only the default's, ``sweeps/``, is made."""
+    parent = Path(os.path.realpath(args.out)).parent
+    if args.out != _default_out(args.experiment) and not parent.is_dir():
+        raise ValueError(f"--out: {args.out}: folder {parent} does not exist")
+
+
+def _default_out(name: str) -> Path:
+    return Path(f"sweeps/{name}")
 
 
 def _check_executor(args: argparse.Namespace) -> None:

@@ -582,9 +582,10 @@ def run_verify(args: argparse.Namespace) -> int:
 def run_animate(args: argparse.Namespace) -> int:
     import time
 
-    from wsan_nav.tools.view.animate import Timing, animate
+    from wsan_nav.tools.view.animate import Timing, animate, check_output
     from wsan_nav.tools.view.fields import field_of_scenario
 
+    check_output(args.out, {"trace": args.file, "--scenario": args.scenario})
     began = time.perf_counter()
     field = field_of_scenario(args.scenario)
     timing = Timing(args.fps, args.speed, args.flood_speed, args.start, args.end)

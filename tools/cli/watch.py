@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from wsan_nav.tools.view.fields import field_of_mission
     from wsan_nav.tools.view.live import LiveView, serve
 
-    check_outputs({"--save": args.save, "--report": args.report})
+    check_outputs({"--save": args.save, "--report": args.report}, {"--mission": args.mission})
     if args.save is not None and args.save.suffix.lower() != ".png":
         raise ValueError(f"--save: {args.save}: the picture is a .png")
     field = field_of_mission(args.mission)

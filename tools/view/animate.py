@@ -20,16 +20,17 @@ import contextlib
 import json
 import os
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
 
 from wsan_nav.bus.channels import NETWORK
+from wsan_nav.bus.outputs import STDOUT
 from wsan_nav.bus.trace import TraceProblem, read_trace
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.dbc.protocol import secured_forms
-from wsan_nav.tools.files import OutputError, partial_path
+from wsan_nav.tools.files import OutputError, check_outputs, partial_path
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import decoded_records
 from wsan_nav.tools.view.figure import MissionFigure
@@ -84,11 +85,19 @@ def output_kind(out: str | Path) -> str:
     return suffix
 
 
-def check_output(out: str | Path) -> str:
+def check_output(out: str | Path, inputs: Mapping[str, Path | str | None] | None = None) -> str:
     """Refuse an output before anything is read: a folder that is not empty (frames
-    would mix), a parent folder that does not exist, an MP4 without ffmpeg."""
+    would mix), a parent folder that does not exist, a file that is one of ``inputs``
+    or not a regular one (``tools.files.check_outputs``; a link's target is written: an
+    animation is made whole, then renamed into place, never into a FIFO or a device),
+    an MP4 without ffmpeg."""
     kind, path = output_kind(out), Path(out)
-    parent = path.resolve().parent
+    if str(out) == STDOUT or kind != FOLDER and check_outputs({"-o": out}, inputs)["-o"].stream:
+        raise OutputError(
+            f"-o: {path} is not a regular file: an animation is written whole, then "
+            "renamed into place; give a file (or a link to one)"
+        )
+    parent = Path(os.path.realpath(path)).parent
     if not parent.is_dir():
         raise OutputError(f"-o: {path}: folder {parent} does not exist")
     if kind == FOLDER and path.is_dir() and any(path.iterdir()):
@@ -222,13 +231,15 @@ def _records(trace: Path, problems: list[TraceProblem]) -> Iterator:
 @contextlib.contextmanager
 def _writer(kind: str, out: Path, figure: MissionFigure, fps: float):
     """``grab(now)`` adds the figure as drawn; the output appears, complete, as the
-    block ends, and nothing of it if the block fails or is interrupted."""
-    staged = partial_path(out.resolve())
+    block ends, and nothing of it if the block fails or is interrupted. At a link, the
+    link's target is replaced (the link stays)."""
+    real = Path(os.path.realpath(out))
+    staged = partial_path(real)
     try:
         writer = WRITERS[kind](staged, fps)
         yield lambda now: writer.add(figure.image(), now)
         writer.close()
-        os.replace(staged, out)
+        os.replace(staged, real)
     except BaseException:
         if staged.is_dir():
             shutil.rmtree(staged, ignore_errors=True)
