@@ -57,11 +57,13 @@ def check_outputs(
 
 def _refuse_shared(targets: Mapping[str, Target], inputs: Mapping[str, Path | str | None]) -> None:
     """No two outputs on one file, and none on an input."""
-    seen: dict[Path, str] = {}
-    for option, target in targets.items():
-        if target.path in seen:
-            raise OutputError(f"{seen[target.path]} and {option} name the same file {target.path}")
-        seen[target.path] = option
+    options = list(targets)
+    for i, option in enumerate(options):
+        for other in options[:i]:
+            if _same_file(targets[other].path, targets[option].path):
+                raise OutputError(
+                    f"{other} and {option} name the same file {targets[option].path}"
+                )
     for name, path in inputs.items():
         if path is None or str(path) == "-":  # standard input is not a file to overwrite
             continue
