@@ -326,16 +326,23 @@ class TraceRecorder:
         path. The trace's path keeps its previous file, or none."""
         with self._lock:
             if self._finished is None:
-                self._stop_writer()
+                self._stop_writer(complete=False)
                 self._finished = self.partial
                 self._taps.shut()
             return self._finished
 
-    def _stop_writer(self) -> None:
+    def _stop_writer(self, complete: bool = True) -> None:
+        """Close the writer (and a stream's descriptor). A stream whose reader went
+        away fails a complete trace (its reader lacks the end) and not an aborted one."""
         try:
-            self._writer.stop()
-        finally:
-            self._opened.close()  # a stream's descriptor (nothing for a file)
+            with self._opened:  # a stream's descriptor (nothing for a file)
+                self._writer.stop()
+        except BrokenPipeError:
+            if complete:
+                raise self._gone() from None
+
+    def _gone(self) -> OutputError:
+        return OutputError(f"trace {self.path}: its reader went away (a broken pipe)")
 
     def _put_in_place(self) -> None:
         """The complete partial file onto the trace's file (a link's target), synced."""
@@ -374,7 +381,10 @@ class TraceRecorder:
             is_rx=True,
             check=False,
         )
-        self._writer.on_message_received(record)  # received frames stay untouched
+        try:
+            self._writer.on_message_received(record)  # received frames stay untouched
+        except BrokenPipeError:  # a FIFO's or standard output's reader closed its end
+            raise self._gone() from None
 
 
 def _message(can_id: int, data: bytes) -> can.Message:

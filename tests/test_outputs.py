@@ -185,6 +185,17 @@ def test_a_trace_into_a_fifo_reaches_its_reader_complete(tmp_path, suffix, capsy
     assert stat.S_ISFIFO(os.lstat(reader.path).st_mode) and _complete(copy) > 10
 
 
+def test_a_fifo_whose_reader_goes_away_is_one_line_naming_the_trace(tmp_path, capsys):
+    fifo = tmp_path / "live.log"
+    os.mkfifo(fifo)
+    closer = threading.Thread(target=lambda: open(fifo, "rb").close(), daemon=True)
+    closer.start()  # opens, then closes at once: the trace (past a pipe's 64 KiB) breaks
+    status, _, err = run_main(["navigate", "--nodes", "30", "--trace", fifo], capsys)
+    assert status == 2 and "went away" in err and str(fifo) in err, err
+    closer.join()
+    assert len(err.strip().splitlines()) == 1 and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
 @pytest.mark.parametrize("suffix", [".blf", ".mf4"])
 def test_a_trace_that_seeks_is_refused_into_a_fifo(tmp_path, suffix, capsys):
     fifo = tmp_path / f"live{suffix}"
