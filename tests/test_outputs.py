@@ -11,10 +11,12 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import stat
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -194,6 +196,34 @@ def test_a_fifo_whose_reader_goes_away_is_one_line_naming_the_trace(tmp_path, ca
     assert status == 2 and "went away" in err and str(fifo) in err, err
     closer.join()
     assert len(err.strip().splitlines()) == 1 and stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
+def _waiting_for_a_reader(child: subprocess.Popen) -> bool:
+    """Wait until ``child`` waits in the kernel for a FIFO's other end (True), or ends."""
+    wchan = Path(f"/proc/{child.pid}/wchan")
+    while child.poll() is None:
+        if wchan.read_text() == "wait_for_partner":
+            return True
+        time.sleep(0.01)  # polls the kernel's word for the child's state; no guessed time
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/wchan").exists(), reason="needs Linux's /proc")
+def test_a_trace_into_a_fifo_without_reader_waits_for_one_and_stops_on_ctrl_c(tmp_path):
+    """Checked without opening it (the check does not wait); the trace's open waits for
+    a reader, as a FIFO's writer does, and Ctrl-C ends the wait: exit 130, FIFO kept."""
+    fifo = tmp_path / "nobody.log"
+    os.mkfifo(fifo)
+    argv = [sys.executable, "-m", "wsan_nav.tools.cli", "levels", "--nodes", "10"]
+    child = subprocess.Popen([*argv, "--trace", fifo], stderr=subprocess.PIPE, text=True)
+    try:
+        assert _waiting_for_a_reader(child), child.communicate()
+        child.send_signal(signal.SIGINT)
+        assert child.wait(timeout=300) == 130
+    finally:
+        child.kill()
+        child.wait()
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode) and _leftovers(tmp_path) == []
 
 
 @pytest.mark.parametrize("suffix", [".blf", ".mf4"])
