@@ -187,8 +187,8 @@ def _check_out(args: argparse.Namespace) -> None:
     """--out: its parent folder exists, as every output's must (a typo in it makes no
     tree of folders); only the default's, ``sweeps/``, is made."""
     parent = Path(os.path.realpath(args.out)).parent
-    if args.out != _default_out(args.experiment) and not parent.is_dir():
-        raise ValueError(f"--out: {args.out}: folder {parent} does not exist")
+    if args.out != _default_out(args.experiment) and not parent.exists():
+        raise ValueError(f"--out {args.out}: folder {parent} does not exist")
 
 
 def _default_out(name: str) -> Path:
