@@ -263,6 +263,25 @@ def test_a_trace_on_standard_output_is_candump_lines_complete(tmp_path):
     assert _complete(copy) > 10 and "levels_match_bfs" in done.stderr
 
 
+def test_standard_output_closed_early_is_one_line(tmp_path, capsys):
+    """``wsan dbc export -o - | head -c 10``: the database (250 kB, past a pipe's 64
+    KiB) cannot all be written; the command says so in one line, exit 2."""
+    scenario = tmp_path / "s.json"
+    assert run_main(["navigate", "--nodes", "30", "--scenario-out", scenario], capsys)[0] == 0
+    child = subprocess.Popen(
+        [sys.executable, "-m", "wsan_nav.tools.cli", "dbc", "export", "--scenario",
+         str(scenario), "-o", "-", "--format", "dbc"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd=tmp_path,
+    )  # fmt: skip
+    assert child.stdout.read(10) == b'VERSION "w'
+    child.stdout.close()  # as head does
+    err = child.stderr.read().decode()
+    assert child.wait() == 2 and err.strip() == (
+        "wsan dbc: error: standard output: its reader went away (a broken pipe)"
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.json"]
+
+
 def test_the_file_standard_output_is_keeps_its_inode(tmp_path, capsys):
     """``-o /proc/self/fd/1`` (what /dev/stdout is) with stdout a file: written through
     into the very file the shell opened, not replaced by a new one."""

@@ -60,10 +60,11 @@ def _refuse_shared(targets: Mapping[str, Target], inputs: Mapping[str, Path | st
     options = list(targets)
     for i, option in enumerate(options):
         for other in options[:i]:
-            if _same_file(targets[other].path, targets[option].path):
-                raise OutputError(
-                    f"{other} and {option} name the same file {targets[option].path}"
-                )
+            target = targets[option]
+            if target.stdout and targets[other].stdout:
+                raise OutputError(f"{other} and {option} both go to standard output")
+            if _same_file(targets[other].path, target.path):
+                raise OutputError(f"{other} and {option} name the same file {target.path}")
     for name, path in inputs.items():
         if path is None or str(path) == "-":  # standard input is not a file to overwrite
             continue
@@ -147,8 +148,12 @@ def atomic_output(path: str | Path, mode: str = "w", **open_kwargs: Any) -> Iter
     device or ``-`` is written through instead, never replaced (``bus.outputs``)."""
     target = output_target(path)
     if target.stream:
-        with stream_output(target, mode, **open_kwargs) as handle:
-            yield handle
+        try:
+            with stream_output(target, mode, **open_kwargs) as handle:
+                yield handle
+        except BrokenPipeError:  # a FIFO's or standard output's reader closed its end
+            where = "standard output" if target.stdout else path
+            raise OutputError(f"{where}: its reader went away (a broken pipe)") from None
         return
     temporary = partial_path(target.path)
     try:
