@@ -24,8 +24,6 @@ from wsan_nav.bus.outputs import OutputError, Target, output_target, stream_outp
 
 PARTIAL_SUFFIX = ".partial"
 
-__all__ = ["OutputError"]  # raised by check_outputs; defined with the rule it enforces
-
 
 class InputError(ValueError):
     """An input file that cannot be used (the message names the file)."""
@@ -166,6 +164,8 @@ def atomic_output(path: str | Path, mode: str = "w", **open_kwargs: Any) -> Iter
         with contextlib.suppress(FileNotFoundError):
             temporary.unlink()
         raise
+
+
 def write_text(path: str | Path, text: str) -> None:
     """Write a text file atomically."""
     with atomic_output(path, "w", encoding="utf-8") as handle:
