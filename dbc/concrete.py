@@ -114,13 +114,18 @@ def _at(message: Message, signals: list, sender: int, name: str, device: str) ->
     )
 
 
-#: ``--format``: cantools writes these itself (``Database.as_*_string``)
-FORMATS = {"dbc": "as_dbc_string", "kcd": "as_kcd_string", "sym": "as_sym_string"}
+#: ``--format``: cantools writes the first three itself (``Database.as_*_string``),
+#: ``arxml.py`` the last
+FORMATS = ("dbc", "kcd", "sym", "arxml")
 
 
 def dump(database: Database, format: str) -> str:
     """The database as text in ``format`` (one of ``FORMATS``)."""
-    return getattr(database, FORMATS[format])()
+    if format == "arxml":
+        from wsan_nav.dbc.arxml import arxml_text
+
+        return arxml_text(database)
+    return getattr(database, f"as_{format}_string")()
 
 
 def load_concrete(path: str) -> Database:

@@ -13,9 +13,6 @@ from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import check_run_outputs
 from wsan_nav.tools.files import atomic_output, read_json
 
-#: formats cantools cannot write, and the library that can
-BY_CANMATRIX = {"arxml": "canmatrix"}
-
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("dbc", help=SUBCOMMANDS["dbc"])
@@ -37,21 +34,27 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     export.add_argument("-o", "--output", type=Path, required=True, metavar="FILE")
     export.add_argument(
         "--format",
-        choices=sorted([*FORMATS, *BY_CANMATRIX]),
+        choices=sorted(FORMATS),
         help="default: the output's suffix",
     )
     export.set_defaults(func=run_export)
 
 
 def run_export(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.trace.verify.model import layout_problem  # verify's: not at start-up
+
     kind = args.format or args.output.suffix.lstrip(".").lower()
-    if kind not in FORMATS and kind not in BY_CANMATRIX:
-        choices = ", ".join(sorted([*FORMATS, *BY_CANMATRIX]))
+    if kind not in FORMATS:
+        choices = ", ".join(sorted(FORMATS))
         raise ValueError(f"--output {args.output}: a suffix of {choices}, or --format")
     check_run_outputs({"--output": args.output}, {"--scenario": args.scenario})
-    nodes, ugvs = devices(read_json(args.scenario, "scenario"), args.scenario)
+    document = read_json(args.scenario, "scenario")
+    problem = layout_problem(document)
+    if problem is not None:  # its ids mean other senders: a database of this layout misreads it
+        raise ValueError(f"{args.scenario}: {problem}")
+    nodes, ugvs = devices(document, args.scenario)
     database = concrete_database(nodes, ugvs)
-    text = dump(database, kind) if kind in FORMATS else _by_canmatrix(database, kind)
+    text = dump(database, kind)
     with atomic_output(args.output, "w") as handle:
         handle.write(text)
     print(
@@ -89,16 +92,3 @@ def _id(value: object, path: Path) -> int:
         raise ValueError(f"{path}: node ids must be integers 0..{MAX_NODE_ID}, got {value!r:.40}")
     return value
 
-
-def _by_canmatrix(database, kind: str) -> str:
-    """A format cantools cannot write: canmatrix converts the DBC text."""
-    try:
-        import canmatrix.formats
-    except ImportError:
-        raise ValueError(f"--format {kind} needs canmatrix: pip install canmatrix") from None
-    import io
-
-    matrices = canmatrix.formats.loads(dump(database, "dbc"), "dbc")
-    out = io.BytesIO()
-    canmatrix.formats.dump(matrices, out, kind)
-    return out.getvalue().decode()
