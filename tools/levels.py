@@ -24,6 +24,7 @@ from wsan_nav.tools.network import (
     late_ms,
     wire_reports,
 )
+from wsan_nav.tools.progress import NO_PROGRESS, Probe, Progress
 from wsan_nav.tools.security import Attack, deployment_key, install, with_sinkholes
 from wsan_nav.ugv.plant.deployment import Deployment, density_of
 
@@ -121,6 +122,20 @@ def assign_levels(network: Network, time_limit_ms: int | None = None) -> tuple[b
     return outcome.finished, outcome.reason, wall_s
 
 
+def levels_stage(network: Network) -> tuple[str, Probe, int]:
+    """Algorithm 1's stage for ``Progress``: how many of the field's nodes have a level
+    (a settled count would count the nodes the flood has not reached yet), and the
+    emulated clock; read only."""
+    hostile = set(network.hostile)
+    field = [node for index, node in network.nodes.items() if index not in hostile]
+
+    def probe() -> tuple[int, str]:
+        leveled = sum(node.level != INFINITE_LEVEL for node in field)
+        return leveled, f"{network.runtime.clock()} ms emulated"
+
+    return "Algorithm 1: nodes with a level", probe, len(field)
+
+
 def field_network(
     deployment: Deployment,
     bus_config: BusConfig,
@@ -182,11 +197,14 @@ def run_levels(
     auth: bool = False,
     bitrates: Bitrates = UNTIMED,
     delays: tuple[int, int] = DEFAULT_DELAYS,
+    progress: Progress = NO_PROGRESS,
 ) -> LevelsResult:
     """Build the network, run Algorithm 1, and check the levels against BFS (of the
     graph that survived, when nodes fail; attackers' nodes are not part of it);
-    ``delays``: the scheduler's delivery delays (MIN, MAX ms)."""
+    ``delays``: the scheduler's delivery delays (MIN, MAX ms); ``progress`` is told
+    the stages."""
     faults = faults or ChannelFaults()
+    progress.stage(f"building the field ({len(deployment.positions)} nodes)")
     network, injector = field_network(
         deployment,
         bus_config,
@@ -203,6 +221,7 @@ def run_levels(
         delays=delays,
     )
     try:
+        progress.stage(*levels_stage(network))
         finished, reason, wall_s = assign_levels(network)
         seen = 0
         # faults still to come, or applied while levels were settling: settle again
@@ -210,6 +229,7 @@ def run_levels(
             seen = len(injector.applied)
             more = assign_levels(network)
             finished, reason, wall_s = more[0], more[1], wall_s + more[2]
+        progress.stage("checking the levels against BFS")
         result = levels_result(network, finished, reason, wall_s, runtime, seed)
         result.faults = {
             "channel": faults.to_json(),

@@ -30,6 +30,7 @@ from wsan_nav.tools.navigate import (
     starts_of,
 )
 from wsan_nav.tools.network import default_node_config
+from wsan_nav.tools.progress import NO_PROGRESS, Progress
 from wsan_nav.tools.security import (
     Attack,
     check_attacks,
@@ -128,9 +129,11 @@ def run_mission(
     runtime: str = "sched",
     trace_path: str | Path | None = None,
     view: LiveView | None = None,
+    progress: Progress = NO_PROGRESS,
 ) -> NavigationResult:
     """Run ``mission`` in one process on ``runtime`` over ``bus_config`` (so far on the
-    default delivery delays only: Algorithm 2's run takes no others), ``view`` watching."""
+    default delivery delays only: Algorithm 2's run takes no others), ``view`` watching,
+    ``progress`` told the stages."""
     if mission.delays != DEFAULT_DELAYS:
         raise ValueError(
             f"--delays {delays_text(mission.delays)}: a mission with Algorithm 2 runs on the "
@@ -145,6 +148,7 @@ def run_mission(
         mission.params,
         trace_path=trace_path,
         view=view,
+        progress=progress,
         **_mode(mission),
     )
 
@@ -154,6 +158,7 @@ def run_mission_levels(
     bus_config: BusConfig,
     runtime: str = "sched",
     trace_path: str | Path | None = None,
+    progress: Progress = NO_PROGRESS,
 ) -> LevelsResult:
     """Run only Algorithm 1 of ``mission`` (its UGV parameters play no part)."""
     return run_levels(
@@ -163,6 +168,7 @@ def run_mission_levels(
         mission.seed,
         trace_path=trace_path,
         delays=mission.delays,
+        progress=progress,
         **_mode(mission),
     )
 

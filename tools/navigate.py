@@ -20,10 +20,17 @@ from wsan_nav.bus.trace import INTERNAL
 from wsan_nav.bus.wire import UNTIMED, Bitrates
 from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.faults import FaultInjector, NodeFault, delivery_counters
-from wsan_nav.tools.levels import LevelsResult, assign_levels, field_network, levels_result
+from wsan_nav.tools.levels import (
+    LevelsResult,
+    assign_levels,
+    field_network,
+    levels_result,
+    levels_stage,
+)
 from wsan_nav.tools.metrics import Field, path_metrics, triplet_rows
 from wsan_nav.tools.network import Network, wire_reports
 from wsan_nav.tools.params import NavigationParams
+from wsan_nav.tools.progress import NO_PROGRESS, Probe, Progress
 from wsan_nav.tools.security import Attack
 from wsan_nav.tools.timing import TIMING
 from wsan_nav.ugv.adc import ParamError, frames_per_set
@@ -201,9 +208,10 @@ def run_navigation(
     auth: bool = False,
     bitrates: Bitrates = UNTIMED,
     view: LiveView | None = None,
+    progress: Progress = NO_PROGRESS,
 ) -> NavigationResult:
     """Algorithm 1, then Algorithm 2 until B is a target (or the UGV is stuck), for
-    every UGV of ``params`` at once.
+    every UGV of ``params`` at once (``progress`` is told the stages).
 
     With ``trace_path``, every frame of both channels is recorded there (and ``view``
     sees them as they come: ``wsan navigate --watch``); ``faults``
@@ -218,6 +226,7 @@ def run_navigation(
     faults = faults or ChannelFaults()
     late_ms = faults.extra_delay_ms
     node_faults = list(node_faults or [])
+    progress.stage(f"building the field ({len(deployment.positions)} nodes)")
     network, injector = field_network(
         deployment,
         bus_config,
@@ -236,7 +245,9 @@ def run_navigation(
     )
     internal = []
     try:
+        progress.stage(*levels_stage(network))
         finished, reason, levels_wall = assign_levels(network)
+        progress.stage("checking the levels against BFS")
         levels = levels_result(network, finished, reason, levels_wall, runtime, seed)
         actuators = _wire_actuators(network)
         runs = [
@@ -248,6 +259,7 @@ def run_navigation(
         if view is not None:
             view.start_at(runs[0].start)
         _faults_follow(injector, runs[0].controller)
+        progress.stage("Algorithm 2: steps", _steps_probe(network, runs))
         began, mission_start = time.perf_counter(), network.runtime.clock()
         network.runtime.run(
             lambda: all(run.controller.finished for run in runs),
@@ -273,6 +285,19 @@ def run_navigation(
         network.shutdown()
         for bus in internal:
             bus.shutdown()
+
+
+def _steps_probe(network: Network, runs: list[UgvRun]) -> Probe:
+    """How far Algorithm 2 has got, for ``Progress``: the UGVs' steps and phases, and
+    the emulated clock; read only."""
+
+    def probe() -> tuple[int, str]:
+        phases = sum(len(run.controller.phases) for run in runs)
+        return sum(run.controller.steps for run in runs), (
+            f"phase {phases}, {network.runtime.clock()} ms emulated"
+        )
+
+    return probe
 
 
 def _deliver_in_flight(network: Network, runs: list[UgvRun], hop_ms: int) -> None:

@@ -12,6 +12,7 @@ from wsan_nav.dbc.protocol import ugv_ids
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import check_run_outputs
 from wsan_nav.tools.files import atomic_output, read_json
+from wsan_nav.tools.progress import add_quiet_option, progress_for
 
 
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
@@ -37,6 +38,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         choices=sorted(FORMATS),
         help="default: the output's suffix",
     )
+    add_quiet_option(export)
     export.set_defaults(func=run_export)
 
 
@@ -53,8 +55,11 @@ def run_export(args: argparse.Namespace) -> int:
     if problem is not None:  # its ids mean other senders: a database of this layout misreads it
         raise ValueError(f"{args.scenario}: {problem}")
     nodes, ugvs = devices(document, args.scenario)
-    database = concrete_database(nodes, ugvs)
-    text = dump(database, kind)
+    with progress_for(args) as progress:  # stages: the time goes into cantools' calls
+        progress.stage(f"building the database of {len(nodes)} nodes")
+        database = concrete_database(nodes, ugvs)
+        progress.stage(f"writing {len(database.messages)} messages as {kind}")
+        text = dump(database, kind)
     with atomic_output(args.output, "w") as handle:
         handle.write(text)
     print(

@@ -21,6 +21,7 @@ from wsan_nav.tools.cli.options import (
 )
 from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.params import NavigationParams
+from wsan_nav.tools.progress import add_quiet_option, progress_for
 
 if TYPE_CHECKING:
     from wsan_nav.tools.levels import LevelsResult
@@ -35,6 +36,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "--scenario-out", type=Path, metavar="FILE", help="write the deployment and levels"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    add_quiet_option(parser)
     parser.set_defaults(func=run)
 
 
@@ -56,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
         bitrates=args.bitrate,
         **mode_from_args(args),
     )
-    result = run_mission_levels(mission, bus_config, args.runtime, args.trace)
+    with progress_for(args) as progress:
+        result = run_mission_levels(mission, bus_config, args.runtime, args.trace, progress)
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))
     print(dumps_json(result.summary()) if args.json else format_summary(result))

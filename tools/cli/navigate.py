@@ -28,6 +28,7 @@ from wsan_nav.tools.cli.options import (
 )
 from wsan_nav.tools.files import dumps_json, write_json
 from wsan_nav.tools.params import NavigationParams
+from wsan_nav.tools.progress import add_quiet_option, progress_for
 from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 from wsan_nav.ugv.controller.stepping import STEPPINGS
 
@@ -35,6 +36,7 @@ if TYPE_CHECKING:
     from wsan_nav.bus.factory import BusConfig
     from wsan_nav.tools.mission import Mission
     from wsan_nav.tools.navigate import NavigationResult
+    from wsan_nav.tools.progress import Progress
     from wsan_nav.ugv.plant.deployment import Deployment
 
 #: The option of each ``NavigationParams`` field, and of each ``AdcSpec`` field.
@@ -94,6 +96,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     out.add_argument("--plot", type=Path, metavar="FILE.png", help="draw the path like Fig. 3")
     out.add_argument("--scenario-out", type=Path, metavar="FILE", help="write the scenario as JSON")
     out.add_argument("--json", action="store_true", help="print one JSON object")
+    add_quiet_option(out)
     live = parser.add_argument_group("live view (a web page: see wsan watch)")
     add_watch_option(
         live,
@@ -226,10 +229,11 @@ def run(args: argparse.Namespace) -> int:
     )
     mission, bus_config = mission_from_args(args)
     deployment = mission.deployment
-    if args.watch is None:
-        result = run_mission(mission, bus_config, args.runtime, args.trace)
-    else:
-        result = _watched(mission, bus_config, args)
+    with progress_for(args) as progress:
+        if args.watch is None:
+            result = run_mission(mission, bus_config, args.runtime, args.trace, progress=progress)
+        else:
+            result = _watched(mission, bus_config, args, progress)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))
     if args.plot:
@@ -246,7 +250,7 @@ def run(args: argparse.Namespace) -> int:
     return 0 if result.reached and not result.never_applied else 1
 
 
-def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace):
+def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace, progress: Progress):
     """Run ``mission`` with its live view served (``--watch``) while it runs."""
     from wsan_nav.tools.mission import run_mission
     from wsan_nav.tools.view.fields import field_of
@@ -259,7 +263,9 @@ def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace):
     host, port = server.server_address[:2]
     print(f"wsan navigate: watch at http://{host}:{port}/", file=sys.stderr, flush=True)
     try:
-        return run_mission(mission, bus_config, args.runtime, args.trace, view=view)
+        return run_mission(
+            mission, bus_config, args.runtime, args.trace, view=view, progress=progress
+        )
     finally:
         server.shutdown()
 
