@@ -16,6 +16,7 @@ Shown only where someone watches: off when stderr is not a terminal, or with
 from __future__ import annotations
 
 import argparse
+import queue
 import sys
 import threading
 import time
@@ -38,14 +39,15 @@ def add_quiet_option(parser: argparse.ArgumentParser) -> None:
 
 
 class Progress:
-    """The stages of one run, drawn on stderr while it runs (a no-op when off)."""
+    """The stages of one run, drawn on stderr while it runs (a no-op when off).
+
+    Only the thread of this object draws: the run's thread, where a Ctrl-C interrupts
+    whatever it is doing, only posts the stages (``SimpleQueue.put``, safe anywhere),
+    so a signal can never leave tqdm half-drawn or one of its locks held."""
 
     def __init__(self, enabled: bool) -> None:
         self.enabled = enabled
-        self._lock = threading.Lock()
-        self._bar: tqdm | None = None
-        self._probe: Probe | None = None
-        self._stop = threading.Event()
+        self._stages: queue.SimpleQueue = queue.SimpleQueue()  # then None: the end
         self._thread: threading.Thread | None = None
 
     def stage(self, name: str, probe: Probe | None = None, total: int | None = None) -> None:
@@ -53,37 +55,16 @@ class Progress:
         ``total``, if known). Without a probe the bar shows the time spent in it."""
         if not self.enabled:
             return
-        from tqdm import tqdm
-
-        if probe is None:
-            form = "{desc} [{elapsed}]"
-        elif total is None:
-            form = "{desc}: {n_fmt}{postfix} [{elapsed}]"  # tqdm puts ", " before a postfix
-        else:
-            form = "{desc}: |{bar:20}| {n_fmt}/{total_fmt}{postfix} [{elapsed}]"
-        with self._lock:
-            self._close_bar()
-            self._bar = tqdm(
-                desc=name,
-                total=total,
-                bar_format=form,
-                file=sys.stderr,
-                leave=False,
-                dynamic_ncols=True,
-                mininterval=INTERVAL_S,
-            )
-            self._probe = probe
+        self._stages.put((name, probe, total))
         if self._thread is None:
-            self._thread = threading.Thread(target=self._redraw, name="progress", daemon=True)
+            self._thread = threading.Thread(target=self._draw, name="progress", daemon=True)
             self._thread.start()
 
     def close(self) -> None:
-        """The run is over: stop redrawing and erase the bar."""
-        self._stop.set()
-        if self._thread is not None:
+        """The run is over (or interrupted, anywhere): the bar is erased on return."""
+        self._stages.put(None)
+        if self._thread is not None and self._thread.is_alive():
             self._thread.join()
-        with self._lock:
-            self._close_bar()
 
     def __enter__(self) -> Progress:
         return self
@@ -91,30 +72,54 @@ class Progress:
     def __exit__(self, *exc_info: object) -> None:
         self.close()
 
-    def _close_bar(self) -> None:
-        if self._bar is not None:
-            self._bar.close()
-            self._bar = None
-
-    def _redraw(self) -> None:
-        """Probe and redraw, waiting after each probe a hundred times the time this
-        thread spent on it (at least ``INTERVAL_S``; its own time: not the wait for
-        the interpreter lock, which the run holds meanwhile)."""
-        wait = INTERVAL_S
-        while not self._stop.wait(wait):
+    def _draw(self) -> None:
+        """Open a bar per stage; between stages, probe and redraw, waiting after each
+        probe a hundred times the time this thread spent on it (at least
+        ``INTERVAL_S``; its own time, not the wait for the interpreter lock)."""
+        bar, probe, wait = None, None, INTERVAL_S
+        while True:
+            try:
+                stage = self._stages.get(timeout=wait)
+            except queue.Empty:
+                pass
+            else:
+                if bar is not None:
+                    bar.close()
+                if stage is None:
+                    return
+                bar, probe = _bar(*stage), stage[1]
             began = time.thread_time()
-            with self._lock:
-                if self._bar is None:
+            if probe is not None:
+                try:
+                    count, words = probe()
+                except Exception:  # state caught mid-change: the next look will do
                     continue
-                if self._probe is not None:
-                    try:
-                        count, words = self._probe()
-                    except Exception:  # state caught mid-change: the next look will do
-                        continue
-                    self._bar.n = count
-                    self._bar.set_postfix_str(words, refresh=False)
-                self._bar.refresh()
+                bar.n = count
+                bar.set_postfix_str(words, refresh=False)
+            bar.refresh()
             wait = max(INTERVAL_S, (time.thread_time() - began) / PROBE_SHARE)
+
+
+def _bar(name: str, probe: Probe | None, total: int | None) -> tqdm:
+    """A stage's bar on stderr, erased when closed."""
+    from tqdm import tqdm
+
+    if probe is None:
+        form = "{desc} [{elapsed}]"
+    elif total is None:
+        form = "{desc}: {n_fmt}{postfix} [{elapsed}]"  # tqdm puts ", " before a postfix
+    else:
+        form = "{desc}: |{bar:20}| {n_fmt}/{total_fmt}{postfix} [{elapsed}]"
+    tqdm.monitor_interval = 0  # no monitor thread of tqdm's: the thread above redraws
+    return tqdm(
+        desc=name,
+        total=total,
+        bar_format=form,
+        file=sys.stderr,
+        leave=False,
+        dynamic_ncols=True,
+        mininterval=INTERVAL_S,
+    )
 
 
 #: a run with nobody watching
