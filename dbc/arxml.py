@@ -33,6 +33,7 @@ if TYPE_CHECKING:
     from cantools.database.can import Database, Message, Signal
 
 NAMESPACE = "http://autosar.org/schema/r4.0"
+_XSI = "http://www.w3.org/2001/XMLSchema-instance"
 SCHEMA = f"{NAMESPACE} AUTOSAR_4-3-0.xsd"
 CLUSTER = "CAN"  # the cluster and its one physical channel
 LITTLE_ENDIAN = "MOST-SIGNIFICANT-BYTE-LAST"
@@ -55,9 +56,6 @@ def arxml_text(database: Database) -> str:
     _check_unique_paths(root)
     ET.indent(root)
     return '<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
-
-
-_XSI = "http://www.w3.org/2001/XMLSchema-instance"
 
 
 def _types(messages: Iterable[Message]) -> tuple[dict[str, Message], dict[str, str]]:
@@ -128,47 +126,55 @@ def _cluster(
     types: dict[str, Message],
     type_of: dict[str, str],
 ) -> None:
-    """The CAN cluster's channel: a frame triggering per message (its id, its sender's
-    frame port), a PDU triggering per type and an I-SIGNAL triggering per signal."""
+    """The CAN cluster and its one channel, with its triggerings."""
     cluster = _named(elements, "CAN-CLUSTER", CLUSTER)
     conditional = _sub(_sub(cluster, "CAN-CLUSTER-VARIANTS"), "CAN-CLUSTER-CONDITIONAL")
     channel = _named(_sub(conditional, "PHYSICAL-CHANNELS"), "CAN-PHYSICAL-CHANNEL", CLUSTER)
-    channel_path = _path("Cluster", CLUSTER, CLUSTER)
-    triggerings = _sub(channel, "FRAME-TRIGGERINGS")
+    _frame_triggerings(_sub(channel, "FRAME-TRIGGERINGS"), messages, type_of)
+    _signal_triggerings(_sub(channel, "I-SIGNAL-TRIGGERINGS"), types)
+    _pdu_triggerings(_sub(channel, "PDU-TRIGGERINGS"), types)
+
+
+_CHANNEL = f"/Cluster/{CLUSTER}/{CLUSTER}"  # the channel's path
+
+
+def _frame_triggerings(
+    elements: ET.Element, messages: list[Message], type_of: dict[str, str]
+) -> None:
+    """A frame triggering per message: its id, its frame, its type's PDU triggering and
+    the frame port of the device that sends it."""
     for message in messages:
-        triggering = _named(triggerings, "CAN-FRAME-TRIGGERING", message.name)
-        ports = _sub(triggering, "FRAME-PORT-REFS")
-        for sender in message.senders:
-            _ref(ports, "FRAME-PORT-REF", "FRAME-PORT", _port_path(sender, message.name))
+        triggering = _named(elements, "CAN-FRAME-TRIGGERING", message.name)
+        if message.senders:  # none for the simulation's frames
+            ports = _sub(triggering, "FRAME-PORT-REFS")
+            for sender in message.senders:
+                _ref(ports, "FRAME-PORT-REF", "FRAME-PORT", _port_path(sender, message.name))
         _ref(triggering, "FRAME-REF", "CAN-FRAME", _path("Frame", message.name))
         pdu = _sub(_sub(triggering, "PDU-TRIGGERINGS"), "PDU-TRIGGERING-REF-CONDITIONAL")
-        _ref(
-            pdu,
-            "PDU-TRIGGERING-REF",
-            "PDU-TRIGGERING",
-            f"{channel_path}/PDU_{type_of[message.name]}",
-        )
-        _sub(
-            triggering,
-            "CAN-ADDRESSING-MODE",
-            "EXTENDED" if message.is_extended_frame else "STANDARD",
-        )
+        path = f"{_CHANNEL}/PDU_{type_of[message.name]}"
+        _ref(pdu, "PDU-TRIGGERING-REF", "PDU-TRIGGERING", path)
+        mode = "EXTENDED" if message.is_extended_frame else "STANDARD"
+        _sub(triggering, "CAN-ADDRESSING-MODE", mode)
         _sub(triggering, "IDENTIFIER", message.frame_id)
-    signal_triggerings = _sub(channel, "I-SIGNAL-TRIGGERINGS")
+
+
+def _signal_triggerings(elements: ET.Element, types: dict[str, Message]) -> None:
     for kind in types.values():
         for signal in kind.signals:
-            triggering = _named(
-                signal_triggerings, "I-SIGNAL-TRIGGERING", _signal_triggering(kind, signal)
-            )
+            name = _signal_triggering(kind, signal)
+            triggering = _named(elements, "I-SIGNAL-TRIGGERING", name)
             _ref(triggering, "I-SIGNAL-REF", "I-SIGNAL", _path("ISignal", kind.name, signal.name))
-    pdu_triggerings = _sub(channel, "PDU-TRIGGERINGS")
+
+
+def _pdu_triggerings(elements: ET.Element, types: dict[str, Message]) -> None:
+    """A PDU triggering per type, with its signals' triggerings."""
     for kind in types.values():
-        triggering = _named(pdu_triggerings, "PDU-TRIGGERING", f"PDU_{kind.name}")
+        triggering = _named(elements, "PDU-TRIGGERING", f"PDU_{kind.name}")
         _ref(triggering, "I-PDU-REF", "I-SIGNAL-I-PDU", _path("Pdu", kind.name))
         refs = _sub(triggering, "I-SIGNAL-TRIGGERINGS")
         for signal in kind.signals:
             conditional = _sub(refs, "I-SIGNAL-TRIGGERING-REF-CONDITIONAL")
-            path = f"{channel_path}/{_signal_triggering(kind, signal)}"
+            path = f"{_CHANNEL}/{_signal_triggering(kind, signal)}"
             _ref(conditional, "I-SIGNAL-TRIGGERING-REF", "I-SIGNAL-TRIGGERING", path)
 
 
@@ -314,9 +320,10 @@ def _ecus(elements: ET.Element, database: Database) -> None:
         connector = _named(
             _sub(ecu, "CONNECTORS"), "CAN-COMMUNICATION-CONNECTOR", f"CN_{node.name}"
         )
-        ports = _sub(connector, "ECU-COMM-PORT-INSTANCES")
-        for name in sent[node.name]:
-            _sub(_named(ports, "FRAME-PORT", name), "COMMUNICATION-DIRECTION", "OUT")
+        if sent[node.name]:  # not a device that only listens (DRIVE)
+            ports = _sub(connector, "ECU-COMM-PORT-INSTANCES")
+            for name in sent[node.name]:
+                _sub(_named(ports, "FRAME-PORT", name), "COMMUNICATION-DIRECTION", "OUT")
 
 
 def _check_unique_paths(root: ET.Element) -> None:

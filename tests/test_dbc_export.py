@@ -228,12 +228,13 @@ def test_arxml_refuses_what_it_cannot_say():
         arxml_text(database)
 
 
-def test_a_scenario_of_two_ugvs_exports_both(tmp_path):
+@pytest.mark.parametrize("suffix", ["dbc", "arxml"])
+def test_a_scenario_of_two_ugvs_exports_both(tmp_path, suffix):
     document = random_deployment(nodes=20, width=200, height=150, seed=1).to_json()
     document["navigation"] = {"params": {"ugvs": 2}}
     scenario = tmp_path / "s.json"
     scenario.write_text(json.dumps(document))
-    out = tmp_path / "f.dbc"
+    out = tmp_path / f"f.{suffix}"
     assert run_main_quiet(["dbc", "export", "--scenario", scenario, "-o", out]) == 0
     names = {m.name for m in cantools.database.load_file(str(out)).messages}
     assert {"UGV_REQUEST_UGV", "UGV_REQUEST_UGV2", "LEVEL_REPLY_N19"} <= names

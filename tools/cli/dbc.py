@@ -64,7 +64,7 @@ def run_export(args: argparse.Namespace) -> int:
         handle.write(text)
     print(
         f"{args.output}: {len(database.messages)} messages, {len(database.nodes)} devices "
-        f"({len(nodes)} nodes, {ugvs} UGV{'s' if ugvs > 1 else ''})"
+        f"({len(nodes)} node{'s' if len(nodes) != 1 else ''}, {ugvs} UGV{'s' if ugvs > 1 else ''})"
     )
     return 0
 
