@@ -34,4 +34,6 @@ def test_a_fault_planned_after_the_mission_fails_the_run_and_says_why(capsys):
     assert '"reached": true' in captured.out and '"never_applied": ["crash:B@step5000"]' in (
         captured.out
     )
-    assert "planned faults never applied, the mission ended first" in captured.err
+    assert "planned faults never applied: crash:B@step5000 (the mission ended first" in (
+        captured.err
+    )

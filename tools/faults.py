@@ -141,7 +141,8 @@ class FaultInjector:
     ) -> None:
         self.field = field
         self.pending = list(faults)
-        self.refused: list[NodeFault] = []  # came due, but could not apply (a removed node)
+        #: came due, but could not apply: each with the removed nodes it named
+        self.refused: list[tuple[NodeFault, list[int]]] = []
         self.applied: list[dict] = []
         self.steps: Callable[[], int] = lambda: 0
         self.triplet: Callable[[], dict[str, int | None]] = dict
@@ -172,15 +173,15 @@ class FaultInjector:
             or (f.at_step is not None and step >= f.at_step)
         ]
         for fault in due:
-            refused = False
+            refused = []
             for node in self._resolve(fault):
                 if FAULT_KINDS[fault.kind](self.field, node):
                     self._record(fault.kind, node, now, step)
                 else:
-                    refused = True
+                    refused.append(node)
             self.pending.remove(fault)
             if refused:
-                self.refused.append(fault)
+                self.refused.append((fault, refused))
 
     def _resolve(self, fault: NodeFault) -> list[int]:
         field = self.field
@@ -205,11 +206,29 @@ class FaultInjector:
 
     def never_applied(self) -> list[NodeFault]:
         """Planned faults that did not happen: not yet due, or refused when due."""
-        return [*self.refused, *self.pending]
+        return [fault for fault, _ in self.refused] + self.pending
 
     def to_json(self) -> dict:
-        """What was planned and what happened, for the scenario file."""
-        return {"pending": [asdict(f) for f in self.never_applied()], "applied": self.applied}
+        """What was planned and what happened, for the scenario file; ``refused``: the
+        faults that came due on removed nodes, and those nodes (why they never applied)."""
+        return {
+            "pending": [asdict(f) for f in self.never_applied()],
+            "applied": self.applied,
+            "refused": [{"fault": str(f), "removed": nodes} for f, nodes in self.refused],
+        }
+
+
+def never_applied_reasons(pending: list[str], refused: list[dict], end: str) -> list[str]:
+    """Each planned fault that never applied (``pending``, as ``str(NodeFault)``), with
+    why: a node it named was removed before it came due (``refused``, as ``to_json``
+    gives them), or the mission ended first (at ``end``)."""
+    removed = {entry["fault"]: entry["removed"] for entry in refused}
+    return [
+        f"{fault} (node {', '.join(map(str, removed[fault]))} was removed before it)"
+        if fault in removed
+        else f"{fault} (the mission ended first, at {end})"
+        for fault in pending
+    ]
 
 
 def sim_event(codec: Codec, kind: str, node: int, step: int):

@@ -15,13 +15,20 @@ from importlib import metadata
 from pathlib import Path
 
 DISTRIBUTION = "wsan-nav"
+#: the distributions whose versions decide what a CAN tool sees: frames and decoding
+CAN_DISTRIBUTIONS = ("python-can", "cantools")
 
 
 @lru_cache(maxsize=1)
 def version() -> str:
     """The installed distribution's version ("unknown" if not installed)."""
+    return _installed(DISTRIBUTION)
+
+
+def _installed(distribution: str) -> str:
+    """An installed distribution's version, read from its metadata (nothing imported)."""
     try:
-        return metadata.version(DISTRIBUTION)
+        return metadata.version(distribution)
     except metadata.PackageNotFoundError:
         return "unknown"
 
@@ -67,12 +74,37 @@ def _checkout_commit(root: Path) -> str | None:
     return sha + dirty
 
 
+def libraries() -> dict[str, str]:
+    """The versions of python-can and cantools installed (read from their metadata)."""
+    return {name: _installed(name) for name in CAN_DISTRIBUTIONS}
+
+
 def provenance(argv: list[str] | None = None) -> dict:
-    """Version, commit, command line, Python and platform, as a JSON-able dict."""
+    """Version, commit, command line, the CAN libraries, Python and platform, as a
+    JSON-able dict."""
     return {
         "version": version(),
         "commit": commit(),
         "command": list(sys.argv if argv is None else argv),
+        "libraries": libraries(),
         "python": platform.python_version(),
         "platform": platform.platform(),
     }
+
+
+def version_line() -> str:
+    """What ``wsan --version`` prints: this version and commit, and the versions of
+    python-can, cantools and Python it runs on (read from metadata: nothing imported)."""
+    others = ", ".join(f"{name} {number}" for name, number in libraries().items())
+    return (
+        f"wsan {version()} ({DISTRIBUTION}, commit {commit() or 'unknown'}); "
+        f"{others}, Python {platform.python_version()}"
+    )
+
+
+def result_json(result: dict) -> str:
+    """A command's ``--json`` result, with where it came from (``provenance``: the
+    version and commit, as ``wsan --version`` says them, and the command line)."""
+    from wsan_nav.tools.files import dumps_json
+
+    return dumps_json({**result, "provenance": provenance()})

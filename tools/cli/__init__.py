@@ -41,6 +41,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+class _Version(argparse.Action):
+    """``--version``: the version, commit and CAN libraries, looked up only when asked
+    (the commit may ask git: ``--help`` does not)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs) -> None:
+        kwargs.update(nargs=0, default=argparse.SUPPRESS)
+        super().__init__(option_strings, argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from wsan_nav.tools.provenance import version_line
+
+        parser.exit(0, version_line() + "\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser of ``wsan`` and all its subcommands, or, given the ``command`` a
     command line names, that one in full and the others by name and help line only:
@@ -48,6 +62,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = _Parser(
         prog="wsan",
         description="Distributed UGV navigation over CAN: emulate, trace, verify, rehearse.",
+    )
+    parser.add_argument(
+        "--version",
+        action=_Version,
+        help="print the version and commit (and the versions of python-can, cantools, Python)",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, line in SUBCOMMANDS.items():

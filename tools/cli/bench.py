@@ -7,7 +7,7 @@ import sys
 from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli import SUBCOMMANDS
-from wsan_nav.tools.files import dumps_json
+from wsan_nav.tools.provenance import result_json
 from wsan_nav.ugv.plant.limits import MAX_NODES
 
 if TYPE_CHECKING:
@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         targets = [target.to_json() for target in bench.targets]
         report = {"rows": bench.rows, "targets": targets, "notes": bench.notes, "met": bench.met}
-        print(dumps_json(report))
+        print(result_json(report))
     else:
         print(format_table(bench))
     return 0 if bench.met else 1

@@ -7,11 +7,17 @@ import math
 import sys
 import tempfile
 import threading
+from collections import Counter
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 from wsan_nav.tools.cli import SUBCOMMANDS
-from wsan_nav.tools.cli.navigate import add_ugv_options, params_from_args, ugv_options_given
+from wsan_nav.tools.cli.navigate import (
+    add_ugv_options,
+    params_from_args,
+    print_never_applied,
+    ugv_options_given,
+)
 from wsan_nav.tools.cli.options import (
     add_deployment_options,
     add_fault_options,
@@ -25,8 +31,10 @@ from wsan_nav.tools.cli.options import (
     options_given,
     refuse_ignored,
     seed_from_args,
+    serving_address,
 )
-from wsan_nav.tools.files import OutputError, dumps_json, holding, write_json
+from wsan_nav.tools.files import OutputError, holding, write_json
+from wsan_nav.tools.provenance import result_json
 
 if TYPE_CHECKING:
     from wsan_nav.tools.mission import Mission
@@ -198,6 +206,7 @@ def run(args: argparse.Namespace) -> int:
 
     channels = _channels(args)
     _check_outputs(args)
+    watch = None if args.watch is None else serving_address(args.watch, "--watch")
     mission = _mission(args)
     if args.mission_out is not None:
         write_mission(mission, args.mission_out)
@@ -218,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
                     args.trace,
                     args.timeout,
                     log=lambda text: print(f"wsan hil: {text}", file=sys.stderr, flush=True),
-                    watch=None if args.watch is None else "{}:{}".format(*args.watch),
+                    watch=None if watch is None else "{}:{}".format(*watch),
                 )
         except HilError as error:
             print(f"wsan hil: error: {error}", file=sys.stderr)
@@ -234,14 +243,18 @@ def run(args: argparse.Namespace) -> int:
     if args.trace is not None:
         write_json(args.trace.with_suffix(".json"), rehearsal_scenario(mission, summary))
     shown = {k: v for k, v in summary.items() if k not in ("levels", "path", "reports", "minima")}
-    print(dumps_json(shown) if args.json else _format(shown))
+    print(result_json(shown) if args.json else format_summary(summary))
     if lost and not args.check:
         print(f"wsan hil: {lost}", file=sys.stderr)
     for aspect, detail in differences.items():
         why = f" (expected: {expected[aspect]})" if aspect in expected else ""
         print(f"wsan hil: {aspect} differ from the in-process run: {detail}{why}", file=sys.stderr)
+    never_applied = summary.get("never_applied", [])
+    if never_applied:
+        end = f"step {summary['steps']}"
+        print_never_applied("hil", never_applied, summary["faults_refused"], end)
     unexpected = [aspect for aspect in differences if aspect not in expected]
-    return 0 if summary["reached"] and not unexpected else 1
+    return 0 if summary["reached"] and not unexpected and not never_applied else 1
 
 
 def _tx_dropped(summary: dict) -> str | None:
@@ -254,7 +267,62 @@ def _tx_dropped(summary: dict) -> str | None:
     return f"{summary['tx_dropped']} frame(s) given up on a full transmit queue ({where})"
 
 
-def _format(summary: dict) -> str:
-    lines = [f"{key}: {value}" for key, value in summary.items() if key != "triplets"]
-    lines.append(f"triplets: {len(summary['triplets'])}")
+def format_summary(summary: dict) -> str:
+    """The one-screen summary, in the rows of ``wsan navigate``'s."""
+    (x, y), (u, v) = summary["path"][0], summary["path"][-1]
+    r_text = "n/a" if summary["R"] is None else f"{summary['R']:.4f}"
+    minima, violations = summary["lemma1_checked"], summary["lemma1_violations"]
+    field_checked = summary["lemma1_field_checked"]
+    outcome = summary["outcome"] + (
+        f" (B = target {summary['target']})" if summary["reached"] else ""
+    )
+    lines = [
+        f"field             {len(summary['levels'])} nodes in {summary['node_programs']} node "
+        f"programs, levels_match_bfs {str(summary['levels_match_bfs']).lower()}",
+        f"start -> end      ({x:.1f}, {y:.1f}) -> ({u:.1f}, {v:.1f})",
+        f"outcome           {outcome}",
+        f"phases, steps     {summary['phases']}, {summary['steps']}",
+        f"distance d        {summary['distance']:.1f}",
+        f"shortest d*       {summary['shortest']:.1f}   R = d/d* = {r_text}",
+        f"Lemma 1           {minima - violations}/{minima} stops within r_c of the actuating "
+        f"members ({violations} violations)",
+        f"  at the field    {field_checked - summary['lemma1_field_violations']}/{field_checked} "
+        f"continuous minima within r_c ({summary['phases_not_fully_on']} phases not exactly on)",
+        f"node faults       {_faults_line(summary)}",
+        f"transmit queues   {summary['tx_full_retries']} retries when full, "
+        f"{summary['tx_dropped']} frames given up",
+        "exit statuses     "
+        + ", ".join(f"{name} {status}" for name, status in summary["exit_statuses"].items()),
+    ]
+    if "watch" in summary:
+        lines.append(f"watched at        {_watch_line(summary['watch'], len(summary['levels']))}")
+    if "differences_from_in_process" in summary:
+        lines.append(f"in one process    {_check_line(summary)}")
     return "\n".join(lines)
+
+
+def _faults_line(summary: dict) -> str:
+    """The node faults applied, by kind, and how many never applied (stderr says which)."""
+    kinds = Counter(entry["kind"] for entry in summary["faults_applied"])
+    applied = f"{sum(kinds.values())} applied" + (
+        f" ({', '.join(f'{kind} {n}' for kind, n in sorted(kinds.items()))})" if kinds else ""
+    )
+    pending = len(summary["never_applied"])
+    return applied + (f", {pending} never applied" if pending else "")
+
+
+def _watch_line(watch: dict, nodes: int) -> str:
+    return (
+        f"{watch['url']}: {watch['frames']} frames, levels of {watch['nodes_with_a_level']}/"
+        f"{nodes} nodes, {watch['phases']} phases, {watch['steps']} steps, "
+        f"{watch['pictures']} pictures"
+    )
+
+
+def _check_line(summary: dict) -> str:
+    differences = summary["differences_from_in_process"]
+    if not differences:
+        return "the same levels, triplets, path, outcome and node faults"
+    expected = summary["expected_differences"]
+    parts = [f"{aspect}{' (expected)' if aspect in expected else ''}" for aspect in differences]
+    return f"{', '.join(parts)} differ (stderr says how)"

@@ -19,8 +19,9 @@ from wsan_nav.tools.cli.options import (
     mode_from_args,
     seed_from_args,
 )
-from wsan_nav.tools.files import dumps_json, write_json
+from wsan_nav.tools.files import write_json
 from wsan_nav.tools.params import NavigationParams
+from wsan_nav.tools.provenance import result_json
 
 if TYPE_CHECKING:
     from wsan_nav.tools.levels import LevelsResult
@@ -59,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
     result = run_mission_levels(mission, bus_config, args.runtime, args.trace)
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))
-    print(dumps_json(result.summary()) if args.json else format_summary(result))
+    print(result_json(result.summary()) if args.json else format_summary(result))
     return 0 if result.levels_match_bfs else 1
 
 

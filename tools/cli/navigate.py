@@ -26,8 +26,9 @@ from wsan_nav.tools.cli.options import (
     positive,
     seed_from_args,
 )
-from wsan_nav.tools.files import dumps_json, write_json
+from wsan_nav.tools.files import write_json
 from wsan_nav.tools.params import NavigationParams
+from wsan_nav.tools.provenance import result_json
 from wsan_nav.ugv.adc import TRANSFERS, AdcSpec
 from wsan_nav.ugv.controller.stepping import STEPPINGS
 
@@ -236,14 +237,23 @@ def run(args: argparse.Namespace) -> int:
         from wsan_nav.tools.plot import plot_navigation
 
         plot_navigation(deployment, result, args.plot)
-    print(dumps_json(result.summary()) if args.json else format_summary(result))
+    print(result_json(result.summary()) if args.json else format_summary(result))
     if result.never_applied:
-        print(
-            f"wsan navigate: planned faults never applied, the mission ended first "
-            f"(step {result.steps}, {result.end_ms} ms): {', '.join(result.never_applied)}",
-            file=sys.stderr,
+        print_never_applied(
+            "navigate",
+            result.never_applied,
+            result.faults.get("refused", []),
+            f"step {result.steps}, {result.end_ms} ms",
         )
     return 0 if result.reached and not result.never_applied else 1
+
+
+def print_never_applied(command: str, pending: list[str], refused: list[dict], end: str) -> None:
+    """Name on stderr the planned faults that never applied, each with why."""
+    from wsan_nav.tools.faults import never_applied_reasons
+
+    reasons = never_applied_reasons(pending, refused, end)
+    print(f"wsan {command}: planned faults never applied: {'; '.join(reasons)}", file=sys.stderr)
 
 
 def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace):

@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import socketserver
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -490,6 +491,23 @@ def whole_number(text: str, low: int, high: float = float("inf")) -> int:
         span = f"at least {low}" if high == float("inf") else f"{low}..{high}"
         raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}")
     return value
+
+
+class _Probe(socketserver.TCPServer):
+    allow_reuse_address = True  # as http.server's servers: a port just closed is free
+
+
+def serving_address(address: tuple[str, int], option: str) -> tuple[str, int]:
+    """The address a page will be served at, tried before anything starts: a port in
+    use or a host not of this machine is refused, naming ``option``; port 0 becomes a
+    free port, so that where the page is can be said before the server is up."""
+    host, port = address
+    try:
+        with _Probe(address, socketserver.BaseRequestHandler) as probe:
+            return host, probe.server_address[1]
+    except OSError as error:
+        why = error.strerror or str(error)
+        raise ValueError(f"{option} {host}:{port}: cannot serve a page there ({why})") from None
 
 
 def add_watch_option(group: argparse._ActionsContainer, help: str) -> None:  # noqa: A002

@@ -21,7 +21,8 @@ from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import positive, whole_number
-from wsan_nav.tools.files import dumps_json, read_json
+from wsan_nav.tools.files import read_json
+from wsan_nav.tools.provenance import result_json
 from wsan_nav.tools.trace.busload import (
     DEFAULT_BITRATES,
     frame_bits,
@@ -460,7 +461,7 @@ def run_stats(args: argparse.Namespace) -> int:
         data["problems"] = [{"line": p.line, "message": p.message} for p in problems]
         if windows is not None:
             data["canbusload"] = windows
-        print(dumps_json(data))
+        print(result_json(data))
         return 1 if problems else 0
     print(
         f"frames           {stats.frames} over {stats.duration_s:.3f} s "

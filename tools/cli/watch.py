@@ -78,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from wsan_nav.bus.factory import resolve_bus_config
     from wsan_nav.bus.timesync import TimeSlave
     from wsan_nav.tools.cli.rehearsal import status
-    from wsan_nav.tools.files import check_outputs, dumps_json, write_json
+    from wsan_nav.tools.files import check_outputs, write_json
+    from wsan_nav.tools.provenance import result_json
     from wsan_nav.tools.view.fields import field_of_mission
     from wsan_nav.tools.view.live import LiveView, serve
 
@@ -115,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     if args.report is not None:
         write_json(args.report, {"ended": ended, "url": f"http://{host}:{port}/", **summary})
     if args.json:
-        print(dumps_json({"ended": ended, **summary}))
+        print(result_json({"ended": ended, **summary}))
     else:
         known = sum(level is not None for level in summary["levels"][: field.field_nodes])
         print(

@@ -30,6 +30,7 @@ from wsan_nav.bus.timesync import TimeSlave
 from wsan_nav.bus.trace import INTERNAL, NETWORK, TraceRecorder, check_trace_path
 from wsan_nav.dbc import UGV_ID, UNASSIGNED_LEVEL
 from wsan_nav.dbc.protocol import frequency_set
+from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.files import InputError, read_json
 from wsan_nav.tools.levels import bfs_levels
 from wsan_nav.tools.metrics import Field, path_metrics, triplet_rows
@@ -316,6 +317,8 @@ def run_hil(
         if watch is not None:
             viewer = rehearsal.start("watch", "watch", ["network", "ugv"], "--listen", watch)
         supervisor.wait_for(field + ([viewer] if viewer else []), "ready", READY_TIMEOUT_S)
+        if viewer is not None:
+            log(f"watch at http://{watch}/")
         rehearsal.power_on([master, *field])
         supervisor.wait_for(nodes, "settled", timeout_s)
         log("levels settled")
@@ -446,6 +449,7 @@ def _merge(
         "shortest": metrics.shortest,
         "R": metrics.R,
         "target": reports["ugv"]["final_b"],
+        "lemma1_checked": len(metrics.minima),
         "lemma1_violations": metrics.lemma1_violations,
         "lemma1_field_violations": metrics.field_violations,
         "lemma1_field_checked": metrics.field_checked,
@@ -456,6 +460,10 @@ def _merge(
             master["applied"] + plant_faults["applied"], key=lambda f: f["at_ms"]
         ),
         "faults_pending": master["pending"] + plant_faults["pending"],
+        "faults_refused": master["refused"] + plant_faults["refused"],
+        "never_applied": [
+            str(NodeFault(**entry)) for entry in master["pending"] + plant_faults["pending"]
+        ],
         **_tx_counters(reports),
         "levels": levels,
         "final_levels": level_list("final_level"),
