@@ -35,10 +35,37 @@ SUBCOMMANDS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors."""
+    """argparse with one-line errors, and an option that takes one value refused when
+    given twice (argparse would keep the last and drop the first without a word)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.register("action", None, _Once)
+        self.register("action", "store", _Once)
+        self.given: set[str] = set()  # the destinations set so far by this parse
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        self.given = set()
+        return super().parse_known_args(args, namespace)
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class _Once(argparse._StoreAction):
+    """An option's value, which a second one would silently replace: refused instead
+    (options meant to be repeated, ``--fail``, ``--attack``, append)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        given = getattr(parser, "given", None)
+        if option_string is not None and given is not None:
+            if self.dest in given:
+                parser.error(
+                    f"argument {'/'.join(self.option_strings)}: given twice, and only the "
+                    "last would count; give it once"
+                )
+            given.add(self.dest)
+        super().__call__(parser, namespace, values, option_string)
 
 
 class _Version(argparse.Action):

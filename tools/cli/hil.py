@@ -39,7 +39,13 @@ from wsan_nav.tools.provenance import result_json
 if TYPE_CHECKING:
     from wsan_nav.tools.mission import Mission
 
+#: what a rehearsal runs with unless told (None in the options: "not given")
+INTERFACE, NODE_PROGRAMS, STAGE_TIMEOUT_S = "remote", 2, 600.0
+#: the options of a run, which mean nothing to --mission-out (it only writes the file)
 _RUN_OPTIONS = {
+    "interface": "--interface",
+    "node_programs": "--node-programs",
+    "timeout": "--timeout",
     "trace": "--trace",
     "workdir": "--workdir",
     "watch": "--watch",
@@ -85,8 +91,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     )
     group.add_argument(
         "--interface",
-        default="remote",
-        help="remote: python-can-remote servers on 127.0.0.1 (default); socketcan: vcan0-2; "
+        help=f"{INTERFACE}: python-can-remote servers on 127.0.0.1 (default); socketcan: vcan0-2; "
         "any other python-can interface that spans processes, with the three channels",
     )
     group.add_argument("--channel", help="network channel (default: vcan0, or a new server)")
@@ -95,8 +100,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     group.add_argument(
         "--node-programs",
         type=_programs,
-        default=2,
-        help="node programs to split the field over (2)",
+        help=f"node programs to split the field over ({NODE_PROGRAMS})",
     )
     group.add_argument(
         "--trace",
@@ -108,7 +112,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         group, "also serve the live view (wsan watch) there, attached before the field powers on"
     )
     group.add_argument("--workdir", type=Path, help="reports and logs (default: a temporary one)")
-    group.add_argument("--timeout", type=_seconds, default=600.0, help="seconds per stage (600)")
+    group.add_argument("--timeout", type=_seconds, help=f"seconds per stage ({STAGE_TIMEOUT_S:g})")
     group.add_argument(
         "--check",
         action="store_true",
@@ -211,7 +215,8 @@ def run(args: argparse.Namespace) -> int:
     if args.mission_out is not None:
         write_mission(mission, args.mission_out)
         return 0
-    node_ranges(mission.deployment.n, args.node_programs)
+    programs = args.node_programs or NODE_PROGRAMS
+    node_ranges(mission.deployment.n, programs)
     with tempfile.TemporaryDirectory(prefix="wsan-hil-") as scratch:
         workdir = args.workdir or Path(scratch)
         workdir.mkdir(exist_ok=True)
@@ -221,11 +226,11 @@ def run(args: argparse.Namespace) -> int:
                 summary = run_hil(
                     mission_path,
                     workdir,
-                    args.interface,
+                    args.interface or INTERFACE,
                     channels,
-                    args.node_programs,
+                    programs,
                     args.trace,
-                    args.timeout,
+                    args.timeout or STAGE_TIMEOUT_S,
                     log=lambda text: print(f"wsan hil: {text}", file=sys.stderr, flush=True),
                     watch=None if watch is None else "{}:{}".format(*watch),
                 )

@@ -61,7 +61,20 @@ def run(args: argparse.Namespace) -> int:
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))
     print(result_json(result.summary()) if args.json else format_summary(result))
+    _never_applied(result)
     return 0 if result.levels_match_bfs else 1
+
+
+def _never_applied(result: LevelsResult) -> None:
+    """Name on stderr the planned faults that never applied (a reboot of a node removed
+    first): the levels' verdict stands, but the run was not the one asked for."""
+    from wsan_nav.tools.cli.navigate import print_never_applied  # not for --help
+    from wsan_nav.tools.faults import NodeFault
+
+    pending = [str(NodeFault(**entry)) for entry in result.faults.get("pending", [])]
+    if pending:
+        refused = result.faults.get("refused", [])
+        print_never_applied("levels", pending, refused, f"{result.clock_ms} ms")
 
 
 def format_summary(result: LevelsResult) -> str:

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from wsan_nav.bus.wire import bitrate_text
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import (
+    WATCH_FPS,
     add_deployment_options,
     add_fault_options,
     add_runtime_options,
@@ -24,7 +25,9 @@ from wsan_nav.tools.cli.options import (
     options_given,
     pictures_per_second,
     positive,
+    refuse_ignored,
     seed_from_args,
+    serving_address,
 )
 from wsan_nav.tools.files import write_json
 from wsan_nav.tools.params import NavigationParams
@@ -62,6 +65,9 @@ ADC_OPTIONS = {
     "noise_lsb": "--adc-noise",
 }
 UGV_OPTIONS = {**PARAM_OPTIONS, **ADC_OPTIONS}
+#: the live view's options, which mean something with --watch only
+_WATCHING = {"watch_speed": "--watch-speed", "watch_fps": "--watch-fps"}
+WATCH_SPEED = 1.0  # emulated seconds per second: the mission's own pace
 
 
 def _point(text: str) -> tuple[float, float]:
@@ -104,14 +110,12 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     live.add_argument(
         "--watch-speed",
         type=positive,
-        default=1.0,
-        help="emulated seconds per second while watched (1: the mission's own pace)",
+        help=f"emulated seconds per second while watched ({WATCH_SPEED:g}: the mission's own pace)",
     )
     live.add_argument(
         "--watch-fps",
         type=pictures_per_second,
-        default=4.0,
-        help="at most this many pictures a second, up to 30 (4)",
+        help=f"at most this many pictures a second, up to 30 ({WATCH_FPS:g})",
     )
     parser.set_defaults(func=run)
 
@@ -204,6 +208,11 @@ def params_from_args(
 ) -> NavigationParams:
     """The UGV parameters the options describe, checked as a mission file's are
     (``NavigationParams`` and ``check_against`` the field); errors name the option."""
+    if args.adc_transfer == "linear":
+        refuse_ignored(
+            options_given(args, {"adc_range_db": "--adc-range-db"}),
+            "with --adc-transfer linear: a dynamic range in dB is the log transfer's",
+        )
     with naming(ADC_OPTIONS):
         adc = AdcSpec(**_values_given(args, ADC_OPTIONS))
     kwargs = _values_given(args, PARAM_OPTIONS)
@@ -221,16 +230,19 @@ def run(args: argparse.Namespace) -> int:
     from wsan_nav.tools.mission import run_mission
     from wsan_nav.tools.scenario import navigation_scenario
 
+    if args.watch is None:
+        refuse_ignored(options_given(args, _WATCHING), "without --watch")
+    watch = None if args.watch is None else serving_address(args.watch, "--watch")
     check_run_outputs(
         {"--trace": args.trace, "--scenario-out": args.scenario_out, "--plot": args.plot},
         {"--deployment": deployment_file(args)},
     )
     mission, bus_config = mission_from_args(args)
     deployment = mission.deployment
-    if args.watch is None:
+    if watch is None:
         result = run_mission(mission, bus_config, args.runtime, args.trace)
     else:
-        result = _watched(mission, bus_config, args)
+        result = _watched(mission, bus_config, args, watch)
     if args.scenario_out:
         write_json(args.scenario_out, navigation_scenario(deployment, result))
     if args.plot:
@@ -256,16 +268,19 @@ def print_never_applied(command: str, pending: list[str], refused: list[dict], e
     print(f"wsan {command}: planned faults never applied: {'; '.join(reasons)}", file=sys.stderr)
 
 
-def _watched(mission: Mission, bus_config: BusConfig, args: argparse.Namespace):
-    """Run ``mission`` with its live view served (``--watch``) while it runs."""
+def _watched(
+    mission: Mission, bus_config: BusConfig, args: argparse.Namespace, watch: tuple[str, int]
+):
+    """Run ``mission`` with its live view served at ``watch`` (``--watch``) while it runs."""
     from wsan_nav.tools.mission import run_mission
     from wsan_nav.tools.view.fields import field_of
     from wsan_nav.tools.view.live import LiveView, serve
 
     if mission.params.ugvs > 1:
         raise ValueError("--watch shows one UGV: watch with --ugvs 1")
-    view = LiveView(field_of(mission), fps=args.watch_fps, pace=args.watch_speed)
-    server = serve(view, *args.watch)
+    fps, pace = args.watch_fps or WATCH_FPS, args.watch_speed or WATCH_SPEED
+    view = LiveView(field_of(mission), fps=fps, pace=pace)
+    server = serve(view, *watch)
     host, port = server.server_address[:2]
     print(f"wsan navigate: watch at http://{host}:{port}/", file=sys.stderr, flush=True)
     try:

@@ -456,6 +456,7 @@ def check_run_outputs(
 
 # the live view (wsan watch, wsan navigate --watch)
 DEFAULT_LISTEN = "127.0.0.1:8765"
+WATCH_FPS = 4.0  # pictures a second, at most, unless told
 
 
 def listen_address(text: str) -> tuple[str, int]:

@@ -20,7 +20,7 @@ from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.cli import SUBCOMMANDS
-from wsan_nav.tools.cli.options import positive, whole_number
+from wsan_nav.tools.cli.options import options_given, positive, refuse_ignored, whole_number
 from wsan_nav.tools.files import read_json
 from wsan_nav.tools.provenance import result_json
 from wsan_nav.tools.trace.busload import (
@@ -60,7 +60,8 @@ def _one_bitrate(part: str) -> int:
 def _bitrates(text: str) -> dict[str | None, tuple[int, ...]]:
     """``125k,500000,1M`` for every channel, or per channel ``net=500k,ugv=125k``
     (both: the plain ones for the channels not named): channel (None: the others) ->
-    its bitrates."""
+    its bitrates. A channel named twice, or a bitrate given twice, is refused: each
+    would look like a choice that counts."""
     rates: dict[str | None, list[int]] = {}
     try:
         for item in text.split(","):
@@ -70,8 +71,15 @@ def _bitrates(text: str) -> dict[str | None, tuple[int, ...]]:
                 raise argparse.ArgumentTypeError(
                     f"unknown channel {channel!r} in {text!r} (channels: {', '.join(CHANNELS)})"
                 )
-            if _one_bitrate(rate) not in rates.setdefault(channel, []):
-                rates[channel].append(_one_bitrate(rate))
+            if channel is not None and channel in rates:
+                raise argparse.ArgumentTypeError(
+                    f"channel {channel} named twice in {text!r}: name each channel once "
+                    "(several bitrates for every channel: 125k,500k)"
+                )
+            bitrate = _one_bitrate(rate)
+            if bitrate in rates.setdefault(channel, []):
+                raise argparse.ArgumentTypeError(f"bitrate {rate.strip()} given twice in {text!r}")
+            rates[channel].append(bitrate)
     except (ValueError, IndexError, OverflowError):
         raise argparse.ArgumentTypeError(
             f"expected bitrates like 125k,500000,1M or net=500k,ugv=125k, got {text!r}"
@@ -232,9 +240,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="also every window as canbusload -e prints an interval: frames, bits, payload "
         "bits, %% (--window 1: its 1 s intervals)",
     )
-    stats.add_argument("--per-node", action="store_true", help="list every node")
+    listing = stats.add_mutually_exclusive_group()  # the JSON object lists every node
+    listing.add_argument("--per-node", action="store_true", help="list every node")
     _channels_option(stats)
-    stats.add_argument("--json", action="store_true", help="print one JSON object")
+    listing.add_argument("--json", action="store_true", help="print one JSON object")
     stats.set_defaults(func=_quiet_on_closed_pipe(run_stats))
 
     check = commands.add_parser("verify", help="re-derive and check a run from trace + scenario")
@@ -262,11 +271,10 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="run.gif, run.mp4 (needs the imageio-ffmpeg package), still.png (the run at "
         "--to) or frames/ (a PNG per frame and times.json); written complete or not at all",
     )
-    movie.add_argument("--fps", type=_fps, default=10.0, help="video frames per second (10)")
+    movie.add_argument("--fps", type=_fps, help="video frames per second (10)")
     movie.add_argument(
         "--speed",
         type=positive,
-        default=1.0,
         help="emulated seconds per second of video (1: as fast as the run)",
     )
     movie.add_argument(
@@ -580,24 +588,30 @@ def run_verify(args: argparse.Namespace) -> int:
     return 1 if count[FAIL] else 0
 
 
+#: the options of a video (or a folder of frames), which mean nothing to one still
+_VIDEO_OPTIONS = {"fps": "--fps", "speed": "--speed", "flood_speed": "--flood-speed"}
+
+
 def run_animate(args: argparse.Namespace) -> int:
     import time
 
-    from wsan_nav.tools.view.animate import Timing, animate
+    from wsan_nav.tools.view.animate import STILL, Timing, animate, output_kind
     from wsan_nav.tools.view.fields import field_of_scenario
 
     began = time.perf_counter()
+    if output_kind(args.out) == STILL:
+        refuse_ignored(options_given(args, _VIDEO_OPTIONS), "on a still (.png): the run at --to")
     field = field_of_scenario(args.scenario)
-    timing = Timing(args.fps, args.speed, args.flood_speed, args.start, args.end)
+    given = {"fps": args.fps, "speed": args.speed, "flood_speed": args.flood_speed}
+    given.update(start_s=args.start, end_s=args.end)
+    timing = Timing(**{name: value for name, value in given.items() if value is not None})
     made = animate(args.file, field, args.out, timing, dpi=args.dpi)
     for problem in made.problems:
         _report(problem)
-    from wsan_nav.tools.view.animate import STILL
-
     flood = ""
     if made.flood_end_s is not None:
         flood = f", the flood (to {made.flood_end_s:.3f} s) slower"
-    shown = f"{made.frames} frames at {args.fps:g} fps, {made.start_s:.3f}-{made.end_s:.3f} s"
+    shown = f"{made.frames} frames at {timing.fps:g} fps, {made.start_s:.3f}-{made.end_s:.3f} s"
     if made.kind == STILL:
         shown, flood = f"a still at {made.end_s:.3f} s", ""
     took = time.perf_counter() - began
@@ -609,6 +623,10 @@ def run_replay(args: argparse.Namespace) -> int:
     from wsan_nav.bus.factory import resolve_bus_config
     from wsan_nav.tools.trace.replay import Replay, channel_numbering, play
 
+    if args.map is not None:
+        refuse_ignored(
+            options_given(args, {"channel": "--channel"}), "with --map, which names the buses"
+        )
     numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
     loops = args.loop or None  # --loop alone: for ever
     if args.map is None:
