@@ -142,6 +142,8 @@ def test_every_readme_example_runs_as_shown(tmp_path):
     assert (tmp_path / "run.gif").stat().st_size > 100_000 and (tmp_path / "still.png").exists()
     heard = (tmp_path / "heard.log").read_text()
     assert heard.count("#") > 1000, "the replayed UGV frames reached the listener"
+    played = (tmp_path / "played.log").read_text()  # standard tools, program to program
+    assert played.count("#") > 1000, "can.player's frames reached can.logger"
 
 
 def _start(command: str, cwd: Path, env: dict) -> subprocess.Popen:

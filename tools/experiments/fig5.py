@@ -328,12 +328,13 @@ def _shares(rows: list[dict]) -> dict[tuple, tuple[float, float, float, int]]:
 
 def plot(summary: list[dict], plt):
     """The paper's Fig. 5 (p_i above, R below) and the reach rate, one line per series,
-    95 % intervals as error bars."""
-    figure, axes = plt.subplots(3, 1, figsize=(7, 11), dpi=110, sharex=True)
+    95 % intervals as error bars; one legend for the three, under them (on none of
+    their data): Algorithm 2's series by listener count, then the baselines (dashed)."""
+    figure, axes = plt.subplots(3, 1, figsize=(7, 12), dpi=110, sharex=True)
     series: dict[tuple, list[dict]] = defaultdict(list)
     for row in summary:
         series[(row["beacon"], row["stepping"], row["listeners"])].append(row)
-    for (beacon, stepping, listeners), rows in sorted(series.items()):
+    for (beacon, stepping, listeners), rows in sorted(series.items(), key=_legend_order):
         style = "-" if beacon == "triplet" else "--"
         label = f"{listeners} listeners, {stepping} step" + (
             "" if beacon == "triplet" else f" ({beacon} beacon)"
@@ -354,8 +355,24 @@ def plot(summary: list[dict], plt):
     axes[2].set_xlabel("network density σ")
     for axis in axes:
         axis.grid(alpha=0.3)
-        axis.legend(fontsize=7)
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[2].legend(
+        handles,
+        labels,
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.2),
+        ncols=2,
+        fontsize=7,
+        frameon=False,
+    )
     return figure
+
+
+def _legend_order(item: tuple[tuple, list[dict]]) -> tuple:
+    """Algorithm 2 (the triplet) first, by stepping and listener count; the baselines
+    after it."""
+    (beacon, stepping, listeners), _ = item
+    return (beacon != "triplet", beacon, stepping, listeners)
 
 
 def _nan(value) -> float:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.collections import LineCollection
 from matplotlib.colors import Normalize, to_rgba
 from matplotlib.figure import Figure
@@ -38,7 +39,8 @@ class MissionFigure:
         self.figure = Figure(figsize=(11, 7), dpi=dpi)
         self.canvas = FigureCanvasAgg(self.figure)
         self._time_span = time_span  # the strip's fixed x range (an animation), else rolling
-        self._map = self.figure.add_axes((0.06, 0.24, 0.62, 0.70))
+        self._map = self.figure.add_axes((0.06, 0.28, 0.62, 0.66))
+        self._key = self.figure.add_axes((0.17, 0.235, 0.40, 0.018))  # the levels' colours
         self._readings = self.figure.add_axes((0.72, 0.56, 0.26, 0.30))
         self._strip = self.figure.add_axes((0.07, 0.06, 0.91, 0.11))
         self._status = self.figure.text(0.72, 0.48, "", va="top", family="monospace", fontsize=9)
@@ -46,6 +48,7 @@ class MissionFigure:
         self._norm = Normalize(0, max(1, field.max_level or 1))
         self._cmap = _colormap()
         self._build_map()
+        self._build_key()
         self._build_readings()
         self._build_strip()
         self._background = None  # the static parts, rendered once (see ``_render``)
@@ -135,12 +138,27 @@ class MissionFigure:
             zorder=9,
         )
 
+    def _build_key(self) -> None:
+        """The colour bar of the levels, under the map (grey and crosses: in words)."""
+        bar = self.figure.colorbar(
+            ScalarMappable(self._norm, self._cmap),
+            cax=self._key,
+            orientation="horizontal",
+            ticks=whole_ticks(0, round(self._norm.vmax)),
+        )
+        bar.ax.tick_params(labelsize=7)
+        bar.set_label(
+            "level: hops to a target (☆ a target; grey: no level yet; dark grey ×: down)",
+            fontsize=8,
+        )
+
     def _build_readings(self) -> None:
-        axes, listeners = self._readings, self.field.listeners
+        axes, listeners, top = self._readings, self.field.listeners, self.field.code_max
         axes.set_title("listener readings (ADC codes)", fontsize=9)
         axes.set_xlabel("listener (0: centre)", fontsize=8)
         axes.tick_params(labelsize=7)
-        axes.set_ylim(0, self.field.code_max * 1.05)
+        axes.set_ylim(0, top * 1.3)  # above the top code: room for the legend, off the bars
+        axes.set_yticks(np.linspace(0, top, 5).round())
         width = 0.27
         x = np.arange(listeners + 1)
         self._bars = [
@@ -148,7 +166,8 @@ class MissionFigure:
             for k, (role, colour) in enumerate(ROLE_COLOURS.items())
         ]
         axes.set_xticks(x)
-        axes.legend(fontsize=7, loc="upper right", ncols=3, title="f of", title_fontsize=7)
+        axes.axhline(top, color="0.6", linewidth=0.6, linestyle=":")
+        axes.legend(fontsize=7, loc="upper right", ncols=3, title="frequency of", title_fontsize=7)
 
     def _build_strip(self) -> None:
         axes = self._strip
@@ -170,7 +189,10 @@ class MissionFigure:
                 label=f"{_CHANNEL_NAMES[channel]} at {rate} kbit/s",
             )
             self._load[channel] = line
-        axes.legend(fontsize=7, loc="upper left", ncols=2)
+        # above the strip, not on it: the flood's burst is where the legend's corner was
+        axes.legend(
+            fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=2, frameon=False
+        )
         self._cursor = axes.axvline(0, color="black", linewidth=1.0)
         if self._time_span is not None:
             axes.set_xlim(*self._time_span)
@@ -302,6 +324,13 @@ class MissionFigure:
     def image(self) -> np.ndarray:
         """The rendered frame, RGBA rows from the top."""
         return np.asarray(self.canvas.buffer_rgba())
+
+
+def whole_ticks(first: int, last: int, most: int = 12) -> list[int]:
+    """Whole-number ticks from ``first`` to ``last``, at most about ``most`` of them (a
+    colour bar of levels or phases: no tick between two)."""
+    step = max(1, -(-(last - first) // most))
+    return list(range(first, last + 1, step))
 
 
 def _colormap():
