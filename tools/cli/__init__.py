@@ -79,7 +79,8 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None) -> None:
         from wsan_nav.tools.provenance import version_line
 
-        parser.exit(0, version_line() + "\n")
+        print(version_line())  # on stdout, as argparse's own version action
+        parser.exit()
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
