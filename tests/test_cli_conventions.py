@@ -22,26 +22,21 @@ HEAVY = ("can", "cantools", "numpy", "networkx", "matplotlib")
 # --version, and where a --json result came from
 
 
-def test_version_names_the_distribution_its_commit_and_the_can_libraries(capsys):
-    status, out, err = run_main(["--version"], capsys)
-    assert status == 0 and err == ""
-    [line] = out.splitlines()
-    assert line.startswith(f"wsan {metadata.version('wsan-nav')} (wsan-nav, commit {commit()})")
-    for library in ("python-can", "cantools"):
-        assert f"{library} {metadata.version(library)}" in line
-
-
-def test_version_imports_nothing_heavy():
-    """Checked in a fresh interpreter, by what it imported (not by a clock)."""
+def test_version_names_the_distribution_its_commit_and_the_can_libraries():
+    """In a fresh interpreter, which also tells that it imported nothing heavy."""
     child = (
         "import sys\nfrom wsan_nav.tools.cli import main\n"
-        "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+        "try:\n    main(['--version'])\nexcept SystemExit as stop:\n    print(stop.code)\n"
         f"print([name for name in {HEAVY!r} if name in sys.modules])"
     )
     result = subprocess.run(
         [sys.executable, "-c", child], capture_output=True, text=True, timeout=120, check=True
     )
-    assert result.stdout.splitlines()[-1] == "[]"
+    line, status, heavy = result.stdout.splitlines()
+    assert result.stderr == "" and status in ("0", "None") and heavy == "[]"
+    assert line.startswith(f"wsan {metadata.version('wsan-nav')} (wsan-nav, commit {commit()})")
+    for library in ("python-can", "cantools"):
+        assert f"{library} {metadata.version(library)}" in line
 
 
 def test_a_json_result_says_where_it_came_from(capsys):
@@ -81,7 +76,7 @@ def test_an_option_of_one_value_given_twice_is_refused(argv, tmp_path, monkeypat
     )
 
 
-def test_options_meant_to_be_repeated_still_are():
+def test_options_meant_to_be_repeated_append_and_one_value_options_do_not(capsys):
     from wsan_nav.tools.cli import build_parser
 
     args = build_parser().parse_args(
@@ -90,6 +85,11 @@ def test_options_meant_to_be_repeated_still_are():
     )
     assert [str(fault) for fault in args.fail] == ["crash:3@10ms", "crash:4@10ms"]
     assert args.start == [(1.0, 1.0), (2.0, 2.0)] and len(args.attack) == 2
+    with pytest.raises(SystemExit) as stop:
+        build_parser().parse_args(
+            ["navigate", "--fail", "crash:3@10ms", "--rho", "4", "--rho", "5"]
+        )
+    assert stop.value.code == 2 and "argument --rho: given twice" in capsys.readouterr().err
 
 
 MEANINGLESS = [
@@ -143,7 +143,8 @@ def test_an_option_whose_partner_is_absent_is_refused(argv, message, tmp_path, m
 def test_the_same_options_with_their_partner_are_accepted(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     argv = ["hil", "--nodes", "20", "--adc-range-db", "40", "--mission-out", "m.json"]
-    assert run_main(argv, capsys)[0] == 0
+    assert run_main([*argv, "--adc-transfer", "linear"], capsys)[0] == 2
+    assert run_main([*argv, "--adc-transfer", "log"], capsys)[0] == 0
     mission = json.loads((tmp_path / "m.json").read_text())
     assert '"dynamic_range_db": 40' in json.dumps(mission)
     from wsan_nav.tools.cli import build_parser
