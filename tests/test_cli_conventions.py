@@ -124,6 +124,8 @@ MEANINGLESS = [
         + ["--flood-speed", "2"],
         "--flood-speed has no effect on a still (.png)",
     ),
+    (["levels", "--bitrate", "ugv=125k"], "ugv= has no effect without a UGV"),
+    (["levels", "--bitrate", "net=500k,ugv=125k"], "ugv= has no effect without a UGV"),
     (["hil", "--mission-out", "m.json", "--timeout", "5"], "--timeout has no effect"),
     (["hil", "--mission-out", "m.json", "--node-programs", "3"], "--node-programs has no effect"),
     (["hil", "--mission-out", "m.json", "--interface", "socketcan"], "--interface has no effect"),
@@ -134,7 +136,8 @@ MEANINGLESS = [
 def test_an_option_whose_partner_is_absent_is_refused(argv, message, tmp_path, monkeypatch, capsys):
     """Refused before anything is read, run or written (no input file exists here)."""
     monkeypatch.chdir(tmp_path)
-    status, out, err = run_main([*argv, "--nodes", "20"] if argv[0] == "navigate" else argv, capsys)
+    given = [*argv, "--nodes", "20"] if argv[0] in ("navigate", "levels") else argv
+    status, out, err = run_main(given, capsys)
     assert status == 2 and out == ""
     assert message in err and len(err.strip().splitlines()) == 1
     assert list(tmp_path.iterdir()) == []
@@ -149,6 +152,7 @@ def test_the_same_options_with_their_partner_are_accepted(tmp_path, monkeypatch,
     assert '"dynamic_range_db": 40' in json.dumps(mission)
     from wsan_nav.tools.cli import build_parser
 
+    assert run_main(["levels", "--nodes", "20", "--bitrate", "125k"], capsys)[0] == 0  # both
     args = build_parser().parse_args(["navigate", "--watch", "0", "--watch-speed", "2"])
     assert args.watch_speed == 2.0
     args = build_parser().parse_args(["trace", "stats", "x.log", "--bitrate", "500k,ugv=125k"])

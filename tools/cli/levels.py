@@ -47,6 +47,11 @@ def run(args: argparse.Namespace) -> int:
         {"--trace": args.trace, "--scenario-out": args.scenario_out},
         {"--deployment": deployment_file(args)},
     )
+    rates = args.bitrate
+    if rates.ugv is not None and rates.ugv != rates.net:  # ugv=RATE, not one for both
+        raise ValueError(
+            f"--bitrate {rates}: ugv= has no effect without a UGV (Algorithm 1 is the network's)"
+        )
     deployment = deployment_from_args(args)
     check_faults_fit(args, deployment, navigation=False)
     bus_config = bus_config_from_args(args)
