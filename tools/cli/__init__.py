@@ -42,11 +42,13 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
         self.register("action", None, _Once)
         self.register("action", "store", _Once)
-        self.given: set[str] = set()  # the destinations set so far by this parse
 
     def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
-        self.given = set()
-        return super().parse_known_args(args, namespace)
+        """As argparse's; the options seen are kept on the namespace while it is parsed
+        (each parse has its own) and taken off at the end."""
+        namespace, rest = super().parse_known_args(args, namespace)
+        vars(namespace).pop(_Once.SEEN, None)
+        return namespace, rest
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -56,15 +58,16 @@ class _Once(argparse._StoreAction):
     """An option's value, which a second one would silently replace: refused instead
     (options meant to be repeated, ``--fail``, ``--attack``, append)."""
 
+    SEEN = "_wsan_options_seen"  # on the namespace being parsed: the destinations set
+
     def __call__(self, parser, namespace, values, option_string=None) -> None:
-        given = getattr(parser, "given", None)
-        if option_string is not None and given is not None:
-            if self.dest in given:
-                parser.error(
-                    f"argument {'/'.join(self.option_strings)}: given twice, and only the "
-                    "last would count; give it once"
-                )
-            given.add(self.dest)
+        seen = vars(namespace).setdefault(self.SEEN, set())
+        if option_string is not None and self.dest in seen:
+            parser.error(
+                f"argument {'/'.join(self.option_strings)}: given twice, and only the last "
+                "would count; give it once"
+            )
+        seen.add(self.dest)
         super().__call__(parser, namespace, values, option_string)
 
 
