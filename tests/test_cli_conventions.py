@@ -52,31 +52,29 @@ def test_a_json_result_says_where_it_came_from(capsys):
 # options that would mean nothing are refused: one line naming the option, exit 2
 
 TWICE = [
-    ["navigate", "--nodes", "20", "--nodes", "30"],
-    ["navigate", "--seed", "1", "--seed", "1"],  # even the same value: one is dropped
     ["trace", "replay", "run.log", "--map", "net=vcan0", "--map", "net=vcan1"],
     ["trace", "replay", "run.log", "--map", "net=vcan0", "--map", "ugv=vcan1"],
     ["trace", "stats", "run.log", "--bitrate", "net=500k", "--bitrate", "ugv=125k"],
     ["trace", "decode", "run.log", "--channels", "net=1", "--channels", "ugv=2"],
-    ["trace", "replay", "run.log", "--only", "net", "--only", "ugv"],
-    ["hil", "--node-programs", "2", "--node-programs", "3"],
-    ["sweep", "fig5", "--trials", "2", "--trials", "3"],
+    ["navigate", "--bitrate", "net=500k", "--bitrate", "ugv=125k"],
+    ["levels", "--bitrate", "500k", "--bitrate", "500k"],  # even the same: one is dropped
 ]
 
 
 @pytest.mark.parametrize("argv", TWICE, ids=lambda argv: " ".join(argv[:3]))
-def test_an_option_of_one_value_given_twice_is_refused(argv, tmp_path, monkeypatch, capsys):
+def test_an_option_of_several_items_given_twice_is_refused(argv, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)  # nothing is read or written: refused while parsing
     status, out, err = run_main(argv, capsys)
     option = next(word for word in argv if argv.count(word) == 2 and word.startswith("--"))
     assert status == 2 and out == ""
     assert err.strip() == (
-        f"wsan {' '.join(argv[:2] if argv[0] in ('trace', 'sweep') else argv[:1])}: error: "
-        f"argument {option}: given twice, and only the last would count; give it once"
+        f"wsan {' '.join(argv[:2] if argv[0] == 'trace' else argv[:1])}: error: "
+        f"argument {option}: given twice, and only the last would count; give its items "
+        "in one, comma-separated"
     )
 
 
-def test_options_meant_to_be_repeated_append_and_one_value_options_do_not(capsys):
+def test_options_meant_to_be_repeated_append_and_those_of_items_refuse_a_second(capsys):
     from wsan_nav.tools.cli import build_parser
 
     args = build_parser().parse_args(
@@ -87,9 +85,9 @@ def test_options_meant_to_be_repeated_append_and_one_value_options_do_not(capsys
     assert args.start == [(1.0, 1.0), (2.0, 2.0)] and len(args.attack) == 2
     with pytest.raises(SystemExit) as stop:
         build_parser().parse_args(
-            ["navigate", "--fail", "crash:3@10ms", "--rho", "4", "--rho", "5"]
+            ["navigate", "--fail", "crash:3@10ms", "--bitrate", "net=1M", "--bitrate", "ugv=1M"]
         )
-    assert stop.value.code == 2 and "argument --rho: given twice" in capsys.readouterr().err
+    assert stop.value.code == 2 and "argument --bitrate: given twice" in capsys.readouterr().err
 
 
 MEANINGLESS = [

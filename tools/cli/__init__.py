@@ -35,28 +35,23 @@ SUBCOMMANDS = {
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors, and an option that takes one value refused when
-    given twice (argparse would keep the last and drop the first without a word)."""
-
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.register("action", None, _Once)
-        self.register("action", "store", _Once)
+    """argparse with one-line errors."""
 
     def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
-        """As argparse's; the options seen are kept on the namespace while it is parsed
-        (each parse has its own) and taken off at the end."""
+        """As argparse's; what ``Once`` notes on the namespace is taken off at the end."""
         namespace, rest = super().parse_known_args(args, namespace)
-        vars(namespace).pop(_Once.SEEN, None)
+        vars(namespace).pop(Once.SEEN, None)
         return namespace, rest
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-class _Once(argparse._StoreAction):
-    """An option's value, which a second one would silently replace: refused instead
-    (options meant to be repeated, ``--fail``, ``--attack``, append)."""
+class Once(argparse._StoreAction):
+    """The action of an option of several items (``--map net=vcan0,ugv=vcan1``): given
+    twice, argparse would keep the last and drop the items of the first without a word
+    (a CAN engineer used to ``canplayer vcan0=net0 vcan1=ugv1`` expects them all), so
+    the second is refused, and the message says to give them in one."""
 
     SEEN = "_wsan_options_seen"  # on the namespace being parsed: the destinations set
 
@@ -65,7 +60,7 @@ class _Once(argparse._StoreAction):
         if option_string is not None and self.dest in seen:
             parser.error(
                 f"argument {'/'.join(self.option_strings)}: given twice, and only the last "
-                "would count; give it once"
+                "would count; give its items in one, comma-separated"
             )
         seen.add(self.dest)
         super().__call__(parser, namespace, values, option_string)

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING
 from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.wire import UNTIMED, Bitrates
+from wsan_nav.tools.cli import Once
 from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.security import SPECS, check_attacks, parse_attack
 from wsan_nav.tools.timing import RUNTIMES
@@ -176,6 +177,7 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--bitrate",
         type=_bitrates,
+        action=Once,
         default=UNTIMED,
         metavar="RATE",
         help="bit-time the channels: 500k for both, or net=500k,ugv=125k (default: frames "

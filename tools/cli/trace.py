@@ -19,7 +19,7 @@ from wsan_nav.bus.wire import parse_bitrate
 from wsan_nav.dbc import SENDER_MASK, load_database
 from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
-from wsan_nav.tools.cli import SUBCOMMANDS
+from wsan_nav.tools.cli import SUBCOMMANDS, Once
 from wsan_nav.tools.cli.options import options_given, positive, refuse_ignored, whole_number
 from wsan_nav.tools.files import read_json
 from wsan_nav.tools.provenance import result_json
@@ -227,6 +227,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     stats.add_argument(
         "--bitrate",
         type=_bitrates,
+        action=Once,
         default={None: DEFAULT_BITRATES},
         help="bitrates for the bus load: 125k,250k,500k,1M (all four), or per channel "
         "net=500k,ugv=125k (a channel not named has none)",
@@ -304,6 +305,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     which.add_argument(
         "--map",
         type=_bus_map,
+        action=Once,
         metavar="CHANNEL=BUS,...",
         help="each trace channel onto its own bus channel (same --interface), e.g. "
         "net=vcan0,ugv=vcan1, as canplayer vcan0=net0 vcan1=ugv1; channels not named "
@@ -327,6 +329,7 @@ def _channels_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--channels",
         type=_channel_numbers,
+        action=Once,
         metavar="CHANNEL=NUMBER,...",
         help="which number is which channel in a format that numbers them (.asc, .blf, "
         ".trc from 1, .mf4 from 0, as the file holds them), e.g. net=1,ugv=2; other "
