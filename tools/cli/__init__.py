@@ -37,8 +37,48 @@ SUBCOMMANDS = {
 class _Parser(argparse.ArgumentParser):
     """argparse with one-line errors."""
 
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        """As argparse's; what ``Once`` notes on the namespace is taken off at the end."""
+        namespace, rest = super().parse_known_args(args, namespace)
+        vars(namespace).pop(Once.SEEN, None)
+        return namespace, rest
+
     def error(self, message: str) -> None:  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+class Once(argparse._StoreAction):
+    """The action of an option of several items (``--map net=vcan0,ugv=vcan1``): given
+    twice, argparse would keep the last and drop the items of the first without a word
+    (a CAN engineer used to ``canplayer vcan0=net0 vcan1=ugv1`` expects them all), so
+    the second is refused, and the message says to give them in one."""
+
+    SEEN = "_wsan_options_seen"  # on the namespace being parsed: the destinations set
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        seen = vars(namespace).setdefault(self.SEEN, set())
+        if option_string is not None and self.dest in seen:
+            parser.error(
+                f"argument {'/'.join(self.option_strings)}: given twice, and only the last "
+                "would count; give its items in one, comma-separated"
+            )
+        seen.add(self.dest)
+        super().__call__(parser, namespace, values, option_string)
+
+
+class _Version(argparse.Action):
+    """``--version``: the version, commit and CAN libraries, looked up only when asked
+    (the commit may ask git: ``--help`` does not)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs) -> None:
+        kwargs.update(nargs=0, default=argparse.SUPPRESS)
+        super().__init__(option_strings, argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from wsan_nav.tools.provenance import version_line
+
+        print(version_line())  # on stdout, as argparse's own version action
+        parser.exit()
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
@@ -48,6 +88,11 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = _Parser(
         prog="wsan",
         description="Distributed UGV navigation over CAN: emulate, trace, verify, rehearse.",
+    )
+    parser.add_argument(
+        "--version",
+        action=_Version,
+        help="print the version and commit (and the versions of python-can, cantools, Python)",
     )
     subparsers = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     for name, line in SUBCOMMANDS.items():

@@ -19,9 +19,10 @@ from wsan_nav.tools.cli.options import (
     mode_from_args,
     seed_from_args,
 )
-from wsan_nav.tools.files import dumps_json, write_json
+from wsan_nav.tools.files import write_json
 from wsan_nav.tools.params import NavigationParams
 from wsan_nav.tools.progress import add_quiet_option, progress_for
+from wsan_nav.tools.provenance import result_json
 
 if TYPE_CHECKING:
     from wsan_nav.tools.levels import LevelsResult
@@ -48,6 +49,11 @@ def run(args: argparse.Namespace) -> int:
         {"--trace": args.trace, "--scenario-out": args.scenario_out},
         {"--deployment": deployment_file(args)},
     )
+    rates = args.bitrate
+    if rates.ugv is not None and rates.ugv != rates.net:  # ugv=RATE, not one for both
+        raise ValueError(
+            f"--bitrate {rates}: ugv= has no effect without a UGV (Algorithm 1 is the network's)"
+        )
     deployment = deployment_from_args(args)
     check_faults_fit(args, deployment, navigation=False)
     bus_config = bus_config_from_args(args)
@@ -62,8 +68,21 @@ def run(args: argparse.Namespace) -> int:
         result = run_mission_levels(mission, bus_config, args.runtime, args.trace, progress)
     if args.scenario_out:
         write_json(args.scenario_out, levels_scenario(deployment, result))
-    print(dumps_json(result.summary()) if args.json else format_summary(result))
+    print(result_json(result.summary()) if args.json else format_summary(result))
+    _never_applied(result)
     return 0 if result.levels_match_bfs else 1
+
+
+def _never_applied(result: LevelsResult) -> None:
+    """Name on stderr the planned faults that never applied (a reboot of a node removed
+    first): the levels' verdict stands, but the run was not the one asked for."""
+    from wsan_nav.tools.cli.navigate import print_never_applied  # not for --help
+    from wsan_nav.tools.faults import NodeFault
+
+    pending = [str(NodeFault(**entry)) for entry in result.faults.get("pending", [])]
+    if pending:
+        refused = result.faults.get("refused", [])
+        print_never_applied("levels", pending, refused, f"{result.clock_ms} ms")
 
 
 def format_summary(result: LevelsResult) -> str:

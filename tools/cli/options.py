@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import socketserver
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,6 +21,7 @@ from typing import TYPE_CHECKING
 from wsan_nav.bus.delays import DEFAULT_DELAYS, delays_text, parse_delays
 from wsan_nav.bus.faults import ChannelFaults
 from wsan_nav.bus.wire import UNTIMED, Bitrates
+from wsan_nav.tools.cli import Once
 from wsan_nav.tools.files import check_outputs, check_regular_file
 from wsan_nav.tools.security import SPECS, check_attacks, parse_attack
 from wsan_nav.tools.timing import RUNTIMES
@@ -175,6 +177,7 @@ def add_runtime_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--bitrate",
         type=_bitrates,
+        action=Once,
         default=UNTIMED,
         metavar="RATE",
         help="bit-time the channels: 500k for both, or net=500k,ugv=125k (default: frames "
@@ -448,6 +451,7 @@ def check_run_outputs(
 
 # the live view (wsan watch, wsan navigate --watch)
 DEFAULT_LISTEN = "127.0.0.1:8765"
+WATCH_FPS = 4.0  # pictures a second, at most, unless told
 
 
 def listen_address(text: str) -> tuple[str, int]:
@@ -483,6 +487,23 @@ def whole_number(text: str, low: int, high: float = float("inf")) -> int:
         span = f"at least {low}" if high == float("inf") else f"{low}..{high}"
         raise argparse.ArgumentTypeError(f"must be {span}, got {text!r}")
     return value
+
+
+class _Probe(socketserver.TCPServer):
+    allow_reuse_address = True  # as http.server's servers: a port just closed is free
+
+
+def serving_address(address: tuple[str, int], option: str) -> tuple[str, int]:
+    """The address a page will be served at, tried before anything starts: a port in
+    use or a host not of this machine is refused, naming ``option``; port 0 becomes a
+    free port, so that where the page is can be said before the server is up."""
+    host, port = address
+    try:
+        with _Probe(address, socketserver.BaseRequestHandler) as probe:
+            return host, probe.server_address[1]
+    except OSError as error:
+        why = error.strerror or str(error)
+        raise ValueError(f"{option} {host}:{port}: cannot serve a page there ({why})") from None
 
 
 def add_watch_option(group: argparse._ActionsContainer, help: str) -> None:  # noqa: A002
