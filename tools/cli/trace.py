@@ -236,9 +236,29 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     stats.add_argument("--json", action="store_true", help="print one JSON object")
     stats.set_defaults(func=_quiet_on_closed_pipe(run_stats))
 
-    check = commands.add_parser("verify", help="re-derive and check a run from trace + scenario")
+    check = commands.add_parser(
+        "verify",
+        help="re-derive and check a run from trace + scenario",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=_verify_epilog(),
+    )
     check.add_argument("file", type=Path)
     check.add_argument("--scenario", type=Path, required=True, help="the --scenario-out file")
+    check.add_argument(
+        "--strict",
+        action="store_true",
+        help="fail (exit 1) on a SKIP or an UNCHECKED too: pass only what was checked in full",
+    )
+    check.add_argument(
+        "--json", action="store_true", help="print one JSON object: checks, counts, exit status"
+    )
+    check.add_argument(
+        "--junit",
+        type=Path,
+        metavar="FILE",
+        help="also write a JUnit XML report, one testcase per check (written complete or not "
+        "at all)",
+    )
     _channels_option(check)
     check.set_defaults(func=_quiet_on_closed_pipe(run_verify))
 
@@ -560,23 +580,61 @@ def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s
                 )
 
 
-def run_verify(args: argparse.Namespace) -> int:
-    from wsan_nav.tools.trace.verify import FAIL, PASS, SKIP, WARN, verify
-    from wsan_nav.tools.trace.verify.model import layout_problem
+def _verify_epilog() -> str:
+    from wsan_nav.tools.trace.verify.checks import EXIT_MEANINGS
 
+    statuses = "\n".join(f"  {status}  {meaning}" for status, meaning in EXIT_MEANINGS.items())
+    return (
+        "verdicts: PASS holds; FAIL: the trace and the scenario disagree, or the protocol\n"
+        "broke a promise of its mode; WARN: a true fact the run reported; SKIP: means\n"
+        "nothing in this mode; UNCHECKED: applies, but this trace lets verify check it\n"
+        "only in part (a claim of the scenario included).\n\nexit status:\n" + statuses + "\n"
+    )
+
+
+def run_verify(args: argparse.Namespace) -> int:
+    from wsan_nav.tools.files import atomic_output, check_outputs
+    from wsan_nav.tools.trace.verify import verify
+    from wsan_nav.tools.trace.verify.checks import exit_status
+    from wsan_nav.tools.trace.verify.model import layout_problem
+    from wsan_nav.tools.trace.verify.report import as_json, junit, summary_line
+
+    outputs = check_outputs({"--junit": args.junit})
+    _not_an_input(outputs, {"the trace": args.file, "the scenario": args.scenario})
     scenario = read_json(args.scenario, "scenario")
     problem = layout_problem(scenario)
     if problem is not None:  # refused before the trace is read: no verdict on it
         raise ValueError(f"{args.scenario}: {problem}")
     records, problems = _load(args)
     checks = verify(records, problems, scenario)
-    for check in checks:
-        print(f"{check.status}  {check.name}: {check.detail}")
-    count = Counter(check.status for check in checks)
-    print(
-        f"{count[PASS]} passed, {count[SKIP]} skipped, {count[WARN]} warnings, {count[FAIL]} failed"
-    )
-    return 1 if count[FAIL] else 0
+    if "--junit" in outputs:
+        with atomic_output(outputs["--junit"], "wb") as report:
+            report.write(junit(checks, args.strict, str(args.file)))
+    if args.json:
+        print(dumps_json(as_json(checks, args.strict, str(args.file), str(args.scenario))))
+    else:
+        for check in checks:
+            print(f"{check.status}  {check.name}: {check.detail}")
+        print(summary_line(checks))
+    return exit_status(checks, args.strict)
+
+
+def _not_an_input(outputs: dict[str, Path], inputs: dict[str, Path]) -> None:
+    """Refuse an output on an input's path (it would be replaced by the report)."""
+    from wsan_nav.tools.files import OutputError
+
+    for option, path in outputs.items():
+        for what, given in inputs.items():
+            if str(given) != "-" and (path == given.resolve() or _same_file(path, given)):
+                raise OutputError(f"{option} {path} is {what}: it would be overwritten")
+
+
+def _same_file(one: Path, other: Path) -> bool:
+    """One file under two names (a hard link)."""
+    try:
+        return one.samefile(other)
+    except OSError:  # either does not exist (yet)
+        return False
 
 
 def run_animate(args: argparse.Namespace) -> int:
