@@ -28,6 +28,7 @@ from wsan_nav.tools.trace.busload import (
     payload_bits,
     received_windows,
 )
+from wsan_nav.tools.trace.exits import EXIT_MEANINGS
 
 if TYPE_CHECKING:
     import can
@@ -581,8 +582,6 @@ def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s
 
 
 def _verify_epilog() -> str:
-    from wsan_nav.tools.trace.verify.checks import EXIT_MEANINGS
-
     statuses = "\n".join(f"  {status}  {meaning}" for status, meaning in EXIT_MEANINGS.items())
     return (
         "verdicts: PASS holds; FAIL: the trace and the scenario disagree, or the protocol\n"

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from wsan_nav.tools.trace.exits import FAILED, NOT_IN_FULL, VERIFIED
+
 PASS, FAIL, WARN, SKIP, UNCHECKED = "PASS", "FAIL", "WARN", "SKIP", "UNCHECKED"
 
 
@@ -40,16 +42,6 @@ def listing(items: list[str], shown: int = 3) -> str:
     """The first few items, and how many more there are."""
     more = f" (+{len(items) - shown} more)" if len(items) > shown else ""
     return "; ".join(items[:shown]) + more
-
-
-#: ``wsan trace verify``'s exit statuses, and what each says of the run
-VERIFIED, FAILED, BAD_INPUT, NOT_IN_FULL = 0, 1, 2, 3
-EXIT_MEANINGS = {
-    VERIFIED: "verified: every check passed (a SKIP or a WARN allowed)",
-    FAILED: "failed: a check FAILed (with --strict: or was SKIP or UNCHECKED)",
-    BAD_INPUT: "bad input: a file or an option that cannot be used; nothing was verified",
-    NOT_IN_FULL: "not verified in full: nothing failed, but a check is UNCHECKED",
-}
 
 
 def exit_status(checks: list[Check], strict: bool = False) -> int:

@@ -8,8 +8,8 @@ import xml.etree.ElementTree as ET
 from collections import Counter
 
 from wsan_nav.tools.provenance import version
+from wsan_nav.tools.trace.exits import EXIT_MEANINGS
 from wsan_nav.tools.trace.verify.checks import (
-    EXIT_MEANINGS,
     FAIL,
     PASS,
     SKIP,
