@@ -18,13 +18,21 @@ from wsan_nav.bus.trace import TraceProblem
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record
-from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome, steering
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check
+from wsan_nav.tools.trace.verify import (
+    claims,
+    faults,
+    integrity,
+    levels,
+    navigation,
+    outcome,
+    steering,
+)
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, UNCHECKED, WARN, Check
 from wsan_nav.tools.trace.verify.events import Event, events
 from wsan_nav.tools.trace.verify.model import Scenario, ScenarioError, load_scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults, fault_events
 
-__all__ = ["FAIL", "PASS", "SKIP", "WARN", "Check", "ScenarioError", "verify"]
+__all__ = ["FAIL", "PASS", "SKIP", "UNCHECKED", "WARN", "Check", "ScenarioError", "verify"]
 
 
 def verify(records: list[Record], problems: list[TraceProblem], document: object) -> list[Check]:
@@ -34,7 +42,8 @@ def verify(records: list[Record], problems: list[TraceProblem], document: object
     except ScenarioError as error:
         return [Check("scenario", FAIL, str(error))]
     try:
-        return _checks(records, problems, scenario)
+        checks = _checks(records, problems, scenario)
+        return [*checks, claims.accounted_for(scenario, checks)]
     except (KeyError, TypeError, ValueError, IndexError, AttributeError) as error:
         detail = f"incomplete or inconsistent scenario ({type(error).__name__}: {error})"
         return [Check("scenario", FAIL, detail)]
@@ -60,7 +69,7 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
         checks += _navigation(records, network, advertised, node_faults, scenario)
     elif any(event.sender == UGV_ID for event in network):
         checks.append(Check("navigation", FAIL, "UGV frames in the trace, none in the scenario"))
-    return checks
+    return checks + claims.scenario_claims(records, network, scenario)
 
 
 def _levels(network: list[Event], advertised: Advertised, node_faults: Faults, scenario):
@@ -144,4 +153,5 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         navigation.metrics(nav),
         navigation.summary_as_traced(nav),
         outcome.outcome(nav),
+        *claims.navigation_claims(nav),
     ]
