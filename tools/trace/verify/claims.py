@@ -185,7 +185,9 @@ CLAIMS: dict[str, Decision | Callable[[Scenario, tuple], Decision]] = {
     "levels.runtime": Checked((SETTINGS,)),
     "levels.seed": Checked((SETTINGS,)),
     "levels.mode": Checked((SETTINGS,)),
-    "levels.clock_ms": Checked((MISSION,)),
+    "levels.clock_ms": lambda scenario, _: (
+        Checked((MISSION,)) if scenario.navigation is not None else Checked((SETTINGS,))
+    ),
     "levels.interface": NotCheckable(
         "the python-can interface the frames went through: a trace holds frames, not how "
         "they travelled"
@@ -416,7 +418,9 @@ def settings_repeated(scenario: Scenario) -> Check:
         ("levels", "density"): n * math.pi * rc * rc / area,
     }
     navigation = scenario.navigation
-    if navigation is not None:
+    if navigation is None:  # Algorithm 1 alone: its end is the run's
+        expected[("levels", "clock_ms")] = document.get("end_ms")
+    else:
         summary = navigation["summary"]
         expected |= {
             ("navigation", "params", "seed"): document.get("seed"),
@@ -446,9 +450,10 @@ def _at(document: dict, path: tuple[str, ...]) -> object:
 
 def algorithm1(network: list[Event], scenario: Scenario) -> Check:
     """The levels summary's edges (the unit-disk graph of the positions) and, in the
-    paper's protocol, its frames and LEVEL frames per node: the field's own frames
-    before the UGV's first request (soft state advertises on, so hardened runs are not
-    checked here: ``CLAIMS`` says so)."""
+    paper's protocol, its frames and LEVEL frames per node: the frames before the UGV's
+    first request of the field and of attackers' own nodes (not those an attacker sent
+    under another's id), and each node's LEVEL frames among them (soft state advertises
+    on, so hardened runs are not checked here: ``CLAIMS`` says so)."""
     claim, field = scenario.document.get("levels") or {}, scenario.field_nodes
     adjacency = scenario.geometry.adjacency[:field]
     derived: dict[str, object] = {
@@ -456,9 +461,11 @@ def algorithm1(network: list[Event], scenario: Scenario) -> Check:
     }
     if not scenario.mode.hardened:
         stage = next((e.line for e in network if e.name == "UGV_REQUEST"), math.inf)
-        own = [e for e in network if e.line < stage and not e.hostile and e.sender < field]
+        before = [e for e in network if e.line < stage]
+        own = [e for e in before if not e.hostile and e.sender < field]
         levels = Counter(e.sender for e in own if e.name == "LEVEL")
-        derived["frames"] = len(own)
+        devices = {a.node for a in scenario.attackers if a.node is not None}
+        derived["frames"] = len(own) + sum(1 for e in before if e.sender in devices)
         derived["messages_per_node"] = {
             "mean": sum(levels.values()) / field,
             "max": float(max(levels.values(), default=0)),
