@@ -359,30 +359,39 @@ def _not_given(decision: Checked, verdicts: dict[str, str]) -> list[str]:
 
 def ugv(network: list[Event], scenario: Scenario) -> Check:
     """The UGV's id is the one its frames carry; the scenario has one row per UGV, and
-    that of a mission of one UGV says what the summary says."""
+    that of a mission of one UGV says what the summary says (a scenario that gives no
+    id or no rows, a rehearsal's, claims neither)."""
     params, summary = scenario.navigation["params"], scenario.navigation["summary"]
-    bad = []
     traced = {e.sender for e in network if e.name == "UGV_REQUEST" and not e.hostile} or {UGV_ID}
-    if {params.get("ugv_id")} != traced:
-        bad.append(f"ugv_id {params.get('ugv_id')!r:.20}, the UGV's frames say {sorted(traced)}")
-    rows = summary.get("ugvs")
-    if not isinstance(rows, list) or len(rows) != params.get("ugvs"):
+    ugv_id = params.get("ugv_id", _ABSENT)
+    bad = []
+    if ugv_id is not _ABSENT and {ugv_id} != traced:
+        bad.append(f"ugv_id {ugv_id!r:.20}, the UGV's frames say {sorted(traced)}")
+    rows = summary.get("ugvs", _ABSENT)
+    if rows is not _ABSENT:
+        bad += _rows(rows, params.get("ugvs", 1), summary, traced)
+    return check(UGV, bad, f"UGV {sorted(traced)[0]}, as its frames and its row say")
+
+
+def _rows(rows: object, ugvs: object, summary: dict, traced: set[int]) -> list[str]:
+    """What is wrong with the per-UGV rows of a mission of ``ugvs`` UGVs (one)."""
+    if not isinstance(rows, list) or len(rows) != ugvs:
         count = len(rows) if isinstance(rows, list) else rows
-        bad.append(f"{count!r:.20} UGV rows for {params.get('ugvs')!r:.20} UGVs")
-        rows = []
+        return [f"{count!r:.20} UGV rows for {ugvs!r:.20} UGVs"]
+    bad = []
     for row in rows:
         if not isinstance(row, dict):
             bad.append(f"a UGV row {row!r:.30} is not an object")
             continue
-        if row.get("ugv_id") != params.get("ugv_id"):
-            bad.append(f"a row of UGV {row.get('ugv_id')!r:.20}, not {params.get('ugv_id')}")
+        if {row.get("ugv_id")} != traced:
+            bad.append(f"a row of UGV {row.get('ugv_id')!r:.20}, the frames are {sorted(traced)}")
         bad += [
             f"UGV {row.get('ugv_id')!r:.20}: {key} {row[key]!r:.30}, the summary's "
             f"{summary.get(key, 'nothing')!r:.30}"
             for key in row
             if key != "ugv_id" and not same(row[key], summary.get(key, _ABSENT))
         ]
-    return check(UGV, bad, f"UGV {params.get('ugv_id')}, as its frames and its row say")
+    return bad
 
 
 _ABSENT = object()
@@ -500,30 +509,33 @@ def mission(records: list[Record], scenario: Scenario) -> Check:
     neither is in the trace."""
     navigation, mode = scenario.navigation, scenario.mode
     params, summary = navigation["params"], navigation["summary"]
-    if mode.delay_ms is None:
-        return Check(MISSION, UNCHECKED, "on the wall clock a period is no bound")
     adc = [r for r in records if r.name == "ADC_SAMPLE"]
+    if mode.delay_ms is None or not adc:
+        why = "on the wall clock a period is no bound" if adc else "no ADC frame in the trace"
+        return Check(MISSION, UNCHECKED, why)
     period, per_set = int(params["adc_period_ms"]), frames_per_set(int(params["listeners"]))
     sets, part = divmod(int(navigation.get("adc_frames", 0)), per_set)
     bad = []
-    if part or not adc:
+    if part:
         bad.append(f"{navigation.get('adc_frames')} ADC frames are not whole sets of {per_set}")
     else:
         rate = mode.bitrates.get(adc[0].channel)
         start = adc[0].timestamp * 1000 - (0 if rate is None else _wire_ms(adc[0], rate))
         clock = (scenario.document.get("levels") or {}).get("clock_ms", _ABSENT)
-        if clock is not _ABSENT and not abs(clock - start) <= _STAMP_MS:
+        if clock is not _ABSENT and not (_number(clock) and abs(clock - start) <= _STAMP_MS):
             bad.append(f"levels.clock_ms {clock!r:.20}: the mission started at {start:.3f} ms")
         length = summary.get("mission_ms", _ABSENT)
         low, high = (sets - 1) * period, sets * period
-        if length is not _ABSENT and not (
-            isinstance(length, int | float) and low <= length <= high
-        ):
+        if length is not _ABSENT and not (_number(length) and low <= length <= high):
             bad.append(
                 f"mission_ms {length!r:.20}: {sets} ADC sets, {period} ms apart, say {low}..{high}"
             )
     detail = f"{sets} ADC sets {period} ms apart: {summary.get('mission_ms')} ms"
     return check(MISSION, bad, detail)
+
+
+def _number(value: object) -> bool:
+    return type(value) in (int, float)
 
 
 _STAMP_MS = 0.0015  # a .log stamps to the microsecond: two ends may each be off by half
@@ -562,9 +574,9 @@ def actuators(nav: Navigation) -> Check:
         "actuators_on_at_end": len(nav.actuators.on),
     }
     bad = [
-        f"{key}: trace {value}, reported {summary.get(key)!r:.20}"
+        f"{key}: trace {value}, reported {summary[key]!r:.20}"
         for key, value in derived.items()
-        if not same(summary.get(key, _ABSENT), value)
+        if key in summary and not same(summary[key], value)
     ]
     return check(ACTUATORS, bad, ", ".join(f"{k} {v}" for k, v in derived.items()))
 
@@ -597,19 +609,17 @@ def readings(nav: Navigation) -> Check:
                 low["full"] += min(full for _, full in counts)
         if phase.offs and phase.offs[0].signals["Reason"] != _MINIMUM:
             exact = False
-    claimed = {
-        "zero": nav.summary.get("zero_readings"),
-        "full": nav.summary.get("saturated_readings"),
-    }
+    names = {"zero": "zero_readings", "full": "saturated_readings"}
+    claimed = {name: nav.summary[key] for name, key in names.items() if key in nav.summary}
     bad = [
         f"{name} readings: {claimed[name]!r:.20}, the trace says "
         + (f"{low[name]}" if exact else f"at least {low[name]}")
         for name in claimed
-        if not isinstance(claimed[name], int)
+        if type(claimed[name]) is not int
         or claimed[name] < low[name]
         or (exact and claimed[name] != low[name])
     ]
-    shown = f"{claimed['zero']} zero, {claimed['full']} full-scale readings"
+    shown = ", ".join(f"{n} {name}" for name, n in claimed.items()) + " readings"
     if bad:
         return Check(READINGS, FAIL, listing(bad))
     if not exact:
@@ -645,5 +655,10 @@ def scenario_claims(records: list[Record], network: list[Event], scenario: Scena
 
 
 def navigation_claims(nav: Navigation) -> list[Check]:
-    """The claims checked against Algorithm 2 rebuilt phase by phase."""
-    return [readings(nav), actuators(nav)]
+    """The claims checked against Algorithm 2 rebuilt phase by phase (each check where
+    the scenario makes one of its claims)."""
+    claims = {
+        readings: ("zero_readings", "saturated_readings"),
+        actuators: ("frequency_conflicts", "actuators_on_at_end"),
+    }
+    return [made(nav) for made, keys in claims.items() if any(k in nav.summary for k in keys)]
