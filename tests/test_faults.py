@@ -325,7 +325,7 @@ def test_faults_are_in_the_trace_and_the_scenario(tmp_path, capsys):
     sim_event = Codec().frame_id("SIM_EVENT", SIM_SENDER)  # simulation frames' sender
     assert f" {LOG_NAMES['sim']} {sim_event:08X}#" in trace.read_text()
     status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert status == 0, out
+    assert status == 3 and " 0 failed" in out, out  # no FAIL; a lossy run's actuators unchecked
 
 
 @pytest.mark.parametrize(

@@ -175,8 +175,8 @@ def test_a_mission_over_python_can_remote_equals_the_in_process_run(
     scenario.write_text(json.dumps(rehearsal_scenario(mission, summary)))
     capsys.readouterr()  # the rehearsal's own output
     status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert status == 0, out
-    assert "0 failed" in out
+    assert status == 3, out  # no FAIL; on the wall clock not everything can be checked
+    assert " 0 failed" in out
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")

@@ -151,7 +151,8 @@ def test_flipped_nb_ids_on_a_bit_timed_trace_fails(tmp_path, capsys):
     argv = ["navigate", "--bitrate", "250k", "--trace", trace, "--scenario-out", scenario]
     assert run_main(argv, capsys)[0] == 0
     verified = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert verified[0] == 0 and "SKIP  Algorithm 2" not in verified[1]
+    assert verified[0] == 3 and " 0 failed" in verified[1]  # readings unchecked when bit-timed
+    assert "SKIP  Algorithm 2" not in verified[1]
     lines = trace.read_text().splitlines()
     index = next(i for i, line in enumerate(lines) if _type(line) == NB_IDS.frame_id)
     match = LINE.match(lines[index])

@@ -600,7 +600,7 @@ def test_a_rehearsal_s_trace_with_the_adaptive_step_verifies(rehearsal, capsys):
 
     trace, scenario, _ = rehearsal
     status, out, _ = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert status == 0, out
+    assert status == 3 and " 0 failed" in out, out  # the wall clock: the ADC period unchecked
 
 
 # --- the field's continuous minimum for m = 1 ------------------------------------------

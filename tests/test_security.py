@@ -121,5 +121,5 @@ def test_an_attacked_run_saves_plots_and_verifies(tmp_path, capsys):
     attackers = json.loads(files["run.json"].read_text())["attackers"]
     assert [row["kind"] for row in attackers] == ["sinkhole"] and attackers[0]["id"] == 100
     verify = ["trace", "verify", str(files["run.log"]), "--scenario", str(files["run.json"])]
-    assert main(verify) == 0
+    assert main(verify) == 3  # no FAIL; not in full: an attacked run's actuators are unchecked
     assert "WARN  levels equal BFS" in capsys.readouterr().out

@@ -168,7 +168,7 @@ def test_a_mission_at_500k_reaches_and_its_trace_never_overlaps_on_a_channel(tmp
         assert start >= ends.get(frame.channel, 0.0) - 1e-6, frame
         ends[frame.channel] = frame.timestamp
     status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert status == 0, out + err
+    assert status == 3 and " 0 failed" in out, out + err  # not in full: readings unchecked
     assert "bit-timed bus" in out  # the delivery-time checks say why they skip
     assert "PASS  outcome as reported" in out and "phase by phase" not in out  # all rebuilt
     status, out, err = run_main(["trace", "stats", trace, "--bitrate", "500k", "--json"], capsys)
@@ -264,7 +264,7 @@ def test_verify_tells_honest_stale_frames_from_forged_ones_on_a_slow_bus(tmp_pat
 
     trace, scenario = _stale_run(tmp_path, capsys)
     status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
-    assert status == 0, out + err
+    assert status == 3 and " 0 failed" in out, out + err  # no FAIL, not verified in full
     assert "SKIP  Algorithm 2, phase by phase: on a bit-timed bus" in out
     model = importlib.import_module("wsan_nav.tools.trace.verify.model")
     events = importlib.import_module("wsan_nav.tools.trace.verify.events")
