@@ -54,6 +54,7 @@ NOT_RUN_EXACTLY = {
 STATUS = {
     "wsan navigate --attack sinkhole@400,300": {1},  # hijacked
     "wsan navigate --attack forge-ids:350": {1},  # jammed
+    "wsan trace verify hil.log --scenario hil.json": {3},  # not in full: the wall clock
 }
 
 
