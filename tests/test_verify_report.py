@@ -121,7 +121,9 @@ def test_strict_junit_counts_skips_and_unchecked_as_failures(files, tmp_path, ca
     }
 
 
-@pytest.mark.parametrize("target", ["trace", "scenario", "a link to the trace", "a folder"])
+@pytest.mark.parametrize(
+    "target", ["trace", "scenario", "a link to the trace", "a folder", "a FIFO", "/dev/null"]
+)
 def test_a_junit_report_on_an_input_or_a_folder_is_refused_before_anything(
     files, target, tmp_path, capsys
 ):
@@ -132,6 +134,11 @@ def test_a_junit_report_on_an_input_or_a_folder_is_refused_before_anything(
         path = files["clean"]
     elif target == "a folder":
         path = tmp_path
+    elif target == "a FIFO":
+        path = tmp_path / "fifo.xml"
+        os.mkfifo(path)
+    elif target == "/dev/null":
+        path = Path(os.devnull)
     else:
         path = tmp_path / "linked.log"
         os.link(files["trace"], path)

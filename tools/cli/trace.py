@@ -619,10 +619,13 @@ def run_verify(args: argparse.Namespace) -> int:
 
 
 def _not_an_input(outputs: dict[str, Path], inputs: dict[str, Path]) -> None:
-    """Refuse an output on an input's path (it would be replaced by the report)."""
+    """Refuse an output on an input's path (it would be replaced by the report), or on
+    what is not a regular file (a FIFO, a device: never replaced)."""
     from wsan_nav.tools.files import OutputError
 
     for option, path in outputs.items():
+        if path.exists() and not path.is_file():
+            raise OutputError(f"{option} {path} is not a regular file")
         for what, given in inputs.items():
             if str(given) != "-" and (path == given.resolve() or _same_file(path, given)):
                 raise OutputError(f"{option} {path} is {what}: it would be overwritten")

@@ -291,23 +291,21 @@ def _pattern(path: tuple[str, ...]) -> str | None:
 
 
 def keys(document: dict) -> Iterator[tuple[tuple[str, ...], str | None]]:
-    """Every claim of ``document``: its path, and the table's key for it (None: a key
-    the table does not know, at the deepest level it reaches)."""
-
-    def walk(value: object, path: tuple[str, ...]):
+    """Every claim of ``document``, in its order: its path, and the table's key for it
+    (None: a key the table does not know, at the deepest level it reaches). Walked
+    with a stack of its own: a hostile document's depth is no recursion."""
+    stack: list[tuple[tuple[str, ...], object]] = [((), document)]
+    while stack:
+        path, value = stack.pop()
         pattern = _pattern(path) if path else None
         if pattern is not None:
             yield path, pattern
         elif isinstance(value, dict) and value:
-            for key, item in value.items():
-                yield from walk(item, (*path, str(key)))
+            stack += reversed([((*path, str(key)), item) for key, item in value.items()])
         elif isinstance(value, list) and value and path[:1] == ("nodes",):
-            for index, item in enumerate(value):
-                yield from walk(item, (*path, str(index)))
+            stack += reversed([((*path, str(i)), item) for i, item in enumerate(value)])
         else:
             yield path, None
-
-    yield from walk(document, ())
 
 
 def decide(scenario: Scenario, path: tuple[str, ...], pattern: str | None) -> Decision:
@@ -327,7 +325,7 @@ def accounted_for(scenario: Scenario, checks: list[Check]) -> Check:
     checked = 0
     for path, pattern in keys(scenario.document):
         decision = decide(scenario, path, pattern)
-        shown = pattern or ".".join(path)
+        shown = pattern or _printable(".".join(path))
         if isinstance(decision, NotCheckable):
             if shown not in cannot.setdefault(decision.why, []):
                 cannot[decision.why].append(shown)
@@ -343,6 +341,13 @@ def accounted_for(scenario: Scenario, checks: list[Check]) -> Check:
         shown = [f"{name}: {why}" for name, why in unchecked.items()]
         return Check(ACCOUNTED, UNCHECKED, f"not checked in this run: {listing(shown, 5)}")
     return Check(ACCOUNTED, PASS, f"{checked} claims checked; not checkable by a trace: {listed}")
+
+
+def _printable(text: str, limit: int = 80) -> str:
+    """A key as a hostile document may spell it: escapes for what a terminal would
+    act on, and cut short."""
+    text = "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _not_given(decision: Checked, verdicts: dict[str, str]) -> list[str]:
