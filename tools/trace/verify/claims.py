@@ -107,10 +107,12 @@ def _hardened(reason: str, checked: Checked) -> Callable[[Scenario, tuple], Deci
 
 
 def _final_level(scenario: Scenario, path: tuple) -> Decision:
+    """A node's level at the end is the last it sent, but under soft state or for a
+    node that failed (as 'levels summary as the trace gives it' knows)."""
     failed = {int(fault["node"]) for fault in scenario.faults_applied}
     if scenario.mode.hardened:
         return Unchecked("under soft state a node's level at the end need not be one it sent")
-    if scenario.nodes[int(path[1])]["id"] in failed:
+    if scenario.document["nodes"][int(path[1])]["id"] in failed:
         return Unchecked("a failed node's level at the end need not be one it sent")
     return Checked((_LEVELS,))
 
