@@ -81,8 +81,8 @@ UNTIL_ALG1 = (
     "run are checked ('frames accounted for', 'faults as recorded')"
 )
 QUEUES = (
-    "the emulated bus's load and queue waits: a bit-timed trace stamps when a frame left "
-    "the bus, not when it was queued"
+    "the emulated bus's load and queue waits, as it measured them: a bit-timed trace "
+    "stamps when a frame left the bus, not when it was queued"
 )
 
 UGV = "UGV as the scenario says"
@@ -208,7 +208,7 @@ CLAIMS: dict[str, Decision | Callable[[Scenario, tuple], Decision]] = {
     "bus.*.bitrate": Checked((BUS,)),
     "bus.*.frames": Checked((BUS,)),
     "bus.*.unsent": Checked((_FRAMES,)),
-    "bus.*.bits": NotCheckable(QUEUES),
+    "bus.*.bits": Checked((BUS,)),
     "bus.*.load": NotCheckable(QUEUES),
     "bus.*.peak_load_10ms": NotCheckable(QUEUES),
     "bus.*.queueing": NotCheckable(QUEUES),
@@ -554,15 +554,21 @@ def _wire_ms(record: Record, bitrate: int) -> float:
 
 
 def bus(records: list[Record], scenario: Scenario) -> Check:
-    """Each bit-timed channel's bitrate and the frames the trace has on it."""
+    """Each bit-timed channel's bitrate, and the frames and bits (stuffed, as canbusload
+    counts them) the trace has on it."""
     report = scenario.document.get("bus") or {}
-    on = Counter(r.channel for r in records)
+    on, bits = Counter(r.channel for r in records), Counter()
+    for record in records:
+        frame = record.frame
+        bits[record.channel] += frame_bits(frame.can_id, frame.extended, frame.data)
     bad = []
     for channel, row in report.items():
         if row.get("bitrate") != scenario.mode.bitrates.get(channel):
             bad.append(f"{channel}: bitrate {row.get('bitrate')!r:.20}, the mode's differs")
         if row.get("frames") != on[channel]:
             bad.append(f"{channel}: {row.get('frames')!r:.20} frames, the trace has {on[channel]}")
+        if row.get("bits") != bits[channel]:
+            bad.append(f"{channel}: {row.get('bits')!r:.20} bits, the trace's are {bits[channel]}")
     return check(BUS, bad, ", ".join(f"{c} {on[c]} frames" for c in report) or "no bus")
 
 
