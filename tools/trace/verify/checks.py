@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from wsan_nav.tools.trace.exits import FAILED, NOT_IN_FULL, VERIFIED
+
 PASS, FAIL, WARN, SKIP, UNCHECKED = "PASS", "FAIL", "WARN", "SKIP", "UNCHECKED"
 
 
@@ -40,3 +42,12 @@ def listing(items: list[str], shown: int = 3) -> str:
     """The first few items, and how many more there are."""
     more = f" (+{len(items) - shown} more)" if len(items) > shown else ""
     return "; ".join(items[:shown]) + more
+
+
+def exit_status(checks: list[Check], strict: bool = False) -> int:
+    """What ``trace verify`` exits with: a FAIL fails; then an UNCHECKED says the run was
+    not verified in full; ``strict`` fails on any SKIP or UNCHECKED as well."""
+    statuses = {c.status for c in checks}
+    if FAIL in statuses or (strict and statuses & {SKIP, UNCHECKED}):
+        return FAILED
+    return NOT_IN_FULL if UNCHECKED in statuses else VERIFIED
