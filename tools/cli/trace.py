@@ -21,7 +21,7 @@ from wsan_nav.dbc.concrete import ugv_names
 from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.cli import SUBCOMMANDS, Once
 from wsan_nav.tools.cli.options import options_given, positive, refuse_ignored, whole_number
-from wsan_nav.tools.files import read_json
+from wsan_nav.tools.files import dumps_json, read_json
 from wsan_nav.tools.provenance import result_json
 from wsan_nav.tools.trace.busload import (
     DEFAULT_BITRATES,
