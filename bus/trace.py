@@ -5,8 +5,14 @@ Formats follow the file extension, as in ``can.Logger``: ``.log`` (candump; ``.l
 compressed; ``-`` reads candump lines from standard input), ``.asc``, ``.blf``, ``.csv``,
 ``.trc``, ``.mf4`` (with asammdf). Channels are named in ``.log`` traces (``net0``,
 ``ugv1``, ``sim2``: the digits are the numbers of the others) and numbered (0 = network,
-1 = UGV internal, 2 = simulation) in the others; where none of ours is carried
-(``.csv``, another tool's names), the channel is told by the message type.
+1 = UGV internal, 2 = simulation; in ``.mf4`` from 1, asammdf's bus channel 0 meaning
+"any") in the others; where none of ours is carried (``.csv``, another tool's names),
+the channel is told by the message type.
+
+Frames are stamped on the emulation's clock from ``TRACE_EPOCH_S``, not from 0 (can-utils'
+``log2asc`` takes a first frame at 0 s for "no time yet"), and read back from 0. A trace
+on another clock's time of day (``candump -L``, ``asc2log``) reads from its first frame,
+as an ``.asc`` always does (python-can's and log2asc's writers stamp from the first frame).
 
 A trace is never half-written at its path. The recorder writes a partial file next
 to it, named so that it is recognisable and still read by its suffix (``run.log`` is
@@ -54,6 +60,20 @@ FORMATS = (".log", ".log.gz", ".asc", ".blf", ".csv", ".trc")  # recorded and re
 #: recorded as a partial ``.log`` and converted when complete: python-can's MF4 writer
 #: keeps every frame in memory until it closes, so a killed run would leave no partial file
 CONVERTED = (".mf4",)
+#: The bus channel an ``.mf4`` gives the network; the others follow. asammdf reads bus
+#: channel 0 as "any channel", so none of ours is 0 (traces before this numbered from 0,
+#: and still read).
+MF4_FIRST_CHANNEL = 1
+#: wsan-nav stamps its traces on the emulation's clock from this instant (2001-09-09
+#: 01:46:40 UTC), not from 0: log2asc starts an .asc at the first frame whose seconds
+#: are not 0 (a header per frame before it, each frame at 0.000000). Read back from 0.
+TRACE_EPOCH_S = 1_000_000_000
+#: A trace whose first frame lies from ``TRACE_EPOCH_S`` up to this much later is on the
+#: emulation's clock (115 days: no emulated run lasts that long).
+EMULATED_SPAN_S = 10_000_000
+#: A first frame from this time on (1973), not on the emulation's clock, is on another
+#: clock's time of day (``candump -L``, ``asc2log``): the trace reads from its first frame.
+TIME_OF_DAY_S = 100_000_000
 STDIN = "-"  # read_trace("-"): candump lines (``candump -L``) from standard input
 END_RECORD = "SIM_TRACE_END"
 INCOMPLETE = "incomplete trace"
@@ -291,7 +311,7 @@ class TraceRecorder:
         staged = partial_trace_path(self.path)
         with can.LogReader(str(self.partial)) as reader, can.Logger(str(staged)) as writer:
             for message in reader:
-                writer.on_message_received(message)
+                writer.on_message_received(_numbered_from_first(message))
         _sync(staged)
         os.replace(staged, self.path)
         self.partial.unlink()
@@ -299,7 +319,7 @@ class TraceRecorder:
     def _write(self, label: str, message: can.Message, timestamp: float) -> None:
         self._last = max(self._last, timestamp)
         record = can.Message(
-            timestamp=self._last,
+            timestamp=TRACE_EPOCH_S + self._last,
             arbitration_id=message.arbitration_id,
             is_extended_id=message.is_extended_id,
             is_remote_frame=message.is_remote_frame,
@@ -314,6 +334,12 @@ class TraceRecorder:
             check=False,
         )
         self._writer.on_message_received(record)  # received frames stay untouched
+
+
+def _numbered_from_first(message: can.Message) -> can.Message:
+    """A frame of the partial ``.log`` on its ``.mf4`` bus channel (from ``MF4_FIRST_CHANNEL``)."""
+    message.channel = _NUMBERED[_LABELS[message.channel]] + MF4_FIRST_CHANNEL
+    return message
 
 
 def _message(can_id: int, data: bytes) -> can.Message:
@@ -341,6 +367,10 @@ class TraceFrame:
     data: bytes
     remote: bool = False
     error: bool = False
+    #: the channel as the file names it where that name is not one of ours (candump's
+    #: ``vcan0``, asc2log's ``can1``); None where the file names ours, numbers its
+    #: channels or has none
+    named: str | None = None
 
 
 @dataclass(frozen=True)
@@ -382,13 +412,41 @@ def _read(path: Path) -> Iterator[TraceFrame | TraceProblem]:
         return
     if trace_format(path) == ".log":
         _check_layout_of_log(path)
-    yield from _frames(_parse(path), trace_format(path), str(path))
+    yield from _frames(_parse(path), first_channel(path), str(path))
 
 
 def _read_stream(stream: TextIO) -> Iterator[TraceFrame | TraceProblem]:
     """candump lines from a stream (a pipe): read as they come."""
     lines = _parse_each_line(_Lines(stream), can.CanutilsLogReader)
-    yield from _frames(lines, ".log", "standard input")
+    yield from _frames(lines, 0, "standard input")
+
+
+def first_channel(path: str | Path) -> int:
+    """The number python-can reads for the network channel of this file: 1 for a
+    ``.trc`` (its TRC reader counts from 1, as the file), for an ``.mf4`` its first bus
+    channel (``MF4_FIRST_CHANNEL``; 0 in a file with a frame on bus channel 0, written
+    before), 0 for the others (python-can reads them from 0)."""
+    suffix = "-" if str(path) == STDIN else trace_format(path)
+    if suffix == ".trc":
+        return 1
+    return _first_channel_of_mf4(Path(path)) if suffix == ".mf4" else 0
+
+
+def _first_channel_of_mf4(path: Path) -> int:
+    try:
+        with can.MF4Reader(str(path)) as reader:
+            return 0 if any(message.channel == 0 for message in reader) else MF4_FIRST_CHANNEL
+    except Exception:  # unreadable: reading it says where and why
+        return MF4_FIRST_CHANNEL
+
+
+def time_origin(first: float) -> float:
+    """What a trace's timestamps count from, by its first frame's: ``TRACE_EPOCH_S`` on
+    the emulation's clock, the first frame itself on another clock's time of day, else
+    0 (a trace of an earlier version, stamped from 0)."""
+    if TRACE_EPOCH_S <= first < TRACE_EPOCH_S + EMULATED_SPAN_S:
+        return TRACE_EPOCH_S
+    return first if TIME_OF_DAY_S <= first < math.inf else 0.0
 
 
 def _check_layout_of_log(path: Path) -> None:
@@ -407,15 +465,18 @@ def _check_layout_of_log(path: Path) -> None:
         raise TraceLayoutError(str(path), former)
 
 
-def _frames(parsed, suffix: str, name: str) -> Iterator[TraceFrame | TraceProblem]:
-    """The frames and problems of a parsed trace, the end record checked (a former
-    layout's end record: ``TraceLayoutError``, naming the trace ``name``)."""
-    ending, previous = _Ending(name), None
+def _frames(parsed, first: int, name: str) -> Iterator[TraceFrame | TraceProblem]:
+    """The frames and problems of a parsed trace whose network channel python-can reads
+    as ``first``, the end record checked (a former layout's end record:
+    ``TraceLayoutError``, naming the trace ``name``), timestamps from ``time_origin``."""
+    ending, previous, origin = _Ending(name), None, None
     for line, item in parsed:
         if isinstance(item, TraceProblem):
             yield item
         elif not ending.take(line, item):
-            frame = _to_frame(line, item, suffix)
+            if origin is None:
+                origin = time_origin(float(item.timestamp))
+            frame = _to_frame(line, item, first, origin)
             if isinstance(frame, TraceFrame):
                 if previous is not None and frame.timestamp < previous:
                     yield TraceProblem(
@@ -480,7 +541,14 @@ def _end_count(message: can.Message) -> int | None:
         return None  # the end record's id with a wrong payload: a frame like any other
 
 
-def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | TraceProblem:
+#: Decimal places of a timestamp read from an origin: a trace stamps to the microsecond,
+#: and a double holds a time from ``TRACE_EPOCH_S`` to about 0.1 us.
+_STAMP_DIGITS = 6
+
+
+def _to_frame(
+    line: int, message: can.Message, first: int, origin: float
+) -> TraceFrame | TraceProblem:
     data = bytes(message.data or b"")
     if message.is_fd or max(len(data), message.dlc) > _CLASSIC_MAX_BYTES:
         kind = "FD flag" if message.is_fd else f"{max(len(data), message.dlc)} data bytes"
@@ -488,17 +556,19 @@ def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | Trac
     timestamp = float(message.timestamp)
     if not math.isfinite(timestamp):
         return TraceProblem(line, f"timestamp {timestamp} is not a finite number")
+    if origin:
+        timestamp = round(timestamp - origin, _STAMP_DIGITS)
     widest = _EXTENDED_ID_MAX if message.is_extended_id else _STANDARD_ID_MAX
     if not message.is_error_frame and not 0 <= message.arbitration_id <= widest:
         return TraceProblem(line, f"id {message.arbitration_id:#x} is not a CAN identifier")
-    channel = message.channel
+    channel, named = message.channel, None
     if isinstance(channel, int):
-        if suffix == ".trc":
-            channel -= 1  # python-can writes TRC channels 1-based and reads them back as is
+        channel -= first
         channel = CHANNELS[channel] if 0 <= channel < len(CHANNELS) else str(channel)
     elif channel is not None:
+        named = None if str(channel) in _LABELS else str(channel)
         channel = _LABELS.get(str(channel))
-    if suffix == ".csv" or channel is None:  # not told, or by a name not ours: by type
+    if channel is None:  # not told (.csv), or by a name not ours: by type
         channel = _channel_of_type(message)
     return TraceFrame(
         line,
@@ -509,6 +579,7 @@ def _to_frame(line: int, message: can.Message, suffix: str) -> TraceFrame | Trac
         data,
         message.is_remote_frame,
         message.is_error_frame,
+        named,
     )
 
 

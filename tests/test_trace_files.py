@@ -31,6 +31,7 @@ from wsan_nav.bus.trace import (
     INCOMPLETE,
     LOG_NAMES,
     NETWORK,
+    TRACE_EPOCH_S,
     TraceFrame,
     TraceLayoutError,
     TraceProblem,
@@ -295,7 +296,7 @@ def test_the_end_record_must_be_last_once_and_count_the_frames(tmp_path):
     assert _problems(dropped) == [
         "incomplete trace: the end-of-trace record counts 20 frames, 19 read"
     ]
-    later = f"(1.000000) net {LEVEL_TYPE | 5:08X}#0300 R"
+    later = f"({TRACE_EPOCH_S + 1}.000000) net {LEVEL_TYPE | 5:08X}#0300 R"
     appended = _edit(trace, tmp_path / "appended.log", lambda ls: ls + [later])
     assert _problems(appended) == ["incomplete trace: 1 frames after the end-of-trace record"]
     twice = _edit(trace, tmp_path / "twice.log", lambda ls: ls + ls)
@@ -545,10 +546,11 @@ def test_the_mean_load_never_exceeds_the_peak(tmp_path, capsys):
 
 
 def _jumped(finished: Path, tmp_path: Path) -> Path:
-    """The finished trace with one more line, at 1e8 s."""
+    """The finished trace with one more line, at 1e8 s (on the trace's clock)."""
     jumped = tmp_path / "jump.log"
     jumped.write_text(
-        (finished / "run.log").read_text() + f"(100000000.000000) net {LEVEL_TYPE | 5:08X}#0100 R\n"
+        (finished / "run.log").read_text()
+        + f"({TRACE_EPOCH_S + 100_000_000}.000000) net {LEVEL_TYPE | 5:08X}#0100 R\n"
     )
     return jumped
 
@@ -564,7 +566,7 @@ def test_hostile_stats_options_and_timestamps_stay_within_memory(tmp_path, finis
         assert result.returncode == 1, result.stderr[-500:]
         assert "Traceback" not in result.stderr
         assert "incomplete trace: 1 frames after the end-of-trace record" in result.stderr
-        first = float(jumped.read_text().split(")", 1)[0][1:])
+        first = float(jumped.read_text().split(")", 1)[0][1:]) - TRACE_EPOCH_S
         assert f"over {1e8 - first:.3f} s" in result.stdout
 
 

@@ -22,12 +22,7 @@ from wsan_nav.dbc.protocol import choices
 from wsan_nav.tools.cli import SUBCOMMANDS
 from wsan_nav.tools.cli.options import positive, whole_number
 from wsan_nav.tools.files import dumps_json, read_json
-from wsan_nav.tools.trace.busload import (
-    DEFAULT_BITRATES,
-    frame_bits,
-    payload_bits,
-    received_windows,
-)
+from wsan_nav.tools.trace.busload import DEFAULT_BITRATES
 
 if TYPE_CHECKING:
     import can
@@ -320,8 +315,8 @@ def _channels_option(parser: argparse.ArgumentParser) -> None:
         type=_channel_numbers,
         metavar="CHANNEL=NUMBER,...",
         help="which number is which channel in a format that numbers them (.asc, .blf, "
-        ".trc from 1, .mf4 from 0, as the file holds them), e.g. net=1,ugv=2; other "
-        "numbers are told from the message type",
+        ".trc, .mf4 from 1; an .mf4 written before from 0; as the file holds them), e.g. "
+        "net=1,ugv=2; other numbers are told from the message type",
     )
 
 
@@ -353,10 +348,11 @@ def _records(args: argparse.Namespace) -> Iterator[Record | TraceProblem]:
 
 def _load(args: argparse.Namespace) -> tuple[list[Record], list[TraceProblem]]:
     from wsan_nav.bus.trace import TraceProblem
+    from wsan_nav.tools.trace.records import within_memory
 
     records: list[Record] = []
     problems: list[TraceProblem] = []
-    for item in _records(args):
+    for item in within_memory(_records(args), args.file):
         (problems if isinstance(item, TraceProblem) else records).append(item)
     return records, problems
 
@@ -441,32 +437,115 @@ def run_decode(args: argparse.Namespace) -> int:
     return 1 if problems or (given and not shown) else 0
 
 
-def run_stats(args: argparse.Namespace) -> int:
-    from wsan_nav.tools.trace.stats import trace_stats
+#: Problems ``stats`` lists one by one; past them it counts them (a file of bad lines
+#: is summed up, not held in memory).
+MAX_LISTED_PROBLEMS = 1000
 
+
+@dataclasses.dataclass
+class _Problems:
+    """Problems as ``stats`` keeps them: the first ``MAX_LISTED_PROBLEMS`` (and those
+    added ``always``, after them), and how many."""
+
+    listed: list[TraceProblem] = dataclasses.field(default_factory=list)
+    count: int = 0
+
+    def add(self, problem: TraceProblem, always: bool = False) -> None:
+        self.count += 1
+        if always or len(self.listed) < MAX_LISTED_PROBLEMS:
+            self.listed.append(problem)
+
+
+def run_stats(args: argparse.Namespace) -> int:
     fastest = max(rate for rates in args.bitrate.values() for rate in rates)
     bit_s = 1 / fastest
     if args.window < bit_s:
         raise ValueError(
             f"--window {args.window} s is shorter than one bit at {fastest} bit/s ({bit_s:g} s)"
         )
-    records, problems = _load(args)
-    for problem in problems:
-        _report(problem)
-    stats = trace_stats(records, args.nodes, args.bitrate, args.window)
-    windows = _canbusload_windows(records, stats, args.window) if args.canbusload else None
+    collector, problems, not_ours, no_end = _collect_stats(args)
+    stats = collector.result(args.nodes)
+    note = None
+    if not stats.frames or stats.ours * 2 > stats.frames:  # wsan-nav's, or none: its problems
+        for problem in not_ours.listed:
+            problems.add(problem)
+        problems.count += not_ours.count - len(not_ours.listed)
+        problems.listed.sort(key=lambda problem: problem.line)  # in file order
+        if no_end is not None:
+            problems.add(no_end, always=True)  # the last line: whether the trace is whole
+    else:  # a capture of another bus: only what every trace has
+        note = _capture_note(stats, no_end is not None)
+    windows = collector.canbusload() if args.canbusload else None
     if args.json:
         data = dict(vars(stats))
-        data["problems"] = [{"line": p.line, "message": p.message} for p in problems]
+        data["problems"] = [{"line": p.line, "message": p.message} for p in problems.listed]
+        data["problems_not_listed"] = problems.count - len(problems.listed)
+        data["note"] = note
         if windows is not None:
             data["canbusload"] = windows
         print(dumps_json(data))
-        return 1 if problems else 0
+        return 1 if problems.count else 0
+    for problem in problems.listed[:MAX_LISTED_PROBLEMS]:
+        _report(problem)
+    if problems.count > len(problems.listed):
+        print(f"... and {problems.count - len(problems.listed)} more problems", file=sys.stderr)
+    for problem in problems.listed[MAX_LISTED_PROBLEMS:]:
+        _report(problem)
+    _print_stats(stats, problems.count, note, args.per_node)
+    _print_bus_load(stats, args.window)
+    if windows is not None:
+        _print_canbusload(windows, args.window)
+    return 1 if problems.count else 0
+
+
+def _collect_stats(args: argparse.Namespace):
+    """One pass over the trace: the statistics' collector, the trace's problems, the
+    frames not in the DBC (problems only in a trace of wsan-nav's frames) and the
+    missing end record's problem (the same), if any."""
+    from wsan_nav.bus.trace import INCOMPLETE, TraceProblem, read_trace
+    from wsan_nav.firmware.frames import Codec
+    from wsan_nav.tools.trace.records import decode
+    from wsan_nav.tools.trace.replay import channel_numbering
+    from wsan_nav.tools.trace.stats import StatsCollector
+
+    numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
+    collector = StatsCollector(args.bitrate, args.window, args.canbusload)
+    problems, not_ours, no_end, codec = _Problems(), _Problems(), None, Codec()
+    for item in read_trace(args.file):
+        if isinstance(item, TraceProblem):
+            if item.message.startswith(f"{INCOMPLETE}: no end-of-trace record"):
+                no_end = item
+            else:
+                problems.add(item)
+            continue
+        frame = item if numbering is None else numbering(item)
+        record = decode(frame, codec)
+        if isinstance(record, TraceProblem):
+            not_ours.add(record)
+            record = None
+        collector.add(frame, record)
+    return collector, problems, not_ours, no_end
+
+
+def _capture_note(stats, no_end: bool) -> str:
+    """What ``stats`` says of a capture most of whose frames are not wsan-nav's."""
+    end = "; no end-of-trace record, none expected" if no_end else ""
+    return (
+        f"a capture of another bus: {stats.ours} of {stats.frames} frames are messages of the "
+        f"DBC{end}; by type, node and phase and Alg. 1 (wsan-nav's senders) left out"
+    )
+
+
+def _print_stats(stats, problems: int, note: str | None, per_node: bool) -> None:
     print(
         f"frames           {stats.frames} over {stats.duration_s:.3f} s "
         f"({', '.join(f'{c}: {n}' for c, n in sorted(stats.channels.items()))})"
     )
-    print(f"unreadable       {len(problems)}")
+    print(f"unreadable       {problems}")
+    _print_ids(stats)
+    if note is not None:
+        print(f"note             {note}")
+        return
     print("by type          " + ", ".join(f"{k} {v}" for k, v in stats.by_type.items()))
     counts = sorted(stats.by_node.values())
     if counts:
@@ -475,7 +554,7 @@ def run_stats(args: argparse.Namespace) -> int:
             f"by node          {len(counts)} senders, mean {sum(counts) / len(counts):.2f}, "
             f"max {counts[-1]} (top: {', '.join(f'{n}:{c}' for n, c in top)})"
         )
-    if args.per_node:
+    if per_node:
         for node, count in stats.by_node.items():
             print(f"  node {node:>5}  {count}")
     print("by phase")
@@ -489,14 +568,31 @@ def run_stats(args: argparse.Namespace) -> int:
         f"Alg. 1 msgs/node {mpn['mean']:.3f} mean, {mpn['max']:.0f} max "
         f"({stats.alg1_messages} LEVEL frames, {stats.nodes} nodes)"
     )
-    _print_bus_load(stats, args.window)
-    if windows is not None:
-        _print_canbusload(windows, args.window)
-    return 1 if problems else 0
+
+
+#: Ids ``stats`` prints by their rates (``--json``: every id).
+_TOP_IDS = 5
+
+
+def _print_ids(stats) -> None:
+    """The ids sent most, with their rates over the trace."""
+    top = sorted(stats.by_id.items(), key=lambda kv: (-kv[1]["frames"], kv[0]))[:_TOP_IDS]
+    shown = ", ".join(
+        f"{key} {rates['frames']}"
+        + ("" if rates["per_s"] is None else f" ({rates['per_s']:.1f}/s)")
+        for key, rates in top
+    )
+    others = f", {stats.other_ids} frames of further ids" if stats.other_ids else ""
+    print(f"by id            {len(stats.by_id)} ids{others} (top: {shown})")
 
 
 def _print_bus_load(stats, window_s: float) -> None:
     print(f"bus load         windows of {window_s} s; bits counted {stats.bit_counting}")
+    if stats.late_frames:
+        print(
+            f"                 {stats.late_frames} frames stamped before a later window: in "
+            "the totals, but a peak may leave them out"
+        )
     print(
         "                 peak busy: the busiest window by the frames' time on the wire in it"
         " (each frame's time ending at its timestamp);"
@@ -517,35 +613,6 @@ def _print_bus_load(stats, window_s: float) -> None:
             )
 
 
-def _canbusload_windows(
-    records: list[Record], stats, window_s: float
-) -> dict[str, dict[str, list[list[float]]]]:
-    """canbusload -e's lines, per channel and bitrate: [window start s, frames, bits,
-    payload bits, percent] for every window that holds frames; percent as canbusload
-    computes it (bits * 100 // bitrate over a 1 s interval: here over the window)."""
-    result: dict[str, dict[str, list[list[float]]]] = {}
-    for channel, by_rate in stats.bus_load.items():
-        frames = [
-            (r.timestamp, frame_bits_of(r), payload_bits(r.frame.data))
-            for r in records
-            if r.channel == channel
-        ]
-        counted = received_windows(frames, window_s)
-        result[channel] = {
-            rate: [
-                [index * window_s, count, bits, payload, int(bits * 100 // (int(rate) * window_s))]
-                for index, count, bits, payload in counted
-            ]
-            for rate in by_rate
-        }
-    return result
-
-
-def frame_bits_of(record: Record) -> int:
-    frame = record.frame
-    return frame_bits(frame.can_id, frame.extended, frame.data)
-
-
 def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s: float) -> None:
     print(
         f"canbusload -e    every window of {window_s} s that holds frames: start, "
@@ -558,6 +625,9 @@ def _print_canbusload(windows: dict[str, dict[str, list[list[float]]]], window_s
                     f"  {start:12.6f} {channel}@{rate} {count:5d} {bits:7d} {payload:6d} "
                     f"{percent:3d}%"
                 )
+
+
+
 
 
 def run_verify(args: argparse.Namespace) -> int:

@@ -137,28 +137,62 @@ def payload_bits(data: bytes) -> int:
     return 8 * len(data)
 
 
-def received_windows(
-    frames: Iterable[tuple[float, int, int]], window_s: float
-) -> list[tuple[int, int, int, int]]:
-    """canbusload's accounting per window: (window index, frames, bits, payload bits)
-    of the frames whose timestamp falls in the window (canbusload counts a frame when
-    it is received, i.e. at its end), from (timestamp, bits, payload bits), for the
-    windows that hold frames, in order."""
-    _check_window(window_s)
-    counts: dict[int, list[int]] = {}
-    for timestamp, bits, payload in frames:
-        entry = counts.setdefault(_window_of(timestamp, window_s), [0, 0, 0])
+#: The longest classic CAN frame on the wire, in bits: an extended 8-byte data frame
+#: (118 bits from SOF to the CRC), stuffed at worst (a stuff bit per 4 after the first),
+#: and its unstuffed tail.
+LONGEST_FRAME_BITS = 118 + (118 - 1) // 4 + _UNSTUFFED_TAIL
+
+
+class ReceivedWindows:
+    """canbusload's accounting per window, streamed: the frames, bits and payload bits
+    of the frames whose timestamp falls in each window (canbusload counts a frame when
+    it is received, i.e. at its end).
+
+    Frames come in time order, so a window is complete once a frame falls in a later
+    one: only the current window is held (and, with ``keep``, every complete window's
+    line, for ``--canbusload``). A frame stamped before the current window (a trace
+    whose time goes back) still counts in the totals; its window is summed again
+    apart, so a peak may leave it out: ``late`` counts such frames.
+    """
+
+    def __init__(self, window_s: float, keep: bool = False) -> None:
+        _check_window(window_s)
+        self.window_s = window_s
+        self.frames = self.bits = self.late = 0
+        self.last: int | None = None  # the latest window that holds a frame
+        self.peak = (0, 0, 0, 0)  # (window, frames, bits, payload bits): most bits, first
+        self.kept: list[tuple[int, int, int, int]] | None = [] if keep else None
+        self._open: dict[int, list[int]] = {}
+
+    def add(self, timestamp: float, bits: int, payload: int) -> None:
+        window = _window_of(timestamp, self.window_s)
+        if self.last is not None and window < self.last:
+            self.late += 1
+        elif self.last is None or window > self.last:
+            self._close(window)
+            self.last = window
+        entry = self._open.setdefault(window, [0, 0, 0])
         entry[0] += 1
         entry[1] += bits
         entry[2] += payload
-    return [(index, *counts[index]) for index in sorted(counts)]
+        self.frames += 1
+        self.bits += bits
+
+    def finish(self) -> None:
+        """Close every window still open (call once, after the last frame)."""
+        self._close(None)
+
+    def _close(self, before: int | None) -> None:
+        for index in sorted(w for w in self._open if before is None or w < before):
+            line = (index, *self._open.pop(index))
+            if line[2] > self.peak[2]:
+                self.peak = line
+            if self.kept is not None:
+                self.kept.append(line)
 
 
-def busy_windows(
-    frames: Iterable[tuple[float, int]], bitrate: int, window_s: float
-) -> list[tuple[int, float]]:
-    """Busy time of every window (window index, seconds), for the windows any frame's
-    time on the wire touches, in order, from (timestamp, bits) pairs in time order.
+class BusyWindows:
+    """Busy time of the windows any frame's time on the wire touches, streamed.
 
     Each frame is taken to occupy the wire over ``[timestamp - bits / bitrate,
     timestamp]``, its timestamp being the end of its time on the wire (what a receiver
@@ -168,26 +202,48 @@ def busy_windows(
     than it lasts: over capacity. An overlap of at most ``TIMESTAMP_RESOLUTION_S`` is
     taken for the timestamps' rounding and left out, so a trace recorded at the
     bitrate never exceeds 100 %.
+
+    Frames come in time order, so no later frame reaches back further than the
+    longest frame's time before the latest end: only the windows since are held.
     """
-    if bitrate <= 0:
-        raise ValueError("bitrate must be positive")
-    _check_window(window_s)
-    busy: dict[int, float] = {}
-    previous_end = -math.inf
-    for timestamp, bits in frames:
+
+    def __init__(self, bitrate: int, window_s: float) -> None:
+        if bitrate <= 0:
+            raise ValueError("bitrate must be positive")
+        _check_window(window_s)
+        self.bitrate, self.window_s = bitrate, window_s
+        self.began = math.inf  # when the first frame's time on the wire began
+        self.peak = (0, 0.0)  # (window, busy s): the busiest, first
+        self._open: dict[int, float] = {}
+        self._previous_end = -math.inf
+
+    def add(self, timestamp: float, bits: int) -> None:
         end = timestamp
-        start = end - bits / bitrate
-        if previous_end - TIMESTAMP_RESOLUTION_S <= start < previous_end:
-            start = previous_end  # back to back, but for the timestamps' rounding
-        previous_end = max(previous_end, end)
+        start = end - bits / self.bitrate
+        self.began = min(self.began, start)
+        if self._previous_end - TIMESTAMP_RESOLUTION_S <= start < self._previous_end:
+            start = self._previous_end  # back to back, but for the timestamps' rounding
+        if end > self._previous_end:
+            self._previous_end = end
+            self._close(_window_of(end - LONGEST_FRAME_BITS / self.bitrate, self.window_s))
         if start >= end:
-            continue
-        first, last = _window_of(start, window_s), _window_of(end, window_s)
+            return
+        first, last = _window_of(start, self.window_s), _window_of(end, self.window_s)
         for index in range(first, last + 1):
-            low, high = max(start, index * window_s), min(end, (index + 1) * window_s)
+            low = max(start, index * self.window_s)
+            high = min(end, (index + 1) * self.window_s)
             if high > low:
-                busy[index] = busy.get(index, 0.0) + (high - low)
-    return sorted(busy.items())
+                self._open[index] = self._open.get(index, 0.0) + (high - low)
+
+    def finish(self) -> None:
+        """Close every window still open (call once, after the last frame)."""
+        self._close(None)
+
+    def _close(self, before: int | None) -> None:
+        for index in sorted(w for w in self._open if before is None or w < before):
+            busy = self._open.pop(index)
+            if busy > self.peak[1]:
+                self.peak = (index, busy)
 
 
 def _check_window(window_s: float) -> None:

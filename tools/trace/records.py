@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import os
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -11,6 +12,13 @@ from wsan_nav.firmware.frames import Codec, FrameError
 from wsan_nav.firmware.hal import Frame
 
 INTERNAL_NAMES = frozenset({"ADC_SAMPLE", "MOVE_CMD"})  # the UGV internal channel's frames
+#: The most frames and problems a trace may hold to be read into memory (``verify``
+#: needs it whole; ``decode`` and ``stats`` stream): ten times the 190,565 frames of a
+#: 20,000-node ``wsan navigate`` (about 1 KB each in memory: 2 GB at most). A larger
+#: trace, such as a gzip bomb, is refused in one line naming it.
+MAX_FRAMES = 2_000_000
+#: The environment variable that sets another limit (a whole number of frames).
+MAX_FRAMES_VARIABLE = "WSAN_TRACE_MAX_FRAMES"
 
 
 @dataclass(frozen=True)
@@ -58,8 +66,37 @@ def decode(item: TraceFrame, codec: Codec) -> Record | TraceProblem:
 
 def load(path: str | Path) -> tuple[list[Record], list[TraceProblem]]:
     """All records of a trace in file order, and all its problems: an incomplete
-    trace has one starting "incomplete trace". The end-of-trace record is no record."""
+    trace has one starting "incomplete trace". The end-of-trace record is no record.
+    Past ``max_frames()`` of them, ``ValueError`` naming the trace."""
     records, problems = [], []
-    for item in decoded_records(path):
+    for item in within_memory(decoded_records(path), path):
         (problems if isinstance(item, TraceProblem) else records).append(item)
     return records, problems
+
+
+def max_frames() -> int:
+    """The most frames and problems ``within_memory`` lets through: ``MAX_FRAMES``, or
+    the environment's ``MAX_FRAMES_VARIABLE``."""
+    text = os.environ.get(MAX_FRAMES_VARIABLE)
+    if text is None:
+        return MAX_FRAMES
+    try:
+        limit = int(text)
+    except ValueError:
+        limit = 0
+    if limit < 1:
+        raise ValueError(f"{MAX_FRAMES_VARIABLE}={text[:40]!r}: expected a whole number of frames")
+    return limit
+
+
+def within_memory(items: Iterable, path: str | Path) -> Iterator:
+    """``items`` of a trace read into memory, as they come; ``ValueError`` naming the
+    trace ``path`` once they are more than ``max_frames()``, before memory runs out."""
+    limit = max_frames()
+    for count, item in enumerate(items, 1):
+        if count > limit:
+            raise ValueError(
+                f"{path}: more than {limit:,} frames, too many to read into memory "
+                f"(a bigger trace than wsan-nav makes; {MAX_FRAMES_VARIABLE} sets the limit)"
+            )
+        yield item

@@ -19,6 +19,7 @@ from wsan_nav.bus.trace import (
     TraceFrame,
     TraceProblem,
     _channel_of_type,
+    first_channel,
     read_trace,
     trace_format,
 )
@@ -27,9 +28,6 @@ from wsan_nav.bus.trace import (
 #: python-can's channel 0 (ASC and BLF count from 1 in the file; python-can reads them
 #: from 0; its TRC reader reads the file's number as it is, and so does its MF4 reader).
 NUMBERED_FORMATS = {".asc": 1, ".blf": 1, ".trc": 0, ".mf4": 0}
-#: The number our reading takes off a channel before naming it (``bus/trace.py``: a TRC
-#: channel is read 1-based).
-_READ_OFFSET = {".trc": 1}
 
 
 def channel_numbering(
@@ -46,7 +44,7 @@ def channel_numbering(
             f"has none: they are told from the message type); --channels is for "
             f"{', '.join(NUMBERED_FORMATS)}"
         )
-    shift = NUMBERED_FORMATS[suffix] + _READ_OFFSET.get(suffix, 0)
+    shift = NUMBERED_FORMATS[suffix] + first_channel(path)  # our reading took it off
 
     def renumber(frame: TraceFrame) -> TraceFrame:
         if frame.channel in CHANNELS:
