@@ -216,6 +216,8 @@ class BusyWindows:
         self.peak = (0, 0.0)  # (window, busy s): the busiest, first
         self._open: dict[int, float] = {}
         self._previous_end = -math.inf
+        self._longest_s = LONGEST_FRAME_BITS / bitrate
+        self._final = -math.inf  # the windows before it are complete
 
     def add(self, timestamp: float, bits: int) -> None:
         end = timestamp
@@ -225,7 +227,10 @@ class BusyWindows:
             start = self._previous_end  # back to back, but for the timestamps' rounding
         if end > self._previous_end:
             self._previous_end = end
-            self._close(_window_of(end - LONGEST_FRAME_BITS / self.bitrate, self.window_s))
+            final = _window_of(end - self._longest_s, self.window_s)  # none reaches back
+            if final > self._final:
+                self._final = final
+                self._close(final)
         if start >= end:
             return
         first, last = _window_of(start, self.window_s), _window_of(end, self.window_s)

@@ -13,10 +13,11 @@ from wsan_nav.firmware.hal import Frame
 
 INTERNAL_NAMES = frozenset({"ADC_SAMPLE", "MOVE_CMD"})  # the UGV internal channel's frames
 #: The most frames and problems a trace may hold to be read into memory (``verify``
-#: needs it whole; ``decode`` and ``stats`` stream): ten times the 190,565 frames of a
-#: 20,000-node ``wsan navigate`` (about 1 KB each in memory: 2 GB at most). A larger
-#: trace, such as a gzip bomb, is refused in one line naming it.
-MAX_FRAMES = 2_000_000
+#: needs it whole; ``decode`` and ``stats`` stream): 2.6 times the 190,565 frames of a
+#: 20,000-node ``wsan navigate`` (whose verify peaks at 0.84 GB; records take about
+#: 0.7 KB each, 0.35 GB at the limit). A larger trace, such as a gzip bomb, is refused
+#: in one line naming it before verify begins.
+MAX_FRAMES = 500_000
 #: The environment variable that sets another limit (a whole number of frames).
 MAX_FRAMES_VARIABLE = "WSAN_TRACE_MAX_FRAMES"
 
@@ -96,7 +97,7 @@ def within_memory(items: Iterable, path: str | Path) -> Iterator:
     for count, item in enumerate(items, 1):
         if count > limit:
             raise ValueError(
-                f"{path}: more than {limit:,} frames, too many to read into memory "
+                f"{path}: more than {limit:,} frames and problems, too many to read into memory "
                 f"(a bigger trace than wsan-nav makes; {MAX_FRAMES_VARIABLE} sets the limit)"
             )
         yield item

@@ -7,6 +7,7 @@ from __future__ import annotations
 from collections import Counter, defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 from wsan_nav.bus.trace import SIMULATION, TraceFrame
 from wsan_nav.dbc import UGV_ID
@@ -25,6 +26,10 @@ LEVELS_STAGE = "levels"
 #: Distinct (channel, id) pairs counted one by one; frames of any other id are counted
 #: together (``other_ids``), so a capture of random ids cannot fill the memory.
 MAX_IDS = 4096
+
+#: A frame's bits, remembered for the contents seen most lately (a trace repeats them:
+#: the same sample, the same request), a bounded number of them.
+_bits = lru_cache(maxsize=1 << 16)(frame_bits)
 
 #: Decimal places a busy fraction keeps: a window busy from end to end by frames back
 #: to back is 1.0, not 1.0000000000000002 from adding up the pieces.
@@ -112,7 +117,7 @@ class StatsCollector:
         if channel not in self._received:
             self._received[channel] = ReceivedWindows(self.window_s, self._canbusload)
             self._busy[channel] = {rate: BusyWindows(rate, self.window_s) for rate in rates}
-        bits = frame_bits(frame.can_id, frame.extended, frame.data)
+        bits = _bits(frame.can_id, frame.extended, frame.data)
         self._received[channel].add(frame.timestamp, bits, payload_bits(frame.data))
         for busy in self._busy[channel].values():
             busy.add(frame.timestamp, bits)
