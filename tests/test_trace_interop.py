@@ -139,19 +139,26 @@ def test_stats_of_a_capture_made_with_can_utils(tmp_path, capsys):
     assert data["duration_s"] == pytest.approx(duration, abs=2e-6)
 
 
-def test_a_trace_of_our_frames_without_its_end_record_is_still_incomplete(tmp_path, capsys):
-    """Most frames ours (a candump of a run, or a cut trace): no end record is a problem."""
+def test_a_capture_is_told_from_a_trace_of_ours_by_most_of_its_frames(tmp_path, capsys):
+    """Most frames ours (a candump of a run, or a cut trace): no end record is a
+    problem, and so is each frame not in the DBC; most not ours: a capture, noted."""
     frame = CODEC.encode("LEVEL", 5, Level=3)
     level = can.Message(arbitration_id=frame.can_id, data=frame.data, is_extended_id=True)
     ours = [
         can.Message(**{**_fields(level), "timestamp": NOW + 1 + i / 1000, "channel": 0})
         for i in range(9)
     ]
-    path = _write(tmp_path / "ours.log", _capture(seed=1, count=8) + ours, ("vcan0",) * 2)
-    status, out, err = _cli(capsys, "trace", "stats", path)
-    assert status == 1 and "incomplete trace: no end-of-trace record" in err
-    assert err.count("\n") == 9  # the 8 frames not in the DBC, then that
-    assert "LEVEL 9" in out
+    for others, status_wanted in ((8, 1), (10, 0)):
+        path = tmp_path / f"mixed{others}.log"
+        _write(path, _capture(seed=1, count=others) + ours, ("vcan0",) * 2)
+        status, out, err = _cli(capsys, "trace", "stats", path)
+        assert status == status_wanted, err
+        if status:
+            assert err.splitlines()[-1].endswith("no end-of-trace record: cut short, or not "
+                                                 "recorded by wsan-nav")  # fmt: skip
+            assert len(err.splitlines()) == others + 1 and "LEVEL 9" in out
+        else:
+            assert err == "" and "note             a capture of another bus: 9 of 19" in out
 
 
 # --- a gzip bomb ---------------------------------------------------------------------------
@@ -199,13 +206,14 @@ def test_verify_refuses_a_trace_past_the_frame_limit_in_one_line(
 
 
 def _peak_rss_mb(*args: str) -> float:
-    """Peak resident memory of ``wsan args`` in a child process, in MB (its own
-    ``getrusage``: the children of this process do not add up in it)."""
+    """Peak resident memory of ``wsan args`` in a child process, in MB: its VmHWM, which
+    starts again at exec (``getrusage``'s maximum keeps the forking test process's)."""
     code = (
-        "import resource, sys\n"
+        "import re, sys\n"
         "from wsan_nav.tools.cli import main\n"
         "status = main(sys.argv[1:])\n"
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
+        "with open('/proc/self/status') as status:\n"
+        "    print(re.search(r'VmHWM:\\s+(\\d+) kB', status.read()).group(1), file=sys.stderr)\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=900
