@@ -28,6 +28,7 @@ from matplotlib.colors import to_rgba
 from PIL import Image, ImageSequence
 
 from tests.conftest import run_main, wsan
+from wsan_nav.bus.trace import TRACE_EPOCH_S
 from wsan_nav.tools.cli import main
 from wsan_nav.tools.view.fields import field_of_scenario
 from wsan_nav.tools.view.figure import DOWN_COLOUR, ROLE_COLOURS, UNKNOWN_COLOUR, MissionFigure
@@ -69,9 +70,8 @@ class Reference:
                 frame = database.get_message_by_frame_id(message.arbitration_id)
                 signals = frame.decode(message.data, decode_choices=False)
                 sender = message.arbitration_id & SENDER_BITS
-                self.frames.append(
-                    (message.timestamp, frame.name, sender, signals, "UGV" in frame.senders)
-                )
+                when = round(message.timestamp - TRACE_EPOCH_S, 6)  # the file stamps from it, in us
+                self.frames.append((when, frame.name, sender, signals, "UGV" in frame.senders))
         self.levels: dict[int, tuple[list[float], list[int]]] = {}
         for when, name, sender, signals, _ in self.frames:
             if name == "LEVEL":

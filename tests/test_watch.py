@@ -24,6 +24,7 @@ from PIL import Image
 from tests.conftest import run_main
 from wsan_nav.bus.channels import NETWORK
 from wsan_nav.bus.factory import resolve_bus_config
+from wsan_nav.bus.trace import TRACE_EPOCH_S
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.view.live import LiveView, serve
 from wsan_nav.tools.view.state import Field
@@ -216,6 +217,7 @@ def test_navigate_watch_serves_the_run_paced_and_leaves_it_byte_for_byte_the_sam
     assert plain.returncode == watched.returncode == 0, watched.stderr
     assert (tmp_path / "plain.log").read_bytes() == (tmp_path / "watched.log").read_bytes()
     last = float((tmp_path / "plain.log").read_text().splitlines()[-1].split(")")[0][1:])
+    last -= TRACE_EPOCH_S  # the emulated time (the file stamps from TRACE_EPOCH_S)
     assert wall >= last / speed  # held back to the wall clock, at the speed asked
     frames = [state["frames"] for state in poller.states]
     assert len(frames) >= 3 and frames == sorted(frames) and frames[-1] > frames[0]
