@@ -332,3 +332,63 @@ def test_asammdf_selects_the_network_channel_alone(mission, tmp_path, children_w
     assert [f.channel for f in read_trace(mf4) if isinstance(f, TraceFrame)] == [
         f.channel for f in frames
     ]
+
+
+def _reference_load(frames: list[can.Message], bitrate: int, window_s: float) -> dict:
+    """Bus load as the definitions say, with every window in a dict (frames in time
+    order): canbusload's received bits per window; busy time, each frame on the wire
+    over [end - bits / bitrate, end], back-to-back overlaps of 1 us left out."""
+    from wsan_nav.tools.trace.busload import frame_bits
+
+    received, busy, previous_end, began = Counter(), Counter(), -1.0, None
+    for frame in frames:
+        stamp = round(frame.timestamp - frames[0].timestamp, 6)  # from the first frame, in us
+        bits = frame_bits(frame.arbitration_id, frame.is_extended_id, bytes(frame.data))
+        received[int(stamp // window_s)] += bits
+        start = stamp - bits / bitrate
+        began = start if began is None else min(began, start)
+        if previous_end - 1e-6 <= start < previous_end:
+            start = previous_end
+        previous_end = max(previous_end, stamp)
+        index = int(start // window_s)
+        while index * window_s < stamp:
+            low, high = max(start, index * window_s), min(stamp, (index + 1) * window_s)
+            busy[index] += max(0.0, high - low)
+            index += 1
+    peak = max(sorted(received), key=lambda w: received[w])
+    busiest = max(sorted(busy), key=lambda w: busy[w])
+    end_s = (max(received) + 1) * window_s
+    return {
+        "peak": received[peak] / (bitrate * window_s),
+        "peak_at_s": peak * window_s,
+        "busy_peak": busy[busiest] / window_s,
+        "busy_peak_at_s": busiest * window_s,
+        "mean": sum(received.values()) / bitrate / (end_s - (began // window_s) * window_s),
+    }
+
+
+def test_stats_bus_load_of_a_capture_streamed_equals_every_window_kept(tmp_path, capsys):
+    """Peaks and mean of a capture's bus (one channel) as computed with every window in
+    memory: closing windows as the frames pass them changes nothing."""
+    frames = [dataclass_copy(f, channel=0) for f in _capture(seed=4, count=2000)]
+    path = _write(tmp_path / "one.log", frames, ("can0", "can0"))
+    status, out, err = _cli(
+        capsys, "trace", "stats", path, "--json", "--bitrate", "125k", "--window", "0.002"
+    )
+    assert status == 0, err
+    load = json.loads(out)["bus_load"]["can0"]["125000"]
+    for key, value in _reference_load(frames, 125_000, 0.002).items():
+        assert load[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+
+
+def test_a_frame_back_in_time_counts_and_is_said_to_be_late(tmp_path, capsys):
+    frames = _capture(seed=5, count=50)
+    frames.insert(40, dataclass_copy(frames[5]))  # again, 35 frames later in the file
+    path = _write(tmp_path / "back.log", frames)
+    status, out, err = _cli(capsys, "trace", "stats", path, "--window", "0.001")
+    assert status == 1 and "is before the previous" in err  # a problem of the file
+    assert "frames           51 " in out and "1 frames stamped before a later window" in out
+
+
+def dataclass_copy(frame: can.Message, **changes) -> can.Message:
+    return can.Message(**{**_fields(frame), **changes})
