@@ -25,6 +25,7 @@ correct end record as incomplete: cut short, interrupted, or recorded by another
 
 from __future__ import annotations
 
+import gc
 import gzip
 import importlib.util
 import io
@@ -433,11 +434,17 @@ def first_channel(path: str | Path) -> int:
 
 
 def _first_channel_of_mf4(path: Path) -> int:
+    """Looked up before the file is read: a file that cannot be read is said so then,
+    once (asammdf's object of a file it failed to open complains as it goes: silenced)."""
+    complain, sys.unraisablehook = sys.unraisablehook, lambda unraisable: None
     try:
         with can.MF4Reader(str(path)) as reader:
             return 0 if any(message.channel == 0 for message in reader) else MF4_FIRST_CHANNEL
     except Exception:  # unreadable: reading it says where and why
         return MF4_FIRST_CHANNEL
+    finally:
+        gc.collect()  # that object is in a reference cycle: gone now, while silenced
+        sys.unraisablehook = complain
 
 
 def time_origin(first: float) -> float:

@@ -504,14 +504,17 @@ def _collect_stats(args: argparse.Namespace):
     missing end record's problem (the same), if any."""
     from wsan_nav.bus.trace import INCOMPLETE, TraceProblem, read_trace
     from wsan_nav.firmware.frames import Codec
-    from wsan_nav.tools.trace.records import decode
+    from wsan_nav.tools.trace.records import decode, within_memory
     from wsan_nav.tools.trace.replay import channel_numbering
     from wsan_nav.tools.trace.stats import StatsCollector
 
     numbering = None if args.channels is None else channel_numbering(args.file, args.channels)
     collector = StatsCollector(args.bitrate, args.window, args.canbusload)
     problems, not_ours, no_end, codec = _Problems(), _Problems(), None, Codec()
-    for item in read_trace(args.file):
+    items = read_trace(args.file)
+    if args.canbusload:  # keeps a line per window that holds frames: verify's limit
+        items = within_memory(items, args.file)
+    for item in items:
         if isinstance(item, TraceProblem):
             if item.message.startswith(f"{INCOMPLETE}: no end-of-trace record"):
                 no_end = item
