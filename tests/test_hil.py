@@ -276,7 +276,11 @@ def test_stopping_the_launcher_leaves_no_program_behind(number, tmp_path, rehear
         assert launcher.returncode == 128 + number
         assert stderr.strip().endswith("wsan hil: interrupted")
         assert "Traceback" not in stderr
-    time.sleep(2.0)  # SIGKILL: the programs get SIGTERM from the kernel (parent death)
+    # SIGKILL: the programs get SIGTERM from the kernel (parent death); wait for them to
+    # end (the deadline only a program that ignores it reaches), not for a guessed time
+    deadline = time.monotonic() + 60
+    while any(alive(pid) for pid in family) and time.monotonic() < deadline:
+        time.sleep(0.1)
     assert len(family) >= 6 and [pid for pid in family if alive(pid)] == []
 
 
