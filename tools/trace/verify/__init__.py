@@ -18,13 +18,21 @@ from wsan_nav.bus.trace import TraceProblem
 from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record
-from wsan_nav.tools.trace.verify import faults, integrity, levels, navigation, outcome, steering
-from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check
+from wsan_nav.tools.trace.verify import (
+    adc,
+    faults,
+    integrity,
+    levels,
+    navigation,
+    outcome,
+    steering,
+)
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, UNCHECKED, WARN, Check
 from wsan_nav.tools.trace.verify.events import Event, events
 from wsan_nav.tools.trace.verify.model import Scenario, ScenarioError, load_scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults, fault_events
 
-__all__ = ["FAIL", "PASS", "SKIP", "WARN", "Check", "ScenarioError", "verify"]
+__all__ = ["FAIL", "PASS", "SKIP", "UNCHECKED", "WARN", "Check", "ScenarioError", "verify"]
 
 
 def verify(records: list[Record], problems: list[TraceProblem], document: object) -> list[Check]:
@@ -127,21 +135,34 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
     unknown = navigation.unknown_modes(nav.params)
     if unknown:  # nothing can be replayed by rules the verifier does not know
         return [Check("navigation modes known", FAIL, unknown)]
+    nav.late = _waited_too_long(network, scenario)
     navigation.rebuild(nav)
-    late = _waited_too_long(network, scenario)
-    if late is not None:  # which phase a late answer is of is not in the trace
-        return [
-            navigation.path_follows_moves(nav),
-            steering.steering(nav),
-            Check("Algorithm 2, phase by phase", SKIP, late),
-        ]
-    return [
+    checks = [
         navigation.path_follows_moves(nav),
         *navigation.rule_checks(nav),
         navigation.triplets_as_reported(nav),
         steering.steering(nav),
+        adc.feed(nav),
+        adc.readings(nav),
+        adc.codes(nav),
         navigation.lemma1(nav),
         navigation.metrics(nav),
         navigation.summary_as_traced(nav),
         outcome.outcome(nav),
     ]
+    if nav.late is not None:  # which phase a late answer is of is not in the trace
+        checks.append(_unchecked_for_lateness(nav))
+    return checks
+
+
+def _unchecked_for_lateness(nav: navigation.Navigation) -> Check:
+    """What the phase-by-phase rebuild could not check when answers may have been late."""
+    unplaced = f"; {len(nav.unplaced)} answers of phases already over not placed" * bool(
+        nav.unplaced
+    )
+    return Check(
+        "Algorithm 2, phase by phase",
+        UNCHECKED,
+        f"{nav.late}: not checked that every node in range answered the UGV and every "
+        f"neighbour answered B in time{unplaced}; every other rule checked",
+    )

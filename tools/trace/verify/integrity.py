@@ -113,11 +113,7 @@ def accounted(records: list[Record], scenario: Scenario) -> Check:
 
     A frame deleted, duplicated or moved to another sender breaks this."""
     expected = expected_frames(scenario)
-    devices = [r for r in records if r.channel != SIMULATION]
-    found = Counter((r.sender, r.name) for r in devices if r.name != "ADC_SAMPLE")
-    adc = sum(1 for r in devices if r.name == "ADC_SAMPLE")
-    if adc or (ADC_ID, "ADC_SAMPLE") in expected:
-        found[(ADC_ID, "ADC_SAMPLE")] = adc
+    found = Counter((r.sender, r.name) for r in records if r.channel != SIMULATION)
     faults = [
         f"{_who(sender)} {name}: trace {found.get((sender, name), 0)}, scenario {count}"
         for (sender, name), count in sorted((expected | found).items())

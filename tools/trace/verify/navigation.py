@@ -127,14 +127,19 @@ class ActuatorField:
     by: dict[int, tuple[int, int]] = field(default_factory=dict)  # node -> (B, phase)
 
     conflicts: int = 0  # switch-ons at a frequency another node held, as the plant counts
+    now: float = 0.0  # the ms of the frame being replayed
+    log: list[tuple[float, int, int | None]] = field(default_factory=list)  # each switch
 
     def switch_on(self, node: int, frequency: int, b: int, phase: int) -> None:
+        if self.on.get(node) != frequency:
+            self.log.append((self.now, node, frequency))
         self.on[node], self.by[node] = frequency, (b, phase)
         self.conflicts += sum(1 for f in self.on.values() if f == frequency) > 1
 
     def switch_off(self, nodes) -> None:
         for node in list(nodes):
-            self.on.pop(node, None)
+            if self.on.pop(node, None) is not None:
+                self.log.append((self.now, node, None))
 
 
 @dataclass
@@ -155,6 +160,14 @@ class Navigation:
     obeyed: list[Event] = field(default_factory=list)  # forged commands the field took
     closing: list[Event] = field(default_factory=list)  # UGV_OFF again once it was over
     actuators: ActuatorField = field(default_factory=ActuatorField)
+    late: str | None = None  # why an answer may have missed its window (a bit-timed bus)
+    unplaced: list[Event] = field(default_factory=list)  # answers of a phase already over
+
+    @property
+    def answers_complete(self) -> bool:
+        """Whoever must answer does, within the window its asker waits: a lossless
+        run whose answers were all in time."""
+        return self.scenario.mode.lossless and self.late is None
 
     def fault(self, rule: str, text: str) -> None:
         self.problems.setdefault(rule, []).append(text)
@@ -197,10 +210,11 @@ def rebuild(nav: Navigation) -> None:
         event = by_line.get(record.line)
         if event is None or not event.accepted:
             continue
+        nav.actuators.now = event.ms
         if event.hostile and event.name in _COMMANDS:
             nav.obeyed.append(event)
         if event.name == "UGV_REQUEST":
-            if phase is not None and phase.b is None and nav.scenario.mode.lossless:
+            if phase is not None and phase.b is None and nav.answers_complete:
                 _everyone_replied(nav, phase)
             phase = _on_request(nav, phase, event)
         elif _closes_again(nav, phase, event):
@@ -208,7 +222,7 @@ def rebuild(nav: Navigation) -> None:
             nav.closing.append(event)
         elif phase is not None and (not event.hostile or event.name in _HEEDED_FROM_ATTACKERS):
             _on_frame(nav, phase, event)
-    if phase is not None and phase.b is None and nav.scenario.mode.lossless:
+    if phase is not None and phase.b is None and nav.answers_complete:
         _everyone_replied(nav, phase)
     _closing_is_last(nav)
     for ended in nav.phases:
@@ -254,6 +268,8 @@ def _on_frame(nav: Navigation, phase: Phase, event: Event) -> None:
 def _on_reply(nav: Navigation, phase: Phase, event: Event) -> None:
     geometry, signals, sender = nav.scenario.geometry, event.signals, event.sender
     where = f"line {event.line}: LEVEL_REPLY from {sender}"
+    if _late_answer(nav, phase, event):
+        return
     point = nav.pose.at(phase.requests[-1].line)
     if signals["Phase"] != phase.number or signals["Dest"] != UGV_ID:
         nav.fault("replies", f"{where}: phase {signals['Phase']} in phase {phase.number}")
@@ -268,6 +284,18 @@ def _on_reply(nav: Navigation, phase: Phase, event: Event) -> None:
             if signals["Level"] != own:
                 nav.fault("replies", f"{where}: level {signals['Level']}, it advertised {own}")
     phase.replies[sender] = event
+
+
+def _late_answer(nav: Navigation, phase: Phase, event: Event) -> bool:
+    """On a bit-timed bus an answer of an earlier phase may come after the UGV moved on:
+    it is not placed in a phase (``unplaced``: which one it missed is not in the trace)."""
+    number = event.signals["Phase"]
+    if nav.late is None or number == phase.number:
+        return False
+    if any(p.number == number for p in nav.phases[:-1]):
+        nav.unplaced.append(event)
+        return True
+    return False
 
 
 def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
@@ -288,7 +316,7 @@ def _on_nb_on(nav: Navigation, phase: Phase, event: Event) -> None:
             nav.fault("b", f"{where}: level {reply.signals['Level']}, lowest {lowest}")
     if phase.b is not None and phase.b != b:
         nav.fault("b", f"{where}: B was {phase.b}")
-    if phase.b is None and nav.scenario.mode.lossless:
+    if phase.b is None and nav.answers_complete:
         _everyone_replied(nav, phase)
     phase.b = b
     phase.nb_on.append(event)
@@ -349,6 +377,8 @@ def _on_query(nav: Navigation, phase: Phase, event: Event) -> None:
 def _on_nb_reply(nav: Navigation, phase: Phase, event: Event) -> None:
     geometry, signals = nav.scenario.geometry, event.signals
     where = f"line {event.line}: NB_REPLY from {event.sender}"
+    if _late_answer(nav, phase, event):
+        return
     if not phase.round.queries or signals["Dest"] != phase.b or signals["Phase"] != phase.number:
         nav.fault("queries", f"{where}: to {signals['Dest']}, which did not query")
         return
@@ -432,7 +462,7 @@ def _check_triplet(nav: Navigation, rnd: Round, a: int | None, c: int | None, wh
         return  # B's own level may move unadvertised (soft state) after its query
     if c is not None and c not in lower:
         nav.fault("triplet", f"{where}: C {c} did not reply a level below B's {b_level}")
-    if nav.scenario.mode.lossless:
+    if nav.answers_complete:
         _everyone_answered_b(nav, rnd, where)
     if not nav.scenario.mode.timed:
         return
