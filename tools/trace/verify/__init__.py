@@ -52,6 +52,7 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
     network = events(records, scenario)
     node_faults = Faults(fault_events(records))
     advertised = Advertised(network, node_faults)
+    soft = levels.SoftLevels(network, scenario, node_faults)
     checks = [
         integrity.readable(records, problems, scenario),
         integrity.canonical(records, Codec()),
@@ -64,8 +65,9 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
         faults.silent_when_down(network, node_faults, scenario),
     ]
     checks += _levels(network, advertised, node_faults, scenario)
+    checks.append(levels.soft_state(network, soft, scenario))
     if scenario.navigation is not None:
-        checks += _navigation(records, network, advertised, node_faults, scenario)
+        checks += _navigation(records, network, advertised, node_faults, scenario, soft)
     elif any(event.sender == UGV_ID for event in network):
         checks.append(Check("navigation", FAIL, "UGV frames in the trace, none in the scenario"))
     return checks
@@ -118,7 +120,7 @@ def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
     )
 
 
-def _navigation(records, network, advertised, node_faults, scenario) -> list[Check]:
+def _navigation(records, network, advertised, node_faults, scenario, soft) -> list[Check]:
     section = scenario.navigation
     path = [tuple(map(float, point)) for point in section["path"]]
     nav = navigation.Navigation(
@@ -131,6 +133,7 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         params=section["params"],
         summary=section["summary"],
         triplets=section["triplets"],
+        soft=soft,
     )
     unknown = navigation.unknown_modes(nav.params)
     if unknown:  # nothing can be replayed by rules the verifier does not know

@@ -15,6 +15,8 @@ import math
 from collections.abc import Iterator
 from dataclasses import dataclass
 
+import numpy as np
+
 from wsan_nav.dbc import ADC_ID
 from wsan_nav.dbc.protocol import adc_code_signals, choices
 from wsan_nav.tools.trace.records import Record
@@ -222,31 +224,92 @@ def _taken(sets: list[SampleSet], since: int, before: int, moves: int) -> list:
 
 
 def codes(nav: Navigation) -> Check:
-    """Without noise, each code is the ADC's transfer of Eq. 1's field at its listener,
-    from the actuators on when the set was taken: rebuilt from the trace, each switch
-    taking effect within the delivery window after its frame (either way inside it)."""
+    """Without noise, each channel's codes are the ADC's transfer of Eq. 1's field at the
+    listeners, from one choice of actuators at its frequency: where the trace rebuilds
+    the actuators exactly, those on when the set was taken (a switch within the delivery
+    window before it either way); elsewhere any that a frame had switched on by then."""
     name = "ADC codes as the field gives them"
     params = nav.params
     if params["adc"].get("noise_lsb"):
         return Check(name, SKIP, "ADC noise: a code is not a function of the field")
-    if not nav.actuators.exact:
-        return Check(name, SKIP, "the trace does not tell when each actuator switched here")
     transfer = Transfer(**{k: params["adc"][k] for k in Transfer.KEYS})
     listeners = int(params["listeners"])
-    window = nav.scenario.mode.delay_ms
-    bad, checked = [], 0
+    commanded = _commanded(nav)
+    bad, checked, open_sets = [], 0, 0
     for one in sample_sets(nav.records, listeners):
         if one.rows is None:
             continue
-        point = nav.pose.path[_moves_made(nav, one)]
-        at = one.frames[0].timestamp * 1000.0
-        sure, unsure = _actuators_at(nav.actuators.log, at, window)
-        for k, frequency in enumerate(_CHANNELS):
-            column = [row[k] for row in one.rows]
-            if not _explained(nav, transfer, point, column, sure, unsure, frequency):
-                bad.append(f"line {one.first}: channel {k} codes {column}")
+        choices = _choices(nav, one, commanded)
+        wrong: list[str] = []
+        for point in _poses(nav, one):
+            spots = np.array(_listeners(point, listeners, float(params["rho"])))
+            wrong = []
+            for k, frequency in enumerate(_CHANNELS):
+                fixed, maybe = choices(frequency, point)
+                if len(maybe) > _MOST_UNDECIDED:
+                    open_sets += 1
+                    continue
+                column = np.array([row[k] for row in one.rows])
+                if not _explained(nav, transfer, spots, column, fixed, maybe):
+                    wrong.append(f"line {one.first}: channel {k} codes {column.tolist()}")
+            if not wrong:
+                break
+        bad += wrong
         checked += 1
-    return check(name, bad, f"{checked} sets re-derived from the field equations")
+    left = f", {open_sets} channels of them with too many actuators maybe on" * bool(open_sets)
+    how = "rebuilt" if nav.actuators.exact else "any switched on by then"
+    return check(name, bad, f"{checked} sets re-derived from Eq. 1 (actuators {how}){left}")
+
+
+#: undecided actuators of one channel tried in every combination, at most (2^12 choices)
+_MOST_UNDECIDED = 12
+
+
+def _commanded(nav: Navigation) -> list[tuple[int, int, int]]:
+    """(line, node, frequency) of every switch-on a frame may have made: the nodes an
+    accepted NB_ACTUATE names, and each B that reported its triplet (its own, F2)."""
+    switched = []
+    for event in nav.events:
+        if not event.accepted:
+            continue
+        if event.name == "NB_ACTUATE":
+            switched.append((event.line, event.signals["Dest"], event.signals["Frequency"]))
+        elif event.name == "NB_IDS" and not event.hostile:
+            switched.append((event.line, event.sender, F2))
+    return switched
+
+
+def _choices(nav: Navigation, one: SampleSet, commanded):
+    """For a set: frequency, point -> (actuators surely on, those maybe on) in reach."""
+    reach = float(nav.params["ra"]) + float(nav.params["rho"])
+    positions = nav.scenario.geometry.positions
+    if nav.actuators.exact:
+        at = one.frames[0].timestamp * 1000.0
+        sure, unsure = _actuators_at(nav.actuators.log, at, nav.scenario.mode.delay_ms)
+    else:
+        sure, unsure = {}, {}
+        for line, node, frequency in commanded:
+            if line < one.last and 0 <= node < len(positions):
+                unsure.setdefault(node, {None}).add(frequency)
+
+    def choose(frequency: int, point) -> tuple[list[int], list[int]]:
+        def near(node: int) -> bool:
+            return math.dist(positions[node], point) <= reach * (1 + 1e-9)
+
+        fixed = [n for n, f in sure.items() if f == frequency and n not in unsure and near(n)]
+        maybe = [n for n, options in unsure.items() if frequency in options and near(n)]
+        return fixed, maybe
+
+    return choose
+
+
+def _poses(nav: Navigation, one: SampleSet) -> list:
+    """Where the UGV was when the set was taken: the pose its Seq counts the moves to;
+    with a thread per device, perhaps the one before (the ADC reads its listeners, then
+    the drive's count, while the drive may make a move in between)."""
+    made = _moves_made(nav, one)
+    threaded = nav.scenario.mode.delay_ms is None and made > 0
+    return [nav.pose.path[made]] + [nav.pose.path[made - 1]] * threaded
 
 
 def _moves_made(nav: Navigation, one: SampleSet) -> int:
@@ -276,26 +339,15 @@ def _actuators_at(log, at: float, window: tuple[int, int]):
     return sure, unsure
 
 
-def _explained(nav, transfer, point, column, sure, unsure, frequency) -> bool:
-    """Some choice of the undecided actuators at ``frequency`` gives these codes."""
-    positions, physics = nav.scenario.geometry.positions, _physics(nav.params)
-    fixed = [n for n, f in sure.items() if f == frequency and n not in unsure]
-    maybe = [n for n, options in unsure.items() if frequency in options]
-    listeners = _listeners(point, int(nav.params["listeners"]), float(nav.params["rho"]))
-    for chosen in itertools.chain.from_iterable(
-        itertools.combinations(maybe, size) for size in range(len(maybe) + 1)
-    ):
-        sources = [positions[n] for n in (*fixed, *chosen)]
-        if all(
-            transfer.matches(code, _field(sources, where, *physics))
-            for code, where in zip(column, listeners, strict=True)
-        ):
-            return True
-    return False
-
-
-def _physics(params: dict) -> tuple[float, float, float]:
-    return float(params["a"]), float(params["m"]), float(params["ra"])
+def _explained(nav, transfer, spots, column, fixed: list[int], maybe: list[int]) -> bool:
+    """Some choice of the undecided actuators gives these codes at every listener."""
+    a, m, ra = (float(nav.params[key]) for key in ("a", "m", "ra"))
+    positions = nav.scenario.geometry.positions
+    base = _field(positions[fixed], spots, a, m, ra).sum(axis=0)
+    each = _field(positions[maybe], spots, a, m, ra)  # (undecided, listeners)
+    chosen = np.array(list(itertools.product((0.0, 1.0), repeat=len(maybe))))
+    values = base + (chosen @ each if maybe else np.zeros((1, len(spots))))
+    return bool(transfer.matches(column, values).all(axis=1).any())
 
 
 def _listeners(point, count: int, rho: float) -> list[tuple[float, float]]:
@@ -306,14 +358,14 @@ def _listeners(point, count: int, rho: float) -> list[tuple[float, float]]:
     ]
 
 
-def _field(sources, where, a: float, m: float, ra: float) -> float:
-    """Eq. 1: a * sum of d^-m over the sources within r_a."""
-    total = 0.0
-    for source in sources:
-        distance = math.dist(source, where)
-        if distance <= ra:
-            total += a * max(distance, _MIN_DISTANCE) ** -m
-    return total
+def _field(sources: np.ndarray, spots: np.ndarray, a: float, m: float, ra: float) -> np.ndarray:
+    """Eq. 1 of each source at each listener: a d^-m within r_a, else 0 (sources x spots)."""
+    if len(sources) == 0:
+        return np.zeros((0, len(spots)))
+    distance = np.sqrt(((sources[:, None, :] - spots[None, :, :]) ** 2).sum(axis=2))
+    with np.errstate(over="ignore", divide="ignore"):
+        strength = a * np.maximum(distance, _MIN_DISTANCE) ** -m
+    return np.where(distance <= ra, strength, 0.0)
 
 
 @dataclass(frozen=True)
@@ -328,19 +380,21 @@ class Transfer:
     full_scale: float
     dynamic_range_db: float
 
-    def ideal(self, value: float) -> float:
+    def ideal(self, values: np.ndarray) -> np.ndarray:
         top = (1 << self.bits) - 1
         if self.transfer == "linear":
-            return value / self.full_scale * top
-        if value <= 0:
-            return -math.inf
-        return (1 + 10 * math.log10(value / self.full_scale) / self.dynamic_range_db) * top
+            return values / self.full_scale * top
+        with np.errstate(divide="ignore", invalid="ignore"):
+            db = 10 * np.log10(values / self.full_scale)
+        return np.where(values > 0, (1 + db / self.dynamic_range_db) * top, -np.inf)
 
-    def matches(self, code: int, value: float) -> bool:
-        """The code of ``value``, allowing the rounding of a value on a half code."""
-        top, ideal = (1 << self.bits) - 1, self.ideal(value)
-        if code == 0:
-            return not ideal >= 0.5 + 1e-6
-        if code == top:
-            return ideal >= top - 0.5 - 1e-6
-        return abs(ideal - code) <= 0.5 + 1e-6
+    def matches(self, codes: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Whether each code is that of its value, allowing the rounding of a value on a
+        half code (codes broadcast against values)."""
+        top, ideal = (1 << self.bits) - 1, self.ideal(values)
+        slack = 0.5 + 1e-6
+        return np.where(
+            codes == 0,
+            ~(ideal >= slack),
+            np.where(codes == top, ideal >= top - slack, np.abs(ideal - codes) <= slack),
+        )

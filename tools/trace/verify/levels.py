@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections import defaultdict
 
+from wsan_nav.dbc import UNASSIGNED_LEVEL
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, WARN, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
@@ -245,3 +246,81 @@ def summary_as_traced(
             if row["final_level"] != advertised.last(node):
                 wrong.append(f"node {node}: final level {row['final_level']}, trace says otherwise")
     return check("levels summary as the trace gives it", wrong, "counts, targets, levels")
+
+
+class SoftLevels:
+    """What a hardened node's level can be when it speaks (``LEVEL``, ``LEVEL_REPLY``,
+    ``NB_QUERY``, ``NB_REPLY``): soft state makes it one more than the lowest level it
+    holds from a neighbour's ``LEVEL`` (0 for a target), unadvertised in between, and
+    "none" (``UNASSIGNED_LEVEL``, said only to the UGV) when it holds none or counts past
+    the cap. So a level l needs a neighbour's l - 1 heard before (any mode); and where
+    every frame is heard within the delivery window and nothing made a node forget
+    (lossless, bounded, no fault, attack or re-flood), it is no more than one above what
+    each neighbour had surely been heard to say by then."""
+
+    def __init__(self, events: list[Event], scenario: Scenario, faults: Faults) -> None:
+        self.scenario = scenario
+        self._said: dict[int, list[tuple[int, float, int]]] = defaultdict(list)  # any sender
+        self._own: dict[int, list[tuple[float, int]]] = defaultdict(list)  # the node's own
+        claimed = {event.sender for event in events if event.hostile}
+        for event in events:
+            if event.name == "LEVEL" and event.accepted:
+                level = event.signals["Level"]
+                self._said[event.sender].append((event.line, event.ms, level))
+                if not event.hostile:
+                    self._own[event.sender].append((event.ms, level))
+        mode = scenario.mode
+        forgetting = any(event.name == "REFLOOD" for event in events)
+        self._bounded = mode.timed and not forgetting and not scenario.attackers
+        self._unsure = faults.touched | claimed  # whose neighbours' tables may differ
+        window = delivery_window(scenario)
+        self._window = window if window is not None else (0.0, math.inf)
+
+    def problem(self, event: Event) -> str | None:
+        """Why ``event``'s level is none its sender could have had (None: it could)."""
+        node, level = event.sender, event.signals["Level"]
+        geometry = self.scenario.geometry
+        if node in geometry.targets:
+            return None if level == 0 else f"target {node} at level {level}"
+        if level == UNASSIGNED_LEVEL:
+            return None if event.name == "LEVEL_REPLY" else f"no level in {event.name}"
+        below = [
+            other
+            for other in geometry.adjacency[node]
+            if any(line < event.line and said == level - 1 for line, _, said in self._said[other])
+        ]
+        if level == 0 or not below:
+            return f"level {level}, but no neighbour of {node} had said {level - 1}"
+        if self._bounded and node not in self._unsure:
+            return self._above_a_neighbour(node, level, event.ms)
+        return None
+
+    def _above_a_neighbour(self, node: int, level: int, ms: float) -> str | None:
+        soonest, latest = self._window
+        for other in sorted(self.scenario.geometry.adjacency[node]):
+            if other >= self.scenario.field_nodes or other in self._unsure:
+                continue
+            said = self._own.get(other, [])
+            heard = [lv for when, lv in said if when < ms - latest]
+            if not heard:
+                continue  # maybe not heard yet: no bound
+            # the last it heard: one sent in the window, or (reordered, duplicated) one
+            # sent up to a window before the last it surely heard
+            maybe = [lv for when, lv in said if ms - 2 * latest <= when <= ms - soonest]
+            if level - 1 > max([heard[-1], *maybe]):
+                return f"level {level}, but its neighbour {other} was at {heard[-1]}"
+        return None
+
+
+def soft_state(events: list[Event], soft: SoftLevels, scenario: Scenario) -> Check:
+    """Hardened: each node's advertised level is one its soft state could hold."""
+    if not scenario.mode.hardened:
+        return Check("levels as soft state holds them", SKIP, "the paper's levels only fall")
+    bad = [
+        f"line {event.line}: LEVEL from {event.sender}: {problem}"
+        for event in events
+        if event.name == "LEVEL" and event.accepted and not event.hostile
+        for problem in [soft.problem(event)]
+        if problem is not None
+    ]
+    return check("levels as soft state holds them", bad, "each LEVEL one more than a neighbour's")

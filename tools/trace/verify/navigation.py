@@ -17,6 +17,7 @@ from wsan_nav.tools.faults import NodeFault
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, WARN, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
+from wsan_nav.tools.trace.verify.levels import SoftLevels
 from wsan_nav.tools.trace.verify.model import Scenario
 from wsan_nav.tools.trace.verify.timeline import Advertised, Faults
 from wsan_nav.ugv.controller.stepping import STEPPINGS
@@ -160,6 +161,7 @@ class Navigation:
     obeyed: list[Event] = field(default_factory=list)  # forged commands the field took
     closing: list[Event] = field(default_factory=list)  # UGV_OFF again once it was over
     actuators: ActuatorField = field(default_factory=ActuatorField)
+    soft: SoftLevels | None = None  # hardened: what each node's level can be
     late: str | None = None  # why an answer may have missed its window (a bit-timed bus)
     unplaced: list[Event] = field(default_factory=list)  # answers of a phase already over
 
@@ -283,6 +285,8 @@ def _on_reply(nav: Navigation, phase: Phase, event: Event) -> None:
             own = UNASSIGNED_LEVEL if own is None else own
             if signals["Level"] != own:
                 nav.fault("replies", f"{where}: level {signals['Level']}, it advertised {own}")
+        else:
+            _soft_level(nav, "replies", where, event)
     phase.replies[sender] = event
 
 
@@ -369,6 +373,8 @@ def _on_query(nav: Navigation, phase: Phase, event: Event) -> None:
         own = nav.advertised.at(event.sender, event.line)
         if event.signals["Level"] != own:
             nav.fault("queries", f"{where}: level {event.signals['Level']}, advertised {own}")
+    else:
+        _soft_level(nav, "queries", where, event)
     if not nav.scenario.mode.hardened or phase.round.ids:
         phase.rounds.append(Round())  # B starts over (hardened: it asks again in a round)
     phase.round.queries.append(event)
@@ -384,11 +390,22 @@ def _on_nb_reply(nav: Navigation, phase: Phase, event: Event) -> None:
         return
     if not geometry.neighbours(phase.b, event.sender):
         nav.fault("queries", f"{where}: not a neighbour of B {phase.b}")
-    if not (nav.scenario.mode.hardened or event.hostile):
+    if event.hostile:
+        pass  # an attacker's level: what it says is no node's
+    elif not nav.scenario.mode.hardened:
         own = nav.advertised.at(event.sender, event.line)
         if signals["Level"] != own:
             nav.fault("queries", f"{where}: level {signals['Level']}, advertised {own}")
+    else:
+        _soft_level(nav, "queries", where, event)
     phase.round.nb_replies[event.sender] = event
+
+
+def _soft_level(nav: Navigation, rule: str, where: str, event: Event) -> None:
+    """Hardened: a level that soft state may hold unadvertised, but only such a one."""
+    problem = None if nav.soft is None else nav.soft.problem(event)
+    if problem is not None:
+        nav.fault(rule, f"{where}: {problem}")
 
 
 def _on_actuate(nav: Navigation, phase: Phase, event: Event) -> None:
