@@ -240,7 +240,7 @@ def codes(nav: Navigation) -> Check:
         if one.rows is None:
             continue
         choices = _choices(nav, one, commanded)
-        wrong: list[str] = []
+        wrong = [f"line {one.first}: Seq {one.seq}, a pose the path does not have"]
         for point in _poses(nav, one):
             spots = np.array(_listeners(point, listeners, float(params["rho"])))
             wrong = []
@@ -307,9 +307,11 @@ def _poses(nav: Navigation, one: SampleSet) -> list:
     """Where the UGV was when the set was taken: the pose its Seq counts the moves to;
     with a thread per device, perhaps the one before (the ADC reads its listeners, then
     the drive's count, while the drive may make a move in between)."""
-    made = _moves_made(nav, one)
+    made, path = _moves_made(nav, one), nav.pose.path
+    if not 0 <= made < len(path):
+        return []  # the path does not go there (path follows MOVE_CMD says why)
     threaded = nav.scenario.mode.delay_ms is None and made > 0
-    return [nav.pose.path[made]] + [nav.pose.path[made - 1]] * threaded
+    return [path[made]] + [path[made - 1]] * threaded
 
 
 def _moves_made(nav: Navigation, one: SampleSet) -> int:
