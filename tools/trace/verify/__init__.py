@@ -19,6 +19,7 @@ from wsan_nav.dbc import UGV_ID
 from wsan_nav.firmware.frames import Codec
 from wsan_nav.tools.trace.records import Record
 from wsan_nav.tools.trace.verify import (
+    adc,
     claims,
     faults,
     integrity,
@@ -53,6 +54,7 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
     network = events(records, scenario)
     node_faults = Faults(fault_events(records))
     advertised = Advertised(network, node_faults)
+    soft = levels.SoftLevels(network, scenario, node_faults)
     checks = [
         integrity.readable(records, problems, scenario),
         integrity.canonical(records, Codec()),
@@ -65,8 +67,9 @@ def _checks(records: list[Record], problems: list[TraceProblem], scenario: Scena
         faults.silent_when_down(network, node_faults, scenario),
     ]
     checks += _levels(network, advertised, node_faults, scenario)
+    checks.append(levels.soft_state(network, soft, scenario))
     if scenario.navigation is not None:
-        checks += _navigation(records, network, advertised, node_faults, scenario)
+        checks += _navigation(records, network, advertised, node_faults, scenario, soft)
     elif any(event.sender == UGV_ID for event in network):
         checks.append(Check("navigation", FAIL, "UGV frames in the trace, none in the scenario"))
     return checks + claims.scenario_claims(records, network, scenario)
@@ -119,7 +122,7 @@ def _waited_too_long(network: list[Event], scenario: Scenario) -> str | None:
     )
 
 
-def _navigation(records, network, advertised, node_faults, scenario) -> list[Check]:
+def _navigation(records, network, advertised, node_faults, scenario, soft) -> list[Check]:
     section = scenario.navigation
     path = [tuple(map(float, point)) for point in section["path"]]
     nav = navigation.Navigation(
@@ -132,26 +135,40 @@ def _navigation(records, network, advertised, node_faults, scenario) -> list[Che
         params=section["params"],
         summary=section["summary"],
         triplets=section["triplets"],
+        soft=soft,
     )
     unknown = navigation.unknown_modes(nav.params)
     if unknown:  # nothing can be replayed by rules the verifier does not know
         return [Check("navigation modes known", FAIL, unknown)]
+    nav.late = _waited_too_long(network, scenario)
     navigation.rebuild(nav)
-    late = _waited_too_long(network, scenario)
-    if late is not None:  # which phase a late answer is of is not in the trace
-        return [
-            navigation.path_follows_moves(nav),
-            steering.steering(nav),
-            Check("Algorithm 2, phase by phase", SKIP, late),
-        ]
-    return [
+    checks = [
         navigation.path_follows_moves(nav),
         *navigation.rule_checks(nav),
         navigation.triplets_as_reported(nav),
         steering.steering(nav),
+        adc.feed(nav),
+        adc.readings(nav),
+        adc.codes(nav),
         navigation.lemma1(nav),
         navigation.metrics(nav),
         navigation.summary_as_traced(nav),
         outcome.outcome(nav),
         *claims.navigation_claims(nav),
     ]
+    if nav.late is not None:  # which phase a late answer is of is not in the trace
+        checks.append(_unchecked_for_lateness(nav))
+    return checks
+
+
+def _unchecked_for_lateness(nav: navigation.Navigation) -> Check:
+    """What the phase-by-phase rebuild could not check when answers may have been late."""
+    unplaced = f"; {len(nav.unplaced)} answers of phases already over not placed" * bool(
+        nav.unplaced
+    )
+    return Check(
+        "Algorithm 2, phase by phase",
+        UNCHECKED,
+        f"{nav.late}: not checked that every node in range answered the UGV and every "
+        f"neighbour answered B in time{unplaced}; every other rule checked",
+    )
