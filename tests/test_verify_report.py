@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pytest
 
 from tests.conftest import run_main
+from tests.test_outputs import FifoReader
 from tests.test_verify import record_run
 from wsan_nav.tools.provenance import version
 from wsan_nav.tools.trace.exits import EXIT_MEANINGS
@@ -47,7 +49,7 @@ def test_the_exit_status_says_verified_failed_or_not_in_full(files, capsys):
     assert status == 3 and ", 1 unchecked, " in out.splitlines()[-1]
     assert "UNCHECKED  scenario claims accounted for" in out
     status, out, _ = _verify(files, "false", capsys=capsys)
-    assert status == 1 and "FAIL  ADC readings as the trace gives them" in out
+    assert status == 1 and "FAIL  ADC readings as counted" in out
 
 
 def test_strict_fails_on_a_skip_or_an_unchecked(files, capsys):
@@ -121,9 +123,7 @@ def test_strict_junit_counts_skips_and_unchecked_as_failures(files, tmp_path, ca
     }
 
 
-@pytest.mark.parametrize(
-    "target", ["trace", "scenario", "a link to the trace", "a folder", "a FIFO", "/dev/null"]
-)
+@pytest.mark.parametrize("target", ["trace", "scenario", "a link to the trace", "a folder"])
 def test_a_junit_report_on_an_input_or_a_folder_is_refused_before_anything(
     files, target, tmp_path, capsys
 ):
@@ -134,17 +134,23 @@ def test_a_junit_report_on_an_input_or_a_folder_is_refused_before_anything(
         path = files["clean"]
     elif target == "a folder":
         path = tmp_path
-    elif target == "a FIFO":
-        path = tmp_path / "fifo.xml"
-        os.mkfifo(path)
-    elif target == "/dev/null":
-        path = Path(os.devnull)
     else:
         path = tmp_path / "linked.log"
         os.link(files["trace"], path)
     status, out, err = _verify(files, "clean", "--junit", path, capsys=capsys)
     assert (status, out) == (2, "") and len(err.splitlines()) == 1 and "--junit" in err
     assert {name: files[name].read_bytes() for name in ("trace", "clean")} == before
+
+
+def test_a_junit_report_into_a_fifo_reaches_its_reader_whole_and_leaves_it_a_fifo(
+    files, tmp_path, capsys
+):
+    """As every output (``bus/outputs.py``): a FIFO is written through, never replaced."""
+    reader = FifoReader(tmp_path / "report.xml")
+    status, _, _ = _verify(files, "clean", "--junit", reader.path, capsys=capsys)
+    suite = ET.fromstring(reader.received()).find("testsuite")
+    assert status == 0 and suite is not None and int(suite.get("tests")) > 10
+    assert stat.S_ISFIFO(os.lstat(reader.path).st_mode)
 
 
 def test_the_junit_report_is_checked_before_the_trace_is_read(tmp_path, capsys):

@@ -680,16 +680,16 @@ def run_verify(args: argparse.Namespace) -> int:
     from wsan_nav.tools.trace.verify.model import layout_problem
     from wsan_nav.tools.trace.verify.report import as_json, junit, summary_line
 
-    outputs = check_outputs({"--junit": args.junit})
-    _not_an_input(outputs, {"the trace": args.file, "the scenario": args.scenario})
+    inputs = {"the trace": args.file, "--scenario": args.scenario}
+    given = check_outputs({"--junit": args.junit}, inputs)
     scenario = read_json(args.scenario, "scenario")
     problem = layout_problem(scenario)
     if problem is not None:  # refused before the trace is read: no verdict on it
         raise ValueError(f"{args.scenario}: {problem}")
     records, problems = _load(args)
     checks = verify(records, problems, scenario)
-    if "--junit" in outputs:
-        with atomic_output(outputs["--junit"], "wb") as report:
+    if "--junit" in given:
+        with atomic_output(args.junit, "wb") as report:
             report.write(junit(checks, args.strict, str(args.file)))
     if args.json:
         print(dumps_json(as_json(checks, args.strict, str(args.file), str(args.scenario))))
@@ -698,27 +698,6 @@ def run_verify(args: argparse.Namespace) -> int:
             print(f"{check.status}  {check.name}: {check.detail}")
         print(summary_line(checks))
     return exit_status(checks, args.strict)
-
-
-def _not_an_input(outputs: dict[str, Path], inputs: dict[str, Path]) -> None:
-    """Refuse an output on an input's path (it would be replaced by the report), or on
-    what is not a regular file (a FIFO, a device: never replaced)."""
-    from wsan_nav.tools.files import OutputError
-
-    for option, path in outputs.items():
-        if path.exists() and not path.is_file():
-            raise OutputError(f"{option} {path} is not a regular file")
-        for what, given in inputs.items():
-            if str(given) != "-" and (path == given.resolve() or _same_file(path, given)):
-                raise OutputError(f"{option} {path} is {what}: it would be overwritten")
-
-
-def _same_file(one: Path, other: Path) -> bool:
-    """One file under two names (a hard link)."""
-    try:
-        return one.samefile(other)
-    except OSError:  # either does not exist (yet)
-        return False
 
 
 #: the options of a video (or a folder of frames), which mean nothing to one still

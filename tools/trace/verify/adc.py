@@ -20,13 +20,14 @@ import numpy as np
 from wsan_nav.dbc import ADC_ID
 from wsan_nav.dbc.protocol import adc_code_signals, choices
 from wsan_nav.tools.trace.records import Record
-from wsan_nav.tools.trace.verify.checks import SKIP, Check, check
+from wsan_nav.tools.trace.verify.checks import FAIL, PASS, SKIP, UNCHECKED, Check, check, listing
 from wsan_nav.tools.trace.verify.navigation import F1, F2, F3, RECOVERY, Navigation, members_of
 
 _CODES, _ = adc_code_signals()
 _CHANNELS = (F1, F2, F3)  # the UGV's listener channels, in the DBC's order (code i % 3)
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
 _SETS, _SEQS = 4, 256  # Set and Seq count modulo these (their DBC widths: 2 and 8 bits)
+READINGS = "ADC readings as counted"
 _MIN_DISTANCE = 1e-6  # Eq. 1 at a listener on top of an actuator: the plant's floor
 
 
@@ -163,30 +164,48 @@ def _sequence_faults(sets: list[SampleSet], records: list[Record]) -> list[str]:
 def readings(nav: Navigation) -> Check:
     """The run's count of zero and saturated readings (the controller counts the codes
     of its active channels in each set it decides on) is one the trace allows: the sum,
-    over its decisions, of what the sets it may have taken hold."""
+    over its decisions, of what the sets it may have taken hold. Where one set per
+    decision is possible (``_last_set_decides``), the count is exact; otherwise it is
+    only bounded, and so not checked in full."""
     summary, top = nav.summary, (1 << int(nav.params["adc"]["bits"])) - 1
-    name = "ADC readings as counted"
     if "zero_readings" not in summary or "saturated_readings" not in summary:
-        return Check(name, SKIP, "the scenario does not count them")
+        return Check(READINGS, SKIP, "the scenario does not count them")
     low, high = [0, 0], [0, 0]
-    listeners = int(nav.params["listeners"])
-    for channels, candidates, exact in _decisions(nav, listeners):
+    listeners, last_only = int(nav.params["listeners"]), _last_set_decides(nav)
+    for channels, candidates, sure in _decisions(nav, listeners):
+        if sure and last_only:
+            candidates = candidates[-1:]
         counts = [_counted(rows, channels, top) for rows in candidates]
         most = (listeners + 1) * len(channels)
         for k in range(2):
             values = [count[k] for count in counts] or [0, most]
-            low[k] += min(values) if exact and counts else 0
+            low[k] += min(values) if sure and counts else 0
             high[k] += max(values)
     bad = [
-        f"{what} readings: the run says {summary[key]}, the trace allows {lo}..{hi}"
+        f"{what} readings: the run says {summary[key]!r:.20}, the trace allows {lo}..{hi}"
         for what, key, lo, hi in (
             ("zero", "zero_readings", low[0], high[0]),
             ("saturated", "saturated_readings", low[1], high[1]),
         )
-        if not lo <= summary[key] <= hi
+        if type(summary[key]) is not int or not lo <= summary[key] <= hi
     ]
     counted = f"{summary['zero_readings']} zero, {summary['saturated_readings']} saturated"
-    return check(name, bad, counted)
+    if bad:
+        return Check(READINGS, FAIL, listing(bad))
+    if low != high:
+        bounds = f"zero {low[0]}..{high[0]}, saturated {low[1]}..{high[1]}"
+        return Check(READINGS, UNCHECKED, f"{counted}: the trace bounds them only ({bounds})")
+    return Check(READINGS, PASS, counted)
+
+
+def _last_set_decides(nav: Navigation) -> bool:
+    """Whether a decision weighed the last set published before it: the controller
+    decides as a set is delivered, and on the scheduler's clock, with deliveries shorter
+    than the ADC's period, the next set is published only after that."""
+    mode = nav.scenario.mode
+    if not mode.bounded:
+        return False
+    return mode.delay_ms[1] + mode.late_ms < int(nav.params["adc_period_ms"])
 
 
 def _counted(rows: list[list[int]], channels: tuple[int, ...], top: int) -> tuple[int, int]:

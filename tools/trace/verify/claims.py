@@ -26,12 +26,11 @@ from wsan_nav.dbc import UGV_ID
 from wsan_nav.dbc.protocol import choices, meaning
 from wsan_nav.tools.trace.busload import frame_bits
 from wsan_nav.tools.trace.records import Record
+from wsan_nav.tools.trace.verify.adc import READINGS, frames_per_set
 from wsan_nav.tools.trace.verify.checks import FAIL, PASS, UNCHECKED, WARN, Check, check, listing
 from wsan_nav.tools.trace.verify.events import Event
 from wsan_nav.tools.trace.verify.model import Scenario
-from wsan_nav.tools.trace.verify.navigation import Navigation, members_of
-from wsan_nav.tools.trace.verify.steering import _CHANNEL, _decisions, _sample_sets
-from wsan_nav.ugv.adc import AdcSpec, frames_per_set
+from wsan_nav.tools.trace.verify.navigation import Navigation
 
 _MINIMUM = choices("UGV_OFF", "Reason")["MINIMUM"]
 
@@ -92,7 +91,6 @@ ALGORITHM_2 = "Algorithm 2 frames per node as the trace gives them"
 MISSION = "mission time as the trace gives it"
 BUS = "bus frames as the trace gives them"
 ACTUATORS = "actuators as the trace gives them"
-READINGS = "ADC readings as the trace gives them"
 ACCOUNTED = "scenario claims accounted for"
 _LEVELS = "levels summary as the trace gives it"
 _SUMMARY = "summary as the trace gives it"
@@ -160,6 +158,10 @@ CLAIMS: dict[str, Decision | Callable[[Scenario, tuple], Decision]] = {
         "the channel's settings: what it may do, not what it did (what it did is receptions)"
     ),
     "faults.pending": NotCheckable(PLANNED),
+    "faults.refused": NotCheckable(
+        "planned faults refused when their time came (a reboot of a node removed before "
+        "it): no frame of them is in the trace"
+    ),
     "faults.applied": Checked(("faults as recorded",)),
     "faults.deliveries_lost": NotCheckable(RECEPTIONS),
     "faults.deliveries_duplicated": NotCheckable(RECEPTIONS),
@@ -594,68 +596,6 @@ def actuators(nav: Navigation) -> Check:
     return check(ACTUATORS, bad, ", ".join(f"{k} {v}" for k, v in derived.items()))
 
 
-def readings(nav: Navigation) -> Check:
-    """The controller's count of readings of zero and of full scale: each decision (a
-    move, a minimum) weighed one sample set published since the one before, each
-    listener's codes of the phase's frequencies. Where the sets a decision may have
-    used disagree (``_last_set_decides`` tells it where it can), or a phase ended
-    otherwise than at a minimum (a set that ended it is not told from the trace), the
-    claim is only bounded from below."""
-    adc = AdcSpec(**nav.params["adc"])
-    sets = _sample_sets(nav.records, int(nav.params["listeners"]))
-    last_only = _last_set_decides(nav)
-    low, exact = Counter(), True
-    for phase, decisions in _decisions(nav):
-        channels = [_CHANNEL[f] for f in members_of(nav, phase).values()]
-        for since, seq, decision in decisions:
-            candidates = [
-                rows
-                for first, last, rows in sorted(sets.get(seq, ()), key=lambda s: s[0])
-                if since < first and last < decision.line
-            ]
-            counts = {_count(rows, channels, adc) for rows in candidates[-1:] if last_only}
-            counts = counts or {_count(rows, channels, adc) for rows in candidates}
-            if len(counts) != 1:
-                exact = False
-            if counts:
-                low["zero"] += min(zero for zero, _ in counts)
-                low["full"] += min(full for _, full in counts)
-        if phase.offs and phase.offs[0].signals["Reason"] != _MINIMUM:
-            exact = False
-    names = {"zero": "zero_readings", "full": "saturated_readings"}
-    claimed = {name: nav.summary[key] for name, key in names.items() if key in nav.summary}
-    bad = [
-        f"{name} readings: {claimed[name]!r:.20}, the trace says "
-        + (f"{low[name]}" if exact else f"at least {low[name]}")
-        for name in claimed
-        if type(claimed[name]) is not int
-        or claimed[name] < low[name]
-        or (exact and claimed[name] != low[name])
-    ]
-    shown = ", ".join(f"{n} {name}" for name, n in claimed.items()) + " readings"
-    if bad:
-        return Check(READINGS, FAIL, listing(bad))
-    if not exact:
-        return Check(READINGS, UNCHECKED, f"{shown}: the trace bounds them only from below")
-    return Check(READINGS, PASS, shown)
-
-
-def _last_set_decides(nav: Navigation) -> bool:
-    """Whether a decision weighed the last set published before it: the controller
-    decides as a set is delivered, and on the scheduler's clock, with deliveries shorter
-    than the ADC's period, the next set is published only after that."""
-    mode = nav.scenario.mode
-    if not mode.bounded:
-        return False
-    return mode.delay_ms[1] + mode.late_ms < int(nav.params["adc_period_ms"])
-
-
-def _count(rows: list[list[int]], channels: list[int], adc: AdcSpec) -> tuple[int, int]:
-    """Codes of zero and of full scale in a sample set, on the frequencies in use."""
-    codes = [row[k] for row in rows for k in channels]
-    return sum(code == 0 for code in codes), sum(code >= adc.max_code for code in codes)
-
-
 def scenario_claims(records: list[Record], network: list[Event], scenario: Scenario) -> list[Check]:
     """The checks of the claims no other check compares (those of the navigation's
     phases apart: ``navigation_claims``)."""
@@ -670,8 +610,5 @@ def scenario_claims(records: list[Record], network: list[Event], scenario: Scena
 def navigation_claims(nav: Navigation) -> list[Check]:
     """The claims checked against Algorithm 2 rebuilt phase by phase (each check where
     the scenario makes one of its claims)."""
-    claims = {
-        readings: ("zero_readings", "saturated_readings"),
-        actuators: ("frequency_conflicts", "actuators_on_at_end"),
-    }
-    return [made(nav) for made, keys in claims.items() if any(k in nav.summary for k in keys)]
+    keys = ("frequency_conflicts", "actuators_on_at_end")
+    return [actuators(nav)] if any(key in nav.summary for key in keys) else []
