@@ -715,8 +715,9 @@ def test_a_hardened_scenario_cannot_hide_a_field_minimum_by_calling_it_not_fully
         row = document["navigation"]["minima"][1]
         row.update(fully_on=False, field_minimum=None, field_lemma1=None)
         row.pop("stop_to_minimum")
-        _summary(document)["lemma1_field_checked"] -= 1
-        _summary(document)["phases_not_fully_on"] += 1
+        for claims in (_summary(document), *_summary(document).get("ugvs", ())):
+            claims["lemma1_field_checked"] -= 1  # the summary and its UGV's row alike
+            claims["phases_not_fully_on"] += 1
 
     assert _failed_names(trace, _edited(scenario, edit))
 

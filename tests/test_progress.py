@@ -22,7 +22,8 @@ import pytest
 from wsan_nav.tools.progress import Progress
 
 FIELD = ["--nodes", "80", "--area", "300x220", "--seed", "3"]
-WALL_CLOCK = {"wall_s", "levels_wall_s"}  # what --json says of the machine, not the run
+#: what --json says of the machine and the command line (--quiet or not), not the run
+WALL_CLOCK = {"wall_s", "levels_wall_s", "provenance"}
 
 
 class Terminal:
