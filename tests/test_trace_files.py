@@ -846,3 +846,21 @@ def test_children_run_without_asammdf_unless_a_test_asks(request):
     assert not _child_has_asammdf()
     request.getfixturevalue("children_with_asammdf")
     assert _child_has_asammdf()
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["levels", "--nodes", "40"], ["navigate", "--nodes", "40", "--area", "200x150"]],
+)
+def test_any_command_into_a_closed_pipe_ends_quietly(argv):
+    """Every subcommand, not only the trace's: ``wsan levels | head`` with the reader gone
+    before the summary is printed exits as SIGPIPE would, with nothing on stderr."""
+    child = subprocess.Popen(
+        [sys.executable, "-m", "wsan_nav.tools.cli", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    child.stdout.close()  # the only reader, gone before the child can have written
+    err = child.stderr.read()
+    assert child.wait(timeout=300) == 128 + signal.SIGPIPE
+    assert err == b""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from collections.abc import Sequence
 
@@ -143,7 +144,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser(named_command(argv)).parse_args(argv)
     try:
         with stop_on_signals():
-            return args.func(args)
+            status = args.func(args)
+            sys.stdout.flush()  # a reader gone shows here, not at exit
+            return status
+    except BrokenPipeError as error:
+        if not _reader_gone():  # a socket or a device: an error like any other
+            print(f"wsan {args.command}: error: {_one_line(error)}", file=sys.stderr)
+            return 2
+        _quiet_streams()
+        return CLOSED_PIPE_STATUS
     except ImportError as error:  # a piece the command runs on is missing, or broken
         print(f"wsan {args.command}: error: unavailable: {_one_line(error)}", file=sys.stderr)
         return 2
@@ -156,6 +165,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as interrupt:
         print(f"wsan {args.command}: interrupted", file=sys.stderr)
         return exit_status(interrupt)
+
+
+#: what a command killed by SIGPIPE exits with in a shell: 128 + the signal's number
+CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
+
+
+def _reader_gone() -> bool:
+    """Whether standard output is a pipe whose reader closed it (``| head``): Python
+    ignores SIGPIPE, so a command learns it from a write's ``BrokenPipeError``, which a
+    socket to a bus server raises too."""
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poller.poll(0))
+    except (AttributeError, OSError, ValueError):  # no poll, or no standard output
+        return False
+
+
+def _quiet_streams() -> None:
+    """End quietly, as standard tools do when their reader goes (no traceback, no error
+    line): the standard streams go to ``/dev/null``, so nothing fails again at exit
+    (Python's documentation, "Note on SIGPIPE")."""
+    import os
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    for stream in (sys.stdout, sys.stderr):
+        os.dup2(devnull, stream.fileno())
+    os.close(devnull)
 
 
 def _refused() -> tuple[type[Exception], ...]:

@@ -6,8 +6,6 @@ import argparse
 import dataclasses
 import functools
 import math
-import os
-import signal
 import sys
 from collections import Counter
 from collections.abc import Callable, Iterator
@@ -34,8 +32,6 @@ if TYPE_CHECKING:
     from wsan_nav.tools.trace.records import Record
     from wsan_nav.tools.trace.replay import Replay
 
-#: What a command killed by SIGPIPE exits with in a shell: 128 + the signal's number.
-CLOSED_PIPE_STATUS = 128 + signal.SIGPIPE
 
 
 @functools.cache
@@ -169,31 +165,6 @@ def _message_name(text: str) -> str:
     return text
 
 
-def _quiet_on_closed_pipe(run: Callable[[argparse.Namespace], int]):
-    """End a printing command quietly when its reader closes the pipe (``| head``),
-    as standard tools do: no traceback, no error line, the SIGPIPE exit status.
-
-    Python ignores SIGPIPE, so the write raises ``BrokenPipeError``; the standard
-    streams then go to ``/dev/null``, so that nothing fails again at exit (Python's
-    documentation, "Note on SIGPIPE").
-    """
-
-    @functools.wraps(run)
-    def quiet(args: argparse.Namespace) -> int:
-        try:
-            status = run(args)
-            sys.stdout.flush()
-            return status
-        except BrokenPipeError:
-            devnull = os.open(os.devnull, os.O_WRONLY)
-            for stream in (sys.stdout, sys.stderr):
-                os.dup2(devnull, stream.fileno())
-            os.close(devnull)
-            return CLOSED_PIPE_STATUS
-
-    return quiet
-
-
 def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("trace", help=SUBCOMMANDS["trace"])
     commands = parser.add_subparsers(dest="trace_command", required=True, parser_class=type(parser))
@@ -215,7 +186,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         help="values by their value-table names (Frequency=F1, Dest=UGV), as cantools",
     )
     _channels_option(decode)
-    decode.set_defaults(func=_quiet_on_closed_pipe(run_decode))
+    decode.set_defaults(func=run_decode)
 
     stats = commands.add_parser("stats", help="frames by type, node and phase; bus load")
     stats.add_argument("file", type=Path)
@@ -241,7 +212,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
     listing.add_argument("--per-node", action="store_true", help="list every node")
     _channels_option(stats)
     listing.add_argument("--json", action="store_true", help="print one JSON object")
-    stats.set_defaults(func=_quiet_on_closed_pipe(run_stats))
+    stats.set_defaults(func=run_stats)
 
     check = commands.add_parser(
         "verify",
@@ -267,7 +238,7 @@ def add_subparser(subparsers: argparse._SubParsersAction) -> None:
         "at all)",
     )
     _channels_option(check)
-    check.set_defaults(func=_quiet_on_closed_pipe(run_verify))
+    check.set_defaults(func=run_verify)
 
     movie = commands.add_parser(
         "animate",
