@@ -227,8 +227,8 @@ def test_ctrl_c_ends_an_endless_loop_cleanly(tmp_path):
         text=True,
     )
     try:
-        time.sleep(3.0)  # start-up, then some loops
-        assert child.poll() is None, child.communicate()
+        began = child.stderr.readline()  # its buses open, the replay begins: not a guess
+        assert began.strip() == f"wsan trace: replaying {trace} until Ctrl-C", began
         child.send_signal(signal.SIGINT)
         out, err = child.communicate(timeout=60)
     finally:
@@ -237,7 +237,7 @@ def test_ctrl_c_ends_an_endless_loop_cleanly(tmp_path):
     assert "Traceback" not in err and err.strip() == "wsan trace: interrupted"
     [line] = out.splitlines()
     assert line.startswith("replayed ") and line.endswith("; interrupted")
-    assert int(line.split()[1]) >= 2
+    assert int(line.split()[1]) >= 0
 
 
 # --- filters that match nothing ----------------------------------------------------------

@@ -726,6 +726,8 @@ def run_replay(args: argparse.Namespace) -> int:
         for label, config in configs.items():
             key = f"{config.interface} {config.channel}"
             buses[label] = opened[key] = opened.get(key) or config.open()
+        if loops is None:  # for ever: say how it ends (and that it has begun)
+            print(f"wsan trace: replaying {args.file} until Ctrl-C", file=sys.stderr, flush=True)
         play(args.file, buses, progress, realtime=not args.fast, loops=loops, numbering=numbering)
     except KeyboardInterrupt:
         _replay_summary(progress, configs, loops, args.map is not None, interrupted=True)
