@@ -247,3 +247,44 @@ def test_the_parts_of_two_sets_are_never_mixed():
     assert controller.steps == 1
     heading = codec.decode(internal.sent[-1]).signals["Heading"]
     assert heading == toward_listener(1, 4)  # a mix would say listener 4
+
+
+def test_a_set_carries_the_count_and_the_field_of_one_pose_when_the_drive_moves_midway():
+    """With a thread per device the drive may make a move while the ADC samples: the
+    Seq a set carries and its codes must still be of one pose (the plant reads both
+    together), never the count after a move with the field before it."""
+    from wsan_nav.dbc.protocol import frequency_set
+    from wsan_nav.ugv.adc import sample_rows
+    from wsan_nav.ugv.plant.deployment import random_deployment
+    from wsan_nav.ugv.plant.physics import ActuatorPhysics, ListenerArray
+    from wsan_nav.ugv.plant.world import AdcFrontEnd, Plant
+
+    deployment = random_deployment(nodes=40, width=200, height=150, density=10, seed=2)
+    physics = ActuatorPhysics(1.0, 2.0, 2.0 * deployment.rc)
+    start = tuple(deployment.positions[5] + 3.0)
+    plant = Plant(deployment, physics, ListenerArray(8, 5.0), start, 5.0)
+    for node, frequency in zip((5, 6, 7), frequency_set(UGV_ID), strict=True):
+        plant.field.changed(node, frequency)
+    codec, spec = Codec(), AdcSpec()
+    field, moved = physics.field, []
+
+    def field_with_a_move_midway(sources, points):  # the drive's thread, mid-sample
+        if not moved:
+            moved.append(True)
+            plant.move(0, 1024)
+        return field(sources, points)
+
+    hal = ListHal()
+    physics_of_the_run = plant.physics
+    object.__setattr__(physics_of_the_run, "field", field_with_a_move_midway)
+    AdcFrontEnd(hal, codec, plant, spec, 20, np.random.default_rng(0))._publish()
+    parts = {}
+    for frame in hal.sent:
+        signals = codec.decode(frame).signals
+        parts[signals["Part"]] = signals
+    seq = parts[0]["Seq"]
+    points = np.array(plant.path[seq]) + ListenerArray(8, 5.0).offsets()
+    positions = deployment.positions
+    columns = [field(positions[[node]], points) for node in (5, 6, 7)]  # one per frequency
+    expected = [tuple(spec.to_code(float(c[j]), 0.0) for c in columns) for j in range(9)]
+    assert moved and sample_rows(parts, 8) == expected

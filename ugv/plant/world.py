@@ -121,17 +121,22 @@ class Plant:
         if self._set_radio_range is not None:
             self._set_radio_range(self.nodes_in_range())
 
-    def field_values(self) -> np.ndarray:
-        """U_jk at each listener j (rows, centre first) for each of this UGV's
-        frequencies k (columns: its A, B and C)."""
-        points = self.position + self._offsets
+    def sample(self) -> tuple[int, np.ndarray]:
+        """The steps executed so far and U_jk after them at each listener j (rows, centre
+        first) for each of this UGV's frequencies k (columns: its A, B and C), read
+        together: the drive's thread (threaded runtime) sets the position, then appends
+        it to the path in one step, so both come from the path, and a set never carries
+        the count of one pose with the field of the next."""
+        path = self.path
+        moves = len(path) - 1
+        points = np.array(path[moves]) + self._offsets
         values = np.zeros((len(points), len(self.frequencies)))
         positions = self.deployment.positions
         on = self.actuators.copy()  # node threads switch actuators while the plant reads
         for k, frequency in enumerate(self.frequencies):
             sources = [node for node, f in on.items() if f == frequency]
             values[:, k] = self.physics.field(positions[sources], points)
-        return values
+        return moves, values
 
     def move(self, heading: int, distance: int) -> None:
         """One ``MOVE_CMD``: ``distance`` (1/1024 steps) toward ``heading``; re-range the
@@ -182,7 +187,7 @@ class AdcFrontEnd:
         self._next_sample = None
 
     def _publish(self) -> None:
-        values = self.plant.field_values()
+        moves, values = self.plant.sample()
         noise = (
             self.rng.normal(0.0, self.spec.noise_lsb, values.shape) if self.spec.noise_lsb else None
         )
@@ -193,7 +198,7 @@ class AdcFrontEnd:
             ]
             for listener, row in enumerate(values)
         ]
-        for signals in sample_frames(self.plant.moves % 256, rows, self.sets_published):
+        for signals in sample_frames(moves % 256, rows, self.sets_published):
             self.hal.send(self.codec.encode("ADC_SAMPLE", ADC_ID, **signals))
         self.sets_published += 1
 

@@ -323,14 +323,13 @@ def _choices(nav: Navigation, one: SampleSet, commanded):
 
 
 def _poses(nav: Navigation, one: SampleSet) -> list:
-    """Where the UGV was when the set was taken: the pose its Seq counts the moves to;
-    with a thread per device, perhaps the one before (the ADC reads its listeners, then
-    the drive's count, while the drive may make a move in between)."""
+    """Where the UGV was when the set was taken: the pose its Seq counts the moves to
+    (the plant reads the count and the pose together, ``Plant.sample``, also with a
+    thread per device)."""
     made, path = _moves_made(nav, one), nav.pose.path
     if not 0 <= made < len(path):
         return []  # the path does not go there (path follows MOVE_CMD says why)
-    threaded = nav.scenario.mode.delay_ms is None and made > 0
-    return [path[made]] + [path[made - 1]] * threaded
+    return [path[made]]
 
 
 def _moves_made(nav: Navigation, one: SampleSet) -> int:
