@@ -9,6 +9,7 @@ import struct
 from collections.abc import Callable
 from pathlib import Path
 
+from wsan_nav.bus.trace import time_origin
 from wsan_nav.dbc import SENDER_MASK, TYPE_MASK, UGV_ID, load_database
 from wsan_nav.dbc.protocol import FRESH, MAC, plain_of, secured_forms
 from wsan_nav.firmware.frames import Codec
@@ -24,10 +25,12 @@ Change = Callable[[dict[str, int]], dict[str, int]]
 
 
 def split(line: str) -> tuple[float, str, int, bytes]:
-    """(seconds, channel, 29-bit id, data) of a candump line."""
+    """(seconds on the run's clock, channel, 29-bit id, data) of a candump line (a trace
+    is stamped from ``TRACE_EPOCH_S``: the freshness its MACs are over counts from 0)."""
     stamp, channel, frame, *_ = line.split()
     can_id, _, data = frame.partition("#")
-    return float(stamp.strip("()")), channel, int(can_id, 16), bytes.fromhex(data)
+    seconds = float(stamp.strip("()"))
+    return seconds - time_origin(seconds), channel, int(can_id, 16), bytes.fromhex(data)
 
 
 def joined(line: str, can_id: int, data: bytes) -> str:

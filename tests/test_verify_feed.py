@@ -27,8 +27,9 @@ def test_the_feed_of_a_clean_run_is_checked_and_holds(run):
     """On the wall clock a decision may have weighed any of several sets: its counts are
     bounded, not exact, and said so (UNCHECKED); on the scheduler's clock they are exact."""
     statuses = {c.name: c.status for c in run.checks()}
-    counted = "UNCHECKED" if run.scenario["mode"]["runtime"] == "threads" else "PASS"
-    assert [statuses.get(name) for name in (FEED, COUNTED, CODES)] == ["PASS", counted, "PASS"]
+    counted = {"PASS", "UNCHECKED"} if run.scenario["mode"]["runtime"] == "threads" else {"PASS"}
+    assert [statuses.get(name) for name in (FEED, CODES)] == ["PASS", "PASS"]
+    assert statuses.get(COUNTED) in counted  # bounds that meet (all sets alike) are exact
     assert [name for name, status in statuses.items() if status == "FAIL"] == []
 
 

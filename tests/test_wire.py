@@ -265,7 +265,7 @@ def test_verify_tells_honest_stale_frames_from_forged_ones_on_a_slow_bus(tmp_pat
     trace, scenario = _stale_run(tmp_path, capsys)
     status, out, err = run_main(["trace", "verify", trace, "--scenario", scenario], capsys)
     assert status == 3 and " 0 failed" in out, out + err  # no FAIL, not verified in full
-    assert "SKIP  Algorithm 2, phase by phase: on a bit-timed bus" in out
+    assert "UNCHECKED  Algorithm 2, phase by phase: on a bit-timed bus" in out
     model = importlib.import_module("wsan_nav.tools.trace.verify.model")
     events = importlib.import_module("wsan_nav.tools.trace.verify.events")
     records, _ = load(trace)

@@ -286,13 +286,17 @@ _MOST_UNDECIDED = 12
 
 def _commanded(nav: Navigation) -> list[tuple[int, int, int]]:
     """(line, node, frequency) of every switch-on a frame may have made: the nodes an
-    accepted NB_ACTUATE names, and each B that reported its triplet (its own, F2)."""
+    accepted NB_ACTUATE names, and each B a UGV_NB_ON named or that reported its triplet
+    (its own, F2: B may switch it on as it picks A and C, before its NB_IDS is on the
+    wire, which on a bit-timed bus may wait long)."""
     switched = []
     for event in nav.events:
         if not event.accepted:
             continue
         if event.name == "NB_ACTUATE":
             switched.append((event.line, event.signals["Dest"], event.signals["Frequency"]))
+        elif event.name == "UGV_NB_ON":
+            switched.append((event.line, event.signals["Dest"], F2))
         elif event.name == "NB_IDS" and not event.hostile:
             switched.append((event.line, event.sender, F2))
     return switched

@@ -82,7 +82,7 @@ class Phase:
 
     number: int  # the Phase signal (mod 256)
     requests: list[Event] = field(default_factory=list)
-    replies: dict[int, Event] = field(default_factory=dict)  # of the latest request
+    replies: dict[int, Event] = field(default_factory=dict)  # of the latest request (late: any)
     b: int | None = None
     nb_on: list[Event] = field(default_factory=list)
     rounds: list[Round] = field(default_factory=lambda: [Round()])
@@ -251,7 +251,8 @@ def _on_request(nav: Navigation, phase: Phase | None, event: Event) -> Phase:
     elif phase.b is not None:
         nav.fault("requests", f"line {event.line}: a new request in phase {number} after B")
     phase.requests.append(event)
-    phase.replies = {}
+    if nav.late is None:  # else a reply to an earlier request may come after this one
+        phase.replies = {}
     point, geometry, field = nav.pose.at(event.line), nav.scenario.geometry, nav.actuators
     field.switch_off(  # a node still on for an earlier phase goes off when it hears one
         node
