@@ -7,6 +7,8 @@ filters, and each node's filter entry for that UGV, follow the UGV as it moves.
 
 from __future__ import annotations
 
+import contextlib
+import signal
 from collections.abc import Collection, Iterable, Iterator, Mapping
 from typing import Protocol
 
@@ -69,6 +71,24 @@ class Medium(Protocol):
         """Close every bus of the medium."""
 
 
+_STOPS = {signal.SIGINT, signal.SIGTERM}
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold Ctrl-C and SIGTERM while one bus is opened and kept: a signal between the
+    two would leave a bus no one can close (python-can then warns it "was not properly
+    shut down" as it is collected); it is taken as soon as the bus is in the medium."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _STOPS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
 class RadioMedium:
     """Buses for every node (and each of ``ugvs``, by sender id) of one deployment."""
 
@@ -85,9 +105,12 @@ class RadioMedium:
         self.ugv_buses: dict[int, can.BusABC] = {}
         try:
             for node in sorted(self._neighbours):
-                self.buses[node] = config.open(can_filters=sender_filters(self._neighbours[node]))
+                with _signals_held():
+                    filters = sender_filters(self._neighbours[node])
+                    self.buses[node] = config.open(can_filters=filters)
             for ugv in self._in_range:
-                self.ugv_buses[ugv] = config.open(can_filters=sender_filters(()))
+                with _signals_held():
+                    self.ugv_buses[ugv] = config.open(can_filters=sender_filters(()))
         except BaseException:  # a signal (KeyboardInterrupt) too: no bus left open
             self.shutdown()
             raise
