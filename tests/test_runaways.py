@@ -21,9 +21,9 @@ import pytest
 from PIL import Image, ImageSequence
 
 from tests.conftest import run_main
+from tests.test_watch import _line_field
 from wsan_nav.tools.view.animate import WRITERS
 from wsan_nav.tools.view.live import LiveView, serve
-from wsan_nav.tools.view.state import Field
 
 # ``wsan`` in a child process whose ``threading.Thread.start`` refuses, as the system
 # does past its limit (``ulimit -u``, ``ulimit -v``), every thread after the first LIMIT
@@ -152,15 +152,6 @@ def test_a_device_thread_out_of_memory_ends_the_run_in_one_line(tmp_path):
 
 
 # 2. the live view, clients that hang up
-
-
-def _line_field(n: int) -> Field:
-    positions = np.column_stack([np.arange(n) * 10.0, np.zeros(n)])
-    return Field(
-        positions=positions, field_nodes=n, rc=15.0, width=10.0 * n, height=10.0,
-        targets=frozenset({0}), attackers={}, start=None, step=1.0, listeners=8, bitrates={},
-        max_level=n,
-    )  # fmt: skip
 
 
 def _hang_up(port: int, path: str, reset: bool) -> None:

@@ -19,9 +19,9 @@ from pathlib import Path
 import can
 import pytest
 
+from tests.test_trace_files import _cli
 from wsan_nav.bus.trace import TRACE_EPOCH_S, TraceFrame, read_trace
 from wsan_nav.firmware.frames import Codec
-from wsan_nav.tools.cli import main
 from wsan_nav.tools.trace.records import MAX_FRAMES_VARIABLE
 
 CODEC = Codec()
@@ -31,14 +31,6 @@ needs_can_utils = pytest.mark.skipif(
     reason="needs can-utils' log2asc and asc2log (apt-get install can-utils)",
 )
 
-
-def _cli(capsys, *args) -> tuple[int, str, str]:
-    try:
-        status = main([str(arg) for arg in args])
-    except SystemExit as exit_:
-        status = exit_.code
-    out, err = capsys.readouterr()
-    return status, out, err
 
 
 def _capture(seed: int, count: int = 300) -> list[can.Message]:
