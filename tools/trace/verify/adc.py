@@ -84,11 +84,17 @@ def _rows(run: list[Record], listeners: int) -> list[list[int]]:
     return [flat[j * width : (j + 1) * width] for j in range(listeners + 1)]
 
 
-def feed(nav: Navigation) -> Check:
+def checks(nav: Navigation) -> list[Check]:
+    """The ADC's feed, the readings the run counts and the codes, from the trace's sample
+    sets, read once."""
+    sets = sample_sets(nav.records, int(nav.params["listeners"]))
+    return [feed(nav, sets), readings(nav, sets), codes(nav, sets)]
+
+
+def feed(nav: Navigation, sets: list[SampleSet]) -> Check:
     """The frames of the ADC's sets are the ADC's, and the sets are whole and in turn."""
     params, records = nav.params, nav.records
     listeners, bits = int(params["listeners"]), int(params["adc"]["bits"])
-    sets = sample_sets(records, listeners)
     bad = [
         f"line {r.line}: ADC_SAMPLE from sender {r.sender}, not the ADC's {ADC_ID}"
         for r in records
@@ -161,7 +167,7 @@ def _sequence_faults(sets: list[SampleSet], records: list[Record]) -> list[str]:
     return bad
 
 
-def readings(nav: Navigation) -> Check:
+def readings(nav: Navigation, sets: list[SampleSet]) -> Check:
     """The run's count of zero and saturated readings (the controller counts the codes
     of its active channels in each set it decides on) is one the trace allows: the sum,
     over its decisions, of what the sets it may have taken hold. Where one set per
@@ -172,7 +178,7 @@ def readings(nav: Navigation) -> Check:
         return Check(READINGS, SKIP, "the scenario does not count them")
     low, high = [0, 0], [0, 0]
     listeners, last_only = int(nav.params["listeners"]), _last_set_decides(nav)
-    for channels, candidates, sure in _decisions(nav, listeners):
+    for channels, candidates, sure in _decisions(nav, sets):
         if sure and last_only:
             candidates = candidates[-1:]
         counts = [_counted(rows, channels, top) for rows in candidates]
@@ -213,12 +219,14 @@ def _counted(rows: list[list[int]], channels: tuple[int, ...], top: int) -> tupl
     return sum(code == 0 for code in codes), sum(code == top for code in codes)
 
 
-def _decisions(nav: Navigation, listeners: int) -> Iterator[tuple[tuple[int, ...], list, bool]]:
+def _decisions(
+    nav: Navigation, sets: list[SampleSet]
+) -> Iterator[tuple[tuple[int, ...], list, bool]]:
     """Per decision the controller made on a set: its active channels, the complete sets
     it may have taken (published after the phase's triplet or its previous move, before
     the decision, of its Seq), and whether it surely took one (a move, a minimum, the
     step limit, the oscillation guard; a recovery may come without one)."""
-    sets = [s for s in sample_sets(nav.records, listeners) if s.rows is not None]
+    sets = [s for s in sets if s.rows is not None]
     moves = [r for r in nav.records if r.name == "MOVE_CMD"]
     done = 0
     for phase in nav.phases:
@@ -242,7 +250,7 @@ def _taken(sets: list[SampleSet], since: int, before: int, moves: int) -> list:
     return [s.rows for s in sets if since < s.first and s.last < before and s.seq == moves % _SEQS]
 
 
-def codes(nav: Navigation) -> Check:
+def codes(nav: Navigation, sets: list[SampleSet]) -> Check:
     """Without noise, each channel's codes are the ADC's transfer of Eq. 1's field at the
     listeners, from one choice of actuators at its frequency: where the trace rebuilds
     the actuators exactly, those on when the set was taken (a switch within the delivery
@@ -255,7 +263,7 @@ def codes(nav: Navigation) -> Check:
     listeners = int(params["listeners"])
     commanded = _commanded(nav)
     bad, checked, open_sets = [], 0, 0
-    for one in sample_sets(nav.records, listeners):
+    for one in sets:
         if one.rows is None:
             continue
         choices = _choices(nav, one, commanded)
